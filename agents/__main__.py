@@ -1,0 +1,191 @@
+"""A subsystem agent process: ``python -m agents surge --robot rov0 ...`` (one per input).
+
+The wrapper only moves messages around the controller core (``agents.core``): it waits for
+``state`` and ``reference`` of step k, for the peers' plans it needs (bounded waits), calls
+``SubsystemAgent.plan`` once per exchange round and publishes each plan.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+import numpy as np
+
+from common.cli import Parser, fail, fraction, int_in, positive_float
+from common.keys import check_robot
+from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError
+from common.node import Node, die_with_parent, log
+from common.params import RobotParams
+from common.settings import WEIGHT_SETS, MPCSettings
+from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
+
+from .core import SUBSYSTEM_NAMES, PeerPlan, RefWindow, SubsystemAgent
+
+
+def build_parser() -> Parser:
+    ap = Parser(prog="agents", description="One single-input subsystem NMPC of the distributed MPC.")
+    ap.add_argument("role", choices=SUBSYSTEM_NAMES, help="which subsystem (its input and velocity)")
+    ap.add_argument("--robot", default="rov0", help="robot name, key prefix dmpc/<robot>/")
+    ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="formulation")
+    ap.add_argument("--rounds", type=int_in(1, 50), default=3, help="exchange rounds per step")
+    ap.add_argument("--mixing", type=fraction, default=0.5, help="alpha in (0, 1]")
+    ap.add_argument("--horizon", type=int_in(1, 100), default=6)
+    ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned")
+    ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp")
+    ap.add_argument("--peer-timeout", type=positive_float, default=5.0, help="seconds to wait for a peer's plan before using its newest, marked stale")
+    add_zenoh_args(ap)
+    return ap
+
+
+def settings_from_args(cfg) -> MPCSettings:
+    return MPCSettings(
+        horizon=cfg.horizon,
+        formulation=cfg.dmpc,
+        rounds=cfg.rounds,
+        mixing=cfg.mixing,
+        weights=WEIGHT_SETS[cfg.weights],
+        solver=cfg.solver,
+    ).validate()
+
+
+class AgentIO:
+    """Callbacks that validate incoming messages and file them in the inbox."""
+
+    def __init__(self, name: str, inbox: Inbox, horizon: int):
+        self.name = name
+        self.inbox = inbox
+        self.N = horizon
+        self.finished = False
+
+    def on_state(self, sample):
+        try:
+            msg = STATE.decode(bytes(sample.payload))
+        except MessageError as exc:
+            return self.inbox.reject(str(exc).split(":")[0])
+        self.inbox.put(("state", msg["seq"]), msg)
+
+    def on_reference(self, sample):
+        try:
+            msg = REFERENCE.decode(bytes(sample.payload))
+            if len(msg["x_ref"]) != self.N + 1 or len(msg["u_ref"]) != self.N:
+                raise MessageError("reference: window length does not match the horizon")
+        except MessageError as exc:
+            return self.inbox.reject(str(exc).split(":")[0])
+        self.inbox.put(("ref", msg["seq"]), msg)
+
+    def on_plan(self, sample):
+        try:
+            msg = PLAN.decode(bytes(sample.payload))
+            peer = msg["controller"]
+            if peer not in SUBSYSTEM_NAMES or peer == self.name:
+                return
+            u = msg["u"]
+            if not (isinstance(u, list) and len(u) == self.N and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in u)):
+                raise MessageError(f"plan.u: expected {self.N} numbers")
+        except MessageError as exc:
+            return self.inbox.reject(str(exc).split(":")[0])
+        plan = PeerPlan(msg["seq"], msg["round"], np.asarray(msg["u"], dtype=float))
+        self.inbox.put(("plan", msg["seq"], msg["round"], peer), plan, latest_key=peer)
+
+    def on_event(self, sample):
+        try:
+            msg = EVENT.decode(bytes(sample.payload))
+        except MessageError:
+            return
+        if msg["source"] == "plant" and msg["kind"] in ("finished", "error", "stopped"):
+            self.finished = True
+            self.inbox.close()
+
+
+def main(cfg) -> int:
+    die_with_parent()
+    robot = check_robot(cfg.robot)
+    settings = settings_from_args(cfg)
+    name = cfg.role
+    peers = [n for n in SUBSYSTEM_NAMES if n != name]
+    t0 = time.perf_counter()
+    agent = SubsystemAgent(name, RobotParams(), settings)
+    log(name, f"{settings.formulation} NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+    stop = {"flag": False}
+    inbox = Inbox()
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+        inbox.close()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    R = settings.rounds
+    with open_session(config_from_args(cfg)) as session:
+        node = Node(session, robot, name)
+        io = AgentIO(name, inbox, settings.horizon)
+        try:
+            keys = node.keys
+            node.subscribe(keys.state, io.on_state)
+            node.subscribe(keys.reference, io.on_reference)
+            node.subscribe(keys.plan_any, io.on_plan)
+            node.subscribe(keys.event, io.on_event)
+            node.publisher(keys.plan(name))
+            node.declare_ready()
+            k = 0
+            while not stop["flag"]:
+                got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)
+                if got is None:
+                    if inbox.closed:
+                        break
+                    newer = [s for s in inbox.seqs("state") if s > k]
+                    if newer:  # we missed a step (should not happen in lockstep): catch up
+                        node.event("warning", f"skipped to step {min(newer)} from {k}", "warning", k)
+                        k = min(newer)
+                    continue
+                state, ref = got
+                if state["final"]:
+                    break
+                x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
+                window = RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"]))
+                for r in range(R):
+                    if r == 0:
+                        want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
+                    else:
+                        want = [(k, r - 1, p) for p in peers]
+                    have = inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in want), cfg.peer_timeout)
+                    if stop["flag"]:
+                        break
+                    peer_plans = {}
+                    for s, rr, p in want:
+                        pp = inbox.get(("plan", s, rr, p)) or inbox.latest(p)
+                        if pp is not None:
+                            peer_plans[p] = pp
+                    if not have and want:
+                        node.event("stale", f"step {k} round {r}: peers late, using their newest plans", "warning", k, state["t"])
+                    plan = agent.plan(k, r, x0, window, peer_plans)
+                    node.publish(keys.plan(name), PLAN, {
+                        "seq": k, "t": state["t"], "controller": name, "round": r, "final": r == R - 1,
+                        "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
+                        "status": plan.status, "iterations": plan.iterations,
+                        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(plan.stale or (want and not have)),
+                    })
+                inbox.discard_before(k - 1)
+                k += 1
+            return 0
+        finally:
+            inbox.close()
+            node.close()
+
+
+def _step_inputs(inbox: Inbox, k: int):
+    s, r = inbox.get(("state", k)), inbox.get(("ref", k))
+    if s is not None and s.get("final"):
+        return s, r
+    return (s, r) if s is not None and r is not None else None
+
+
+if __name__ == "__main__":
+    args = build_parser().parse_args()
+    try:
+        sys.exit(main(args))
+    except ValueError as exc:
+        fail(args.role, str(exc))
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,337 @@
+"""Controller cores: the five single-input subsystem NMPCs and the centralised NMPC.
+
+No networking here: ``SubsystemAgent.plan(...)`` takes the state, the reference window and
+the peers' plans and returns a plan, so the whole DMPC loop runs in one process in tests
+(``agents.loop``) exactly as it runs across processes.
+
+Two formulations (``MPCSettings.formulation``):
+
+* ``paper`` -- Section 4 and Algorithm 1 of Wei et al.: subsystem i's state is the pose plus
+  its own velocity ``xi = [eta, nu_i]``; the other velocities are fixed coefficients obtained
+  by rolling the full model forward from x(k) with the peers' previous plans, shifted (the
+  paper's assumed controls); cost on the matching rows of Q and P; one exchange per step.
+* ``coop`` -- cooperative: subsystem i predicts with the full 12-state model, the peers'
+  inputs fixed at their latest plans, and minimises the whole cost over its own input; K
+  exchange rounds per step, each new plan ``alpha * solution + (1 - alpha) * previous``.
+
+At t = 0 every agent solves the centralised problem (Algorithm 1, line 2) from the same data,
+so all agents start from the same first plans without an extra process.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from common.model import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
+from common.params import RobotParams
+from common.settings import MPCSettings
+
+from .solver import SOLVERS, SolveResult
+
+
+@dataclass(frozen=True)
+class Subsystem:
+    """One single-input subsystem: its input (index into [X, Z, K, M, N]) and the body
+    velocity it owns (index into nu = [u, v, w, p, q, r])."""
+
+    name: str
+    input_index: int
+    velocity_index: int
+
+    @property
+    def state_index(self) -> int:
+        """Index of its velocity in the 12-state x."""
+        return 6 + self.velocity_index
+
+
+SUBSYSTEMS = {
+    s.name: s
+    for s in (
+        Subsystem("surge", 0, 0),
+        Subsystem("heave", 1, 2),
+        Subsystem("roll", 2, 3),
+        Subsystem("pitch", 3, 4),
+        Subsystem("yaw", 4, 5),
+    )
+}
+SUBSYSTEM_NAMES = tuple(SUBSYSTEMS)
+
+
+@dataclass
+class RefWindow:
+    """The reference the controllers track over one horizon: states x_ref (N+1, 12) and
+    inputs u_ref (N, 5), from the current step on."""
+
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+
+
+@dataclass
+class PeerPlan:
+    """What an agent needs of a peer's plan: the step and round it was made for and its
+    inputs over the horizon (N,)."""
+
+    seq: int
+    round: int
+    u: np.ndarray
+
+
+@dataclass
+class Plan:
+    """A controller's plan for step ``seq`` (round ``round``)."""
+
+    controller: str
+    seq: int
+    round: int
+    u: np.ndarray  #: (N,) for a subsystem, (N, 5) for the centralised controller
+    x_pred: np.ndarray  #: (N+1, 12) predicted state trajectory
+    solve_ms: float
+    status: str
+    iterations: int
+    peer_seq: dict = field(default_factory=dict)
+    stale: bool = False  #: built on a peer plan older than the previous step
+
+
+def shift_plan(u: np.ndarray, steps: int) -> np.ndarray:
+    """The paper's assumed controls: drop the first ``steps`` samples, repeat the last."""
+    u = np.asarray(u, dtype=float)
+    if steps <= 0:
+        return u.copy()
+    steps = min(steps, len(u))
+    tail = np.repeat(u[-1:], steps, axis=0)
+    return np.concatenate([u[steps:], tail], axis=0)
+
+
+def wrap_heading_reference(x_ref: np.ndarray, psi_now: float) -> np.ndarray:
+    """Shift the reference heading by whole turns so that its first sample is within pi of
+    the robot's heading (the heading error is then in (-pi, pi] without a wrap in the cost)."""
+    x_ref = np.array(x_ref, dtype=float, copy=True)
+    turns = np.round((psi_now - x_ref[0, 5]) / (2 * np.pi))
+    x_ref[:, 5] += 2 * np.pi * turns
+    return x_ref
+
+
+class ProblemBuilder:
+    """Builds the residual functions r(z, p) of every MPC problem of one run.
+
+    The parameter vector is the same for all: ``p = [x0 (12), U_assumed (5N), X_ref
+    (12(N+1)), U_ref (5N)]``, matrices stored column-major (one column per sample).
+    """
+
+    def __init__(self, params: RobotParams, settings: MPCSettings):
+        self.params = params
+        self.s = settings
+        N = settings.horizon
+        self.N = N
+        self.F = discrete_dynamics(params, settings.dt, settings.substeps)
+        self.np = NX + NU * N + NX * (N + 1) + NU * N
+        self.p = ca.SX.sym("p", self.np)
+        i = 0
+        self.x0 = self.p[i : i + NX]
+        i += NX
+        self.Ua = ca.reshape(self.p[i : i + NU * N], NU, N)
+        i += NU * N
+        self.Xr = ca.reshape(self.p[i : i + NX * (N + 1)], NX, N + 1)
+        i += NX * (N + 1)
+        self.Ur = ca.reshape(self.p[i : i + NU * N], NU, N)
+        w = settings.weights
+        self.sQ = np.sqrt(np.asarray(w.Q, dtype=float))
+        self.sP = np.sqrt(np.asarray(w.P, dtype=float))
+        self.sR = np.sqrt(np.asarray(w.R, dtype=float))
+        self.umax = np.asarray(params.tau_max, dtype=float)
+
+    def pack(self, x0, U_assumed, window: RefWindow) -> np.ndarray:
+        """The parameter vector p (see the class docstring)."""
+        return np.concatenate(
+            [
+                np.asarray(x0, dtype=float),
+                np.asarray(U_assumed, dtype=float).ravel(order="C"),  # (N,5) rows = samples
+                np.asarray(window.x_ref, dtype=float).ravel(order="C"),
+                np.asarray(window.u_ref, dtype=float).ravel(order="C"),
+            ]
+        )
+
+    def _rollout(self, U):
+        xs = [self.x0]
+        for k in range(self.N):
+            xs.append(self.F(xs[-1], U[:, k]))
+        return xs
+
+    def _input_residual(self, U, rows):
+        if self.s.weights.deviation:
+            E = U[rows, :] - self.Ur[rows, :]
+        else:
+            E = U[rows, :]
+        return ca.vec(ca.diag(self.sR[rows]) @ E)
+
+    def _state_residual(self, xs, rows):
+        res = []
+        for k in range(1, self.N + 1):
+            sw = self.sQ if k < self.N else self.sP
+            res.append(sw[rows] * (xs[k][rows] - self.Xr[rows, k]))
+        return ca.vertcat(*res)
+
+    def with_own(self, i: int, z):
+        """U_assumed with row i (subsystem i's input) replaced by the decision z."""
+        rows = [self.Ua[j, :] if j != i else ca.reshape(z, 1, self.N) for j in range(NU)]
+        return ca.vertcat(*rows)
+
+    def coop_residual(self, i: int) -> ca.Function:
+        z = ca.SX.sym("z", self.N)
+        U = self.with_own(i, z)
+        r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, [i]))
+        return ca.Function(f"r_coop_{i}", [z, self.p], [r])
+
+    def paper_residual(self, sub: Subsystem) -> ca.Function:
+        """Section 4: state xi = [eta, nu_own]; the other velocities are fixed coefficients
+        from rolling the full model forward from x0 with the assumed controls.
+
+        The full rollout and the subsystem are integrated side by side by the same RK4, so
+        each RK4 stage of the subsystem uses the other velocities of the same stage of the
+        full rollout: with z equal to the assumed own input, xi reproduces the full model's
+        pose and own velocity exactly (a test checks this).
+        """
+        z = ca.SX.sym("z", self.N)
+        i, vi = sub.input_index, sub.velocity_index
+        f = dynamics_function(self.params)
+        rows = list(range(6)) + [6 + vi]
+        tau_idx = (0, 2, 3, 4, 5)[i]
+
+        def f_aug(y, inputs):
+            uk, zk = inputs
+            x_full, xi = y[0:NX], y[NX:]
+            nu = ca.vertcat(*[xi[6] if j == vi else x_full[6 + j] for j in range(6)])
+            tau = ca.vertcat(*[zk if j == tau_idx else 0 for j in range(6)])
+            xdot = f(ca.vertcat(xi[0:6], nu), tau)
+            return ca.vertcat(f(x_full, expand_actuated(uk)), xdot[0:6], xdot[6 + vi])
+
+        y = ca.vertcat(self.x0, self.x0[rows])
+        res = []
+        for k in range(self.N):
+            y = rk4(f_aug, y, (self.Ua[:, k], z[k]), self.s.dt, self.s.substeps)
+            sw = self.sQ if k + 1 < self.N else self.sP
+            res.append(sw[rows] * (y[NX:] - self.Xr[rows, k + 1]))
+        U = self.with_own(i, z)
+        r = ca.vertcat(*res, self._input_residual(U, [i]))
+        return ca.Function(f"r_paper_{i}", [z, self.p], [r])
+
+    def central_residual(self) -> ca.Function:
+        z = ca.SX.sym("z", NU * self.N)
+        U = ca.reshape(z, NU, self.N)
+        r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, list(range(NU))))
+        return ca.Function("r_central", [z, self.p], [r])
+
+    def rollout_function(self) -> ca.Function:
+        """X (12, N+1) predicted from x0 with inputs U (5, N)."""
+        U = ca.SX.sym("U", NU, self.N)
+        return ca.Function("rollout", [self.p, U], [ca.horzcat(*self._rollout(U))])
+
+
+def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub):
+    cls = SOLVERS[settings.solver]
+    if cls.__name__ == "GaussNewtonSQP":
+        return cls(residual, lb, ub, max_iter=settings.max_iter)
+    return cls(residual, lb, ub)
+
+
+class CentralisedMPC:
+    """The centralised NMPC over all five inputs (the paper's CMPC, and Algorithm 1's
+    initialisation)."""
+
+    def __init__(self, params: RobotParams, settings: MPCSettings, builder: ProblemBuilder | None = None):
+        self.b = builder or ProblemBuilder(params, settings)
+        N = self.b.N
+        lb = np.tile(-self.b.umax, N)
+        self.solver = _make_solver(settings, self.b.central_residual(), lb, -lb)
+        self._rollout = self.b.rollout_function()
+        self.N = N
+
+    def solve(self, x0, window: RefWindow, U_guess=None) -> tuple[np.ndarray, SolveResult]:
+        """Optimal inputs (N, 5) from x0 and the solver's result."""
+        U_guess = window.u_ref if U_guess is None else U_guess
+        p = self.b.pack(x0, U_guess, window)
+        res = self.solver.solve(np.asarray(U_guess, dtype=float).ravel(), p)
+        return res.z.reshape(self.N, NU), res
+
+    def predict(self, x0, U, window: RefWindow) -> np.ndarray:
+        p = self.b.pack(x0, U, window)
+        return np.asarray(self._rollout(p, np.asarray(U, dtype=float).T)).T
+
+
+class SubsystemAgent:
+    """One single-input subsystem controller (the same class for all five)."""
+
+    def __init__(self, name: str, params: RobotParams, settings: MPCSettings):
+        if name not in SUBSYSTEMS:
+            raise ValueError(f"unknown subsystem {name!r}; expected one of {', '.join(SUBSYSTEMS)}")
+        self.sub = SUBSYSTEMS[name]
+        self.name = name
+        self.s = settings.validate()
+        self.params = params
+        self.b = ProblemBuilder(params, settings)
+        self.N = self.b.N
+        i = self.sub.input_index
+        umax = self.b.umax[i]
+        if settings.formulation == "paper":
+            residual = self.b.paper_residual(self.sub)
+        else:
+            residual = self.b.coop_residual(i)
+        self.solver = _make_solver(settings, residual, np.full(self.N, -umax), np.full(self.N, umax))
+        self._rollout = self.b.rollout_function()
+        self._central = None
+        self.own: PeerPlan | None = None  # own latest plan (after mixing)
+        self.peers_initial: dict[str, np.ndarray] = {}
+
+    # -- Algorithm 1, line 2 -------------------------------------------------------------
+    def initialise(self, x0, window: RefWindow) -> None:
+        """Solve the centralised problem at t = 0; its rows are every agent's first plans."""
+        if self._central is None:
+            self._central = CentralisedMPC(self.params, self.s, self.b)
+        U, _ = self._central.solve(x0, window)
+        self.peers_initial = {n: U[:, s.input_index].copy() for n, s in SUBSYSTEMS.items()}
+
+    def assumed_controls(self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray) -> tuple[np.ndarray, dict, bool]:
+        """The (N, 5) assumed inputs: each peer's newest plan shifted to step ``seq``."""
+        U = np.zeros((self.N, NU))
+        used, stale = {}, False
+        for n, s in SUBSYSTEMS.items():
+            if n == self.name:
+                U[:, s.input_index] = own_prev
+                continue
+            pp = peers.get(n)
+            if pp is None:
+                U[:, s.input_index] = self.peers_initial[n] if seq == 0 else 0.0
+                stale = stale or seq > 0
+                used[n] = -1
+                continue
+            gap = seq - pp.seq
+            stale = stale or gap > 1 or gap < 0
+            U[:, s.input_index] = shift_plan(pp.u, max(gap, 0))
+            used[n] = pp.seq
+        return U, used, stale
+
+    def plan(self, seq: int, round_: int, x0, window: RefWindow, peers: dict[str, PeerPlan]) -> Plan:
+        """This subsystem's plan for step ``seq``, round ``round_``."""
+        x0 = np.asarray(x0, dtype=float)
+        window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
+        if seq == 0 and round_ == 0 and not self.peers_initial:
+            self.initialise(x0, window)
+        # own previous plan: this step's previous round, or the previous step's shifted
+        if self.own is None:
+            own_prev = self.peers_initial[self.name]
+        elif self.own.seq == seq:
+            own_prev = self.own.u
+        else:
+            own_prev = shift_plan(self.own.u, seq - self.own.seq)
+        U, used, stale = self.assumed_controls(seq, peers, own_prev)
+        p = self.b.pack(x0, U, window)
+        res = self.solver.solve(own_prev, p)
+        alpha = self.s.mixing
+        u_new = alpha * res.z + (1.0 - alpha) * own_prev
+        u_new = np.clip(u_new, -self.b.umax[self.sub.input_index], self.b.umax[self.sub.input_index])
+        U[:, self.sub.input_index] = u_new
+        x_pred = np.asarray(self._rollout(p, U.T)).T
+        self.own = PeerPlan(seq, round_, u_new)
+        return Plan(self.name, seq, round_, u_new, x_pred, res.solve_ms, res.status, res.iterations, used, stale)

@@ -1,0 +1,50 @@
+"""The whole DMPC loop in one process: the plant core and the five agent cores exchanging
+plans by function call, round for round as they do over Zenoh. For tests and benchmarks."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.params import INITIAL_STATE, RobotParams
+from common.run_reference import RunReference
+from common.settings import MPCSettings
+from plant.core import PlantSimulator
+
+from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent
+
+
+@dataclass
+class LoopResult:
+    t: np.ndarray  #: (K+1,)
+    x: np.ndarray  #: (K+1, 12) plant states
+    u: np.ndarray  #: (K, 5) applied actuated forces
+    solve_ms: dict  #: subsystem -> list of solve times
+    statuses: dict
+
+
+def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10) -> LoopResult:
+    agents = {n: SubsystemAgent(n, params, settings) for n in SUBSYSTEMS}
+    plant = PlantSimulator(params, x0, settings.dt, plant_substeps, disturbance)
+    K = ref.steps
+    xs, us = [plant.x.copy()], []
+    solve_ms = {n: [] for n in agents}
+    statuses = {n: {} for n in agents}
+    final: dict[str, PeerPlan] = {}
+    for k in range(K):
+        x = plant.x.copy()
+        xr, ur = ref.window(k)
+        window = RefWindow(xr, ur)
+        latest = dict(final)
+        for r in range(settings.rounds):
+            plans = {n: a.plan(k, r, x, window, {m: p for m, p in latest.items() if m != n}) for n, a in agents.items()}
+            latest = {n: PeerPlan(p.seq, p.round, p.u) for n, p in plans.items()}
+            for n, p in plans.items():
+                solve_ms[n].append(p.solve_ms)
+                statuses[n][p.status] = statuses[n].get(p.status, 0) + 1
+        final = latest
+        u5 = np.array([final[n].u[0] for n in SUBSYSTEMS])
+        plant.step(u5, k * settings.dt)
+        xs.append(plant.x.copy())
+        us.append(u5)
+    return LoopResult(np.arange(K + 1) * settings.dt, np.array(xs), np.array(us), solve_ms, statuses)

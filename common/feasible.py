@@ -1,0 +1,137 @@
+"""A dynamically feasible reference: an offline trajectory optimisation of the whole run.
+
+The paper's kinematic reference asks for zero side-slip and level attitude, which this
+underactuated robot cannot do on the helix (model.md, "The reference"). Here we solve, once
+before the run, the optimal control problem
+
+    min  sum_k  w_pos |p_k - rho(t_k)|^2 + w_att (phi_k^2 + theta_k^2)
+               + w_du |u_k - u_{k-1}|^2 + w_u |u_k|^2
+    s.t. x_{k+1} = F(x_k, u_k)  (the controllers' own RK4 model),  x_0 = initial state,
+         |u_k| <= margin * tau_max,  |phi_k|, |theta_k| <= attitude_max
+
+by direct multiple shooting and IPOPT. Its states and inputs are then one trajectory that
+every subsystem can agree on. Position is measured against the user's path, not this.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .model import NU, NX, dynamics_function
+from .params import RobotParams
+from .reference import Path3D, kinematic_reference
+
+
+@dataclass(frozen=True)
+class FeasibleSettings:
+    """Weights and bounds of the offline trajectory optimisation."""
+
+    w_pos: float = 1e4  #: weight on position error, 1/m^2
+    w_att: float = 1.0  #: weight on roll and pitch, 1/rad^2
+    w_du: float = 1.0  #: weight on input increments (smooths the start-up), 1/N^2
+    w_u: float = 1e-4  #: weight on inputs, 1/N^2
+    margin: float = 0.85  #: fraction of the generalised-force limits the reference may use
+    attitude_max: float = 0.6  #: bound on |phi|, |theta|, rad
+    ramp_s: float = 5.0  #: the position weight ramps in quadratically over this time, s
+
+
+@dataclass
+class FeasibleReference:
+    """States x (K+1, 12) and inputs u (K, 5) on the grid t_k = k dt."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    solve_s: float
+    status: str
+
+
+def solve_feasible_reference(
+    params: RobotParams,
+    path: Path3D,
+    x0,
+    dt: float,
+    steps: int,
+    settings: FeasibleSettings = FeasibleSettings(),
+    cache_dir: str | Path | None = None,
+) -> FeasibleReference:
+    """Trajectory optimisation over ``steps`` samples of ``dt`` starting from state x0."""
+    t = np.arange(steps + 1) * dt
+    pos_ref = path.derivatives(t)[0]
+    key = None
+    if cache_dir is not None:
+        blob = json.dumps(
+            [repr(params), asdict(settings), np.round(pos_ref, 12).tolist(), list(map(float, x0)), dt],
+        ).encode()
+        key = Path(cache_dir) / f"feasible-{hashlib.sha256(blob).hexdigest()[:20]}.npz"
+        if key.is_file():
+            data = np.load(key)
+            return FeasibleReference(t, data["x"], data["u"], 0.0, "cached")
+
+    # Hermite-Simpson collocation with the input held over each sample: fourth order like
+    # the controllers' RK4, and its Hessian is that of f alone (an RK4 shooting Hessian is
+    # ~50x larger and made this solve take minutes).
+    f = dynamics_function(params)
+    X = ca.MX.sym("X", NX, steps + 1)
+    Xm = ca.MX.sym("Xm", NX, steps)
+    U = ca.MX.sym("U", NU, steps)
+    fmap = f.map(steps, "serial")
+    tau = ca.vertcat(U[0, :], ca.MX.zeros(1, steps), U[1:, :])
+    f0 = fmap(X[:, :-1], tau)
+    f1 = fmap(X[:, 1:], tau)
+    fm = fmap(Xm, tau)
+    g_mid = Xm - (X[:, :-1] + X[:, 1:]) / 2 - dt / 8 * (f0 - f1)
+    g_end = X[:, 1:] - X[:, :-1] - dt / 6 * (f0 + 4 * fm + f1)
+    # track the path only where it exists, with the weight ramped in over the start-up
+    # transient (the robot starts at rest, the path does not)
+    valid = (t <= path.end_time + 1e-9) * np.minimum(1.0, t / settings.ramp_s) ** 2
+    P = ca.DM(pos_ref.T)
+    W = ca.DM(valid).T
+    e = X[0:3, :] - P
+    cost = settings.w_pos * ca.sum2(W * ca.sum1(e**2))
+    cost += settings.w_att * ca.sumsqr(X[3:5, :])
+    cost += settings.w_du * ca.sumsqr(U[:, 1:] - U[:, :-1]) + settings.w_u * ca.sumsqr(U)
+    g = ca.veccat(g_mid, g_end)
+    z = ca.veccat(X, Xm, U)
+    umax = settings.margin * np.asarray(params.tau_max)
+    xlb = np.full((NX, steps + 1), -np.inf)
+    xub = np.full((NX, steps + 1), np.inf)
+    xlb[3:5, :], xub[3:5, :] = -settings.attitude_max, settings.attitude_max
+    xlb[:, 0] = xub[:, 0] = np.asarray(x0, dtype=float)
+    mlb = np.full((NX, steps), -np.inf)
+    mub = np.full((NX, steps), np.inf)
+    mlb[3:5, :], mub[3:5, :] = -settings.attitude_max, settings.attitude_max
+    lbz = np.concatenate([xlb.ravel(order="F"), mlb.ravel(order="F"), np.tile(-umax, steps)])
+    ubz = np.concatenate([xub.ravel(order="F"), mub.ravel(order="F"), np.tile(umax, steps)])
+    # initial guess: the level kinematic reference, heading continuous from x0
+    eta_k, nu_k = kinematic_reference(path, t)
+    x_guess = np.hstack([eta_k, nu_k])
+    x_guess[0] = np.asarray(x0, dtype=float)
+    xm_guess = (x_guess[:-1] + x_guess[1:]) / 2
+    z0 = np.concatenate([x_guess.ravel(), xm_guess.ravel(), np.zeros(NU * steps)])
+    solver = ca.nlpsol(
+        "feasible",
+        "ipopt",
+        {"x": z, "f": cost, "g": g},
+        {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive"},
+    )
+    t0 = time.perf_counter()
+    sol = solver(x0=z0, lbx=lbz, ubx=ubz, lbg=0, ubg=0)
+    elapsed = time.perf_counter() - t0
+    status = solver.stats()["return_status"]
+    zs = np.asarray(sol["x"]).ravel()
+    nxs = NX * (steps + 1)
+    xs = zs[:nxs].reshape(steps + 1, NX)
+    us = zs[nxs + NX * steps :].reshape(steps, NU)
+    if not solver.stats()["success"]:
+        raise RuntimeError(f"feasible reference optimisation failed: {status}")
+    if key is not None:
+        key.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(key, x=xs, u=us)
+    return FeasibleReference(t, xs, us, elapsed, status)

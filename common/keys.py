@@ -1,0 +1,42 @@
+"""Key expressions of a run (contract; documented in the README). MCAP topics are these."""
+from __future__ import annotations
+
+import re
+
+PREFIX = "dmpc"
+CONTROLLERS = ("surge", "heave", "roll", "pitch", "yaw", "cmpc", "bsc")
+ROLES = ("plant", "recorder") + CONTROLLERS
+_ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_robot(robot: str) -> str:
+    """A robot name is 1-64 of [A-Za-z0-9_-] (it becomes one chunk of every key)."""
+    if not _ROBOT_RE.match(robot or ""):
+        raise ValueError(f"invalid robot name {robot!r}: use 1-64 letters, digits, '_' or '-'")
+    return robot
+
+
+class Keys:
+    """All key expressions of robot ``robot``, from one place."""
+
+    def __init__(self, robot: str = "rov0"):
+        self.robot = check_robot(robot)
+        self.root = f"{PREFIX}/{robot}"
+        self.all = f"{self.root}/**"
+        self.state = f"{self.root}/state"  #: plant -> all, every step
+        self.reference = f"{self.root}/reference"  #: plant -> controllers, target over the horizon
+        self.path = f"{self.root}/path"  #: plant -> all, once: the whole reference path
+        self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step
+        self.event = f"{self.root}/event"  #: anyone -> all: lifecycle, warnings, errors
+        self.plan_any = f"{self.root}/plan/*"
+        self.alive_any = f"{self.root}/alive/*"
+
+    def plan(self, controller: str) -> str:
+        return f"{self.root}/plan/{controller}"
+
+    def alive(self, role: str) -> str:
+        """Liveliness token of a process (declared once it is ready)."""
+        return f"{self.root}/alive/{role}"
+
+    def role_of_alive(self, key: str) -> str:
+        return str(key).rsplit("/", 1)[-1]

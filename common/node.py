@@ -1,0 +1,133 @@
+"""What every process of a run shares: its session, its keys, its events, who is alive.
+
+``Node`` is used inside ``with open_session(...) as session`` by each process entry point
+(plant, agents, recorder, launch), so the Zenoh session is always closed on the way out.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import zenoh
+
+from .keys import Keys
+from .messages import EVENT, MessageError, MessageType
+
+
+class Node:
+    def __init__(self, session: zenoh.Session, robot: str, role: str):
+        self.session = session
+        self.keys = Keys(robot)
+        self.role = role
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._alive: set[str] = set()
+        self._alive_cv = threading.Condition()
+        self._token = None
+        self._subs = []
+        self._subs.append(
+            session.liveliness().declare_subscriber(self.keys.alive_any, self._on_alive, history=True)
+        )
+
+    # -- liveliness -----------------------------------------------------------------------
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        role = self.keys.role_of_alive(sample.key_expr)
+        with self._alive_cv:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(role)
+            else:
+                self._alive.discard(role)
+            self._alive_cv.notify_all()
+
+    def alive(self) -> set[str]:
+        with self._alive_cv:
+            return set(self._alive)
+
+    def wait_alive(self, roles, timeout: float, abort=lambda: False) -> set[str]:
+        """Wait until every role in ``roles`` has declared its token; return the missing."""
+        roles = set(roles)
+        deadline = time.monotonic() + timeout
+        with self._alive_cv:
+            while not roles <= self._alive and time.monotonic() < deadline and not abort():
+                self._alive_cv.wait(0.1)
+            return roles - self._alive
+
+    def declare_ready(self) -> None:
+        """Declare this process's liveliness token: it is ready to take part in the run."""
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
+
+    # -- publishing -----------------------------------------------------------------------
+    def publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[key] = pub
+        return pub
+
+    def publish(self, key: str, mtype: MessageType, msg: dict) -> dict:
+        """Stamp, validate and publish msg on key; returns the message as sent."""
+        msg = dict(msg)
+        msg["stamp_ns"] = time.time_ns()
+        self.publisher(key).put(mtype.encode(msg))
+        return msg
+
+    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None) -> None:
+        msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
+        if data is not None:
+            msg["data"] = data
+        try:
+            self.publish(self.keys.event, EVENT, msg)
+        except (MessageError, zenoh.ZError):
+            pass
+        if level != "info":
+            log(self.role, f"{level}: {text}")
+
+    def subscribe(self, key: str, callback):
+        sub = self.session.declare_subscriber(key, callback)
+        self._subs.append(sub)
+        return sub
+
+    def close(self) -> None:
+        """Undeclare everything (before the session closes; see design.md on hangs)."""
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+            self._token = None
+        for p in self._pubs.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        self._pubs.clear()
+
+
+def die_with_parent() -> None:
+    """When started by launch.py (DMPC_SUPERVISED=1), ask Linux to SIGTERM this process if
+    launch.py dies, so that not even a SIGKILL of the supervisor leaves orphans."""
+    import os
+    import signal as _signal
+
+    if os.environ.get("DMPC_SUPERVISED") != "1" or not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(_signal.SIGTERM), 0, 0, 0)
+        if os.getppid() == 1:  # the parent died before prctl took effect
+            os.kill(os.getpid(), _signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def log(role: str, text: str) -> None:
+    print(f"[{role}] {text}", file=sys.stderr, flush=True)

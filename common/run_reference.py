@@ -1,0 +1,73 @@
+"""Everything a run needs of its reference, on the run's sample grid t_k = k dt.
+
+* the user's reference (``eta_ref``, ``nu_ref``: the level kinematic reference of the path),
+  published unchanged in every ``state`` message and used to measure tracking;
+* the *target* the controllers track (``x_target`` (12), ``u_target`` (5)): the feasible
+  trajectory optimisation (default) or the kinematic reference itself (the paper's), with
+  the horizon window for step k published on the ``reference`` topic.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .feasible import FeasibleSettings, solve_feasible_reference
+from .model import actuated, inverse_dynamics
+from .params import RobotParams
+from .reference import Path3D, check_path, kinematic_reference
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "transformer-dmpc"
+
+
+@dataclass
+class RunReference:
+    t: np.ndarray  #: (K + N + 1,) sample times, s
+    eta_ref: np.ndarray  #: (K + N + 1, 6) the user's reference pose
+    nu_ref: np.ndarray  #: (K + N + 1, 6) the user's reference body velocity
+    x_target: np.ndarray  #: (K + N + 1, 12) what the controllers track
+    u_target: np.ndarray  #: (K + N, 5) the target's inputs
+    steps: int  #: K, samples in the run
+    horizon: int  #: N
+    target: str
+
+    def window(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x_target[k : k+N+1], u_target[k : k+N])."""
+        N = self.horizon
+        return self.x_target[k : k + N + 1], self.u_target[k : k + N]
+
+
+def build_run_reference(
+    params: RobotParams,
+    path: Path3D,
+    x0,
+    dt: float,
+    duration: float,
+    horizon: int,
+    target: str = "feasible",
+    cache_dir: str | Path | None = None,
+    feasible: FeasibleSettings = FeasibleSettings(),
+) -> RunReference:
+    """Validate the path against the run and build the reference arrays."""
+    check_path(path, np.asarray(x0)[:3], duration)
+    steps = int(round(duration / dt))
+    n = steps + horizon
+    t = np.arange(n + 1) * dt
+    # past the path's end (only inside the last horizon) the path is held at its end point
+    eta, nu = kinematic_reference(path, t)
+    if target == "kinematic":
+        nu_dot = np.gradient(nu, dt, axis=0)
+        x_target = np.hstack([eta, nu])
+        u_target = np.array([actuated(inverse_dynamics(params, eta[k], nu[k], nu_dot[k])) for k in range(n)])
+        u_target = np.clip(u_target, -np.asarray(params.tau_max), np.asarray(params.tau_max))
+    elif target == "feasible":
+        fr = solve_feasible_reference(params, path, x0, dt, n, feasible, cache_dir=cache_dir)
+        x_target, u_target = fr.x, fr.u
+    else:
+        raise ValueError(f"unknown target {target!r}")
+    return RunReference(t, eta, nu, x_target, u_target, steps, horizon, target)

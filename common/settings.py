@@ -1,0 +1,92 @@
+"""Controller tuning, kept apart from the physical parameters (style.md, point 1)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .params import DT
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Diagonal MPC weights on the 12-state error and the 5 actuated inputs.
+
+    ``Q`` stage and ``P`` terminal weights are ordered as the state
+    [x, y, z, phi, theta, psi, u, v, w, p, q, r] (1/m^2, 1/rad^2, s^2/m^2, s^2/rad^2);
+    ``R`` on [X, Z, K, M, N] (1/N^2, 1/(N m)^2). If ``deviation`` the input cost is on
+    ``u - u_ref`` (the feasible reference's inputs), else on ``u`` as in the paper.
+    """
+
+    Q: tuple
+    R: tuple
+    P: tuple
+    deviation: bool = True
+
+
+#: The paper's Section 5.1 weights (the extraction shows "10 5", "10 4": read as 1e5, 1e-4).
+PAPER_WEIGHTS = Weights(
+    Q=(1e5,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    R=(1e-4,) * 5,
+    P=(1e3,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    deviation=False,
+)
+#: The default weights for tracking the feasible reference: the paper's stage weights, a
+#: heavier terminal weight on position, and an input cost on the deviation from the
+#: reference's inputs.
+TUNED_WEIGHTS = Weights(
+    Q=(1e5,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    R=(1e-2,) * 5,
+    P=(1e6,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    deviation=True,
+)
+WEIGHT_SETS = {"paper": PAPER_WEIGHTS, "tuned": TUNED_WEIGHTS}
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of every MPC controller in a run (the same for all five subsystems)."""
+
+    horizon: int = 6  #: prediction horizon N, samples
+    dt: float = DT  #: sampling period delta, s
+    substeps: int = 2  #: RK4 sub-steps per sample in the prediction model
+    formulation: str = "coop"  #: "paper" (Section 4, Algorithm 1) or "coop"
+    rounds: int = 3  #: plan exchanges per step (coop); the paper's scheme uses 1
+    mixing: float = 0.5  #: alpha: new plan = alpha solution + (1 - alpha) previous plan
+    weights: Weights = TUNED_WEIGHTS
+    target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
+    solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
+    max_iter: int = 8  #: SQP iterations per solve
+
+    def validate(self) -> "MPCSettings":
+        """Raise ValueError with a one-line reason if a setting is out of range."""
+        if not (1 <= self.horizon <= 100):
+            raise ValueError(f"horizon must be in 1..100, got {self.horizon}")
+        if not (self.dt > 0):
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        if self.formulation not in ("paper", "coop"):
+            raise ValueError(f"formulation must be 'paper' or 'coop', got {self.formulation!r}")
+        if not (1 <= self.rounds <= 50):
+            raise ValueError(f"rounds must be in 1..50, got {self.rounds}")
+        if not (0.0 < self.mixing <= 1.0):
+            raise ValueError(f"mixing must be in (0, 1], got {self.mixing}")
+        if self.target not in ("feasible", "kinematic"):
+            raise ValueError(f"target must be 'feasible' or 'kinematic', got {self.target!r}")
+        if self.solver not in ("sqp", "ipopt"):
+            raise ValueError(f"solver must be 'sqp' or 'ipopt', got {self.solver!r}")
+        for name in ("Q", "P"):
+            w = getattr(self.weights, name)
+            if len(w) != 12 or min(w) < 0:
+                raise ValueError(f"weights.{name} must be 12 non-negative numbers")
+        if len(self.weights.R) != 5 or min(self.weights.R) <= 0:
+            raise ValueError("weights.R must be 5 positive numbers")
+        return self
+
+    def with_(self, **kw) -> "MPCSettings":
+        return replace(self, **kw)
+
+
+def paper_settings(**kw) -> MPCSettings:
+    """The paper's DMPC: Section 4 formulation, one exchange, its weights and reference."""
+    base = MPCSettings(formulation="paper", rounds=1, mixing=1.0, weights=PAPER_WEIGHTS, target="kinematic")
+    return replace(base, **kw)

@@ -1,0 +1,97 @@
+"""The run summary, computed from the recording alone (contract: summary.json fields)."""
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+#: tracking error is measured over t >= this (the start-up transient is excluded), s
+SETTLE_TIME_S = 10.0
+
+
+def percentiles(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(v.max()), "n": int(v.size)}
+
+
+def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
+    """Position error |p - p_ref| of the recorded states against the user's reference
+    (``eta_ref``, the path itself), over t >= settle."""
+    err = [
+        float(np.linalg.norm(np.subtract(s["eta"][:3], s["eta_ref"][:3])))
+        for s in states
+        if s["t"] >= settle - 1e-9
+    ]
+    if not err:
+        return {"rms_position_error_m": None, "max_position_error_m": None}
+    e = np.asarray(err)
+    return {"rms_position_error_m": float(np.sqrt(np.mean(e**2))), "max_position_error_m": float(e.max())}
+
+
+def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
+    """records: iterable of (topic, log_time_ns, publish_time_ns, message dict)."""
+    states, thrusts, events = [], [], []
+    solve = defaultdict(list)
+    plans_per_ctrl = defaultdict(int)
+    for topic, log_ns, pub_ns, msg in records:
+        if not isinstance(msg, dict):
+            continue
+        kind = topic.split("/")[2] if topic.count("/") >= 2 else topic
+        if kind == "state":
+            states.append(msg)
+        elif kind == "thrust":
+            thrusts.append(msg)
+        elif kind == "event":
+            events.append(msg)
+        elif kind == "plan":
+            name = msg.get("controller", topic.rsplit("/", 1)[-1])
+            solve[name].append(msg.get("solve_ms"))
+            plans_per_ctrl[name] += 1
+    states.sort(key=lambda s: s["seq"])
+    latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
+    misses = sum(len(th.get("deadline_miss") or {}) for th in thrusts)
+    finished = [e for e in events if e.get("source") == "plant" and e.get("kind") == "finished"]
+    rejected = {}
+    for e in events:
+        data = e.get("data") or {}
+        if isinstance(data, dict) and isinstance(data.get("rejected_messages"), dict):
+            for reason, n in data["rejected_messages"].items():
+                rejected[reason] = rejected.get(reason, 0) + int(n)
+    out = {
+        "controller": controller,
+        "steps": len(thrusts),
+        **tracking_errors(states),
+        "solve_ms": {name: percentiles(v) for name, v in sorted(solve.items())},
+        "step_latency_ms": percentiles(latency),
+        "deadline_misses": misses,
+        "saturated_steps": sum(1 for th in thrusts if th.get("saturated")),
+        "completed": bool(finished),
+        "rejected_messages": rejected,
+        "errors": [e["text"] for e in events if e.get("level") == "error"],
+        "mcap": mcap_path,
+    }
+    if extra:
+        out.update(extra)
+    return out
+
+
+def format_table(summary: dict) -> str:
+    """A human-readable table of the summary."""
+
+    def f(v, scale=1.0, unit=""):
+        return "-" if v is None else f"{v * scale:.3g}{unit}"
+
+    lines = [
+        f"controller        {summary['controller']}",
+        f"steps             {summary['steps']}",
+        f"RMS position err  {f(summary['rms_position_error_m'], 100, ' cm')}   (t >= {SETTLE_TIME_S:g} s, against the reference path)",
+        f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
+        f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
+        f"deadline misses   {summary['deadline_misses']}",
+        "solve time (ms)   " + "  ".join(f"{n}: p50 {f(s['p50'])} p99 {f(s['p99'])} max {f(s['max'])}" for n, s in summary["solve_ms"].items()),
+        f"recording         {summary['mcap']}",
+    ]
+    return "\n".join(lines)

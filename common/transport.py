@@ -1,0 +1,125 @@
+"""Zenoh sessions for every process: one set of CLI flags, one way to open a session.
+
+Layout (measured, design.md): ``launch.py`` runs a Zenoh *router* listening on the run's
+``--listen`` endpoint; every other process is a *client* that ``--connect``s to it. A
+process on another host joins the run the same way: ``--connect tcp/<launch host>:<port>``.
+Multicast scouting is off unless a ``--zenoh-config`` file says otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+from collections import defaultdict
+
+import zenoh
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client") -> None:
+    g = parser.add_argument_group("Zenoh")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --listen/--connect are applied on top")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=mode_default, help=f"Zenoh mode (default {mode_default})")
+
+
+def check_endpoint(ep: str) -> str:
+    """Reject an endpoint that is not of the form proto/address (one-line reason)."""
+    if not isinstance(ep, str) or "/" not in ep or ep.startswith("/") or ep.endswith("/") or any(c.isspace() for c in ep):
+        raise ValueError(f"invalid Zenoh endpoint {ep!r}: expected e.g. tcp/127.0.0.1:7447")
+    return ep
+
+
+def make_config(listen=(), connect=(), config_file: str | None = None, mode: str = "client") -> zenoh.Config:
+    """A Zenoh config: the file (if any), then mode, endpoints, no multicast, timestamps."""
+    if config_file:
+        try:
+            conf = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises its own error types
+            raise ValueError(f"cannot read Zenoh config {config_file}: {str(exc).splitlines()[0][:200]}") from None
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
+    conf.insert_json5("timestamping/enabled", "true")
+    return conf
+
+
+def config_from_args(args) -> zenoh.Config:
+    return make_config(args.listen, args.connect, args.zenoh_config, args.mode)
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """Open a session; a failure (bad endpoint, port in use) becomes a one-line ValueError."""
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        raise ValueError(f"cannot open Zenoh session: {str(exc).splitlines()[0][:200]}") from None
+
+
+class Inbox:
+    """Thread-safe store of the newest messages, fed by Zenoh callbacks, waited on by the
+    process's main thread (``wait_for``). Keeps messages by key; readers look them up."""
+
+    def __init__(self):
+        self._cv = threading.Condition()
+        self._items: dict[tuple, dict] = {}
+        self._latest: dict[str, dict] = {}
+        self.rejected: dict[str, int] = defaultdict(int)
+        self.closed = False
+
+    def put(self, slot: tuple, msg: dict, latest_key: str | None = None) -> None:
+        with self._cv:
+            self._items[slot] = msg
+            if latest_key is not None:
+                self._latest[latest_key] = msg
+            self._cv.notify_all()
+
+    def reject(self, reason: str) -> None:
+        with self._cv:
+            self.rejected[reason] += 1
+
+    def get(self, slot: tuple):
+        with self._cv:
+            return self._items.get(slot)
+
+    def latest(self, key: str):
+        with self._cv:
+            return self._latest.get(key)
+
+    def seqs(self, kind: str) -> list[int]:
+        """The step numbers held for slots of this kind."""
+        with self._cv:
+            return [slot[1] for slot in self._items if slot[0] == kind]
+
+    def discard_before(self, seq: int) -> None:
+        """Forget messages of steps before seq (slots are (kind, ..., seq, ...))."""
+        with self._cv:
+            for slot in [s for s in self._items if s[1] < seq]:
+                del self._items[slot]
+
+    def wait_for(self, predicate, timeout: float):
+        """Wait until predicate() (called under the lock) is truthy; return its value, or
+        None on timeout or close."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                v = predicate()
+                if v or self.closed:
+                    return v
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(min(left, 0.5))
+
+    def close(self) -> None:
+        with self._cv:
+            self.closed = True
+            self._cv.notify_all()

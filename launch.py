@@ -1,0 +1,318 @@
+#!/usr/bin/env python3
+"""Start a whole run: plant, the five DMPC agents and the recorder, each its own process.
+
+    python launch.py                      # DMPC on the paper's helix, 40 s, lockstep clock
+    python launch.py --reference path.csv --duration 60 --out runs/mine
+
+launch.py runs the Zenoh router of the run (``--listen``; any process on another host
+joins with ``--connect`` to it), waits until every process has declared its liveliness
+token, shows progress while the plant steps the clock, stops everything (SIGINT ->
+SIGTERM -> SIGKILL) and writes ``summary.json`` beside the MCAP recording, computed from
+the recording alone.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.cli import Parser, fail, fraction, int_in, positive_float
+from common.keys import check_robot
+from common.messages import EVENT, STATE, MessageError
+from common.node import Node
+from common.params import DT, INITIAL_STATE
+from common.reference import PathError, check_path, load_path
+from common.settings import WEIGHT_SETS
+from common.transport import add_zenoh_args, check_endpoint, make_config, open_session
+
+HERE = Path(__file__).resolve().parent
+SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
+PYTHON = sys.executable
+
+
+def build_parser() -> Parser:
+    ap = Parser(
+        prog="launch.py",
+        description="Run the transformer inspection robot under distributed MPC: plant, five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--controller", choices=["dmpc"], default="dmpc", help="control scheme")
+    ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
+    ap.add_argument("--rounds", type=int_in(1, 50), default=None, help="plan exchange rounds per step (default: 3 for coop, 1 for paper)")
+    ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: 0.5 coop, 1 paper)")
+    ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned", help="MPC weight set")
+    ap.add_argument("--target", choices=["feasible", "kinematic"], default="feasible", help="what the controllers track: a feasible trajectory optimisation of the path, or the paper's kinematic reference")
+    ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp", help="subproblem solver")
+    ap.add_argument("--reference", default="helix", help="'helix' or a CSV file with header t,x,y,z (s, m, NED)")
+    ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time, s")
+    ap.add_argument("--horizon", type=int_in(1, 100), default=6, help="prediction horizon N, samples of 0.1 s")
+    ap.add_argument("--disturbance", choices=["none", "paper"], default="none", help="the paper's periodic disturbance (body-frame forces)")
+    ap.add_argument("--clock", choices=["lockstep"], default="lockstep", help="lockstep: the plant waits for every plan")
+    ap.add_argument("--robot", default="rov0", help="robot name: keys are dmpc/<robot>/...")
+    ap.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
+    ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="seconds the plant waits for a plan before failing the run")
+    ap.add_argument("--startup-timeout", type=positive_float, default=180.0, help="seconds to wait for every process to be ready")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_zenoh_args(ap, mode_default="router")
+    return ap
+
+
+@dataclass
+class ProcSpec:
+    role: str
+    argv: list
+    critical: bool = True  #: its failure ends the run
+
+
+@dataclass
+class Proc:
+    spec: ProcSpec
+    popen: subprocess.Popen
+    lines: list = field(default_factory=list)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def connect_endpoint(listen: str) -> str:
+    """The endpoint a local child connects to, for a listen endpoint (0.0.0.0 -> loopback)."""
+    proto, _, addr = listen.partition("/")
+    host, _, port = addr.rpartition(":")
+    if host in ("0.0.0.0", "[::]", ""):
+        host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
+    zen = ["--connect", connect, "--mode", "client"]
+    common = ["--robot", cfg.robot]
+    rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
+    mixing = cfg.mixing or (1.0 if cfg.dmpc == "paper" else 0.5)
+    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen])]
+    for name in SUBSYSTEMS:
+        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, *zen]))
+    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(SUBSYSTEMS), "--clock", cfg.clock, "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
+    return specs
+
+
+class Supervisor:
+    """Starts, watches and stops the processes of one run."""
+
+    def __init__(self, out_dir: Path):
+        self.procs: dict[str, Proc] = {}
+        self.out_dir = out_dir
+        self.lock = threading.Lock()
+
+    def start(self, spec: ProcSpec) -> None:
+        env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+        log = open(self.out_dir / "logs" / f"{spec.role}.log", "w")
+        p = subprocess.Popen(spec.argv, cwd=HERE, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, text=True, bufsize=1)
+        proc = Proc(spec, p)
+        self.procs[spec.role] = proc
+        threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
+
+    def _pump(self, proc: Proc, log) -> None:
+        with log:
+            for line in proc.popen.stdout:
+                log.write(line)
+                log.flush()
+                line = line.rstrip("\n")
+                proc.lines.append(line)
+                del proc.lines[:-50]
+                text = line if line.startswith("[") else f"[{proc.spec.role}] {line}"
+                with self.lock:
+                    print("\r\033[K" + text if sys.stderr.isatty() else text, file=sys.stderr, flush=True)
+
+    def failed(self) -> list[tuple[str, int]]:
+        """Critical processes that have exited (role, code)."""
+        return [(r, p.popen.returncode) for r, p in self.procs.items() if p.popen.poll() is not None and p.spec.critical]
+
+    def wait(self, role: str, timeout: float) -> int | None:
+        try:
+            return self.procs[role].popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, roles=None, grace: float = 3.0) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``grace`` seconds."""
+        procs = [self.procs[r] for r in (roles or list(self.procs)) if r in self.procs]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            alive = [p for p in procs if p.popen.poll() is None]
+            if not alive:
+                return
+            for p in alive:
+                try:
+                    os.killpg(p.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for p in alive:
+                try:
+                    p.popen.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+    def tail(self, role: str, n: int = 3) -> str:
+        lines = [l for l in self.procs[role].lines if l.strip()] if role in self.procs else []
+        return " | ".join(lines[-n:])
+
+
+class Progress:
+    def __init__(self, total: int, quiet: bool):
+        self.total = max(total, 1)
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.last_pct = -1
+        self.t0 = time.monotonic()
+
+    def update(self, k: int, lock: threading.Lock) -> None:
+        if self.quiet:
+            return
+        pct = int(100 * k / self.total)
+        if pct == self.last_pct or (not self.tty and pct % 10 and k != self.total):
+            return
+        self.last_pct = pct
+        el = time.monotonic() - self.t0
+        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+        text = f"[launch] [{bar}] {pct:3d}%  step {k}/{self.total}  sim {k * DT:.1f} s  wall {el:.1f} s"
+        with lock:
+            if self.tty:
+                print("\r\033[K" + text, end="", file=sys.stderr, flush=True)
+            else:
+                print(text, file=sys.stderr, flush=True)
+
+
+def validate(cfg) -> None:
+    check_robot(cfg.robot)
+    for ep in cfg.listen + cfg.connect:
+        check_endpoint(ep)
+    if cfg.zenoh_config and not Path(cfg.zenoh_config).is_file():
+        raise ValueError(f"Zenoh config file not found: {cfg.zenoh_config}")
+    path = load_path(cfg.reference)
+    check_path(path, INITIAL_STATE[:3], cfg.duration)
+    if cfg.duration < 10 * DT:
+        raise ValueError(f"duration must be at least {10 * DT:g} s")
+
+
+def main(cfg) -> int:
+    validate(cfg)
+    out = Path(cfg.out) if cfg.out else HERE / "runs" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    if out.exists() and (out / "run.mcap").exists():
+        raise ValueError(f"run directory {out} already holds a recording; choose another --out")
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    mcap = out / "run.mcap"
+    listen = cfg.listen or [f"tcp/127.0.0.1:{free_port()}"]
+    conf = make_config(listen, cfg.connect, cfg.zenoh_config, cfg.mode)
+    sup = Supervisor(out)
+    interrupted = {"flag": False}
+
+    def on_sigint(signum, frame):
+        interrupted["flag"] = True
+
+    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGTERM, on_sigint)
+    steps = int(round(cfg.duration / DT))
+    progress = Progress(steps, cfg.quiet)
+    outcome = {"error": None}
+    t_start = time.monotonic()
+    with open_session(conf) as session:
+        node = Node(session, cfg.robot, "launch")
+
+        def on_state(sample):
+            try:
+                msg = STATE.decode(bytes(sample.payload))
+            except MessageError:
+                return
+            progress.update(msg["seq"], sup.lock)
+
+        def on_event(sample):
+            try:
+                msg = EVENT.decode(bytes(sample.payload))
+            except MessageError:
+                return
+            if msg["level"] == "error" and outcome["error"] is None:
+                outcome["error"] = f"{msg['source']}: {msg['text']}"
+
+        try:
+            node.subscribe(node.keys.state, on_state)
+            node.subscribe(node.keys.event, on_event)
+            print(f"[launch] run directory {out}; Zenoh router on {', '.join(listen)}", file=sys.stderr, flush=True)
+            for spec in process_specs(cfg, connect_endpoint(listen[0]), mcap):
+                sup.start(spec)
+            roles = set(sup.procs)
+            missing = node.wait_alive(roles, cfg.startup_timeout, lambda: interrupted["flag"] or bool(sup.failed()))
+            if not interrupted["flag"] and not sup.failed():
+                if missing:
+                    outcome["error"] = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
+                else:
+                    print(f"[launch] all {len(roles)} processes ready after {time.monotonic() - t_start:.1f} s", file=sys.stderr, flush=True)
+            # the run: until the plant exits, something fails, or Ctrl-C
+            while outcome["error"] is None and not interrupted["flag"]:
+                code = sup.wait("plant", 0.2)
+                if code is not None:
+                    if code != 0:
+                        outcome["error"] = outcome["error"] or f"plant exited with code {code}: {sup.tail('plant')}"
+                    break
+                bad = [(r, c) for r, c in sup.failed() if r != "plant"]
+                if bad:
+                    r, c = bad[0]
+                    outcome["error"] = f"{r} exited with code {c}: {sup.tail(r)}"
+            if sys.stderr.isatty() and not cfg.quiet:
+                print(file=sys.stderr)
+            if outcome["error"] is None and not interrupted["flag"]:
+                if sup.wait("recorder", 30.0) is None:
+                    outcome["error"] = "recorder did not finish within 30 s of the plant"
+        finally:
+            # controllers and plant first, the recorder last so that it records their ends
+            sup.stop([r for r in sup.procs if r != "recorder"])
+            sup.stop(["recorder"], grace=10.0)
+            node.close()
+    rec_code = sup.procs["recorder"].popen.returncode if "recorder" in sup.procs else None
+    return finish(cfg, out, mcap, sup, outcome, interrupted["flag"], rec_code, time.monotonic() - t_start)
+
+
+def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupted: bool, rec_code, wall_s: float) -> int:
+    from common.mcap_io import read_messages
+    from common.summary import format_table, summarise
+
+    summary = None
+    if mcap.exists():
+        try:
+            records = read_messages(str(mcap))
+            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
+            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            print(format_table(summary), file=sys.stdout, flush=True)
+            print(f"summary: {out / 'summary.json'}", flush=True)
+        except Exception as exc:  # a broken recording must not hide the run's outcome
+            print(f"launch.py: could not summarise {mcap}: {exc}", file=sys.stderr)
+    if interrupted:
+        print("launch.py: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    if outcome["error"]:
+        print(f"launch.py: error: {outcome['error']}", file=sys.stderr)
+        return 1
+    if rec_code not in (0, None):
+        print(f"launch.py: error: recorder exited with code {rec_code}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    args = build_parser().parse_args()
+    try:
+        sys.exit(main(args))
+    except (ValueError, PathError) as exc:
+        fail("launch.py", str(exc))

@@ -1,0 +1,182 @@
+"""The plant process: ``python -m plant plant --robot rov0 --duration 40 ...``.
+
+Owns the clock. In ``--clock lockstep`` it publishes ``reference`` and ``state`` for step
+k, waits for every controller's final plan for step k, applies the first input of each
+through allocation and saturation, integrates one period and publishes ``thrust``. A plan
+that does not come within ``--plan-timeout`` ends the run with a clear error.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+import numpy as np
+
+from common.cli import Parser, fail, int_in, positive_float
+from common.keys import CONTROLLERS, check_robot
+from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError
+from common.node import Node, die_with_parent, log
+from common.params import DT, INITIAL_STATE, RobotParams
+from common.reference import PathError, load_path
+from common.run_reference import build_run_reference, default_cache_dir
+from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
+
+from .core import DISTURBANCES, PlantError, PlantSimulator
+
+SUBSYSTEM_ORDER = ("surge", "heave", "roll", "pitch", "yaw")
+
+
+def build_parser() -> Parser:
+    ap = Parser(prog="plant", description="Simulated robot in oil: owns the clock, applies plans, publishes state.")
+    ap.add_argument("role", choices=["plant"], help="process role (shown by ps)")
+    ap.add_argument("--robot", default="rov0", help="robot name, the key prefix dmpc/<robot>/ (default rov0)")
+    ap.add_argument("--reference", default="helix", help="'helix' or a CSV file with header t,x,y,z")
+    ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time, s")
+    ap.add_argument("--horizon", type=int_in(1, 100), default=6, help="controllers' horizon N (reference window length)")
+    ap.add_argument("--target", choices=["feasible", "kinematic"], default="feasible", help="what the controllers track")
+    ap.add_argument("--disturbance", choices=sorted(DISTURBANCES), default="none")
+    ap.add_argument("--controllers", default=",".join(SUBSYSTEM_ORDER), help="comma-separated controllers whose plans are awaited")
+    ap.add_argument("--clock", choices=["lockstep"], default="lockstep")
+    ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="lockstep: seconds to wait for a plan before failing")
+    ap.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for every process to be ready")
+    ap.add_argument("--wait-for", default="recorder", help="comma-separated other roles to wait for before starting ('' for none)")
+    ap.add_argument("--substeps", type=int_in(1, 1000), default=10, help="RK4 sub-steps per control period")
+    ap.add_argument("--cache-dir", default=str(default_cache_dir()), help="cache of feasible references")
+    add_zenoh_args(ap)
+    return ap
+
+
+class PlanBook:
+    """Final plans by (seq, controller), validated against the limits before use."""
+
+    def __init__(self, node: Node, inbox: Inbox, controllers, horizon: int, tau_max):
+        self.controllers = list(controllers)
+        self.N = horizon
+        self.inbox = inbox
+        self.tau_max = np.asarray(tau_max)
+        self.node = node
+
+    def on_plan(self, sample) -> None:
+        try:
+            msg = PLAN.decode(bytes(sample.payload))
+            name = msg["controller"]
+            if name not in self.controllers:
+                raise MessageError(f"plan: unknown controller {name!r}")
+            self._check_inputs(name, msg["u"])
+        except MessageError as exc:
+            self.inbox.reject(str(exc).split(":")[0])
+            return
+        if msg["final"]:
+            self.inbox.put(("plan", msg["seq"], name), msg)
+
+    def _check_inputs(self, name: str, u) -> None:
+        if name in SUBSYSTEM_ORDER:
+            i = SUBSYSTEM_ORDER.index(name)
+            arr = np.asarray(u, dtype=float) if isinstance(u, list) else None
+            if arr is None or arr.shape != (self.N,) or not np.all(np.isfinite(arr)):
+                raise MessageError(f"plan.u: expected {self.N} finite numbers")
+            if np.any(np.abs(arr) > self.tau_max[i] * (1 + 1e-9)):
+                raise MessageError("plan.u: beyond the input limit")
+        else:
+            raise MessageError(f"plan: controller {name!r} not supported by this plant")
+
+    def complete(self, seq: int):
+        plans = [self.inbox.get(("plan", seq, c)) for c in self.controllers]
+        return plans if all(p is not None for p in plans) else None
+
+    def command(self, plans) -> np.ndarray:
+        u5 = np.zeros(5)
+        for p in plans:
+            u5[SUBSYSTEM_ORDER.index(p["controller"])] = p["u"][0]
+        return u5
+
+
+def main(cfg) -> int:
+    die_with_parent()
+    robot = check_robot(cfg.robot)
+    params = RobotParams()
+    controllers = [c for c in cfg.controllers.split(",") if c]
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"unknown controller {c!r}")
+    waits = [r for r in cfg.wait_for.split(",") if r]
+    path = load_path(cfg.reference)
+    t0 = time.perf_counter()
+    ref = build_run_reference(params, path, INITIAL_STATE, DT, cfg.duration, cfg.horizon, cfg.target, cfg.cache_dir)
+    log("plant", f"reference '{path.name}' ({cfg.target}) ready in {time.perf_counter() - t0:.1f} s, {ref.steps} steps")
+    sim = PlantSimulator(params, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance)
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    with open_session(config_from_args(cfg)) as session:
+        node = Node(session, robot, "plant")
+        inbox = Inbox()
+        book = PlanBook(node, inbox, controllers, cfg.horizon, params.tau_max)
+        try:
+            node.subscribe(node.keys.plan_any, book.on_plan)
+            for key in (node.keys.state, node.keys.reference, node.keys.thrust, node.keys.path):
+                node.publisher(key)
+            node.declare_ready()
+            missing = node.wait_alive(set(controllers) | set(waits), cfg.startup_timeout, lambda: stop["flag"])
+            if stop["flag"]:
+                return 130
+            if missing:
+                node.event("error", f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}", "error")
+                return 1
+            return run_lockstep(cfg, node, inbox, book, sim, ref, stop)
+        finally:
+            inbox.close()
+            node.close()
+
+
+def run_lockstep(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref, stop) -> int:
+    keys = node.keys
+    K = ref.steps
+    node.publish(keys.path, PATH, {"seq": 0, "t": 0.0, "points": ref.eta_ref[: K + 1, :3].tolist(), "target_points": ref.x_target[: K + 1, :3].tolist(), "dt": DT})
+    node.event("started", f"{K} steps of {DT:g} s, controllers {','.join(book.controllers)}", data={"steps": K})
+    for k in range(K + 1):
+        t = k * DT
+        x = sim.x
+        final = k == K
+        if not final:
+            xr, ur = ref.window(k)
+            node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist()})
+        state = node.publish(keys.state, STATE, {"seq": k, "t": t, "eta": x[:6].tolist(), "nu": x[6:].tolist(), "eta_ref": ref.eta_ref[k].tolist(), "nu_ref": ref.nu_ref[k].tolist(), "final": final})
+        if final:
+            break
+        plans = inbox.wait_for(lambda: book.complete(k) or stop["flag"], cfg.plan_timeout)
+        if stop["flag"]:
+            node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
+            return 130
+        if not plans:
+            missing = [c for c in book.controllers if inbox.get(("plan", k, c)) is None]
+            node.event("error", f"no plan from {', '.join(missing)} for step {k} within {cfg.plan_timeout:g} s", "error", k, t)
+            return 1
+        plans_in = time.time_ns()
+        u5 = book.command(plans)
+        try:
+            res = sim.step(u5, t)
+        except PlantError as exc:
+            node.event("error", str(exc), "error", k, t)
+            return 1
+        node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": {}})
+        inbox.discard_before(k)
+    rejected = dict(inbox.rejected)
+    node.event("finished", f"{K} steps done", seq=K, t=K * DT, data={"steps": K, "rejected_messages": rejected})
+    return 0
+
+
+if __name__ == "__main__":
+    args = build_parser().parse_args()
+    try:
+        sys.exit(main(args))
+    except (ValueError, PathError) as exc:
+        fail("plant", str(exc))
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,92 @@
+"""The plant core: a pure step function and the paper's disturbance. No networking here.
+
+The plant integrates the same CasADi model the controllers use, with RK4 in ``substeps``
+sub-steps of the control period (finer than the controllers' prediction), the thrusters'
+allocation and per-thruster saturation in the loop, and the disturbance re-evaluated at
+every sub-step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.allocation import AllocationResult, ThrustAllocator
+from common.model import NX, plant_step_function
+from common.params import RobotParams
+
+#: the plant stops the run if |phi| or |theta| exceeds this (J2 is singular at pi/2), rad
+ATTITUDE_LIMIT = 1.45
+
+
+class PlantError(RuntimeError):
+    """The simulated robot left the model's domain (non-finite state or |theta| ~ pi/2)."""
+
+
+def no_disturbance(t: float) -> np.ndarray:
+    return np.zeros(6)
+
+
+def paper_disturbance(t: float) -> np.ndarray:
+    """Section 5.3: w(t) = [5 sin t, 5 cos t, 5 sin t] N, taken as body-frame forces on
+    surge, sway and heave (the paper does not say which frame)."""
+    return np.array([5 * math.sin(t), 5 * math.cos(t), 5 * math.sin(t), 0.0, 0.0, 0.0])
+
+
+DISTURBANCES = {"none": no_disturbance, "paper": paper_disturbance}
+
+
+def step(params: RobotParams, x, tau_thrusters, t0: float, dt: float, substeps: int, disturbance=no_disturbance) -> np.ndarray:
+    """Integrate x over [t0, t0 + dt] with the thrusters' generalised force (6, held) plus
+    the disturbance (re-evaluated at each sub-step's midpoint). Pure: returns x_next."""
+    h = dt / substeps
+    F = plant_step_function(params, h, 1)
+    x = np.asarray(x, dtype=float)
+    tau_thrusters = np.asarray(tau_thrusters, dtype=float)
+    for i in range(substeps):
+        w = disturbance(t0 + (i + 0.5) * h)
+        x = np.asarray(F(x, tau_thrusters + w)).ravel()
+    return x
+
+
+@dataclass
+class StepResult:
+    x_next: np.ndarray
+    allocation: AllocationResult
+    disturbance: np.ndarray  #: the disturbance at the start of the step (6)
+
+
+class PlantSimulator:
+    """The robot in oil: allocation, saturation, disturbance and RK4 integration."""
+
+    def __init__(self, params: RobotParams, x0, dt: float, substeps: int = 10, disturbance: str = "none"):
+        if disturbance not in DISTURBANCES:
+            raise ValueError(f"unknown disturbance {disturbance!r}; expected none or paper")
+        self.params = params
+        self.dt = dt
+        self.substeps = substeps
+        self.disturbance = DISTURBANCES[disturbance]
+        self.allocator = ThrustAllocator(params.geometry)
+        self.x = np.asarray(x0, dtype=float).copy()
+        if self.x.shape != (NX,):
+            raise ValueError("initial state must have 12 components")
+
+    def step(self, u5, t: float) -> StepResult:
+        """Apply the actuated generalised forces u5 = [X, Z, K, M, N] for one period."""
+        u5 = np.asarray(u5, dtype=float)
+        if u5.shape != (5,) or not np.all(np.isfinite(u5)):
+            raise PlantError(f"refusing non-finite or malformed command {u5!r}")
+        tau6 = np.array([u5[0], 0.0, u5[1], u5[2], u5[3], u5[4]])
+        alloc = self.allocator.allocate(tau6)
+        w0 = self.disturbance(t)
+        x_next = step(self.params, self.x, alloc.tau, t, self.dt, self.substeps, self.disturbance)
+        if not np.all(np.isfinite(x_next)):
+            raise PlantError(f"state became non-finite at t = {t:.2f} s")
+        if abs(x_next[3]) > ATTITUDE_LIMIT or abs(x_next[4]) > ATTITUDE_LIMIT:
+            raise PlantError(
+                f"attitude left the model's domain at t = {t:.2f} s "
+                f"(phi = {x_next[3]:.2f}, theta = {x_next[4]:.2f} rad)"
+            )
+        self.x = x_next
+        return StepResult(x_next, alloc, w0)

@@ -1,0 +1,125 @@
+"""Controller cores in one process: formulations, solvers and the closed DMPC loop."""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from agents.core import SUBSYSTEMS, CentralisedMPC, ProblemBuilder, RefWindow, SubsystemAgent, shift_plan, wrap_heading_reference
+from agents.loop import run_dmpc
+from agents.solver import GaussNewtonSQP, IpoptSolver
+from common.model import discrete_dynamics
+from common.params import DT, INITIAL_STATE, RobotParams
+from common.reference import HelixPath
+from common.run_reference import build_run_reference
+from common.settings import MPCSettings, paper_settings
+
+P = RobotParams()
+
+
+@pytest.fixture(scope="module")
+def helix20(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    return build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 20.0, 6, "feasible", cache)
+
+
+def test_shift_plan_is_the_papers_assumed_control():
+    u = np.array([1.0, 2, 3, 4])
+    assert_allclose(shift_plan(u, 1), [2, 3, 4, 4])
+    assert_allclose(shift_plan(u, 3), [4, 4, 4, 4])
+    assert_allclose(shift_plan(u, 9), [4, 4, 4, 4])
+    assert_allclose(shift_plan(u, 0), u)
+
+
+def test_heading_reference_is_moved_by_whole_turns_only():
+    xr = np.zeros((7, 12))
+    xr[:, 5] = 7.0 + np.arange(7) * 0.05
+    out = wrap_heading_reference(xr, 0.2)
+    assert abs(out[0, 5] - 0.2) <= np.pi
+    assert_allclose((out[:, 5] - xr[:, 5]) / (2 * np.pi), np.round((out[:, 5] - xr[:, 5]) / (2 * np.pi)), atol=1e-12)
+    assert_allclose(np.diff(out[:, 5]), np.diff(xr[:, 5]))
+
+
+def test_paper_subsystem_prediction_reproduces_the_full_model():
+    """With its own input equal to the assumed one, each paper-formulation subsystem
+    predicts exactly the full model's pose and own velocity (the fixed coefficients are
+    the full rollout's velocities at the same RK4 stages)."""
+    s = paper_settings()
+    b = ProblemBuilder(P, s)
+    rng = np.random.default_rng(0)
+    x0 = np.array([0.5, 0.01, 0.02, 0.1, -0.05, 0.3, 0.1, 0.05, 0.02, 0.1, -0.1, 0.2])
+    U = rng.uniform(-3, 3, (6, 5))
+    xr = rng.normal(size=(7, 12))
+    w = RefWindow(xr, np.zeros((6, 5)))
+    p = b.pack(x0, U, w)
+    X = np.asarray(b.rollout_function()(p, U.T)).T
+    for sub in SUBSYSTEMS.values():
+        rows = list(range(6)) + [6 + sub.velocity_index]
+        res = np.asarray(b.paper_residual(sub)(U[:, sub.input_index], p)).ravel()
+        for k in range(1, 7):
+            sw = b.sQ if k < 6 else b.sP
+            xi = res[(k - 1) * 7 : k * 7] / sw[rows] + xr[k, rows]
+            assert_allclose(xi, X[k, rows], atol=1e-12)
+
+
+def test_rollout_matches_discrete_dynamics():
+    s = MPCSettings()
+    b = ProblemBuilder(P, s)
+    F = discrete_dynamics(P, s.dt, s.substeps)
+    U = np.tile([2.0, 1.0, 0.1, -0.1, 0.2], (6, 1))
+    x0 = np.asarray(INITIAL_STATE, float)
+    p = b.pack(x0, U, RefWindow(np.zeros((7, 12)), np.zeros((6, 5))))
+    X = np.asarray(b.rollout_function()(p, U.T)).T
+    x = x0
+    for k in range(6):
+        x = np.asarray(F(x, U[k])).ravel()
+        assert_allclose(X[k + 1], x, atol=1e-14)
+
+
+def test_gauss_newton_sqp_matches_ipopt_on_the_bounded_problem(helix20):
+    """The fast solver finds IPOPT's solution, bounds active included."""
+    s = MPCSettings()
+    b = ProblemBuilder(P, s)
+    r = b.central_residual()
+    lb = np.tile(-b.umax, 6)
+    sqp = GaussNewtonSQP(r, lb, -lb, max_iter=50, tol=1e-10)
+    ipopt = IpoptSolver(r, lb, -lb)
+    xr, ur = helix20.window(100)
+    x0 = helix20.x_target[100] + np.r_[0.03, -0.02, 0.01, 0.05, 0.0, 0.1, 0.02, 0, 0, 0, 0, 0]
+    p = b.pack(x0, ur, RefWindow(xr, ur))
+    a, c = sqp.solve(ur.ravel(), p), ipopt.solve(ur.ravel(), p)
+    assert a.status == "ok" and c.status == "ok"
+    assert np.any(np.abs(a.z) >= np.abs(lb) - 1e-9)  # some bound is active
+    assert_allclose(a.z, c.z, atol=1e-4)
+    assert abs(a.cost - c.cost) <= 1e-6 * max(1.0, c.cost)
+
+
+def position_error(result, path, settle=10.0):
+    e = np.linalg.norm(result.x[:, :3] - path.position(result.t), axis=1)
+    m = result.t >= settle
+    return float(np.sqrt(np.mean(e[m] ** 2))), float(e[m].max())
+
+
+def test_dmpc_coop_loop_tracks_the_helix(helix20):
+    res = run_dmpc(P, MPCSettings(), helix20)
+    rms, mx = position_error(res, HelixPath())
+    assert rms < 0.02 and mx < 0.04
+    u_lim = np.asarray(P.tau_max)
+    assert np.all(np.abs(res.u) <= u_lim + 1e-9) and np.all(np.isfinite(res.u))
+
+
+def test_dmpc_paper_formulation_tracks_the_feasible_reference(helix20):
+    res = run_dmpc(P, paper_settings(target="feasible"), helix20)
+    rms, _ = position_error(res, HelixPath())
+    assert rms < 0.02
+
+
+def test_agent_rejects_an_unknown_subsystem():
+    with pytest.raises(ValueError, match="unknown subsystem"):
+        SubsystemAgent("sway", P, MPCSettings())
+
+
+def test_centralised_mpc_plan_respects_limits(helix20):
+    c = CentralisedMPC(P, MPCSettings())
+    xr, ur = helix20.window(0)
+    U, res = c.solve(np.asarray(INITIAL_STATE, float), RefWindow(xr, ur))
+    assert U.shape == (6, 5) and np.all(np.isfinite(U))
+    assert np.all(np.abs(U) <= np.asarray(P.tau_max) + 1e-9)
