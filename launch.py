@@ -226,7 +226,7 @@ def main(cfg) -> int:
     signal.signal(signal.SIGTERM, on_sigint)
     steps = int(round(cfg.duration / DT))
     progress = Progress(steps, cfg.quiet)
-    outcome = {"error": None}
+    outcome = {"error": None, "finished": False}
     t_start = time.monotonic()
     with open_session(conf) as session:
         node = Node(session, cfg.robot, "launch")
@@ -245,6 +245,8 @@ def main(cfg) -> int:
                 return
             if msg["level"] == "error" and outcome["error"] is None:
                 outcome["error"] = f"{msg['source']}: {msg['text']}"
+            if msg["source"] == "plant" and msg["kind"] == "finished":
+                outcome["finished"] = True
 
         try:
             node.subscribe(node.keys.state, on_state)
@@ -266,7 +268,8 @@ def main(cfg) -> int:
                     if code != 0:
                         outcome["error"] = outcome["error"] or f"plant exited with code {code}: {sup.tail('plant')}"
                     break
-                bad = [(r, c) for r, c in sup.failed() if r != "plant"]
+                # after the plant's finished event the others end on their own (code 0)
+                bad = [(r, c) for r, c in sup.failed() if r != "plant" and (c != 0 or not outcome["finished"])]
                 if bad:
                     r, c = bad[0]
                     outcome["error"] = f"{r} exited with code {c}: {sup.tail(r)}"
@@ -291,7 +294,7 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
     summary = None
     if mcap.exists():
         try:
-            records = read_messages(str(mcap))
+            records = read_messages(str(mcap), valid_only=True)
             summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)

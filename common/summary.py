@@ -91,7 +91,8 @@ def format_table(summary: dict) -> str:
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
-        "solve time (ms)   " + "  ".join(f"{n}: p50 {f(s['p50'])} p99 {f(s['p99'])} max {f(s['max'])}" for n, s in summary["solve_ms"].items()),
-        f"recording         {summary['mcap']}",
+        "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]
+    lines += [f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  max {f(s['max'], 1, ' ms')}" for n, s in summary["solve_ms"].items()]
+    lines.append(f"recording         {summary['mcap']}")
     return "\n".join(lines)

@@ -1,0 +1,268 @@
+"""Foxglove well-known messages derived from the run's ``state`` and ``path`` messages.
+
+Pure functions from our messages to JSON messages that validate against Foxglove's official
+JSON Schemas (npm ``@foxglove/schemas``, vendored in ``common/foxglove_schemas/``), plus
+``FoxgloveDeriver``, which the recorder feeds with every valid state and path.
+
+Frames (all right-handed, metres):
+
+- ``world``: Foxglove's 3D-panel frame, z up.
+- ``ned``: the run's inertial frame, x north, y east, z down. ``world -> ned`` is a static
+  rotation of pi about x (quaternion x=1, y=0, z=0, w=0): north is world +x, east world -y,
+  down world -z, so depth is shown below the surface.
+- ``base_link``: the robot's body frame (x forward, y starboard, z down), placed in ``ned``
+  by ``eta`` = [x, y, z, phi, theta, psi] (m, rad; ZYX Euler angles, Fossen's Rzyx).
+
+Timestamps are ``{sec, nsec}`` from the source message's ``stamp_ns`` (ns since the Unix
+epoch): Foxglove's 3D panel positions a message by this field.
+"""
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+from pathlib import Path
+
+SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
+FRAME_TRANSFORM = "foxglove.FrameTransform"
+POSE_IN_FRAME = "foxglove.PoseInFrame"
+POSES_IN_FRAME = "foxglove.PosesInFrame"
+SCENE_UPDATE = "foxglove.SceneUpdate"
+SCHEMA_NAMES = (FRAME_TRANSFORM, POSE_IN_FRAME, POSES_IN_FRAME, SCENE_UPDATE)
+
+WORLD, NED, BASE_LINK = "world", "ned", "base_link"
+#: world -> ned: rotation of pi about x (NED's z down in Foxglove's z-up world).
+NED_IN_WORLD = {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
+IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+BODY_SIZE = (0.30, 0.20, 0.12)  #: displayed body box, m, along base_link x, y, z
+BODY_COLOR = {"r": 1.0, "g": 0.55, "b": 0.0, "a": 0.9}
+
+PATH_EVERY = 10  #: the travelled path is re-sent every this many states
+PATH_MAX_POSES = 1000  #: ... with at most this many poses (decimated beyond)
+
+
+@lru_cache(maxsize=None)
+def load_schema(name: str) -> dict:
+    """The official JSON Schema of ``foxglove.<Name>`` (vendored copy, @foxglove/schemas).
+
+    Raises ``KeyError`` for a schema that is not vendored."""
+    path = SCHEMA_DIR / f"{name}.json"
+    if name not in SCHEMA_NAMES or not path.is_file():
+        raise KeyError(name)
+    return json.loads(path.read_text())
+
+
+class FoxgloveTopics:
+    """The Foxglove topics of robot ``robot``, under ``dmpc/<robot>/foxglove/``."""
+
+    def __init__(self, root: str):
+        """``root`` is the run's key prefix, ``Keys(robot).root`` (``dmpc/<robot>``)."""
+        base = f"{root}/foxglove"
+        self.tf = f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned->base_link
+        self.pose = f"{base}/pose"  #: foxglove.PoseInFrame: robot pose in ned, every state
+        self.path = f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
+        self.reference_path = f"{base}/reference_path"  #: foxglove.PosesInFrame: user's reference, once
+        self.target_path = f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
+        self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link
+
+
+# -- building blocks ----------------------------------------------------------------------
+def timestamp(stamp_ns: int) -> dict:
+    """Foxglove time ``{sec, nsec}`` of ``stamp_ns`` (ns since the Unix epoch, >= 0)."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> dict:
+    """Unit quaternion {x, y, z, w} of the ZYX Euler angles (rad): roll ``phi`` about x,
+    pitch ``theta`` about y, yaw ``psi`` about z, composed Rz(psi) Ry(theta) Rx(phi) — the
+    body-to-NED rotation Rzyx of Fossen (``common.model.rotation_J1``)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return {
+        "x": sr * cp * cy - cr * sp * sy,
+        "y": cr * sp * cy + sr * cp * sy,
+        "z": cr * cp * sy - sr * sp * cy,
+        "w": cr * cp * cy + sr * sp * sy,
+    }
+
+
+def vector3(p) -> dict:
+    """{x, y, z} of a 3-sequence (m)."""
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def pose_of_eta(eta) -> dict:
+    """foxglove.Pose of ``base_link`` in ``ned`` from eta [x, y, z, phi, theta, psi] (m, rad)."""
+    return {"position": vector3(eta[:3]), "orientation": quaternion_from_euler(*eta[3:6])}
+
+
+# -- messages -----------------------------------------------------------------------------
+def ned_in_world_transform(stamp_ns: int) -> dict:
+    """foxglove.FrameTransform world -> ned (static: z down shown in Foxglove's z-up world)."""
+    return {
+        "timestamp": timestamp(stamp_ns),
+        "parent_frame_id": WORLD,
+        "child_frame_id": NED,
+        "translation": vector3((0.0, 0.0, 0.0)),
+        "rotation": dict(NED_IN_WORLD),
+    }
+
+
+def base_link_transform(state: dict) -> dict:
+    """foxglove.FrameTransform ned -> base_link from a state message (``eta``, ``stamp_ns``)."""
+    pose = pose_of_eta(state["eta"])
+    return {
+        "timestamp": timestamp(state["stamp_ns"]),
+        "parent_frame_id": NED,
+        "child_frame_id": BASE_LINK,
+        "translation": pose["position"],
+        "rotation": pose["orientation"],
+    }
+
+
+def pose_in_frame(state: dict) -> dict:
+    """foxglove.PoseInFrame: the robot's pose in ``ned`` from a state message."""
+    return {"timestamp": timestamp(state["stamp_ns"]), "frame_id": NED, "pose": pose_of_eta(state["eta"])}
+
+
+def poses_in_frame(stamp_ns: int, poses, frame_id: str = NED) -> dict:
+    """foxglove.PosesInFrame of a list of foxglove.Pose dicts in ``frame_id``."""
+    return {"timestamp": timestamp(stamp_ns), "frame_id": frame_id, "poses": list(poses)}
+
+
+def points_path(stamp_ns: int, points) -> dict:
+    """foxglove.PosesInFrame in ``ned`` of positions [[x, y, z], ...] (m), identity
+    orientations (a path: Foxglove draws it as a line or as arrows)."""
+    return poses_in_frame(stamp_ns, ({"position": vector3(p), "orientation": dict(IDENTITY)} for p in points))
+
+
+def body_scene(stamp_ns: int) -> dict:
+    """foxglove.SceneUpdate with one entity: a box of ``BODY_SIZE`` (m) centred on
+    ``base_link`` and locked to it, so the 3D panel shows the robot's body."""
+    cube = {
+        "pose": {"position": vector3((0.0, 0.0, 0.0)), "orientation": dict(IDENTITY)},
+        "size": vector3(BODY_SIZE),
+        "color": dict(BODY_COLOR),
+    }
+    entity = {
+        "timestamp": timestamp(stamp_ns),
+        "frame_id": BASE_LINK,
+        "id": "body",
+        "lifetime": {"sec": 0, "nsec": 0},  # zero: until replaced
+        "frame_locked": True,
+        "metadata": [],
+        "arrows": [],
+        "cubes": [cube],
+        "spheres": [],
+        "cylinders": [],
+        "lines": [],
+        "triangles": [],
+        "texts": [],
+        "models": [],
+    }
+    return {"deletions": [], "entities": [entity]}
+
+
+class TravelledPath:
+    """The poses the robot went through, kept to at most ``max_poses`` by decimation.
+
+    Every ``stride``-th state is kept (``stride`` starts at 1); when the list would exceed
+    ``max_poses``, every other kept pose is dropped and ``stride`` doubles, so the poses stay
+    evenly spaced in steps and the re-sent message stays bounded. The newest state is always
+    the last pose of ``message()``.
+    """
+
+    def __init__(self, max_poses: int = PATH_MAX_POSES):
+        if max_poses < 2:
+            raise ValueError("max_poses must be at least 2")
+        self.max_poses = max_poses
+        self.stride = 1
+        self._kept: list[dict] = []
+        self._latest: dict | None = None
+        self._count = 0
+        self._stamp_ns = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def add(self, state: dict) -> None:
+        """Record the pose of a state message (``eta``, ``stamp_ns``)."""
+        pose = _rounded_pose(pose_of_eta(state["eta"]))
+        self._stamp_ns = state["stamp_ns"]
+        if self._count % self.stride == 0:
+            self._kept.append(pose)
+            self._latest = None
+            if len(self._kept) >= self.max_poses:  # room for the newest pose
+                self._kept = self._kept[::2]
+                self.stride *= 2
+        else:
+            self._latest = pose
+        self._count += 1
+
+    def message(self) -> dict:
+        """foxglove.PosesInFrame in ``ned`` of the kept poses and the newest one, stamped
+        with the newest state's ``stamp_ns``."""
+        poses = self._kept + ([self._latest] if self._latest is not None else [])
+        return poses_in_frame(self._stamp_ns, poses)
+
+
+def _rounded_pose(pose: dict) -> dict:
+    """The pose rounded to 0.1 mm and 1e-6 (a path is for display: smaller file)."""
+    return {
+        "position": {k: round(v, 4) for k, v in pose["position"].items()},
+        "orientation": {k: round(v, 6) for k, v in pose["orientation"].items()},
+    }
+
+
+class FoxgloveDeriver:
+    """Turns the run's state and path messages into Foxglove messages.
+
+    Each ``on_*`` method returns a list of ``(topic, schema_name, message)``; the recorder
+    writes them with the source message's receive time and ``stamp_ns``.
+    """
+
+    def __init__(self, root: str, path_every: int = PATH_EVERY, max_poses: int = PATH_MAX_POSES):
+        """``root``: the run's key prefix (``Keys(robot).root``)."""
+        self.topics = FoxgloveTopics(root)
+        self.path_every = path_every
+        self.travelled = TravelledPath(max_poses)
+        self._static_sent = False
+
+    def _static(self, stamp_ns: int) -> list:
+        """world -> ned and the body box, once, before anything that needs them."""
+        if self._static_sent:
+            return []
+        self._static_sent = True
+        t = self.topics
+        return [(t.tf, FRAME_TRANSFORM, ned_in_world_transform(stamp_ns)), (t.scene, SCENE_UPDATE, body_scene(stamp_ns))]
+
+    def on_path(self, path: dict) -> list:
+        """The reference path and the controllers' target path (``points``,
+        ``target_points``: [[x, y, z], ...] in NED, m) as foxglove.PosesInFrame."""
+        t, stamp = self.topics, path["stamp_ns"]
+        return self._static(stamp) + [
+            (t.reference_path, POSES_IN_FRAME, points_path(stamp, path["points"])),
+            (t.target_path, POSES_IN_FRAME, points_path(stamp, path["target_points"])),
+        ]
+
+    def on_state(self, state: dict) -> list:
+        """ned -> base_link and the pose every state; the travelled path every
+        ``path_every`` states (and on the first)."""
+        t = self.topics
+        out = self._static(state["stamp_ns"])
+        out.append((t.tf, FRAME_TRANSFORM, base_link_transform(state)))
+        out.append((t.pose, POSE_IN_FRAME, pose_in_frame(state)))
+        self.travelled.add(state)
+        if (len(self.travelled) - 1) % self.path_every == 0:
+            out.append((t.path, POSES_IN_FRAME, self.travelled.message()))
+        return out
+
+    def on_finish(self) -> list:
+        """The travelled path up to the last state (if not just sent)."""
+        n = len(self.travelled)
+        if n == 0 or (n - 1) % self.path_every == 0:
+            return []
+        return [(self.topics.path, POSES_IN_FRAME, self.travelled.message())]

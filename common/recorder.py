@@ -1,0 +1,276 @@
+"""The recorder process: every message of a run, and the Foxglove view of it, into one MCAP.
+
+    python -m common.recorder recorder --robot rov0 --out run.mcap --connect tcp/127.0.0.1:7447
+
+It subscribes to ``dmpc/<robot>/**``. The Zenoh callback only enqueues (key, payload bytes,
+receive time); one writer thread writes each message with ``log_time`` = receive time and
+``publish_time`` = the message's ``stamp_ns`` (the receive time if it has none), derives
+the Foxglove topics from ``state`` and ``path`` messages, and flushes the chunk at least
+once a second so a killed recorder loses at most the last second. Once ready it declares
+the liveliness token ``dmpc/<robot>/alive/recorder``. It finishes the file and exits 0 on
+the plant's ``finished`` event (which arrives after everything the plant published before
+it: same route, FIFO), on SIGINT and on SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from .foxglove import FoxgloveDeriver
+from .keys import Keys, check_robot
+from .mcap_io import McapRecorderWriter, dmpc_schema_name
+from .messages import EVENT, PATH, STATE, MessageError, type_for_key
+
+ROLE = "recorder"
+FLUSH_INTERVAL_S = 0.5  #: the writer thread flushes at least this often while data comes in
+
+
+def log(text: str) -> None:
+    """One line on stderr, prefixed with the role."""
+    print(f"{ROLE}: {text}", file=sys.stderr, flush=True)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """What ``main`` needs: the robot, the output file and the Zenoh configuration."""
+
+    robot: str
+    out: str
+    zenoh_config: object  #: a zenoh.Config (see common.transport.make_config)
+    flush_interval_s: float = FLUSH_INTERVAL_S
+
+
+class Recorder:
+    """Writes received samples to the MCAP; no Zenoh import, so it is testable alone.
+
+    ``enqueue`` is what the Zenoh callback calls (any thread); ``run`` is the writer
+    thread's loop; ``handle`` writes one sample (called by ``run``, or directly in tests).
+    """
+
+    _STOP = object()
+
+    def __init__(self, keys: Keys, writer: McapRecorderWriter, flush_interval_s: float = FLUSH_INTERVAL_S):
+        self.keys = keys
+        self.writer = writer
+        self.flush_interval_s = flush_interval_s
+        self.deriver = FoxgloveDeriver(keys.root)
+        self.finished = threading.Event()  #: set once the plant's "finished" event is written (or writing failed)
+        self.received = 0  #: samples from the bus written
+        self.invalid = 0  #: ... of which not valid for their type (kept as they came)
+        self.derived = 0  #: Foxglove messages written
+        self.error: BaseException | None = None
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+
+    # -- the Zenoh side -------------------------------------------------------------------
+    def enqueue(self, key: str, payload: bytes, receive_ns: int) -> None:
+        """Queue one sample for the writer thread (cheap: called in the Zenoh callback)."""
+        self._queue.put((key, payload, receive_ns))
+
+    def on_sample(self, sample) -> None:
+        """Zenoh subscriber callback: receive time first, then enqueue."""
+        receive_ns = time.time_ns()
+        self.enqueue(str(sample.key_expr), sample.payload.to_bytes(), receive_ns)
+
+    # -- the writer thread ----------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Write everything queued so far, then end the writer thread."""
+        if self._thread is None:
+            return
+        self._queue.put(self._STOP)
+        self._thread.join(timeout)
+
+    def run(self) -> None:
+        """Write queued samples until ``stop``; flush every ``flush_interval_s`` while
+        there is something unflushed."""
+        last_flush, dirty = time.monotonic(), False
+        try:
+            while True:
+                wait = max(0.0, last_flush + self.flush_interval_s - time.monotonic()) if dirty else None
+                try:
+                    item = self._queue.get(timeout=wait)
+                except queue.Empty:
+                    item = None
+                if item is self._STOP:
+                    break
+                if item is not None:
+                    self.handle(*item)
+                    dirty = True
+                if dirty and time.monotonic() - last_flush >= self.flush_interval_s:
+                    self.writer.flush()
+                    last_flush, dirty = time.monotonic(), False
+            self.write_derived(self.deriver.on_finish(), time.time_ns(), None)
+        except BaseException as exc:  # noqa: BLE001 - reported by main, the file is finished there
+            self.error = exc
+            self.finished.set()
+
+    def handle(self, key: str, payload: bytes, receive_ns: int) -> None:
+        """Write one sample and what derives from it.
+
+        ``receive_ns``: recorder's wall clock at reception, ns since the Unix epoch."""
+        mtype = type_for_key(key)
+        msg = None
+        if mtype is not None:
+            try:
+                msg = mtype.decode(payload)
+            except MessageError:
+                self.invalid += 1
+        publish_ns = _stamp_of(msg if msg is not None else _loose_json(payload), receive_ns)
+        self.writer.write(key, payload, receive_ns, publish_ns, dmpc_schema_name(mtype.name) if mtype else None)
+        self.received += 1
+        if msg is None:
+            return
+        if mtype is STATE:
+            self.write_derived(self.deriver.on_state(msg), receive_ns, publish_ns)
+        elif mtype is PATH:
+            self.write_derived(self.deriver.on_path(msg), receive_ns, publish_ns)
+        elif mtype is EVENT and msg["source"] == "plant" and msg["kind"] == "finished":
+            self.finished.set()
+
+    def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
+        """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
+        for topic, schema_name, fox in derived:
+            self.writer.write_json(topic, fox, log_ns, log_ns if publish_ns is None else publish_ns, schema_name)
+            self.derived += 1
+
+
+def _loose_json(payload: bytes):
+    try:
+        return json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        return None
+
+
+def _stamp_of(msg, fallback: int) -> int:
+    """``msg["stamp_ns"]`` if it is a plausible ns time (unsigned 64-bit int), else fallback."""
+    stamp = msg.get("stamp_ns") if isinstance(msg, dict) else None
+    if isinstance(stamp, int) and not isinstance(stamp, bool) and 0 <= stamp < 2**64:
+        return stamp
+    return fallback
+
+
+# -- the process ----------------------------------------------------------------------------
+class _Stop:
+    """SIGINT/SIGTERM set this instead of raising in the middle of the main loop."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.signal_name = None
+
+    def __call__(self, signum, frame):
+        self.signal_name = signal.Signals(signum).name
+        self.event.set()
+
+
+def main(config: RecorderConfig) -> int:
+    """Record until the plant's finished event, SIGINT or SIGTERM; 0 on success.
+
+    Raises ``ValueError`` (one line) if the output file or the Zenoh session cannot be
+    opened."""
+    from .node import die_with_parent
+    from .transport import open_session  # zenoh is imported only by the process
+
+    die_with_parent()
+
+    keys = Keys(config.robot)
+    try:
+        writer = McapRecorderWriter(config.out, metadata=_run_metadata(config))
+    except OSError as exc:
+        raise ValueError(f"cannot create {config.out}: {exc.strerror or exc}") from None
+    stop = _Stop()
+    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    recorder = Recorder(keys, writer, config.flush_interval_s)
+    started = time.monotonic()
+    try:
+        with open_session(config.zenoh_config) as session:
+            subscriber = session.declare_subscriber(keys.all, recorder.on_sample)
+            recorder.start()
+            token = session.liveliness().declare_token(keys.alive(ROLE))
+            log(f"recording {keys.all} to {config.out}")
+            try:
+                while not (stop.event.is_set() or recorder.finished.wait(0.1)):
+                    pass
+            finally:
+                token.undeclare()
+                subscriber.undeclare()
+    finally:
+        recorder.stop()
+        finish_error = _finish(writer)
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+    why = f"on {stop.signal_name}" if stop.signal_name else "on the plant's finished event"
+    if recorder.error is not None or finish_error is not None:
+        log(f"error writing {config.out}: {recorder.error or finish_error!r} ({writer.message_count} messages written)")
+        return 1
+    log(
+        f"finished {config.out} {why} after {time.monotonic() - started:.1f} s: {writer.message_count} messages written "
+        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.derived} foxglove)"
+    )
+    return 0
+
+
+def _finish(writer: McapRecorderWriter):
+    """Finish the file; the exception if that failed (disk full...), else None."""
+    try:
+        writer.finish()
+    except Exception as exc:  # noqa: BLE001 - reported as one line by main
+        return exc
+    return None
+
+
+def _run_metadata(config: RecorderConfig) -> dict:
+    return {"robot": config.robot, "keys": Keys(config.robot).all, "recorder_start_ns": time.time_ns()}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .cli import Parser
+    from .transport import add_zenoh_args
+
+    p = Parser(prog=ROLE, description="Record every message of a run to MCAP (with Foxglove topics).")
+    p.add_argument("role", choices=[ROLE], help="the role name (so ps shows it): recorder")
+    p.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/** (default rov0)")
+    p.add_argument("--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)")
+    p.add_argument("--flush-interval", type=float, default=FLUSH_INTERVAL_S, metavar="S", help=f"flush the MCAP at least this often, s (default {FLUSH_INTERVAL_S})")
+    add_zenoh_args(p)
+    return p
+
+
+def config_from_argv(argv=None) -> RecorderConfig:
+    """Parse the command line; bad input exits 2 with a one-line message."""
+    from .transport import config_from_args
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check_robot(args.robot)
+        if not (0.01 <= args.flush_interval <= 1.0):
+            raise ValueError("--flush-interval must be between 0.01 and 1 s")
+        out_dir = os.path.dirname(os.path.abspath(args.out))
+        if not os.path.isdir(out_dir):
+            raise ValueError(f"--out: directory {out_dir} does not exist")
+        if os.path.isdir(args.out):
+            raise ValueError(f"--out: {args.out} is a directory")
+        conf = config_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    return RecorderConfig(args.robot, args.out, conf, args.flush_interval)
+
+
+if __name__ == "__main__":
+    _config = config_from_argv()
+    try:
+        sys.exit(main(_config))
+    except ValueError as _exc:
+        log(f"error: {_exc}")
+        sys.exit(2)

@@ -1,0 +1,65 @@
+"""Helpers of the end-to-end tests: run launch.py as a real process, find its children,
+read its recording back. Not a test module."""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch_cmd(out: Path, port: int, *args) -> list:
+    return [sys.executable, str(ROOT / "launch.py"), "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *args]
+
+
+def run_launch(out: Path, *args, timeout: float = 400) -> tuple[subprocess.CompletedProcess, int]:
+    port = free_port()
+    proc = subprocess.run(launch_cmd(out, port, *args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return proc, port
+
+
+def command_lines() -> dict[int, str]:
+    """pid -> full command line of every live (non-zombie) process, from /proc (ps would
+    cut long lines to the terminal's width)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                continue
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError):
+            continue
+        out[int(d.name)] = " ".join(a.decode(errors="replace") for a in args if a)
+    return out
+
+
+def processes_of_run(port: int) -> list[str]:
+    """Command lines of live processes that belong to the run on ``port`` (launch.py
+    listens on it and all its children connect to tcp/127.0.0.1:<port>)."""
+    needle = f"tcp/127.0.0.1:{port}"
+    return [f"{pid} {cmd}" for pid, cmd in command_lines().items() if needle in cmd]
+
+
+def wait_no_processes(port: int, timeout: float = 10.0) -> list[str]:
+    deadline = time.monotonic() + timeout
+    while True:
+        left = processes_of_run(port)
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.1)
+
+
+def load_summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())

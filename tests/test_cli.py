@@ -1,0 +1,72 @@
+"""Bad input on the command line: one line on stderr, exit code 2, no traceback, and
+nothing started (the checks run before any process is spawned)."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(args, timeout=60):
+    return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_one_line_error(proc, needle):
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert needle in lines[0], lines[0]
+
+
+def test_missing_reference_file(tmp_path):
+    assert_one_line_error(run(["--reference", str(tmp_path / "none.csv"), "--out", str(tmp_path / "r")]), "not found")
+
+
+def test_malformed_csv(tmp_path):
+    f = tmp_path / "bad.csv"
+    f.write_text("t,x,y\n0,0.5,0\n")
+    assert_one_line_error(run(["--reference", str(f), "--out", str(tmp_path / "r")]), "header")
+
+
+def test_non_monotonic_csv(tmp_path):
+    f = tmp_path / "nm.csv"
+    f.write_text("t,x,y,z\n0,0.5,0,0\n0.1,0.5,0,0\n0.05,0.5,0,0\n0.2,0.5,0,0\n")
+    assert_one_line_error(run(["--reference", str(f), "--out", str(tmp_path / "r")]), "strictly increasing")
+
+
+def test_csv_that_ends_before_the_duration(tmp_path):
+    f = tmp_path / "short.csv"
+    f.write_text("t,x,y,z\n" + "".join(f"{k / 10:.1f},0.5,0,{k / 1000:.3f}\n" for k in range(51)))
+    assert_one_line_error(run(["--reference", str(f), "--duration", "20", "--out", str(tmp_path / "r")]), "ends at 5 s")
+
+
+@pytest.mark.parametrize("value", ["-5", "0", "nan", "abc"])
+def test_bad_duration(value, tmp_path):
+    assert_one_line_error(run(["--duration", value, "--out", str(tmp_path / "r")]), "--duration")
+
+
+def test_unknown_controller(tmp_path):
+    assert_one_line_error(run(["--controller", "pid", "--out", str(tmp_path / "r")]), "--controller")
+
+
+@pytest.mark.parametrize("flag, value", [("--rounds", "0"), ("--mixing", "1.5"), ("--horizon", "-1"), ("--dmpc", "x"), ("--robot", "a/b"), ("--listen", "nonsense")])
+def test_other_bad_flags(flag, value, tmp_path):
+    proc = run([flag, value, "--out", str(tmp_path / "r")])
+    assert_one_line_error(proc, "error")
+
+
+def test_help_explains_the_flags():
+    proc = run(["--help"])
+    assert proc.returncode == 0
+    for flag in ("--controller", "--dmpc", "--rounds", "--mixing", "--reference", "--duration", "--horizon", "--disturbance", "--clock", "--out", "--robot", "--listen", "--connect", "--zenoh-config"):
+        assert flag in proc.stdout
+
+
+@pytest.mark.parametrize("module, role", [("agents", "sway"), ("plant", "boat")])
+def test_process_entry_points_reject_bad_roles(module, role):
+    proc = subprocess.run([sys.executable, "-m", module, role], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len([l for l in proc.stderr.splitlines() if l.strip()]) == 1

@@ -1,0 +1,204 @@
+"""launch.py end to end: real processes over real Zenoh on loopback, the MCAP read back.
+
+Tracking is measured here from the recorded states against the path itself (the helix
+formula or the CSV samples), independently of the summary's own computation."""
+import math
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from agents.core import SUBSYSTEM_NAMES
+from common.mcap_io import read_recording
+from common.params import RobotParams
+from common.reference import CsvPath, HelixPath
+
+from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, run_launch, wait_no_processes
+from paths import weave, write_csv
+
+P = RobotParams()
+RUN_TOPICS = ["state", "reference", "thrust", "event", "path"] + [f"plan/{n}" for n in SUBSYSTEM_NAMES]
+FOXGLOVE_TOPICS = ["foxglove/tf", "foxglove/pose", "foxglove/path", "foxglove/reference_path", "foxglove/target_path", "foxglove/scene"]
+
+
+def rms_against_path(states, path, settle=10.0):
+    t = np.array([s["t"] for s in states])
+    p = np.array([s["eta"][:3] for s in states])
+    e = np.linalg.norm(p - path.position(t), axis=1)[t >= settle]
+    return float(np.sqrt(np.mean(e**2))), float(e.max())
+
+
+def check_recording(mcap, steps, robot="rov0", horizon=6):
+    rec = read_recording(str(mcap))
+    assert rec.finished, "the MCAP was not finished"
+    by_topic = rec.by_topic()
+    schemas = rec.schema_of_topic()
+    root = f"dmpc/{robot}/"
+    for t in RUN_TOPICS + FOXGLOVE_TOPICS:
+        assert root + t in by_topic, f"missing topic {t}"
+    for t in RUN_TOPICS:
+        want = "dmpc.plan" if t.startswith("plan/") else f"dmpc.{t}"
+        assert schemas[root + t] == want
+    for t in FOXGLOVE_TOPICS:
+        assert schemas[root + t].startswith("foxglove.")
+    states = [e.data for e in by_topic[root + "state"]]
+    assert [s["seq"] for s in states] == list(range(steps + 1)), "state seq has gaps"
+    assert states[-1]["final"] and not any(s["final"] for s in states[:-1])
+    for e in by_topic[root + "state"]:
+        assert e.publish_time == e.data["stamp_ns"] and e.log_time >= e.publish_time - 5_000_000
+    umax = np.asarray(P.tau_max)
+    for name in SUBSYSTEM_NAMES:
+        plans = [e.data for e in by_topic[root + f"plan/{name}"]]
+        final = [p for p in plans if p["final"]]
+        assert [p["seq"] for p in final] == list(range(steps))
+        i = SUBSYSTEM_NAMES.index(name)
+        for p in plans:
+            u = np.asarray(p["u"], float)
+            assert u.shape == (horizon,) and np.all(np.isfinite(u))
+            assert np.all(np.abs(u) <= umax[i] + 1e-9)
+            assert np.asarray(p["x_pred"]).shape == (horizon + 1, 12)
+            assert p["status"] and p["solve_ms"] >= 0
+    thrusts = [e.data for e in by_topic[root + "thrust"]]
+    assert [th["seq"] for th in thrusts] == list(range(steps))
+    for th in thrusts:
+        assert np.all(np.isfinite(th["thrusts"])) and np.all(np.abs(th["thrusts"]) <= np.asarray(P.geometry.thrust_max) + 1e-9)
+        assert th["plans_in_ns"] >= th["state_stamp_ns"]
+    return rec, states, thrusts
+
+
+def test_default_run_tracks_the_helix_within_2cm(tmp_path):
+    """The README's demo: python launch.py --duration 40 (default settings)."""
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--duration", "40")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert wait_no_processes(port) == []
+    rec, states, thrusts = check_recording(out / "run.mcap", 400)
+    rms, mx = rms_against_path(states, HelixPath())
+    assert rms <= 0.02, f"RMS {rms * 100:.2f} cm"
+    s = load_summary(out)
+    for key in ("controller", "steps", "rms_position_error_m", "max_position_error_m", "solve_ms", "step_latency_ms", "deadline_misses", "mcap"):
+        assert key in s
+    assert s["controller"] == "dmpc" and s["steps"] == 400 and s["deadline_misses"] == 0
+    assert s["completed"] and s["errors"] == []
+    # the summary's numbers are the recording's
+    assert s["rms_position_error_m"] == pytest.approx(rms, rel=1e-9, abs=1e-12)
+    assert s["max_position_error_m"] == pytest.approx(mx, rel=1e-9, abs=1e-12)
+    lat = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
+    assert s["step_latency_ms"]["p50"] == pytest.approx(float(np.percentile(lat, 50)))
+    assert set(s["solve_ms"]) == set(SUBSYSTEM_NAMES)
+    for v in s["solve_ms"].values():
+        assert 0 < v["p50"] <= v["p99"] <= v["max"] < 10_000  # loose sanity bound only
+    assert "RMS position err" in proc.stdout
+
+
+def test_csv_reference_tracks_within_3cm(tmp_path):
+    csv = write_csv(tmp_path / "weave.csv", weave, 31.0)
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--reference", str(csv), "--duration", "30", "--robot", "csvbot")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, states, _ = check_recording(out / "run.mcap", 300, robot="csvbot")
+    rms, _ = rms_against_path(states, CsvPath(csv))
+    assert rms <= 0.03, f"RMS {rms * 100:.2f} cm"
+
+
+def test_paper_formulation_runs_across_processes(tmp_path):
+    """--dmpc paper: one exchange per step, initialised by a centralised solve."""
+    out = tmp_path / "run"
+    proc, _ = run_launch(out, "--dmpc", "paper", "--duration", "15")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rec, states, _ = check_recording(out / "run.mcap", 150)
+    plans = [e.data for e in rec.by_topic()["dmpc/rov0/plan/surge"]]
+    assert {p["round"] for p in plans} == {0} and all(p["final"] for p in plans)
+    rms, _ = rms_against_path(states, HelixPath())
+    assert rms <= 0.02
+
+
+def wait_for(pred, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    return None
+
+
+def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path):
+    """SIGINT to launch.py mid-run: exit 130 within seconds, a finished MCAP, a summary of
+    what ran, no process left. A client joining the --listen endpoint sees the run."""
+    import zenoh
+
+    from common.transport import make_config
+
+    out = tmp_path / "run"
+    port = free_port()
+    err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
+    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    try:
+        got = []
+        conf = make_config(connect=[f"tcp/127.0.0.1:{port}"], mode="client")
+        with zenoh.open(wait_for(lambda: conf if _port_open(port) else None, 60) or conf) as session:
+            sub = session.declare_subscriber("dmpc/rov0/state", lambda s: got.append(bytes(s.payload)))
+            try:
+                assert wait_for(lambda: len(got) >= 20, 120), "no state reached a client joining the run"
+            finally:
+                sub.undeclare()
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        code = p.wait(15)
+        assert code == 130
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert wait_no_processes(port) == []
+    rec = read_recording(str(out / "run.mcap"))
+    assert rec.finished
+    states = rec.by_topic()["dmpc/rov0/state"]
+    assert len(states) >= 20
+    s = load_summary(out)
+    assert s["interrupted"] is True and s["steps"] >= 19
+
+
+def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
+    out = tmp_path / "run"
+    port = free_port()
+    err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
+    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    try:
+        def yaw_pid():
+            for pid, cmd in command_lines().items():
+                if f"tcp/127.0.0.1:{port}" in cmd and " -m agents yaw " in cmd:
+                    return pid
+            return None
+
+        pid = wait_for(lambda: yaw_pid() if (out / "run.mcap").exists() and _port_open(port) else None, 120)
+        assert pid
+        wait_for(lambda: (out / "logs" / "plant.log").exists() and "ready" in (out / "logs" / "plant.log").read_text(), 60)
+        time.sleep(1.0)  # let a few steps run (not synchronisation: the outcome is the same either way)
+        os.kill(pid, signal.SIGKILL)
+        p.wait(60)
+        err_file.seek(0)
+        err = err_file.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 1
+    last = [l for l in err.splitlines() if l.startswith("launch.py: error")]
+    assert last and "yaw" in last[-1]
+    assert "Traceback" not in err
+    assert wait_no_processes(port) == []
+    assert read_recording(str(out / "run.mcap")).finished
+
+
+def _port_open(port):
+    import socket
+
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
