@@ -37,7 +37,7 @@ class FeasibleSettings:
     w_du: float = 1.0  #: weight on input increments (smooths the start-up), 1/N^2
     w_u: float = 1e-4  #: weight on inputs, 1/N^2
     margin: float = 0.85  #: fraction of the generalised-force limits the reference may use
-    attitude_max: float = 0.6  #: bound on |phi|, |theta|, rad
+    attitude_max: float = 1.2  #: bound on |phi|, |theta|, rad (model: < pi/2; plant stops at 1.45)
     ramp_s: float = 5.0  #: the position weight ramps in quadratically over this time, s
 
 

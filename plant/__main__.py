@@ -67,6 +67,7 @@ class PlanBook:
         except MessageError as exc:
             self.inbox.reject(str(exc).split(":")[0])
             return
+        self.inbox.put(("round", msg["seq"], name), msg["round"])
         if msg["final"]:
             self.inbox.put(("plan", msg["seq"], name), msg)
 
@@ -84,6 +85,14 @@ class PlanBook:
     def complete(self, seq: int):
         plans = [self.inbox.get(("plan", seq, c)) for c in self.controllers]
         return plans if all(p is not None for p in plans) else None
+
+    def laggards(self, seq: int) -> tuple[list, dict]:
+        """The controllers furthest behind in step seq, and every controller's last round
+        received for it (-1: nothing)."""
+        rounds = {c: self.inbox.get(("round", seq, c)) for c in self.controllers}
+        rounds = {c: (-1 if r is None else r) for c, r in rounds.items()}
+        low = min(rounds.values())
+        return [c for c, r in rounds.items() if r == low], rounds
 
     def command(self, plans) -> np.ndarray:
         u5 = np.zeros(5)
@@ -155,8 +164,9 @@ def run_lockstep(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimula
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
             return 130
         if not plans:
-            missing = [c for c in book.controllers if inbox.get(("plan", k, c)) is None]
-            node.event("error", f"no plan from {', '.join(missing)} for step {k} within {cfg.plan_timeout:g} s", "error", k, t)
+            late, rounds = book.laggards(k)
+            detail = ", ".join(f"{c} {'none' if r < 0 else f'round {r}'}" for c, r in rounds.items())
+            node.event("error", f"no plan from {', '.join(late)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
             return 1
         plans_in = time.time_ns()
         u5 = book.command(plans)

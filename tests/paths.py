@@ -14,7 +14,14 @@ def weave(t):
     return np.stack([0.5 + 0.2 * t, 0.3 * np.sin(0.4 * t), 0.15 * (1 - np.cos(0.2 * t))], axis=1)
 
 
-PATHS = {"circle": circle, "weave": weave}
+def fast_circle(t):
+    """Level circle of radius 0.5 m about (0, 0) at 0.3 m/s: the fastest case of the spec
+    (the robot must bank steeply to turn it; see bench/envelope.py)."""
+    w = 0.3 / 0.5
+    return np.stack([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 0.0 * t], axis=1)
+
+
+PATHS = {"circle": circle, "weave": weave, "fast_circle": fast_circle}
 
 
 def write_csv(path, fn, duration, rate_hz=20.0):

@@ -17,7 +17,7 @@ from common.params import RobotParams
 from common.reference import CsvPath, HelixPath
 
 from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, run_launch, wait_no_processes
-from paths import weave, write_csv
+from paths import PATHS, write_csv
 
 P = RobotParams()
 RUN_TOPICS = ["state", "reference", "thrust", "event", "path"] + [f"plan/{n}" for n in SUBSYSTEM_NAMES]
@@ -53,6 +53,8 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     for name in SUBSYSTEM_NAMES:
         plans = [e.data for e in by_topic[root + f"plan/{name}"]]
         final = [p for p in plans if p["final"]]
+        rounds = max(p["round"] for p in plans) + 1
+        assert len(plans) == steps * rounds, "plans missing from the recording"
         assert [p["seq"] for p in final] == list(range(steps))
         i = SUBSYSTEM_NAMES.index(name)
         for p in plans:
@@ -92,10 +94,17 @@ def test_default_run_tracks_the_helix_within_2cm(tmp_path):
     for v in s["solve_ms"].values():
         assert 0 < v["p50"] <= v["p99"] <= v["max"] < 10_000  # loose sanity bound only
     assert "RMS position err" in proc.stdout
+    # Foxglove's own reader (@mcap/core) reads the run's file; foxglove.* messages validate
+    from test_foxglove_js import run_check
+
+    code, js, err = run_check(out / "run.mcap")
+    assert code == 0 and js["ok"], (js, err)
+    assert js["messages"] == len(rec.entries) and js["foxglove_validated"] > 0
 
 
-def test_csv_reference_tracks_within_3cm(tmp_path):
-    csv = write_csv(tmp_path / "weave.csv", weave, 31.0)
+@pytest.mark.parametrize("shape", ["weave", "fast_circle"])
+def test_csv_reference_tracks_within_3cm(tmp_path, shape):
+    csv = write_csv(tmp_path / f"{shape}.csv", PATHS[shape], 31.0)
     out = tmp_path / "run"
     proc, port = run_launch(out, "--reference", str(csv), "--duration", "30", "--robot", "csvbot")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -194,6 +203,41 @@ def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
     assert "Traceback" not in err
     assert wait_no_processes(port) == []
     assert read_recording(str(out / "run.mcap")).finished
+
+
+def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
+    """SIGSTOP one agent: the plant waits --plan-timeout for its plan, then the run ends
+    with an error naming it, a finished MCAP, and no process left (the stopped one too)."""
+    out = tmp_path / "run"
+    port = free_port()
+    err_file = open(tmp_path / "launch.err", "w+")
+    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120", "--plan-timeout", "2"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    try:
+        def pitch_pid():
+            for pid, cmd in command_lines().items():
+                if f"tcp/127.0.0.1:{port}" in cmd and " -m agents pitch " in cmd:
+                    return pid
+            return None
+
+        assert wait_for(lambda: (out / "logs" / "launch_ready").exists() or "processes ready" in (tmp_path / "launch.err").read_text(), 120)
+        pid = pitch_pid()
+        assert pid
+        os.kill(pid, signal.SIGSTOP)
+        p.wait(60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    err_file.seek(0)
+    err = err_file.read()
+    assert p.returncode == 1
+    last = [l for l in err.splitlines() if l.startswith("launch.py: error")]
+    assert last and "no plan from pitch" in last[-1], err[-2000:]
+    assert wait_no_processes(port) == []
+    rec = read_recording(str(out / "run.mcap"))
+    assert rec.finished
+    errors = [e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("level") == "error"]
+    assert errors and errors[0]["source"] == "plant"
 
 
 def _port_open(port):
