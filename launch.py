@@ -25,12 +25,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.cli import Parser, fail, fraction, int_in, positive_float
+from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
 from common.messages import EVENT, STATE, MessageError
 from common.node import Node
 from common.params import DT, INITIAL_STATE
-from common.reference import PathError, check_path, load_path
+from common.reference import check_path, load_path
 from common.settings import WEIGHT_SETS
 from common.transport import add_zenoh_args, check_endpoint, make_config, open_session
 
@@ -314,8 +314,4 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
 
 
 if __name__ == "__main__":
-    args = build_parser().parse_args()
-    try:
-        sys.exit(main(args))
-    except (ValueError, PathError) as exc:
-        fail("launch.py", str(exc))
+    run_entry_point("launch.py", build_parser(), main)

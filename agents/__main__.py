@@ -7,12 +7,11 @@ The wrapper only moves messages around the controller core (``agents.core``): it
 from __future__ import annotations
 
 import signal
-import sys
 import time
 
 import numpy as np
 
-from common.cli import Parser, fail, fraction, int_in, positive_float
+from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
 from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError
 from common.node import Node, die_with_parent, log
@@ -182,10 +181,4 @@ def _step_inputs(inbox: Inbox, k: int):
 
 
 if __name__ == "__main__":
-    args = build_parser().parse_args()
-    try:
-        sys.exit(main(args))
-    except ValueError as exc:
-        fail(args.role, str(exc))
-    except KeyboardInterrupt:
-        sys.exit(130)
+    run_entry_point("agents", build_parser(), main)

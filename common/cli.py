@@ -48,3 +48,16 @@ def fraction(text: str) -> float:
 def fail(prog: str, message: str, code: int = 2) -> "NoReturn":  # noqa: F821
     print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
     sys.exit(code)
+
+
+def run_entry_point(prog: str, parser: argparse.ArgumentParser, main) -> "NoReturn":  # noqa: F821
+    """The one shape of every process entry point: parse, run ``main(args)``, turn bad
+    input (ValueError, a one-line message) into exit code 2 and Ctrl-C into 130."""
+    args = parser.parse_args()
+    name = getattr(args, "role", None) or prog
+    try:
+        sys.exit(main(args))
+    except ValueError as exc:
+        fail(name, str(exc))
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,9 +1,8 @@
 """Controller tuning, kept apart from the physical parameters (style.md, point 1)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
-import numpy as np
 
 from .params import DT
 

@@ -8,17 +8,16 @@ that does not come within ``--plan-timeout`` ends the run with a clear error.
 from __future__ import annotations
 
 import signal
-import sys
 import time
 
 import numpy as np
 
-from common.cli import Parser, fail, int_in, positive_float
+from common.cli import Parser, int_in, positive_float, run_entry_point
 from common.keys import CONTROLLERS, check_robot
 from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError
 from common.node import Node, die_with_parent, log
 from common.params import DT, INITIAL_STATE, RobotParams
-from common.reference import PathError, load_path
+from common.reference import load_path
 from common.run_reference import build_run_reference, default_cache_dir
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
@@ -183,10 +182,4 @@ def run_lockstep(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimula
 
 
 if __name__ == "__main__":
-    args = build_parser().parse_args()
-    try:
-        sys.exit(main(args))
-    except (ValueError, PathError) as exc:
-        fail("plant", str(exc))
-    except KeyboardInterrupt:
-        sys.exit(130)
+    run_entry_point("plant", build_parser(), main)

@@ -2,7 +2,6 @@
 
 Tracking is measured here from the recorded states against the path itself (the helix
 formula or the CSV samples), independently of the summary's own computation."""
-import math
 import os
 import signal
 import subprocess

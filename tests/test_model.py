@@ -58,7 +58,6 @@ def test_kinetic_energy_constant_without_forces_damping_or_net_buoyancy():
     """nu^T C(nu) nu = 0: with tau = 0, no damping, W = B and z_B = 0, 1/2 nu^T M nu is
     conserved by the continuous dynamics (checked on a fine RK4 integration)."""
     p = replace(P, linear_damping=(0.0,) * 6, quadratic_damping=(0.0,) * 6, b=P.m, z_B=0.0)
-    f = dynamics_function(p)
     x0 = np.array([0, 0, 0, 0.1, -0.2, 0.3, 0.3, -0.2, 0.1, 0.8, -0.5, 0.6])
     M = p.mass_diag
     E0 = 0.5 * float(x0[6:] @ (M * x0[6:]))
