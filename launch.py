@@ -56,12 +56,14 @@ def build_parser() -> Parser:
     ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time, s")
     ap.add_argument("--horizon", type=int_in(1, 100), default=6, help="prediction horizon N, samples of 0.1 s")
     ap.add_argument("--disturbance", choices=["none", "paper"], default="none", help="the paper's periodic disturbance (body-frame forces)")
-    ap.add_argument("--clock", choices=["lockstep"], default="lockstep", help="lockstep: the plant waits for every plan")
+    ap.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="lockstep: the plant waits for every plan (deterministic); realtime: the plant ticks every 0.1 s of wall time and covers a late plan with the previous one, shifted")
+    ap.add_argument("--deadline", type=fraction, default=0.8, help="realtime: fraction of the period after the state by which plans must be in")
     ap.add_argument("--robot", default="rov0", help="robot name: keys are dmpc/<robot>/...")
     ap.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="seconds the plant waits for a plan before failing the run")
     ap.add_argument("--startup-timeout", type=positive_float, default=180.0, help="seconds to wait for every process to be ready")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--slow", metavar="CONTROLLER:MS:EVERY", default=None, help="testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step")
     add_zenoh_args(ap, mode_default="router")
     return ap
 
@@ -95,15 +97,31 @@ def connect_endpoint(listen: str) -> str:
     return f"{proto}/{host}:{port}"
 
 
+def parse_slow(text: str | None):
+    """'yaw:90:10' -> ('yaw', 90.0, 10); None -> None; ValueError on anything else."""
+    if not text:
+        return None
+    parts = text.split(":")
+    try:
+        name, ms, every = parts[0], float(parts[1]), int(parts[2])
+    except (IndexError, ValueError):
+        raise ValueError(f"--slow expects CONTROLLER:MS:EVERY, got {text!r}") from None
+    if name not in SUBSYSTEMS or not (ms > 0) or every < 1 or len(parts) != 3:
+        raise ValueError(f"--slow expects CONTROLLER:MS:EVERY with a subsystem, MS > 0, EVERY >= 1, got {text!r}")
+    return name, ms, every
+
+
 def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     zen = ["--connect", connect, "--mode", "client"]
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or (1.0 if cfg.dmpc == "paper" else 0.5)
     specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen])]
+    slow = parse_slow(cfg.slow)
     for name in SUBSYSTEMS:
-        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, *zen]))
-    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(SUBSYSTEMS), "--clock", cfg.clock, "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
+        extra = ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])] if slow and slow[0] == name else []
+        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *zen]))
+    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(SUBSYSTEMS), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
     return specs
 
 
@@ -197,6 +215,7 @@ class Progress:
 
 def validate(cfg) -> None:
     check_robot(cfg.robot)
+    parse_slow(cfg.slow)
     for ep in cfg.listen + cfg.connect:
         check_endpoint(ep)
     if cfg.zenoh_config and not Path(cfg.zenoh_config).is_file():
@@ -295,7 +314,7 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
     if mcap.exists():
         try:
             records = read_messages(str(mcap), valid_only=True)
-            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
+            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)
             print(f"summary: {out / 'summary.json'}", flush=True)

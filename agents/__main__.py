@@ -32,7 +32,10 @@ def build_parser() -> Parser:
     ap.add_argument("--horizon", type=int_in(1, 100), default=6)
     ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned")
     ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp")
-    ap.add_argument("--peer-timeout", type=positive_float, default=5.0, help="seconds to wait for a peer's plan before using its newest, marked stale")
+    ap.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="the plant's clock (sets the default peer timeout)")
+    ap.add_argument("--peer-timeout", type=positive_float, default=None, help="seconds to wait for a peer's plan before using its newest, marked stale (default 5 lockstep, 0.02 realtime)")
+    ap.add_argument("--delay-ms", type=positive_float, default=None, help="testing aid: hold back the final plan of every --delay-every-th step by this long")
+    ap.add_argument("--delay-every", type=int_in(1, 10**9), default=10, help="testing aid: see --delay-ms")
     add_zenoh_args(ap)
     return ap
 
@@ -58,10 +61,12 @@ class AgentIO:
         self.finished = False
 
     def on_state(self, sample):
+        recv = time.time_ns()
         try:
             msg = STATE.decode(bytes(sample.payload))
         except MessageError as exc:
             return self.inbox.reject(str(exc).split(":")[0])
+        msg["_recv_ns"] = recv
         self.inbox.put(("state", msg["seq"]), msg)
 
     def on_reference(self, sample):
@@ -116,6 +121,7 @@ def main(cfg) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     R = settings.rounds
+    peer_timeout = cfg.peer_timeout or (0.02 if cfg.clock == "realtime" else 5.0)
     with open_session(config_from_args(cfg)) as session:
         node = Node(session, robot, name)
         io = AgentIO(name, inbox, settings.horizon)
@@ -123,20 +129,20 @@ def main(cfg) -> int:
             keys = node.keys
             node.subscribe(keys.state, io.on_state)
             node.subscribe(keys.reference, io.on_reference)
-            node.subscribe(keys.plan_any, io.on_plan)
+            node.subscribe(keys.plan_any, io.on_plan, remote_only=True)
             node.subscribe(keys.event, io.on_event)
             node.publisher(keys.plan(name))
             node.declare_ready()
             k = 0
             while not stop["flag"]:
+                newest = max([s for s in inbox.seqs("state") if s >= k], default=k)
+                if newest > k:  # realtime: we fell behind; plan for the newest state
+                    node.event("skipped", f"skipped steps {k}..{newest - 1}", "warning", k)
+                    k = newest
                 got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)
                 if got is None:
                     if inbox.closed:
                         break
-                    newer = [s for s in inbox.seqs("state") if s > k]
-                    if newer:  # we missed a step (should not happen in lockstep): catch up
-                        node.event("warning", f"skipped to step {min(newer)} from {k}", "warning", k)
-                        k = min(newer)
                     continue
                 state, ref = got
                 if state["final"]:
@@ -148,7 +154,7 @@ def main(cfg) -> int:
                         want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
                     else:
                         want = [(k, r - 1, p) for p in peers]
-                    have = inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in want), cfg.peer_timeout)
+                    have = inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in want), peer_timeout)
                     if stop["flag"]:
                         break
                     peer_plans = {}
@@ -158,12 +164,16 @@ def main(cfg) -> int:
                             peer_plans[p] = pp
                     if not have and want:
                         node.event("stale", f"step {k} round {r}: peers late, using their newest plans", "warning", k, state["t"])
+                    ready_ns = time.time_ns()
                     plan = agent.plan(k, r, x0, window, peer_plans)
+                    if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
+                        time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
                     node.publish(keys.plan(name), PLAN, {
                         "seq": k, "t": state["t"], "controller": name, "round": r, "final": r == R - 1,
                         "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
                         "status": plan.status, "iterations": plan.iterations,
                         "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(plan.stale or (want and not have)),
+                        "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
                     })
                 inbox.discard_before(k - 1)
                 k += 1

@@ -19,16 +19,19 @@ so all agents start from the same first plans without an extra process.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from common.model import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
 from common.params import RobotParams
+from common.run_reference import default_cache_dir
 from common.settings import MPCSettings
 
-from .solver import SOLVERS, SolveResult
+from .solver import SOLVERS, GaussNewtonSQP, SolveResult, compile_functions
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,8 @@ class ProblemBuilder:
         self.N = N
         self.F = discrete_dynamics(params, settings.dt, settings.substeps)
         self.np = NX + NU * N + NX * (N + 1) + NU * N
-        self.p = ca.SX.sym("p", self.np)
+        self.sym = ca.MX.sym  # calls of the SX model F keep the graph (and generated C) small
+        self.p = self.sym("p", self.np)
         i = 0
         self.x0 = self.p[i : i + NX]
         i += NX
@@ -179,7 +183,7 @@ class ProblemBuilder:
         return ca.vertcat(*rows)
 
     def coop_residual(self, i: int) -> ca.Function:
-        z = ca.SX.sym("z", self.N)
+        z = self.sym("z", self.N)
         U = self.with_own(i, z)
         r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, [i]))
         return ca.Function(f"r_coop_{i}", [z, self.p], [r])
@@ -193,7 +197,7 @@ class ProblemBuilder:
         full rollout: with z equal to the assumed own input, xi reproduces the full model's
         pose and own velocity exactly (a test checks this).
         """
-        z = ca.SX.sym("z", self.N)
+        z = self.sym("z", self.N)
         i, vi = sub.input_index, sub.velocity_index
         f = dynamics_function(self.params)
         rows = list(range(6)) + [6 + vi]
@@ -218,22 +222,29 @@ class ProblemBuilder:
         return ca.Function(f"r_paper_{i}", [z, self.p], [r])
 
     def central_residual(self) -> ca.Function:
-        z = ca.SX.sym("z", NU * self.N)
+        z = self.sym("z", NU * self.N)
         U = ca.reshape(z, NU, self.N)
         r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, list(range(NU))))
         return ca.Function("r_central", [z, self.p], [r])
 
     def rollout_function(self) -> ca.Function:
         """X (12, N+1) predicted from x0 with inputs U (5, N)."""
-        U = ca.SX.sym("U", NU, self.N)
+        U = self.sym("U", NU, self.N)
         return ca.Function("rollout", [self.p, U], [ca.horzcat(*self._rollout(U))])
 
 
-def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub):
+def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub, compiled: bool = False):
     cls = SOLVERS[settings.solver]
-    if cls.__name__ == "GaussNewtonSQP":
-        return cls(residual, lb, ub, max_iter=settings.max_iter)
+    if cls is GaussNewtonSQP:
+        cache = jit_cache_dir() if (compiled and settings.jit) else None
+        return cls(residual, lb, ub, max_iter=settings.max_iter, cache_dir=cache)
     return cls(residual, lb, ub)
+
+
+def jit_cache_dir() -> Path:
+    """Where compiled MPC code is kept between runs ($DMPC_JIT_CACHE, else the user cache)."""
+    env = os.environ.get("DMPC_JIT_CACHE")
+    return Path(env) if env else default_cache_dir() / "jit"
 
 
 class CentralisedMPC:
@@ -278,8 +289,10 @@ class SubsystemAgent:
             residual = self.b.paper_residual(self.sub)
         else:
             residual = self.b.coop_residual(i)
-        self.solver = _make_solver(settings, residual, np.full(self.N, -umax), np.full(self.N, umax))
-        self._rollout = self.b.rollout_function()
+        self.solver = _make_solver(settings, residual, np.full(self.N, -umax), np.full(self.N, umax), compiled=True)
+        rollout = self.b.rollout_function()
+        cache = jit_cache_dir() if (settings.jit and settings.solver == "sqp") else None
+        self._rollout = compile_functions(f"rollout_N{self.N}", [rollout], cache)[0]
         self._central = None
         self.own: PeerPlan | None = None  # own latest plan (after mixing)
         self.peers_initial: dict[str, np.ndarray] = {}
@@ -332,6 +345,6 @@ class SubsystemAgent:
         u_new = alpha * res.z + (1.0 - alpha) * own_prev
         u_new = np.clip(u_new, -self.b.umax[self.sub.input_index], self.b.umax[self.sub.input_index])
         U[:, self.sub.input_index] = u_new
-        x_pred = np.asarray(self._rollout(p, U.T)).T
+        x_pred = np.array(self._rollout(p, U.T)).T
         self.own = PeerPlan(seq, round_, u_new)
         return Plan(self.name, seq, round_, u_new, x_pred, res.solve_ms, res.status, res.iterations, used, stale)

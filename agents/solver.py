@@ -11,12 +11,23 @@ residual ``r`` built in CasADi. Two solvers share that interface:
 """
 from __future__ import annotations
 
+import hashlib
+import os
+import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import daqp
 import numpy as np
+
+from .cfun import CompiledFunction
+
+#: flags for the machine's C compiler; -O1 compiles the generated MPC code ~1.5x faster
+#: than -O2 and runs as fast (measured)
+CFLAGS = ("-O1", "-shared", "-fPIC")
 
 
 @dataclass
@@ -28,17 +39,50 @@ class SolveResult:
     solve_ms: float  #: wall time inside solve(), ms
 
 
+def compile_functions(name: str, functions, cache_dir: str | Path | None):
+    """The CasADi functions compiled to C by the machine's compiler and loaded back
+    (``casadi.external``), cached in ``cache_dir`` by a hash of the generated source, so
+    only the first run of a configuration pays the compilation. Returns the interpreted
+    functions unchanged if ``cache_dir`` is None or no compiler works."""
+    if cache_dir is None:
+        return [f.expand() for f in functions]  # SX evaluates ~5x faster than MX
+    cache = Path(cache_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for f in functions:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp) / f"{name}.c"
+        code = src.read_bytes()
+        key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+        so = cache / f"{name}-{key}.so"
+        if not so.is_file():
+            cache.mkdir(parents=True, exist_ok=True)
+            part = cache / f".{so.name}.{os.getpid()}.part"
+            try:
+                subprocess.run([os.environ.get("CC", "cc"), *CFLAGS, str(src), "-o", str(part), "-lm"], check=True, capture_output=True, timeout=600)
+            except (OSError, subprocess.SubprocessError):
+                return [f.expand() for f in functions]
+            os.replace(part, so)  # atomic: concurrent processes may compile the same code
+    out = []
+    for f in functions:
+        shapes = [f.size_out(i) for i in range(f.n_out())]
+        out.append(CompiledFunction(str(so), f.name(), [f.numel_in(i) for i in range(f.n_in())], [(r,) if c == 1 else (r, c) for r, c in shapes]))
+    return out
+
+
 class GaussNewtonSQP:
     """Gauss-Newton SQP with exact box-constrained QP steps (DAQP) and backtracking."""
 
     name = "sqp"
 
-    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 8, tol: float = 1e-7):
-        z = ca.SX.sym("z", residual.size1_in(0))
-        p = ca.SX.sym("p", residual.size1_in(1))
+    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 8, tol: float = 1e-9, cache_dir=None):
+        z = residual.mx_in(0)
+        p = residual.mx_in(1)
         r = residual(z, p)
-        self._rj = ca.Function("rj", [z, p], [r, ca.jacobian(r, z)])
-        self._r = ca.Function("r", [z, p], [r])
+        rj = ca.Function(f"{residual.name()}_rj", [z, p], [r, ca.densify(ca.jacobian(r, z))])
+        rr = ca.Function(f"{residual.name()}_r", [z, p], [r])
+        self._rj, self._r = compile_functions(residual.name(), [rj, rr], cache_dir)
         self.lb = np.asarray(lb, dtype=float)
         self.ub = np.asarray(ub, dtype=float)
         self.max_iter = max_iter
@@ -46,6 +90,7 @@ class GaussNewtonSQP:
         self._A = np.zeros((0, len(self.lb)))
 
     def solve(self, z0, p) -> SolveResult:
+        """Minimise 1/2 |r(z, p)|^2 on the box from z0 (clipped into it)."""
         t0 = time.perf_counter()
         z = np.clip(np.asarray(z0, dtype=float), self.lb, self.ub)
         r, J = (np.asarray(v) for v in self._rj(z, p))
@@ -55,33 +100,32 @@ class GaussNewtonSQP:
         for it in range(1, self.max_iter + 1):
             g = J.T @ r
             H = J.T @ J
-            H[np.diag_indices_from(H)] += 1e-9 * (1.0 + np.abs(np.diag(H)))
+            H.flat[:: H.shape[0] + 1] += 1e-9 * (1.0 + H.diagonal())
             d, _, flag, _ = daqp.solve(H, g, self._A, self.ub - z, self.lb - z)
             if flag < 1 or not np.all(np.isfinite(d)):
                 status = f"qp_failed({flag})"
                 break
             slope = float(g @ d)
-            if slope > -1e-14 * (1.0 + cost):
+            if slope > -self.tol * (1.0 + cost):  # no descent left: stationary on the box
                 status = "ok"
                 break
             a = 1.0
-            while True:
+            while True:  # Armijo backtracking on the true cost
                 rn = np.asarray(self._r(z + a * d, p)).ravel()
                 cn = 0.5 * float(rn @ rn)
                 if cn <= cost + 1e-4 * a * slope or a < 1e-4:
                     break
                 a *= 0.5
-            step = a * d
-            z = np.clip(z + step, self.lb, self.ub)
+            z = np.clip(z + a * d, self.lb, self.ub)
             r, J = (np.asarray(v) for v in self._rj(z, p))
             r = r.ravel()
-            cost = 0.5 * float(r @ r)
-            if np.max(np.abs(step)) <= self.tol * (1.0 + np.max(np.abs(z))):
+            cost_old, cost = cost, 0.5 * float(r @ r)
+            if cost_old - cost <= self.tol * (1.0 + cost_old):
                 status = "ok"
                 break
         if not (np.all(np.isfinite(z)) and np.isfinite(cost)):
             return SolveResult(np.clip(np.nan_to_num(z0), self.lb, self.ub), np.inf, it, "nan", _ms(t0))
-        return SolveResult(z, cost, it, status, _ms(t0))
+        return SolveResult(z.copy(), cost, it, status, _ms(t0))
 
 
 class IpoptSolver:
@@ -89,15 +133,15 @@ class IpoptSolver:
 
     name = "ipopt"
 
-    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 3000, tol: float = 1e-8):
-        z = ca.SX.sym("z", residual.size1_in(0))
-        p = ca.SX.sym("p", residual.size1_in(1))
+    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 3000, tol: float = 1e-8, cache_dir=None):
+        z = residual.mx_in(0)
+        p = residual.mx_in(1)
         r = residual(z, p)
         self._solver = ca.nlpsol(
             "mpc",
             "ipopt",
             {"x": z, "p": p, "f": 0.5 * ca.sumsqr(r)},
-            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
+            {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
         )
         self.lb = np.asarray(lb, dtype=float)
         self.ub = np.asarray(ub, dtype=float)

@@ -8,10 +8,12 @@ the plant.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
+
+import numpy as np
+import orjson
 
 
 class MessageError(ValueError):
@@ -63,13 +65,13 @@ class MessageType:
         msg = dict(msg)
         msg.setdefault("stamp_ns", time.time_ns())
         self.validate(msg)
-        return json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
+        return orjson.dumps(msg)  # validated above: no NaN or infinity can reach it
 
     def decode(self, payload: bytes | str) -> dict:
         """Parse and validate; raises MessageError."""
         try:
-            msg = json.loads(payload, parse_constant=_reject_constant)
-        except (ValueError, TypeError, UnicodeDecodeError) as exc:
+            msg = orjson.loads(payload)  # rejects NaN and Infinity literals
+        except (orjson.JSONDecodeError, TypeError) as exc:
             raise MessageError(f"{self.name}: not valid JSON ({str(exc)[:80]})") from None
         self.validate(msg)
         return msg
@@ -85,10 +87,6 @@ class MessageType:
             _check(self.name, f, msg[f.name])
         if msg["seq"] < 0:
             raise MessageError(f"{self.name}: seq must be >= 0")
-
-
-def _reject_constant(name):
-    raise ValueError(f"non-finite number {name}")
 
 
 def _is_num(v) -> bool:
@@ -113,16 +111,14 @@ def _check(tname: str, f: F, v) -> None:
     elif k == "vector":
         if not isinstance(v, list) or (f.length is not None and len(v) != f.length) or len(v) > 10000:
             raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers")
-        if not all(_is_num(x) for x in v):
-            raise MessageError(f"{where}: expected finite numbers")
+        _check_numbers(where, v, 1)
     elif k == "matrix":
-        if not isinstance(v, list) or len(v) > 10000:
+        if not isinstance(v, list) or len(v) > 10000 or not all(isinstance(row, list) for row in v):
             raise MessageError(f"{where}: expected a list of rows")
-        for row in v:
-            if not isinstance(row, list) or (f.cols is not None and len(row) != f.cols):
-                raise MessageError(f"{where}: expected rows of {f.cols} numbers")
-            if not all(_is_num(x) for x in row):
-                raise MessageError(f"{where}: expected finite numbers")
+        if v and f.cols is not None and any(len(row) != f.cols for row in v):
+            raise MessageError(f"{where}: expected rows of {f.cols} numbers")
+        if v:
+            _check_numbers(where, v, 2)
     elif k == "int_map":
         if not isinstance(v, dict) or len(v) > 64:
             raise MessageError(f"{where}: expected an object of integers")
@@ -132,6 +128,19 @@ def _check(tname: str, f: F, v) -> None:
         pass
     else:  # pragma: no cover - a programming error in a type definition
         raise AssertionError(k)
+
+
+def _check_numbers(where: str, v: list, ndim: int) -> None:
+    """All entries finite JSON numbers (no bools, strings or nulls), checked by NumPy: a
+    plan's 84-number trajectory is validated in microseconds, not a Python loop."""
+    try:
+        arr = np.asarray(v)
+    except ValueError:  # ragged
+        raise MessageError(f"{where}: expected rows of equal length") from None
+    if arr.ndim != ndim or arr.dtype.kind not in "fi":
+        raise MessageError(f"{where}: expected finite numbers")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise MessageError(f"{where}: expected finite numbers")
 
 
 def _field_schema(f: F) -> dict:
@@ -195,6 +204,8 @@ PLAN = MessageType(
         F("iterations", "int", "solver iterations"),
         F("peer_seq", "int_map", "seq of each peer plan this plan was built on (-1: none)"),
         F("stale", "bool", "built on a peer plan older than the previous step"),
+        F("state_recv_ns", "int", "agent's wall clock when the state of step k arrived, ns", required=False),
+        F("ready_ns", "int", "agent's wall clock when this round's inputs were all in (solve start), ns", required=False),
     ),
 )
 THRUST = MessageType(
@@ -209,6 +220,7 @@ THRUST = MessageType(
         F("state_stamp_ns", "int", "stamp_ns of the state message of step k"),
         F("plans_in_ns", "int", "plant's wall clock when the last plan for step k arrived, ns"),
         F("deadline_miss", "int_map", "controllers whose plan missed its deadline (1 each)"),
+        F("plan_recv_ns", "int_map", "plant's wall clock when each controller's final plan for k arrived, ns", required=False),
     ),
 )
 EVENT = MessageType(

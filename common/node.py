@@ -60,7 +60,9 @@ class Node:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            # BLOCK: never drop a message (the recording must hold all); express: send at
+            # once instead of waiting to batch with the next message (lower hop latency)
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
             self._pubs[key] = pub
         return pub
 
@@ -82,8 +84,11 @@ class Node:
         if level != "info":
             log(self.role, f"{level}: {text}")
 
-    def subscribe(self, key: str, callback):
-        sub = self.session.declare_subscriber(key, callback)
+    def subscribe(self, key: str, callback, remote_only: bool = False):
+        """Declare a callback subscriber; ``remote_only`` skips this session's own
+        publications (an agent need not decode its own plans)."""
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        sub = self.session.declare_subscriber(key, callback, allowed_origin=origin)
         self._subs.append(sub)
         return sub
 

@@ -14,7 +14,6 @@ it: same route, FIFO), on SIGINT and on SIGTERM.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import queue
 import signal
@@ -22,6 +21,8 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+
+import orjson
 
 from .foxglove import FoxgloveDeriver
 from .keys import Keys, check_robot
@@ -147,7 +148,7 @@ class Recorder:
 
 def _loose_json(payload: bytes):
     try:
-        return json.loads(payload)
+        return orjson.loads(payload)
     except (ValueError, UnicodeDecodeError):
         return None
 
@@ -182,6 +183,10 @@ def main(config: RecorderConfig) -> int:
     from .transport import open_session  # zenoh is imported only by the process
 
     die_with_parent()
+    try:  # the recorder is not on the control path: let the controllers have the CPU first
+        os.nice(10)
+    except OSError:
+        pass
 
     keys = Keys(config.robot)
     try:

@@ -56,6 +56,7 @@ class MPCSettings:
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
     max_iter: int = 8  #: SQP iterations per solve
+    jit: bool = True  #: compile the subsystem problems to C (cached between runs)
 
     def validate(self) -> "MPCSettings":
         """Raise ValueError with a one-line reason if a setting is out of range."""

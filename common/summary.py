@@ -31,9 +31,47 @@ def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
     return {"rms_position_error_m": float(np.sqrt(np.mean(e**2))), "max_position_error_m": float(e.max())}
 
 
+def hop_latencies(states, plans, thrusts) -> dict:
+    """Per-hop latencies (ms) from the stamps in the messages.
+
+    * ``state_hop``: plant publishes state k -> an agent receives it;
+    * ``compute``: an agent has its inputs -> publishes its plan (solve, rollout, encode);
+    * ``round_wait``: an agent published round r-1 -> has its peers' plans for round r;
+    * ``plan_hop``: an agent publishes its final plan -> the plant receives it;
+    * ``critical_*``: the same three along the critical path of each step (the controller
+      whose final plan arrived last); they add up exactly to that step's latency.
+    """
+    st = {s["seq"]: s for s in states}
+    by = {(p["seq"], p["round"], p["controller"]): p for p in plans if "ready_ns" in p}
+    out = {k: [] for k in ("state_hop", "compute", "round_wait", "plan_hop", "critical_state_hop", "critical_agent", "critical_plan_hop")}
+    for (seq, r, c), p in by.items():
+        out["compute"].append((p["stamp_ns"] - p["ready_ns"]) / 1e6)
+        if r == 0 and seq in st:
+            out["state_hop"].append((p["state_recv_ns"] - st[seq]["stamp_ns"]) / 1e6)
+        prev = by.get((seq, r - 1, c))
+        if prev is not None:
+            out["round_wait"].append((p["ready_ns"] - prev["stamp_ns"]) / 1e6)
+    final_of = {(seq, c): p for (seq, _, c), p in by.items() if p.get("final")}
+    for th in thrusts:
+        recv = th.get("plan_recv_ns") or {}
+        finals = {}
+        for c, t_in in recv.items():
+            p = final_of.get((th["seq"], c))
+            if p is not None:
+                finals[c] = p
+                out["plan_hop"].append((t_in - p["stamp_ns"]) / 1e6)
+        if finals and not th.get("deadline_miss"):
+            c = max(finals, key=lambda n: recv[n])
+            p = finals[c]
+            out["critical_state_hop"].append((p["state_recv_ns"] - th["state_stamp_ns"]) / 1e6)
+            out["critical_agent"].append((p["stamp_ns"] - p["state_recv_ns"]) / 1e6)
+            out["critical_plan_hop"].append((recv[c] - p["stamp_ns"]) / 1e6)
+    return out
+
+
 def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
     """records: iterable of (topic, log_time_ns, publish_time_ns, message dict)."""
-    states, thrusts, events = [], [], []
+    states, thrusts, events, plans = [], [], [], []
     solve = defaultdict(list)
     plans_per_ctrl = defaultdict(int)
     for topic, log_ns, pub_ns, msg in records:
@@ -47,11 +85,13 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         elif kind == "event":
             events.append(msg)
         elif kind == "plan":
+            plans.append(msg)
             name = msg.get("controller", topic.rsplit("/", 1)[-1])
             solve[name].append(msg.get("solve_ms"))
             plans_per_ctrl[name] += 1
     states.sort(key=lambda s: s["seq"])
     latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
+    hops = hop_latencies(states, plans, thrusts)
     misses = sum(len(th.get("deadline_miss") or {}) for th in thrusts)
     finished = [e for e in events if e.get("source") == "plant" and e.get("kind") == "finished"]
     rejected = {}
@@ -66,6 +106,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         **tracking_errors(states),
         "solve_ms": {name: percentiles(v) for name, v in sorted(solve.items())},
         "step_latency_ms": percentiles(latency),
+        "latency_ms": {name: percentiles(v) for name, v in hops.items()},
         "deadline_misses": misses,
         "saturated_steps": sum(1 for th in thrusts if th.get("saturated")),
         "completed": bool(finished),

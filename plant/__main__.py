@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from common.cli import Parser, int_in, positive_float, run_entry_point
+from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import CONTROLLERS, check_robot
 from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError
 from common.node import Node, die_with_parent, log
@@ -36,7 +36,8 @@ def build_parser() -> Parser:
     ap.add_argument("--target", choices=["feasible", "kinematic"], default="feasible", help="what the controllers track")
     ap.add_argument("--disturbance", choices=sorted(DISTURBANCES), default="none")
     ap.add_argument("--controllers", default=",".join(SUBSYSTEM_ORDER), help="comma-separated controllers whose plans are awaited")
-    ap.add_argument("--clock", choices=["lockstep"], default="lockstep")
+    ap.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="lockstep: wait for every plan; realtime: tick on the wall clock every 0.1 s")
+    ap.add_argument("--deadline", type=fraction, default=0.8, help="realtime: a plan must arrive within this fraction of the period after the state")
     ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="lockstep: seconds to wait for a plan before failing")
     ap.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for every process to be ready")
     ap.add_argument("--wait-for", default="recorder", help="comma-separated other roles to wait for before starting ('' for none)")
@@ -57,6 +58,7 @@ class PlanBook:
         self.node = node
 
     def on_plan(self, sample) -> None:
+        recv = time.time_ns()
         try:
             msg = PLAN.decode(bytes(sample.payload))
             name = msg["controller"]
@@ -68,6 +70,7 @@ class PlanBook:
             return
         self.inbox.put(("round", msg["seq"], name), msg["round"])
         if msg["final"]:
+            msg["_recv_ns"] = recv
             self.inbox.put(("plan", msg["seq"], name), msg)
 
     def _check_inputs(self, name: str, u) -> None:
@@ -92,12 +95,6 @@ class PlanBook:
         rounds = {c: (-1 if r is None else r) for c, r in rounds.items()}
         low = min(rounds.values())
         return [c for c, r in rounds.items() if r == low], rounds
-
-    def command(self, plans) -> np.ndarray:
-        u5 = np.zeros(5)
-        for p in plans:
-            u5[SUBSYSTEM_ORDER.index(p["controller"])] = p["u"][0]
-        return u5
 
 
 def main(cfg) -> int:
@@ -137,19 +134,31 @@ def main(cfg) -> int:
             if missing:
                 node.event("error", f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}", "error")
                 return 1
-            return run_lockstep(cfg, node, inbox, book, sim, ref, stop)
+            return run(cfg, node, inbox, book, sim, ref, stop)
         finally:
             inbox.close()
             node.close()
 
 
-def run_lockstep(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref, stop) -> int:
+def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref, stop) -> int:
+    """Step the clock: lockstep (wait for every plan) or realtime (tick every dt; a plan
+    not in by the deadline is replaced by that controller's previous plan, shifted)."""
     keys = node.keys
     K = ref.steps
+    realtime = cfg.clock == "realtime"
+    last: dict[str, tuple[int, list]] = {}  # controller -> (seq, u) of its last applied plan
+    misses = 0
     node.publish(keys.path, PATH, {"seq": 0, "t": 0.0, "points": ref.eta_ref[: K + 1, :3].tolist(), "target_points": ref.x_target[: K + 1, :3].tolist(), "dt": DT})
-    node.event("started", f"{K} steps of {DT:g} s, controllers {','.join(book.controllers)}", data={"steps": K})
+    node.event("started", f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(book.controllers)}", data={"steps": K, "clock": cfg.clock})
+    t_start = time.monotonic() + 0.05
     for k in range(K + 1):
         t = k * DT
+        if realtime:  # wait for the tick (interruptibly)
+            tick = t_start + t
+            inbox.wait_for(lambda: stop["flag"], max(0.0, tick - time.monotonic()))
+        if stop["flag"]:
+            node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
+            return 130
         x = sim.x
         final = k == K
         if not final:
@@ -158,26 +167,47 @@ def run_lockstep(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimula
         state = node.publish(keys.state, STATE, {"seq": k, "t": t, "eta": x[:6].tolist(), "nu": x[6:].tolist(), "eta_ref": ref.eta_ref[k].tolist(), "nu_ref": ref.nu_ref[k].tolist(), "final": final})
         if final:
             break
-        plans = inbox.wait_for(lambda: book.complete(k) or stop["flag"], cfg.plan_timeout)
+        # step 0 is Algorithm 1's initialisation (every agent solves the centralised problem):
+        # the plant waits for it as in lockstep, then starts the wall clock
+        timed = realtime and k > 0
+        wait = max(0.0, tick + cfg.deadline * DT - time.monotonic()) if timed else cfg.plan_timeout
+        inbox.wait_for(lambda: book.complete(k) or stop["flag"], wait)
         if stop["flag"]:
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
             return 130
-        if not plans:
+        got = {c: inbox.get(("plan", k, c)) for c in book.controllers}
+        missing = [c for c, p in got.items() if p is None]
+        if missing and not timed:
             late, rounds = book.laggards(k)
             detail = ", ".join(f"{c} {'none' if r < 0 else f'round {r}'}" for c, r in rounds.items())
             node.event("error", f"no plan from {', '.join(late)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
             return 1
-        plans_in = time.time_ns()
-        u5 = book.command(plans)
+        u5 = np.zeros(5)
+        for c, p in got.items():
+            if p is not None:
+                last[c] = (k, p["u"])
+            i = SUBSYSTEM_ORDER.index(c)
+            if c in last:  # this step's plan, or the previous one shifted to step k
+                seq0, u = last[c]
+                u5[i] = u[min(k - seq0, len(u) - 1)]
+        miss = {c: 1 for c in missing}
+        for c in missing:
+            misses += 1
+            covered = f"its plan of step {last[c][0]} shifted" if c in last else "zero (no plan yet)"
+            node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c})
+        received = [p["_recv_ns"] for p in got.values() if p is not None]
+        plans_in = max(received) if not missing else time.time_ns()  # last plan in, or the deadline
         try:
             res = sim.step(u5, t)
         except PlantError as exc:
             node.event("error", str(exc), "error", k, t)
             return 1
-        node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": {}})
+        node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": miss, "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None}})
         inbox.discard_before(k)
+        if k == 0:
+            t_start = time.monotonic() - DT  # tick 1 is now
     rejected = dict(inbox.rejected)
-    node.event("finished", f"{K} steps done", seq=K, t=K * DT, data={"steps": K, "rejected_messages": rejected})
+    node.event("finished", f"{K} steps done, {misses} deadline misses", seq=K, t=K * DT, data={"steps": K, "deadline_misses": misses, "rejected_messages": rejected})
     return 0
 
 
