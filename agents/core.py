@@ -251,11 +251,12 @@ class CentralisedMPC:
     """The centralised NMPC over all five inputs (the paper's CMPC, and Algorithm 1's
     initialisation)."""
 
-    def __init__(self, params: RobotParams, settings: MPCSettings, builder: ProblemBuilder | None = None):
+    def __init__(self, params: RobotParams, settings: MPCSettings, builder: ProblemBuilder | None = None, compiled: bool = False):
         self.b = builder or ProblemBuilder(params, settings)
         N = self.b.N
         lb = np.tile(-self.b.umax, N)
-        self.solver = _make_solver(settings, self.b.central_residual(), lb, -lb)
+        # compiled=False for Algorithm 1's one initial solve, where compiling would cost more
+        self.solver = _make_solver(settings, self.b.central_residual(), lb, -lb, compiled=compiled)
         self._rollout = self.b.rollout_function()
         self.N = N
 

@@ -123,3 +123,12 @@ def test_centralised_mpc_plan_respects_limits(helix20):
     U, res = c.solve(np.asarray(INITIAL_STATE, float), RefWindow(xr, ur))
     assert U.shape == (6, 5) and np.all(np.isfinite(U))
     assert np.all(np.abs(U) <= np.asarray(P.tau_max) + 1e-9)
+
+
+def test_fast_solver_and_ipopt_track_equally(helix20):
+    """The same closed loop with the compiled Gauss-Newton SQP and with IPOPT: RMS errors
+    within 10 % or 2 mm of each other, whichever is larger (issue 3's equivalence)."""
+    settings = paper_settings(target="feasible")
+    fast = position_error(run_dmpc(P, settings, helix20), HelixPath())[0]
+    ref = position_error(run_dmpc(P, settings.with_(solver="ipopt"), helix20), HelixPath())[0]
+    assert abs(fast - ref) <= max(0.1 * ref, 0.002)
