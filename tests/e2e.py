@@ -63,3 +63,11 @@ def wait_no_processes(port: int, timeout: float = 10.0) -> list[str]:
 
 def load_summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
+
+
+def agent_pid(port: int, name: str) -> int | None:
+    """The pid of agent ``name`` of the run on ``port``, if it is running."""
+    for pid, cmd in command_lines().items():
+        if f"tcp/127.0.0.1:{port}" in cmd and f" -m agents {name} " in cmd:
+            return pid
+    return None

@@ -15,7 +15,7 @@ from common.mcap_io import read_recording
 from common.params import RobotParams
 from common.reference import CsvPath, HelixPath
 
-from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, run_launch, wait_no_processes
+from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, run_launch, wait_no_processes
 from paths import PATHS, write_csv
 
 P = RobotParams()
@@ -178,15 +178,9 @@ def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
     err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
     p = subprocess.Popen(launch_cmd(out, port, "--duration", "120"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
-        def yaw_pid():
-            for pid, cmd in command_lines().items():
-                if f"tcp/127.0.0.1:{port}" in cmd and " -m agents yaw " in cmd:
-                    return pid
-            return None
-
-        pid = wait_for(lambda: yaw_pid() if (out / "run.mcap").exists() and _port_open(port) else None, 120)
+        assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text(), 120)
+        pid = agent_pid(port, "yaw")
         assert pid
-        wait_for(lambda: (out / "logs" / "plant.log").exists() and "ready" in (out / "logs" / "plant.log").read_text(), 60)
         time.sleep(1.0)  # let a few steps run (not synchronisation: the outcome is the same either way)
         os.kill(pid, signal.SIGKILL)
         p.wait(60)
@@ -212,14 +206,8 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     err_file = open(tmp_path / "launch.err", "w+")
     p = subprocess.Popen(launch_cmd(out, port, "--duration", "120", "--plan-timeout", "2"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
-        def pitch_pid():
-            for pid, cmd in command_lines().items():
-                if f"tcp/127.0.0.1:{port}" in cmd and " -m agents pitch " in cmd:
-                    return pid
-            return None
-
-        assert wait_for(lambda: (out / "logs" / "launch_ready").exists() or "processes ready" in (tmp_path / "launch.err").read_text(), 120)
-        pid = pitch_pid()
+        assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text(), 120)
+        pid = agent_pid(port, "pitch")
         assert pid
         os.kill(pid, signal.SIGSTOP)
         p.wait(60)
