@@ -92,16 +92,19 @@ class GaussNewtonSQP:
     def solve(self, z0, p) -> SolveResult:
         """Minimise 1/2 |r(z, p)|^2 on the box from z0 (clipped into it)."""
         t0 = time.perf_counter()
-        z = np.clip(np.asarray(z0, dtype=float), self.lb, self.ub)
-        r, J = (np.asarray(v) for v in self._rj(z, p))
-        r = r.ravel()
-        cost = 0.5 * float(r @ r)
+        lb, ub = self.lb, self.ub
+        z = np.clip(np.asarray(z0, dtype=float), lb, ub)
+        cost = None
         status, it = "max_iter", 0
         for it in range(1, self.max_iter + 1):
+            r, J = (np.asarray(v) for v in self._rj(z, p))  # views of the compiled buffers
+            r = r.ravel()
+            if cost is None:
+                cost = 0.5 * float(r @ r)
             g = J.T @ r
             H = J.T @ J
             H.flat[:: H.shape[0] + 1] += 1e-9 * (1.0 + H.diagonal())
-            d, _, flag, _ = daqp.solve(H, g, self._A, self.ub - z, self.lb - z)
+            d, _, flag, _ = daqp.solve(H, g, self._A, ub - z, lb - z)
             if flag < 1 or not np.all(np.isfinite(d)):
                 status = f"qp_failed({flag})"
                 break
@@ -116,16 +119,14 @@ class GaussNewtonSQP:
                 if cn <= cost + 1e-4 * a * slope or a < 1e-4:
                     break
                 a *= 0.5
-            z = np.clip(z + a * d, self.lb, self.ub)
-            r, J = (np.asarray(v) for v in self._rj(z, p))
-            r = r.ravel()
-            cost_old, cost = cost, 0.5 * float(r @ r)
+            z = np.clip(z + a * d, lb, ub)
+            cost_old, cost = cost, cn
             if cost_old - cost <= self.tol * (1.0 + cost_old):
                 status = "ok"
                 break
-        if not (np.all(np.isfinite(z)) and np.isfinite(cost)):
-            return SolveResult(np.clip(np.nan_to_num(z0), self.lb, self.ub), np.inf, it, "nan", _ms(t0))
-        return SolveResult(z.copy(), cost, it, status, _ms(t0))
+        if cost is None or not (np.all(np.isfinite(z)) and np.isfinite(cost)):
+            return SolveResult(np.clip(np.nan_to_num(np.asarray(z0, dtype=float)), lb, ub), np.inf, it, "nan", _ms(t0))
+        return SolveResult(z, cost, it, status, _ms(t0))
 
 
 class IpoptSolver:

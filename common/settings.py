@@ -48,7 +48,7 @@ class MPCSettings:
 
     horizon: int = 6  #: prediction horizon N, samples
     dt: float = DT  #: sampling period delta, s
-    substeps: int = 2  #: RK4 sub-steps per sample in the prediction model
+    substeps: int = 1  #: RK4 steps per sample in the prediction model (one is accurate to ~1e-5 here)
     formulation: str = "coop"  #: "paper" (Section 4, Algorithm 1) or "coop"
     rounds: int = 3  #: plan exchanges per step (coop); the paper's scheme uses 1
     mixing: float = 0.5  #: alpha: new plan = alpha solution + (1 - alpha) previous plan

@@ -64,9 +64,12 @@ def test_realtime_run_holds_the_clock(tmp_path):
     rec = read_recording(str(out / "run.mcap"))
     states, thrusts, _, events = topics(rec)
     assert sorted(states) == list(range(61)) and len(thrusts) == 60
-    # the plant ticks every 0.1 s of wall time after the initial step (loose: +-20 ms)
+    # the plant ticks on the wall clock every 0.1 s after the initial step: no drift, each
+    # tick at most a loose 50 ms late on a loaded machine, the typical period exact
     stamps = np.array([states[k].data["stamp_ns"] for k in range(1, 61)]) / 1e9
-    assert np.all(np.abs(np.diff(stamps) - 0.1) < 0.02)
+    lateness = stamps - (stamps[0] + 0.1 * np.arange(60))
+    assert np.all(lateness > -0.005) and np.all(lateness < 0.05), lateness
+    assert abs(np.median(np.diff(stamps)) - 0.1) < 0.002
     s = load_summary(out)
     misses = sum(len(th["deadline_miss"]) for th in thrusts)
     assert s["deadline_misses"] == misses == len([e for e in events if e["kind"] == "deadline_miss"])

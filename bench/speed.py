@@ -1,0 +1,761 @@
+"""Speed of the controllers, measured side by side in one run on this machine.
+
+    python -m bench.speed [--out DIR] [--quick]
+
+1. per subsystem: the fast solver (Gauss-Newton SQP + DAQP, compiled C) against IPOPT on
+   the same problems, captured from the in-process coop DMPC loop on the helix;
+2. a DMPC step in one process (``agents.loop.run_dmpc``) against a step across processes
+   over Zenoh (``launch.py``, ``summary.json`` ``step_latency_ms``);
+3. a DMPC step against a centralised MPC step (``CentralisedMPC.solve``, all five inputs)
+   on the same states, beside the paper's Table 2;
+4. the Zenoh hops of the launch run (``latency_ms.plan_hop``, ``latency_ms.state_hop``);
+5. step cost against the horizon N (in-process, interpreted CasADi, ``jit=False``);
+6. tracking error and step latency against the exchange rounds K (``launch.py --rounds K``).
+
+Prints one Markdown table (the machine at its top), writes it with all figures to
+``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
+Progress goes to stderr, one line per phase. ``--quick`` shortens every phase (~1-2 min).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from unittest import mock
+
+import casadi as ca
+import numpy as np
+
+from agents import loop
+from agents.core import (
+    SUBSYSTEM_NAMES,
+    SUBSYSTEMS,
+    CentralisedMPC,
+    RefWindow,
+    SubsystemAgent,
+    jit_cache_dir,
+    shift_plan,
+    wrap_heading_reference,
+)
+from agents.solver import GaussNewtonSQP
+from common.params import DT, INITIAL_STATE, RobotParams
+from common.reference import HelixPath
+from common.run_reference import RunReference, build_run_reference, default_cache_dir
+from common.settings import MPCSettings
+from common.summary import SETTLE_TIME_S, percentiles
+from plant.core import PlantError, PlantSimulator
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Wei et al. (2023), Table 2: computation time per step of DMPC and CMPC, ms
+PAPER_DMPC_MS = 34.8
+PAPER_CMPC_MS = 372.9
+#: the horizon the ratios of the horizon sweep refer to (the project's default)
+DEFAULT_HORIZON = MPCSettings().horizon
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """How much of each phase to run."""
+
+    collect_s: float = 15.0  #: simulated s of the in-process DMPC run that supplies problems and states
+    problems: int = 100  #: problems per subsystem timed with each solver
+    launch_s: float = 20.0  #: simulated s of the launch.py run (parts 2 and 4)
+    horizons: tuple = (1, 2, 3, 6, 10, 15, 20, 30)  #: N of the horizon sweep
+    horizon_s: float = 5.0  #: simulated s per N
+    rounds: tuple = (1, 2, 3, 5)  #: K of the rounds sweep
+    rounds_s: float = 20.0  #: simulated s per K (launch.py runs)
+    jit: bool = True  #: compiled fast solver (False: interpreted CasADi, for tests)
+    launch_timeout_s: float = 900.0  #: a launch.py run that takes longer is stopped
+
+
+FULL = BenchConfig()
+QUICK = BenchConfig(collect_s=5.0, problems=20, launch_s=12.0, horizons=(1, 3, 6, 10), horizon_s=2.0, rounds=(1, 3), rounds_s=12.0)
+
+
+def progress(text: str) -> None:
+    """One progress line on stderr."""
+    print(f"[bench.speed] {text}", file=sys.stderr, flush=True)
+
+
+# -- machine --------------------------------------------------------------------------------
+
+
+def _package_version(name: str) -> str:
+    """The installed version of a distribution, or 'not installed'."""
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (else what the platform module knows)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def machine_info() -> dict:
+    """CPU, cores and the versions that matter for the figures."""
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "cores_usable": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "python": platform.python_version(),
+        "casadi": ca.__version__,
+        "numpy": np.__version__,
+        "daqp": _package_version("daqp"),
+        "eclipse-zenoh": _package_version("eclipse-zenoh"),
+        "platform": platform.platform(),
+        "load_1min_start": load_average(),
+    }
+
+
+def load_average() -> float | None:
+    """The 1-minute load average (other work on the machine skews every figure)."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
+# -- an instrumented in-process DMPC run ----------------------------------------------------
+
+
+@dataclass
+class Solve:
+    """One call of a subsystem's solver inside the loop."""
+
+    step: int
+    z0: np.ndarray  #: warm start (the agent's previous plan)
+    p: np.ndarray  #: parameters: ProblemBuilder.pack(x0, U assumed (N, 5), RefWindow)
+    solve_ms: float
+    status: str
+
+
+@dataclass
+class Trace:
+    """What an instrumented ``run_dmpc`` saw."""
+
+    plant_calls: list = field(default_factory=list)  #: (start, end) perf_counter of each plant step
+    states: list = field(default_factory=list)  #: x_k, the state the controllers solved from at step k
+    solves: dict = field(default_factory=lambda: {n: [] for n in SUBSYSTEM_NAMES})
+    agents: dict = field(default_factory=dict)
+    error: str | None = None  #: the PlantError that ended the run early, if any
+
+    @property
+    def steps(self) -> int:
+        """Completed steps."""
+        return len(self.plant_calls)
+
+
+class RecordingSolver:
+    """Forwards ``solve`` to a subsystem's solver and records the problem and its time.
+
+    Recording costs a few microseconds per call (two array copies), against steps of
+    several milliseconds."""
+
+    def __init__(self, inner, trace: Trace, name: str):
+        self.inner = inner
+        self.trace = trace
+        self.name = name
+
+    def solve(self, z0, p):
+        res = self.inner.solve(z0, p)
+        self.trace.solves[self.name].append(Solve(self.trace.steps, np.array(z0, dtype=float), np.array(p, dtype=float), res.solve_ms, res.status))
+        return res
+
+
+class StampedPlant(PlantSimulator):
+    """The plant of ``run_dmpc``, stamping each step (the controllers of step k run between
+    the end of plant step k-1 and the start of plant step k)."""
+
+    def __init__(self, trace: Trace, *args, **kw):
+        super().__init__(*args, **kw)
+        self.trace = trace
+
+    def step(self, u5, t):
+        x = self.x.copy()
+        t0 = time.perf_counter()
+        out = super().step(u5, t)
+        self.trace.plant_calls.append((t0, time.perf_counter()))
+        self.trace.states.append(x)
+        return out
+
+
+def instrumented_run(params: RobotParams, settings: MPCSettings, ref: RunReference) -> Trace:
+    """Run the real ``agents.loop.run_dmpc`` with its agents' solvers recorded and its plant
+    stamped (both swapped in for the call only). A run that leaves the model's domain
+    ends early with ``trace.error`` set; what ran until then is kept."""
+    trace = Trace()
+
+    def make_agent(name, p, s):
+        agent = SubsystemAgent(name, p, s)
+        agent.solver = RecordingSolver(agent.solver, trace, name)
+        trace.agents[name] = agent
+        return agent
+
+    def make_plant(*args, **kw):
+        return StampedPlant(trace, *args, **kw)
+
+    with mock.patch.object(loop, "SubsystemAgent", make_agent), mock.patch.object(loop, "PlantSimulator", make_plant):
+        try:
+            loop.run_dmpc(params, settings, ref)
+        except PlantError as e:
+            trace.error = str(e)
+    return trace
+
+
+def step_times(trace: Trace) -> dict:
+    """Per-step times (ms) of every step but the first; step 0 is left out because it also holds
+    Algorithm 1's centralised initialisation in every agent.
+
+    * ``controllers``: plant step k-1 done -> plant step k starts (all agents, all rounds:
+      what ``step_latency_ms`` measures across processes, without the transport);
+    * ``wall``: the same plus the plant's integration;
+    * ``solve_sum``: the sum of the solve times of all subsystems and rounds.
+    """
+    calls = trace.plant_calls
+    ctrl = [(calls[k][0] - calls[k - 1][1]) * 1e3 for k in range(1, len(calls))]
+    wall = [(calls[k][1] - calls[k - 1][1]) * 1e3 for k in range(1, len(calls))]
+    sums = np.zeros(len(calls))
+    for log in trace.solves.values():
+        for s in log:
+            if s.step < len(calls):
+                sums[s.step] += s.solve_ms
+    return {"controllers": ctrl, "wall": wall, "solve_sum": sums[1:].tolist()}
+
+
+def helix_reference(params: RobotParams, duration: float, horizon: int) -> RunReference:
+    """The helix run reference (feasible target) as the plant builds it, cached likewise."""
+    return build_run_reference(params, HelixPath(), INITIAL_STATE, DT, duration, horizon, "feasible", default_cache_dir())
+
+
+def status_counts(statuses) -> dict:
+    """{status: count}."""
+    out: dict = {}
+    for s in statuses:
+        out[s] = out.get(s, 0) + 1
+    return out
+
+
+# -- part 1: fast solver against IPOPT --------------------------------------------------------
+
+
+def pick(items: list, n: int) -> list:
+    """n items spread evenly over the list (all if it has fewer)."""
+    if len(items) <= n:
+        return list(items)
+    return [items[i] for i in np.linspace(0, len(items) - 1, n).round().astype(int)]
+
+
+def time_call(solver, z0, p):
+    """(result, wall ms) of ``solver.solve(z0, p)``."""
+    t0 = time.perf_counter()
+    res = solver.solve(z0, p)
+    return res, (time.perf_counter() - t0) * 1e3
+
+
+def compare_on_problems(fast, slow, problems: list[Solve], umax: float) -> dict:
+    """Time both solvers on the same problems (alternating, after one untimed call each)
+    and measure how far their solutions are apart."""
+    time_call(fast, problems[0].z0, problems[0].p)
+    time_call(slow, problems[0].z0, problems[0].p)
+    t_fast, t_slow, dz, dcost, costs, st_fast, st_slow = [], [], [], [], [], [], []
+    for pr in problems:
+        rf, mf = time_call(fast, pr.z0, pr.p)
+        rs, ms = time_call(slow, pr.z0, pr.p)
+        t_fast.append(mf)
+        t_slow.append(ms)
+        dz.append(float(np.max(np.abs(rf.z - rs.z))))
+        dcost.append(rf.cost - rs.cost)
+        costs.append(rs.cost)
+        st_fast.append(rf.status)
+        st_slow.append(rs.status)
+    f, s = percentiles(t_fast), percentiles(t_slow)
+    return {
+        "n": len(problems),
+        "fast_ms": f,
+        "ipopt_ms": s,
+        "ratio_p50": s["p50"] / f["p50"],
+        "ratio_p99": s["p99"] / f["p99"],
+        "max_abs_du": max(dz),
+        "max_abs_du_of_bound": max(dz) / umax,
+        "max_cost_gap": max(dcost),  # J_fast - J_ipopt; J = 1/2 |r|^2
+        "median_cost": float(np.median(costs)),
+        "fast_status": status_counts(st_fast),
+        "ipopt_status": status_counts(st_slow),
+    }
+
+
+def compare_solvers(params: RobotParams, settings: MPCSettings, trace: Trace, n: int) -> dict:
+    """Part 1: per subsystem, the loop's own (fast) solver against IPOPT on n of the
+    problems the loop solved."""
+    out = {}
+    for name in SUBSYSTEM_NAMES:
+        fast = trace.agents[name].solver.inner
+        slow = SubsystemAgent(name, params, settings.with_(solver="ipopt")).solver
+        umax = float(params.tau_max[SUBSYSTEMS[name].input_index])
+        out[name] = compare_on_problems(fast, slow, pick(trace.solves[name], n), umax)
+    return out
+
+
+# -- part 3: centralised MPC on the same states -----------------------------------------------
+
+
+def cmpc_variants(params: RobotParams, settings: MPCSettings) -> dict:
+    """The centralised controllers to time: {key: (label, CentralisedMPC)}.
+
+    ``CentralisedMPC`` builds its SQP from interpreted CasADi SX (it only initialises the
+    agents); for a like-for-like comparison with the compiled subsystems the bench also
+    gives one the same ``GaussNewtonSQP`` compiled to C (cached in the JIT cache)."""
+    out = {}
+    if settings.jit:
+        cm = CentralisedMPC(params, settings)
+        cm.solver = GaussNewtonSQP(cm.b.central_residual(), cm.solver.lb, cm.solver.ub, max_iter=settings.max_iter, cache_dir=jit_cache_dir())
+        out["sqp_compiled"] = ("CMPC, sqp, compiled C", cm)
+    out["sqp_sx"] = ("CMPC, sqp, SX (as CentralisedMPC builds it)", CentralisedMPC(params, settings))
+    out["ipopt"] = ("CMPC, IPOPT", CentralisedMPC(params, settings.with_(solver="ipopt")))
+    return out
+
+
+def time_cmpc_chain(cm: CentralisedMPC, states: list, ref: RunReference) -> tuple[list, list, list]:
+    """``cm.solve`` on the DMPC run's states in order, each warm-started from the previous
+    solution shifted by one sample (as a CMPC would run). Returns (ms, solutions, statuses)."""
+    times, sols, st = [], [], []
+    U_prev = None
+    for k, x0 in enumerate(states):
+        xr, ur = ref.window(k)
+        window = RefWindow(wrap_heading_reference(xr, x0[5]), ur)
+        guess = None if U_prev is None else shift_plan(U_prev, 1)
+        t0 = time.perf_counter()
+        U, res = cm.solve(x0, window, guess)
+        times.append((time.perf_counter() - t0) * 1e3)
+        sols.append(U)
+        st.append(res.status)
+        U_prev = U
+    return times, sols, st
+
+
+def dmpc_vs_cmpc(params: RobotParams, settings: MPCSettings, trace: Trace, ref: RunReference) -> dict:
+    """Part 3: CMPC steps (sqp, ipopt) on the DMPC run's states against the DMPC steps."""
+    dm = step_times(trace)
+    out = {"horizon": settings.horizon, "rounds": settings.rounds, "dmpc_solve_sum_ms": percentiles(dm["solve_sum"]), "dmpc_controllers_ms": percentiles(dm["controllers"]), "cmpc": {}}
+    sols = {}
+    for key, (label, cm) in cmpc_variants(params, settings).items():
+        times, sols[key], st = time_cmpc_chain(cm, trace.states, ref)
+        s = percentiles(times[1:])  # step 0 left out as for DMPC
+        out["cmpc"][key] = {
+            "label": label,
+            "ms": s,
+            "status": status_counts(st),
+            "ratio_solve_sum": out["dmpc_solve_sum_ms"]["p50"] / s["p50"],
+            "ratio_controllers": out["dmpc_controllers_ms"]["p50"] / s["p50"],
+        }
+    ref_key = "sqp_compiled" if "sqp_compiled" in sols else "sqp_sx"
+    out["max_abs_du_sqp_vs_ipopt"] = float(max(np.max(np.abs(a - b)) for a, b in zip(sols[ref_key], sols["ipopt"], strict=True)))
+    out["paper"] = {"dmpc_ms": PAPER_DMPC_MS, "cmpc_ms": PAPER_CMPC_MS, "ratio": PAPER_DMPC_MS / PAPER_CMPC_MS}
+    return out
+
+
+# -- parts 2, 4, 6: launch.py runs --------------------------------------------------------------
+
+
+def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0) -> dict:
+    """One ``launch.py --quiet`` run as a subprocess into run_dir (replaced if it holds an
+    earlier run of this bench). Returns the exit code, the last error line, the summary."""
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    cmd = [sys.executable, str(ROOT / "launch.py"), "--duration", f"{duration:g}", "--quiet", "--out", str(run_dir), *flags]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        code, err = proc.returncode, (proc.stderr.strip().splitlines() or [""])[-1] if proc.returncode else ""
+    except subprocess.TimeoutExpired:
+        code, err = None, f"timed out after {timeout:g} s"
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return {"cmd": " ".join(["launch.py", *cmd[2:]]), "exit": code, "error": err, "wall_s": time.perf_counter() - t0, "summary": summary}
+
+
+def launch_figures(run: dict) -> dict:
+    """The figures of a launch run this bench reports."""
+    s = run["summary"]
+    lat = s.get("latency_ms") or {}
+    return {
+        "exit": run["exit"],
+        "error": run["error"],
+        "wall_s": run["wall_s"],
+        "steps": s.get("steps"),
+        "completed": s.get("completed"),
+        "step_latency_ms": s.get("step_latency_ms"),
+        "plan_hop_ms": lat.get("plan_hop"),
+        "state_hop_ms": lat.get("state_hop"),
+        "rms_position_error_m": s.get("rms_position_error_m"),
+        "max_position_error_m": s.get("max_position_error_m"),
+        "cmd": run["cmd"],
+    }
+
+
+def in_process_vs_zenoh(trace: Trace, launch: dict) -> dict:
+    """Part 2: the in-process DMPC step against the step across processes."""
+    st = step_times(trace)
+    ctrl, wall = percentiles(st["controllers"]), percentiles(st["wall"])
+    zen = launch["step_latency_ms"] or {}
+    ratio = zen["p50"] / ctrl["p50"] if zen.get("p50") else None
+    return {"in_process_controllers_ms": ctrl, "in_process_wall_ms": wall, "zenoh_step_latency_ms": zen, "ratio_p50": ratio}
+
+
+def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
+    """Part 6: one lockstep launch.py run per K; K = 3 (the default) reuses part 2's run
+    when it has the same duration."""
+    res = {}
+    for K in cfg.rounds:
+        if K == MPCSettings().rounds and cfg.rounds_s == cfg.launch_s:
+            res[K] = dict(default_run, reused="part 2's run")
+            continue
+        progress(f"  rounds K = {K}: launch.py --rounds {K} --duration {cfg.rounds_s:g}")
+        res[K] = launch_figures(run_launch(out / f"rounds-{K}", cfg.rounds_s, ["--rounds", str(K)], cfg.launch_timeout_s))
+    return res
+
+
+# -- part 5: horizon sweep ----------------------------------------------------------------------
+
+
+def horizon_sweep(params: RobotParams, cfg: BenchConfig) -> dict:
+    """Part 5: in-process DMPC (default settings but ``jit=False``: interpreted CasADi SX, no
+    compilation) for each N, each with the helix reference built for that horizon."""
+    res = {}
+    for N in cfg.horizons:
+        progress(f"  horizon N = {N}: {cfg.horizon_s:g} s of helix, in process, jit=False")
+        settings = MPCSettings(horizon=N, jit=False)
+        ref = helix_reference(params, cfg.horizon_s, N)
+        t0 = time.perf_counter()
+        trace = instrumented_run(params, settings, ref)
+        st = step_times(trace)
+        res[N] = {
+            "controllers_ms": percentiles(st["controllers"]),
+            "solve_sum_ms": percentiles(st["solve_sum"]),
+            "steps": trace.steps,
+            "planned_steps": ref.steps,
+            "error": trace.error,
+            "wall_s": time.perf_counter() - t0,
+        }
+    return res
+
+
+# -- the table ----------------------------------------------------------------------------------
+
+
+def ms(v) -> str:
+    """A time in ms, 3 significant digits ('-' if missing)."""
+    return "-" if v is None else f"{v:.3g} ms"
+
+
+def num(v, digits: int = 3) -> str:
+    """A number, ``digits`` significant digits ('-' if missing)."""
+    return "-" if v is None else f"{v:.{digits}g}"
+
+
+def centimetres(v) -> str:
+    """A length given in m, in cm ('-' if missing)."""
+    return "-" if v is None else f"{v * 100:.3g} cm"
+
+
+def row(part, bench, case, p50="", p99="", ratio="", notes="") -> list:
+    """One table row."""
+    return [str(part), bench, case, p50, p99, ratio, notes]
+
+
+def statuses(counts: dict) -> str:
+    """{'ok': 98, 'max_iter': 2} -> 'ok 98, max_iter 2'."""
+    return ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
+def rows_solvers(r: dict, jit: bool) -> list:
+    """Part 1: two rows per subsystem."""
+    fast = "sqp, compiled C" if jit else "sqp, SX (jit=False)"
+    out = []
+    for name, c in r.items():
+        notes = f"n = {c['n']}; max abs du = {c['max_abs_du']:.2g} ({c['max_abs_du_of_bound'] * 100:.2g} % of the bound); max cost gap J_fast - J_IPOPT = {c['max_cost_gap']:.2g} (median J {c['median_cost']:.2g})"
+        out.append(row(1, "solver, same problems", f"{name}: fast ({fast})", ms(c["fast_ms"]["p50"]), ms(c["fast_ms"]["p99"]), "", f"status {statuses(c['fast_status'])}; IPOPT status {statuses(c['ipopt_status'])}"))
+        out.append(row(1, "solver, same problems", f"{name}: IPOPT", ms(c["ipopt_ms"]["p50"]), ms(c["ipopt_ms"]["p99"]), f"IPOPT/fast {num(c['ratio_p50'])} (p99 {num(c['ratio_p99'])})", notes))
+    return out
+
+
+def rows_transport(r: dict, launch_s: float, cores: int) -> list:
+    """Part 2: in process (with and without the plant) and across processes."""
+    z = r["zenoh_step_latency_ms"]
+    return [
+        row(2, "DMPC step", "one process (run_dmpc), controllers only", ms(r["in_process_controllers_ms"]["p50"]), ms(r["in_process_controllers_ms"]["p99"]), "", f"plant step k-1 done -> plant step k starts; n = {r['in_process_controllers_ms']['n']}; the 5 agents one after the other"),
+        row(2, "DMPC step", "one process (run_dmpc), with plant", ms(r["in_process_wall_ms"]["p50"]), ms(r["in_process_wall_ms"]["p99"]), "", "adds the plant's RK4 (10 sub-steps) and allocation"),
+        row(2, "DMPC step", f"across processes over Zenoh (launch.py, {launch_s:g} s)", ms(z.get("p50")), ms(z.get("p99")), f"Zenoh/one process {num(r['ratio_p50'])}", f"summary step_latency_ms: state sent -> last final plan in, n = {z.get('n')}; 5 agent processes on {cores} cores"),
+    ]
+
+
+def rows_cmpc(r: dict) -> list:
+    """Part 3: the DMPC step, each CMPC variant with the ratio, the paper's figures."""
+    ss, cc = r["dmpc_solve_sum_ms"], r["dmpc_controllers_ms"]
+    N, K = r["horizon"], r["rounds"]
+    out = [
+        row(3, "DMPC vs CMPC", f"DMPC step: sum of 5 x {K} solve times", ms(ss["p50"]), ms(ss["p99"]), "", f"same states as the CMPC rows, n = {ss['n']}"),
+        row(3, "DMPC vs CMPC", "DMPC step: wall, one process", ms(cc["p50"]), ms(cc["p99"]), "", "as part 2"),
+    ]
+    for c in r["cmpc"].values():
+        out.append(row(3, "DMPC vs CMPC", f"{c['label']}, N = {N}, {5 * N} decision variables", ms(c["ms"]["p50"]), ms(c["ms"]["p99"]), f"DMPC/CMPC {num(c['ratio_solve_sum'], 2)} (solves), {num(c['ratio_controllers'], 2)} (wall)", f"warm start: previous solution shifted; status {statuses(c['status'])}"))
+    p = r["paper"]
+    out.append(row(3, "DMPC vs CMPC", "paper, Table 2 (DMPC vs CMPC)", f"{p['dmpc_ms']:g} ms vs {p['cmpc_ms']:g} ms", "", f"DMPC/CMPC {p['ratio']:.3f}", f"max abs du CMPC sqp vs IPOPT here: {r['max_abs_du_sqp_vs_ipopt']:.2g}"))
+    return out
+
+
+def rows_hops(launch: dict) -> list:
+    """Part 4: the plan and state hops of the launch run."""
+    out = []
+    for key, label, what in (("plan_hop_ms", "plan", "agent sends final plan -> plant receives it"), ("state_hop_ms", "state", "plant sends state -> agent receives it")):
+        h = launch.get(key) or {}
+        out.append(row(4, "Zenoh hop", f"{label} message", ms(h.get("p50")), ms(h.get("p99")), "", f"{what}; n = {h.get('n')}, max {ms(h.get('max'))}"))
+    return out
+
+
+def outcome(steps, planned, error) -> str:
+    """'50/50 steps', or how the run stopped early."""
+    return f"{steps}/{planned} steps" + (f"; stopped: {error}" if error else "")
+
+
+def rows_horizon(r: dict, horizon_s: float) -> list:
+    """Part 5: one row per N, the ratio against the default horizon."""
+    base = r.get(DEFAULT_HORIZON) or next(iter(r.values()))
+    base_n = DEFAULT_HORIZON if DEFAULT_HORIZON in r else next(iter(r))
+    out = []
+    for N, h in r.items():
+        c = h["controllers_ms"]
+        ratio = f"x{num(c['p50'] / base['controllers_ms']['p50'])} vs N = {base_n}" if c["p50"] and base["controllers_ms"]["p50"] else ""
+        notes = f"solves {ms(h['solve_sum_ms']['p50'])}; {outcome(h['steps'], h['planned_steps'], h['error'])}"
+        out.append(row(5, f"step vs N (one process, jit=False, {horizon_s:g} s, reference built per N)", f"N = {N}", ms(c["p50"]), ms(c["p99"]), ratio, notes))
+    return out
+
+
+def rows_rounds(r: dict, rounds_s: float) -> list:
+    """Part 6: one row per K, the latency ratio against the first K."""
+    first = next(iter(r.values()))["step_latency_ms"] or {}
+    out = []
+    for K, x in r.items():
+        lat = x["step_latency_ms"] or {}
+        ratio = f"x{num(lat['p50'] / first['p50'])} vs K = {next(iter(r))}" if lat.get("p50") and first.get("p50") else ""
+        ok = "completed" if x["exit"] == 0 else f"failed ({x['exit']}): {x['error']}"
+        notes = f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}" + (f"; {x['reused']}" if x.get("reused") else "")
+        out.append(row(6, f"rounds (launch.py, lockstep, {rounds_s:g} s)", f"K = {K}", ms(lat.get("p50")), ms(lat.get("p99")), ratio, notes))
+    return out
+
+
+def header_lines(machine: dict, cfg: BenchConfig, quick: bool) -> list[str]:
+    """The machine and the run's settings, above the table."""
+    s = MPCSettings()
+    fast = "compiled C" if cfg.jit else "interpreted SX"
+    return [
+        f"**Machine:** {machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), Python {machine['python']}, casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, eclipse-zenoh {machine['eclipse-zenoh']}); 1-min load average {machine['load_1min_start']} at the start, {machine.get('load_1min_end')} at the end",
+        f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); in-process step times leave out step 0 (it also holds the centralised initialisation)",
+    ]
+
+
+def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) -> str:
+    """The one table: the machine on top, then a row per measurement."""
+    rows = (
+        rows_solvers(results["solvers"], cfg.jit)
+        + rows_transport(results["transport"], cfg.launch_s, machine["cores"])
+        + rows_cmpc(results["cmpc"])
+        + rows_hops(results["launch"])
+        + rows_horizon(results["horizon"], cfg.horizon_s)
+        + rows_rounds(results["rounds"], cfg.rounds_s)
+    )
+    lines = header_lines(machine, cfg, quick) + ["", "| # | benchmark | case | p50 | p99 | ratio | notes |", "|---|---|---|---|---|---|---|"]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+# -- plots --------------------------------------------------------------------------------------
+
+
+def _pyplot():
+    """matplotlib with the Agg backend, or None if it is not installed (pip install -e '.[plot]')."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    return plt
+
+
+def _scale_y(ax, values) -> None:
+    """Log y axis if the finite positive values span more than a factor of 20."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x) and x > 0])
+    if v.size and v.max() > 20 * v.min():
+        ax.set_yscale("log")
+
+
+def plot_solvers(plt, r: dict, path: Path) -> None:
+    """Bars: p50 solve time per subsystem, fast vs IPOPT, whiskers to p99 (log scale)."""
+    names = list(r)
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for off, key, label in ((-0.2, "fast_ms", "fast (SQP + DAQP)"), (0.2, "ipopt_ms", "IPOPT")):
+        p50 = np.array([r[n][key]["p50"] for n in names])
+        p99 = np.array([r[n][key]["p99"] for n in names])
+        ax.bar(x + off, p50, 0.4, yerr=[np.zeros_like(p50), p99 - p50], capsize=3, label=label)
+    ax.set_xticks(x, names)
+    ax.set_yscale("log")
+    ax.set_ylabel("solve time (ms), bar p50, whisker p99")
+    ax.set_title("Subsystem solve time on the same problems")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_horizon(plt, r: dict, horizon_s: float, path: Path) -> None:
+    """Step time (p50, whisker to p99) and solve sum against N; early-stopped runs hollow."""
+    Ns = np.array(list(r))
+    p50 = np.array([r[n]["controllers_ms"]["p50"] or np.nan for n in Ns])
+    p99 = np.array([r[n]["controllers_ms"]["p99"] or np.nan for n in Ns])
+    solves = np.array([r[n]["solve_sum_ms"]["p50"] or np.nan for n in Ns])
+    failed = np.array([r[n]["error"] is not None for n in Ns])
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.errorbar(Ns, p50, yerr=[np.zeros_like(p50), p99 - p50], fmt="-o", capsize=3, label="DMPC step, one process (p50, to p99)")
+    ax.plot(Ns, solves, "--s", label="sum of the 15 solve times (p50)")
+    if failed.any():
+        ax.plot(Ns[failed], p50[failed], "o", ms=12, mfc="none", mec="red", label="run left the model's domain early")
+    _scale_y(ax, np.r_[p50, p99, solves])
+    ax.set_xlabel("horizon N (samples of 0.1 s)")
+    ax.set_ylabel("time per step (ms)")
+    ax.set_title(f"DMPC step cost vs horizon (jit=False, {horizon_s:g} s of helix each)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_rounds(plt, r: dict, rounds_s: float, path: Path) -> None:
+    """Two panels against K: RMS position error (t >= 10 s) and step latency p50/p99."""
+    Ks = list(r)
+    rms = [np.nan if r[k]["rms_position_error_m"] is None else r[k]["rms_position_error_m"] * 100 for k in Ks]
+    lat = [r[k]["step_latency_ms"] or {} for k in Ks]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
+    a1.plot(Ks, rms, "-o")
+    a1.set_xlabel("exchange rounds K")
+    a1.set_ylabel(f"RMS position error, t >= {SETTLE_TIME_S:g} s (cm)")
+    _scale_y(a1, rms)
+    for k, v in zip(Ks, rms, strict=True):
+        if not np.isfinite(v):
+            a1.annotate("failed", (k, a1.get_ylim()[0]), color="red", ha="center")
+    a2.plot(Ks, [v.get("p50") or np.nan for v in lat], "-o", label="p50")
+    a2.plot(Ks, [v.get("p99") or np.nan for v in lat], "--s", label="p99")
+    a2.set_xlabel("exchange rounds K")
+    a2.set_ylabel("step latency (ms)")
+    a2.legend()
+    for a in (a1, a2):
+        a.set_xticks(Ks)
+        a.grid(alpha=0.3)
+    fig.suptitle(f"launch.py --rounds K, lockstep, {rounds_s:g} s of helix")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_plots(results: dict, cfg: BenchConfig, out: Path) -> list[str]:
+    """The three PNGs; none (with a note on stderr) if matplotlib is missing."""
+    plt = _pyplot()
+    if plt is None:
+        progress("matplotlib is not installed (pip install -e '.[plot]'): no plots written")
+        return []
+    paths = {"solvers": out / "solvers.png", "horizon": out / "horizon.png", "rounds": out / "rounds.png"}
+    plot_solvers(plt, results["solvers"], paths["solvers"])
+    plot_horizon(plt, results["horizon"], cfg.horizon_s, paths["horizon"])
+    plot_rounds(plt, results["rounds"], cfg.rounds_s, paths["rounds"])
+    return [str(p) for p in paths.values()]
+
+
+# -- the whole benchmark ------------------------------------------------------------------------
+
+
+def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
+    """Every phase in turn; returns the report (also written to out/speed.json)."""
+    t_start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    params = RobotParams()
+    settings = MPCSettings(jit=cfg.jit)
+    machine = machine_info()
+    results: dict = {}
+
+    progress(f"collecting problems: in-process coop DMPC, {cfg.collect_s:g} s of helix")
+    ref = helix_reference(params, cfg.collect_s, settings.horizon)
+    trace = instrumented_run(params, settings, ref)
+    if trace.error:
+        raise RuntimeError(f"the in-process DMPC run failed: {trace.error}")
+    progress(f"part 1/6: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
+    results["solvers"] = compare_solvers(params, settings, trace, cfg.problems)
+    progress(f"part 3/6: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
+    results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref)
+    progress(f"part 2/6 + 4/6: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
+    results["launch"] = launch_figures(run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s))
+    results["transport"] = in_process_vs_zenoh(trace, results["launch"])
+    progress(f"part 5/6: step cost vs horizon N in {list(cfg.horizons)}")
+    results["horizon"] = horizon_sweep(params, cfg)
+    progress(f"part 6/6: tracking error and latency vs rounds K in {list(cfg.rounds)}")
+    results["rounds"] = rounds_sweep(cfg, out, results["launch"])
+
+    machine["load_1min_end"] = load_average()
+    table = markdown_table(machine, cfg, quick, results)
+    plots = write_plots(results, cfg, out)
+    report = {
+        "machine": machine,
+        "mode": "quick" if quick else "full",
+        "config": asdict(cfg),
+        "settings": {k: v for k, v in asdict(settings).items() if k != "weights"},
+        "results": results,
+        "table": table,
+        "plots": plots,
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    (out / "speed.json").write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    return report
+
+
+def _json_default(o):
+    """NumPy scalars and arrays for json.dumps."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.speed", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "runs" / "bench"), help="output directory (speed.json, PNGs, launch runs)")
+    ap.add_argument("--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K (~1-2 min)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    report = run_benchmark(QUICK if args.quick else FULL, out, args.quick)
+    print(report["table"])
+    print(f"\nwall time {report['wall_time_s']:.0f} s; {out / 'speed.json'}" + "".join(f"; {p}" for p in report["plots"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

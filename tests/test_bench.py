@@ -1,0 +1,74 @@
+"""bench.speed end to end (``python -m bench.speed --quick``, ~40 s with a warm JIT cache):
+the table, the JSON and the plots are written, and the figures are sane. Structure and
+sanity only, never speed."""
+import importlib.util
+import json
+import subprocess
+import sys
+
+from e2e import ROOT, command_lines
+
+SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
+
+
+def positive(stats: dict) -> bool:
+    return stats["n"] > 0 and 0 < stats["p50"] <= stats["p99"] <= stats["max"]
+
+
+def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
+    out = tmp_path / "bench"
+    proc = subprocess.run([sys.executable, "-m", "bench.speed", "--quick", "--out", str(out)], check=False, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads((out / "speed.json").read_text())
+
+    # one Markdown table with the machine on top, printed and stored alike
+    assert report["table"] in proc.stdout
+    assert proc.stdout.count("| # | benchmark |") == 1
+    assert report["table"].startswith("**Machine:**")
+    for key in ("cpu", "cores", "python", "casadi"):
+        assert report["machine"][key]
+    assert report["mode"] == "quick"
+    # a progress line per phase on stderr
+    for part in range(1, 7):
+        assert f"{part}/6" in proc.stderr
+
+    res = report["results"]
+    # 1: both solvers on the same problems, and they agree
+    assert set(res["solvers"]) == set(SUBSYSTEMS)
+    for c in res["solvers"].values():
+        assert c["n"] > 0 and positive(c["fast_ms"]) and positive(c["ipopt_ms"])
+        assert c["ratio_p50"] > 0
+        assert c["max_abs_du_of_bound"] < 1e-2
+        assert abs(c["max_cost_gap"]) < 1e-3 * (1 + c["median_cost"])
+    # 2 and 4: in process vs across processes, the hops
+    t = res["transport"]
+    assert positive(t["in_process_controllers_ms"]) and positive(t["zenoh_step_latency_ms"]) and t["ratio_p50"] > 0
+    assert t["in_process_controllers_ms"]["p50"] <= t["in_process_wall_ms"]["p50"]
+    assert res["launch"]["exit"] == 0 and res["launch"]["completed"]
+    assert positive(res["launch"]["plan_hop_ms"]) and positive(res["launch"]["state_hop_ms"])
+    # 3: DMPC vs CMPC, with the paper's figures beside
+    c = res["cmpc"]
+    assert positive(c["dmpc_solve_sum_ms"]) and {"sqp_sx", "ipopt"} <= set(c["cmpc"])
+    for v in c["cmpc"].values():
+        assert positive(v["ms"]) and v["ratio_solve_sum"] > 0
+    assert abs(c["paper"]["ratio"] - 0.0348 / 0.3729) < 1e-9
+    assert c["max_abs_du_sqp_vs_ipopt"] < 0.1
+    # 5 and 6: the sweeps (JSON keys are strings)
+    assert len(res["horizon"]) >= 2
+    for h in res["horizon"].values():
+        assert h["steps"] > 0 and positive(h["controllers_ms"])
+    assert len(res["rounds"]) >= 2
+    for r in res["rounds"].values():
+        assert r["steps"] and positive(r["step_latency_ms"])
+    # the launch runs it made are where it says, and none of their processes is left
+    assert (out / "launch" / "summary.json").is_file()
+    assert [c for c in command_lines().values() if str(out) in c] == []
+
+    if importlib.util.find_spec("matplotlib") is None:  # the 'plot' extra is optional
+        assert report["plots"] == []
+        return
+    assert {p.rsplit("/", 1)[-1] for p in report["plots"]} == {"solvers.png", "horizon.png", "rounds.png"}
+    for p in report["plots"]:
+        with open(p, "rb") as fh:
+            data = fh.read()
+        assert data.startswith(b"\x89PNG") and len(data) > 1000
