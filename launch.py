@@ -45,7 +45,7 @@ def build_parser() -> Parser:
         description="Run the transformer inspection robot under distributed MPC: plant, five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    ap.add_argument("--controller", choices=["dmpc"], default="dmpc", help="control scheme")
+    ap.add_argument("--controller", choices=["dmpc", "cmpc"], default="dmpc", help="control scheme: distributed MPC (five agents) or the centralised MPC baseline (one process)")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
     ap.add_argument("--rounds", type=int_in(1, 50), default=None, help="plan exchange rounds per step (default: 3 for coop, 1 for paper)")
     ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: 0.5 coop, 1 paper)")
@@ -118,10 +118,11 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     mixing = cfg.mixing or (1.0 if cfg.dmpc == "paper" else 0.5)
     specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen])]
     slow = parse_slow(cfg.slow)
-    for name in SUBSYSTEMS:
+    controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
+    for name in controllers:
         extra = ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])] if slow and slow[0] == name else []
         specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *zen]))
-    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(SUBSYSTEMS), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
+    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(controllers), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
     return specs
 
 
@@ -314,7 +315,7 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
     if mcap.exists():
         try:
             records = read_messages(str(mcap), valid_only=True)
-            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
+            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)
             print(f"summary: {out / 'summary.json'}", flush=True)

@@ -19,12 +19,12 @@ from common.params import RobotParams
 from common.settings import WEIGHT_SETS, MPCSettings
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
-from .core import SUBSYSTEM_NAMES, PeerPlan, RefWindow, SubsystemAgent
+from .core import SUBSYSTEM_NAMES, CentralisedMPC, PeerPlan, RefWindow, SubsystemAgent
 
 
 def build_parser() -> Parser:
     ap = Parser(prog="agents", description="One single-input subsystem NMPC of the distributed MPC.")
-    ap.add_argument("role", choices=SUBSYSTEM_NAMES, help="which subsystem (its input and velocity)")
+    ap.add_argument("role", choices=SUBSYSTEM_NAMES + ("cmpc",), help="which subsystem (its input and velocity), or cmpc: the centralised MPC of all five inputs")
     ap.add_argument("--robot", default="rov0", help="robot name, key prefix dmpc/<robot>/")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="formulation")
     ap.add_argument("--rounds", type=int_in(1, 50), default=3, help="exchange rounds per step")
@@ -104,6 +104,8 @@ class AgentIO:
 
 def main(cfg) -> int:
     die_with_parent()
+    if cfg.role == "cmpc":
+        return run_centralised(cfg)
     robot = check_robot(cfg.robot)
     settings = settings_from_args(cfg)
     name = cfg.role
@@ -175,6 +177,60 @@ def main(cfg) -> int:
                         "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(plan.stale or (want and not have)),
                         "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
                     })
+                inbox.discard_before(k - 1)
+                k += 1
+            return 0
+        finally:
+            inbox.close()
+            node.close()
+
+
+def run_centralised(cfg) -> int:
+    """The centralised NMPC (the paper's CMPC baseline) as one process: same cost, model,
+    limits and messages as the agents, all five inputs, no exchange."""
+    robot = check_robot(cfg.robot)
+    settings = settings_from_args(cfg)
+    t0 = time.perf_counter()
+    ctrl = CentralisedMPC(RobotParams(), settings, compiled=True)
+    log("cmpc", f"centralised NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+    stop = {"flag": False}
+    inbox = Inbox()
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+        inbox.close()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    with open_session(config_from_args(cfg)) as session:
+        node = Node(session, robot, "cmpc")
+        io = AgentIO("cmpc", inbox, settings.horizon)
+        try:
+            keys = node.keys
+            node.subscribe(keys.state, io.on_state)
+            node.subscribe(keys.reference, io.on_reference)
+            node.subscribe(keys.event, io.on_event)
+            node.publisher(keys.plan("cmpc"))
+            node.declare_ready()
+            k = 0
+            while not stop["flag"]:
+                k = max([s for s in inbox.seqs("state") if s >= k], default=k)
+                got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)
+                if got is None:
+                    if inbox.closed:
+                        break
+                    continue
+                state, ref = got
+                if state["final"]:
+                    break
+                ready_ns = time.time_ns()
+                plan = ctrl.plan(k, state["eta"] + state["nu"], RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"])))
+                node.publish(keys.plan("cmpc"), PLAN, {
+                    "seq": k, "t": state["t"], "controller": "cmpc", "round": 0, "final": True,
+                    "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
+                    "status": plan.status, "iterations": plan.iterations, "peer_seq": {}, "stale": False,
+                    "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
+                })
                 inbox.discard_before(k - 1)
                 k += 1
             return 0

@@ -259,6 +259,7 @@ class CentralisedMPC:
         self.solver = _make_solver(settings, self.b.central_residual(), lb, -lb, compiled=compiled)
         self._rollout = self.b.rollout_function()
         self.N = N
+        self._last: tuple[int, np.ndarray] | None = None
 
     def solve(self, x0, window: RefWindow, U_guess=None) -> tuple[np.ndarray, SolveResult]:
         """Optimal inputs (N, 5) from x0 and the solver's result."""
@@ -270,6 +271,16 @@ class CentralisedMPC:
     def predict(self, x0, U, window: RefWindow) -> np.ndarray:
         p = self.b.pack(x0, U, window)
         return np.asarray(self._rollout(p, np.asarray(U, dtype=float).T)).T
+
+    def plan(self, seq: int, x0, window: RefWindow) -> Plan:
+        """The centralised controller's plan for step ``seq``, warm-started from its
+        previous plan shifted (from the target's inputs at the first step)."""
+        x0 = np.asarray(x0, dtype=float)
+        window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
+        guess = None if self._last is None else shift_plan(self._last[1], seq - self._last[0])
+        U, res = self.solve(x0, window, guess)
+        self._last = (seq, U)
+        return Plan("cmpc", seq, 0, U, self.predict(x0, U, window), res.solve_ms, res.status, res.iterations)
 
 
 class SubsystemAgent:

@@ -24,6 +24,8 @@ from common.transport import Inbox, add_zenoh_args, config_from_args, open_sessi
 from .core import DISTURBANCES, PlantError, PlantSimulator
 
 SUBSYSTEM_ORDER = ("surge", "heave", "roll", "pitch", "yaw")
+#: which of the actuated inputs [X, Z, K, M, N] each controller decides
+INPUTS_OF = {**{n: [i] for i, n in enumerate(SUBSYSTEM_ORDER)}, "cmpc": [0, 1, 2, 3, 4]}
 
 
 def build_parser() -> Parser:
@@ -74,15 +76,19 @@ class PlanBook:
             self.inbox.put(("plan", msg["seq"], name), msg)
 
     def _check_inputs(self, name: str, u) -> None:
-        if name in SUBSYSTEM_ORDER:
-            i = SUBSYSTEM_ORDER.index(name)
-            arr = np.asarray(u, dtype=float) if isinstance(u, list) else None
-            if arr is None or arr.shape != (self.N,) or not np.all(np.isfinite(arr)):
-                raise MessageError(f"plan.u: expected {self.N} finite numbers")
-            if np.any(np.abs(arr) > self.tau_max[i] * (1 + 1e-9)):
-                raise MessageError("plan.u: beyond the input limit")
-        else:
+        """u: N numbers for a subsystem, N lists of 5 for cmpc; finite, within limits."""
+        if name not in INPUTS_OF:
             raise MessageError(f"plan: controller {name!r} not supported by this plant")
+        idx = INPUTS_OF[name]
+        shape = (self.N,) if len(idx) == 1 else (self.N, len(idx))
+        try:
+            arr = np.asarray(u, dtype=float) if isinstance(u, list) else None
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
+            raise MessageError(f"plan.u: expected finite numbers of shape {shape}")
+        if np.any(np.abs(arr) > self.tau_max[idx] * (1 + 1e-9)):
+            raise MessageError("plan.u: beyond the input limit")
 
     def complete(self, seq: int):
         plans = [self.inbox.get(("plan", seq, c)) for c in self.controllers]
@@ -186,10 +192,9 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         for c, p in got.items():
             if p is not None:
                 last[c] = (k, p["u"])
-            i = SUBSYSTEM_ORDER.index(c)
             if c in last:  # this step's plan, or the previous one shifted to step k
                 seq0, u = last[c]
-                u5[i] = u[min(k - seq0, len(u) - 1)]
+                u5[INPUTS_OF[c]] = u[min(k - seq0, len(u) - 1)]
         miss = {c: 1 for c in missing}
         for c in missing:
             misses += 1

@@ -233,3 +233,24 @@ def _port_open(port):
     with socket.socket() as s:
         s.settimeout(0.2)
         return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_centralised_mpc_baseline_tracks_across_processes(tmp_path):
+    """--controller cmpc: one process deciding all five inputs, same messages."""
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--controller", "cmpc", "--duration", "20")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rec = read_recording(str(out / "run.mcap"))
+    by = rec.by_topic()
+    plans = [e.data for e in by["dmpc/rov0/plan/cmpc"]]
+    assert [p["seq"] for p in plans] == list(range(200)) and not any(t.startswith("dmpc/rov0/plan/surge") for t in by)
+    umax = np.asarray(P.tau_max)
+    for p in plans:
+        u = np.asarray(p["u"], float)
+        assert u.shape == (6, 5) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
+    states = [e.data for e in by["dmpc/rov0/state"]]
+    rms, _ = rms_against_path(states, HelixPath())
+    assert rms <= 0.02
+    s = load_summary(out)
+    assert s["controller"] == "cmpc" and set(s["solve_ms"]) == {"cmpc"}
+    assert wait_no_processes(port) == []
