@@ -45,7 +45,7 @@ def build_parser() -> Parser:
         description="Run the transformer inspection robot under distributed MPC: plant, five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    ap.add_argument("--controller", choices=["dmpc", "cmpc"], default="dmpc", help="control scheme: distributed MPC (five agents) or the centralised MPC baseline (one process)")
+    ap.add_argument("--controller", choices=["dmpc", "cmpc", "bsc"], default="dmpc", help="control scheme: distributed MPC (five agents), or a baseline in one process: centralised MPC, backstepping")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
     ap.add_argument("--rounds", type=int_in(1, 50), default=None, help="plan exchange rounds per step (default: 3 for coop, 1 for paper)")
     ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: 0.5 coop, 1 paper)")

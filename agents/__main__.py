@@ -19,12 +19,13 @@ from common.params import RobotParams
 from common.settings import WEIGHT_SETS, MPCSettings
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
+from .backstepping import BacksteppingAgent
 from .core import SUBSYSTEM_NAMES, CentralisedMPC, PeerPlan, RefWindow, SubsystemAgent
 
 
 def build_parser() -> Parser:
     ap = Parser(prog="agents", description="One single-input subsystem NMPC of the distributed MPC.")
-    ap.add_argument("role", choices=SUBSYSTEM_NAMES + ("cmpc",), help="which subsystem (its input and velocity), or cmpc: the centralised MPC of all five inputs")
+    ap.add_argument("role", choices=SUBSYSTEM_NAMES + ("cmpc", "bsc"), help="which subsystem (its input and velocity); cmpc: the centralised MPC of all five inputs; bsc: the backstepping baseline")
     ap.add_argument("--robot", default="rov0", help="robot name, key prefix dmpc/<robot>/")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="formulation")
     ap.add_argument("--rounds", type=int_in(1, 50), default=3, help="exchange rounds per step")
@@ -104,7 +105,7 @@ class AgentIO:
 
 def main(cfg) -> int:
     die_with_parent()
-    if cfg.role == "cmpc":
+    if cfg.role in ("cmpc", "bsc"):
         return run_centralised(cfg)
     robot = check_robot(cfg.robot)
     settings = settings_from_args(cfg)
@@ -186,13 +187,19 @@ def main(cfg) -> int:
 
 
 def run_centralised(cfg) -> int:
-    """The centralised NMPC (the paper's CMPC baseline) as one process: same cost, model,
-    limits and messages as the agents, all five inputs, no exchange."""
+    """A baseline deciding all five inputs in one process, no exchange: the centralised
+    NMPC (cmpc: same cost, model, limits and messages as the agents) or the backstepping
+    controller (bsc)."""
     robot = check_robot(cfg.robot)
     settings = settings_from_args(cfg)
+    name = cfg.role
     t0 = time.perf_counter()
-    ctrl = CentralisedMPC(RobotParams(), settings, compiled=True)
-    log("cmpc", f"centralised NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+    if name == "cmpc":
+        ctrl = CentralisedMPC(RobotParams(), settings, compiled=True)
+        log(name, f"centralised NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+    else:
+        ctrl = BacksteppingAgent(RobotParams(), settings.dt)
+        log(name, "backstepping controller (LOS-style heading correction, docs/backstepping.md)")
     stop = {"flag": False}
     inbox = Inbox()
 
@@ -203,14 +210,14 @@ def run_centralised(cfg) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     with open_session(config_from_args(cfg)) as session:
-        node = Node(session, robot, "cmpc")
-        io = AgentIO("cmpc", inbox, settings.horizon)
+        node = Node(session, robot, name)
+        io = AgentIO(name, inbox, settings.horizon)
         try:
             keys = node.keys
             node.subscribe(keys.state, io.on_state)
             node.subscribe(keys.reference, io.on_reference)
             node.subscribe(keys.event, io.on_event)
-            node.publisher(keys.plan("cmpc"))
+            node.publisher(keys.plan(name))
             node.declare_ready()
             k = 0
             while not stop["flag"]:
@@ -225,8 +232,8 @@ def run_centralised(cfg) -> int:
                     break
                 ready_ns = time.time_ns()
                 plan = ctrl.plan(k, state["eta"] + state["nu"], RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"])))
-                node.publish(keys.plan("cmpc"), PLAN, {
-                    "seq": k, "t": state["t"], "controller": "cmpc", "round": 0, "final": True,
+                node.publish(keys.plan(name), PLAN, {
+                    "seq": k, "t": state["t"], "controller": name, "round": 0, "final": True,
                     "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
                     "status": plan.status, "iterations": plan.iterations, "peer_seq": {}, "stale": False,
                     "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,

@@ -566,7 +566,7 @@ def header_lines(machine: dict, cfg: BenchConfig, quick: bool) -> list[str]:
     s = MPCSettings()
     fast = "compiled C" if cfg.jit else "interpreted SX"
     return [
-        f"**Machine:** {machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), Python {machine['python']}, casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, eclipse-zenoh {machine['eclipse-zenoh']}); 1-min load average {machine['load_1min_start']} at the start, {machine.get('load_1min_end')} at the end",
+        f"**Machine:** {machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), Python {machine['python']}, casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, eclipse-zenoh {machine['eclipse-zenoh']}); 1-min load average before the run {machine['load_1min_start']}",
         f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); in-process step times leave out step 0 (it also holds the centralised initialisation)",
     ]
 
@@ -719,7 +719,6 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(f"part 6/6: tracking error and latency vs rounds K in {list(cfg.rounds)}")
     results["rounds"] = rounds_sweep(cfg, out, results["launch"])
 
-    machine["load_1min_end"] = load_average()
     table = markdown_table(machine, cfg, quick, results)
     plots = write_plots(results, cfg, out)
     report = {

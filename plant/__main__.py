@@ -25,7 +25,7 @@ from .core import DISTURBANCES, PlantError, PlantSimulator
 
 SUBSYSTEM_ORDER = ("surge", "heave", "roll", "pitch", "yaw")
 #: which of the actuated inputs [X, Z, K, M, N] each controller decides
-INPUTS_OF = {**{n: [i] for i, n in enumerate(SUBSYSTEM_ORDER)}, "cmpc": [0, 1, 2, 3, 4]}
+INPUTS_OF = {**{n: [i] for i, n in enumerate(SUBSYSTEM_ORDER)}, "cmpc": [0, 1, 2, 3, 4], "bsc": [0, 1, 2, 3, 4]}
 
 
 def build_parser() -> Parser:
@@ -80,7 +80,7 @@ class PlanBook:
         if name not in INPUTS_OF:
             raise MessageError(f"plan: controller {name!r} not supported by this plant")
         idx = INPUTS_OF[name]
-        shape = (self.N,) if len(idx) == 1 else (self.N, len(idx))
+        shape = (5,) if name == "bsc" else (self.N,) if len(idx) == 1 else (self.N, len(idx))
         try:
             arr = np.asarray(u, dtype=float) if isinstance(u, list) else None
         except (TypeError, ValueError):
@@ -190,8 +190,8 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             return 1
         u5 = np.zeros(5)
         for c, p in got.items():
-            if p is not None:
-                last[c] = (k, p["u"])
+            if p is not None:  # kept as (samples, inputs): bsc sends one sample of 5
+                last[c] = (k, [p["u"]] if c == "bsc" else p["u"])
             if c in last:  # this step's plan, or the previous one shifted to step k
                 seq0, u = last[c]
                 u5[INPUTS_OF[c]] = u[min(k - seq0, len(u) - 1)]

@@ -132,3 +132,21 @@ def test_fast_solver_and_ipopt_track_equally(helix20):
     fast = position_error(run_dmpc(P, settings, helix20), HelixPath())[0]
     ref = position_error(run_dmpc(P, settings.with_(solver="ipopt"), helix20), HelixPath())[0]
     assert abs(fast - ref) <= max(0.1 * ref, 0.002)
+
+
+def test_backstepping_loop_tracks_the_feasible_target(helix20):
+    """Backstepping in one process (no Zenoh): within issue 4's 10 cm, worse than MPC."""
+    from agents.backstepping import BacksteppingController
+    from plant.core import PlantSimulator
+
+    ctrl = BacksteppingController(P, DT)
+    sim = PlantSimulator(P, INITIAL_STATE, DT, 10)
+    xs = [sim.x.copy()]
+    for k in range(helix20.steps):
+        tau = ctrl.control(sim.x, helix20.x_target[k])
+        assert np.all(np.abs(tau) <= np.asarray(P.tau_max) + 1e-12)
+        sim.step(tau, k * DT)
+        xs.append(sim.x.copy())
+    t = np.arange(len(xs)) * DT
+    e = np.linalg.norm(np.array(xs)[:, :3] - HelixPath().position(t), axis=1)[t >= 10]
+    assert np.sqrt(np.mean(e**2)) < 0.10

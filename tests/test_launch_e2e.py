@@ -254,3 +254,22 @@ def test_centralised_mpc_baseline_tracks_across_processes(tmp_path):
     s = load_summary(out)
     assert s["controller"] == "cmpc" and set(s["solve_ms"]) == {"cmpc"}
     assert wait_no_processes(port) == []
+
+
+def test_backstepping_baseline_tracks_within_10cm(tmp_path):
+    """--controller bsc: the Lyapunov backstepping baseline, its own process."""
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--controller", "bsc", "--duration", "20")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rec = read_recording(str(out / "run.mcap"))
+    by = rec.by_topic()
+    plans = [e.data for e in by["dmpc/rov0/plan/bsc"]]
+    assert [p["seq"] for p in plans] == list(range(200))
+    umax = np.asarray(P.tau_max)
+    for p in plans:
+        u = np.asarray(p["u"], float)
+        assert u.shape == (5,) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
+    rms, _ = rms_against_path([e.data for e in by["dmpc/rov0/state"]], HelixPath())
+    assert rms <= 0.10
+    assert load_summary(out)["controller"] == "bsc"
+    assert wait_no_processes(port) == []
