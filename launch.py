@@ -333,5 +333,69 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
     return 0
 
 
+STUDY = [  # the paper's experiments: (controller, disturbance, horizon)
+    ("dmpc", "none", 6), ("cmpc", "none", 6), ("bsc", "none", 6),
+    ("dmpc", "paper", 6), ("cmpc", "paper", 6), ("bsc", "paper", 6),
+    ("dmpc", "none", 1), ("dmpc", "none", 3), ("dmpc", "none", 10),
+]
+
+
+def build_study_parser() -> Parser:
+    ap = Parser(prog="launch.py study", description="Run the paper's experiments ({DMPC, CMPC, BSC} x {no disturbance, the paper's}, DMPC with N in {1, 3, 6, 10}), each a recorded run, then write the report from the recordings.")
+    ap.add_argument("study", choices=["study"])
+    ap.add_argument("--out", default=None, help="study directory (default runs/study-<timestamp>)")
+    ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time of each run, s")
+    return ap
+
+
+def study(cfg) -> int:
+    out = Path(cfg.out) if cfg.out else HERE / "runs" / ("study-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    mcaps, t0 = [], time.monotonic()
+    for i, (ctrl, dist, N) in enumerate(STUDY, 1):
+        name = f"{ctrl}-{dist}-N{N}"
+        run_dir = out / name
+        print(f"[study] {i}/{len(STUDY)} {name} ... ", end="", file=sys.stderr, flush=True)
+        if (run_dir / "run.mcap").exists():
+            print("recorded already, kept", file=sys.stderr, flush=True)
+        else:
+            cmd = [PYTHON, str(HERE / "launch.py"), "--controller", ctrl, "--disturbance", dist, "--horizon", str(N), "--duration", str(cfg.duration), "--out", str(run_dir), "--quiet"]
+            proc = subprocess.run(cmd, cwd=HERE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            last = [l for l in proc.stderr.splitlines() if l.startswith("launch.py:")]
+            print(("ok" if proc.returncode == 0 else f"exit {proc.returncode}: {last[-1] if last else ''}") + f"  ({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
+            if proc.returncode == 2:  # bad input: nothing ran
+                return 2
+        if (run_dir / "run.mcap").exists():
+            mcaps.append(str(run_dir / "run.mcap"))
+    from common.report import write_report
+
+    report = write_report(mcaps, out / "report")
+    print(f"report: {report}", flush=True)
+    return 0
+
+
+def build_report_parser() -> Parser:
+    ap = Parser(prog="launch.py report", description="Draw the paper's figures (3-8) and Table 2 from MCAP recordings alone, with report.md.")
+    ap.add_argument("report", choices=["report"])
+    ap.add_argument("mcaps", nargs="+", metavar="RUN.mcap")
+    ap.add_argument("--out", required=True, help="directory for the figures and report.md")
+    return ap
+
+
+def report(cfg) -> int:
+    from common.report import write_report
+
+    for m in cfg.mcaps:
+        if not Path(m).is_file():
+            raise ValueError(f"recording not found: {m}")
+    print(f"report: {write_report(cfg.mcaps, cfg.out)}", flush=True)
+    return 0
+
+
 if __name__ == "__main__":
-    run_entry_point("launch.py", build_parser(), main)
+    if sys.argv[1:2] == ["study"]:
+        run_entry_point("launch.py study", build_study_parser(), study)
+    elif sys.argv[1:2] == ["report"]:
+        run_entry_point("launch.py report", build_report_parser(), report)
+    else:
+        run_entry_point("launch.py", build_parser(), main)

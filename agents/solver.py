@@ -67,7 +67,8 @@ def compile_functions(name: str, functions, cache_dir: str | Path | None):
     out = []
     for f in functions:
         shapes = [f.size_out(i) for i in range(f.n_out())]
-        out.append(CompiledFunction(str(so), f.name(), [f.numel_in(i) for i in range(f.n_in())], [(r,) if c == 1 else (r, c) for r, c in shapes]))
+        # outputs stay 2-D (a one-column Jacobian, N = 1, is still a matrix)
+        out.append(CompiledFunction(str(so), f.name(), [f.numel_in(i) for i in range(f.n_in())], shapes))
     return out
 
 

@@ -14,7 +14,9 @@
 
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
-Progress goes to stderr, one line per phase. ``--quick`` shortens every phase (~1-2 min).
+Progress goes to stderr, one line per phase. On this 2-core machine the full run takes
+about a minute and ``--quick`` (shorter phases) about 30 s, once the compiled code is cached
+(~1 min more the first time: five subsystems and the centralised problem).
 """
 from __future__ import annotations
 
@@ -144,6 +146,7 @@ class Solve:
     p: np.ndarray  #: parameters: ProblemBuilder.pack(x0, U assumed (N, 5), RefWindow)
     solve_ms: float
     status: str
+    iterations: int
 
 
 @dataclass
@@ -175,7 +178,7 @@ class RecordingSolver:
 
     def solve(self, z0, p):
         res = self.inner.solve(z0, p)
-        self.trace.solves[self.name].append(Solve(self.trace.steps, np.array(z0, dtype=float), np.array(p, dtype=float), res.solve_ms, res.status))
+        self.trace.solves[self.name].append(Solve(self.trace.steps, np.array(z0, dtype=float), np.array(p, dtype=float), res.solve_ms, res.status, res.iterations))
         return res
 
 
@@ -276,10 +279,10 @@ def compare_on_problems(fast, slow, problems: list[Solve], umax: float) -> dict:
     time_call(slow, problems[0].z0, problems[0].p)
     t_fast, t_slow, dz, dcost, costs, st_fast, st_slow = [], [], [], [], [], [], []
     for pr in problems:
-        rf, mf = time_call(fast, pr.z0, pr.p)
-        rs, ms = time_call(slow, pr.z0, pr.p)
-        t_fast.append(mf)
-        t_slow.append(ms)
+        rf, ms_fast = time_call(fast, pr.z0, pr.p)
+        rs, ms_slow = time_call(slow, pr.z0, pr.p)
+        t_fast.append(ms_fast)
+        t_slow.append(ms_slow)
         dz.append(float(np.max(np.abs(rf.z - rs.z))))
         dcost.append(rf.cost - rs.cost)
         costs.append(rs.cost)
@@ -383,7 +386,8 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-        code, err = proc.returncode, (proc.stderr.strip().splitlines() or [""])[-1] if proc.returncode else ""
+        code = proc.returncode
+        err = (proc.stderr.strip().splitlines() or [""])[-1] if code else ""
     except subprocess.TimeoutExpired:
         code, err = None, f"timed out after {timeout:g} s"
     summary_path = run_dir / "summary.json"
@@ -435,6 +439,12 @@ def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
 # -- part 5: horizon sweep ----------------------------------------------------------------------
 
 
+def mean_iterations(trace: Trace) -> float | None:
+    """Mean solver iterations per solve over the whole run."""
+    its = [s.iterations for log in trace.solves.values() for s in log]
+    return float(np.mean(its)) if its else None
+
+
 def horizon_sweep(params: RobotParams, cfg: BenchConfig) -> dict:
     """Part 5: in-process DMPC (default settings but ``jit=False``: interpreted CasADi SX, no
     compilation) for each N, each with the helix reference built for that horizon."""
@@ -449,6 +459,7 @@ def horizon_sweep(params: RobotParams, cfg: BenchConfig) -> dict:
         res[N] = {
             "controllers_ms": percentiles(st["controllers"]),
             "solve_sum_ms": percentiles(st["solve_sum"]),
+            "mean_iterations": mean_iterations(trace),
             "steps": trace.steps,
             "planned_steps": ref.steps,
             "error": trace.error,
@@ -543,7 +554,7 @@ def rows_horizon(r: dict, horizon_s: float) -> list:
     for N, h in r.items():
         c = h["controllers_ms"]
         ratio = f"x{num(c['p50'] / base['controllers_ms']['p50'])} vs N = {base_n}" if c["p50"] and base["controllers_ms"]["p50"] else ""
-        notes = f"solves {ms(h['solve_sum_ms']['p50'])}; {outcome(h['steps'], h['planned_steps'], h['error'])}"
+        notes = f"solves {ms(h['solve_sum_ms']['p50'])}, {num(h['mean_iterations'], 2)} SQP iterations per solve; {outcome(h['steps'], h['planned_steps'], h['error'])}"
         out.append(row(5, f"step vs N (one process, jit=False, {horizon_s:g} s, reference built per N)", f"N = {N}", ms(c["p50"]), ms(c["p99"]), ratio, notes))
     return out
 
@@ -747,7 +758,7 @@ def _json_default(o):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.speed", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "runs" / "bench"), help="output directory (speed.json, PNGs, launch runs)")
-    ap.add_argument("--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K (~1-2 min)")
+    ap.add_argument("--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K")
     args = ap.parse_args(argv)
     out = Path(args.out)
     report = run_benchmark(QUICK if args.quick else FULL, out, args.quick)

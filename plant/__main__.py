@@ -155,7 +155,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
     last: dict[str, tuple[int, list]] = {}  # controller -> (seq, u) of its last applied plan
     misses = 0
     node.publish(keys.path, PATH, {"seq": 0, "t": 0.0, "points": ref.eta_ref[: K + 1, :3].tolist(), "target_points": ref.x_target[: K + 1, :3].tolist(), "dt": DT})
-    node.event("started", f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(book.controllers)}", data={"steps": K, "clock": cfg.clock})
+    node.event("started", f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(book.controllers)}", data={"steps": K, "clock": cfg.clock, "disturbance": cfg.disturbance, "horizon": cfg.horizon, "target": ref.target, "reference": cfg.reference, "controllers": book.controllers})
     t_start = time.monotonic() + 0.05
     for k in range(K + 1):
         t = k * DT

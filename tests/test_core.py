@@ -150,3 +150,15 @@ def test_backstepping_loop_tracks_the_feasible_target(helix20):
     t = np.arange(len(xs)) * DT
     e = np.linalg.norm(np.array(xs)[:, :3] - HelixPath().position(t), axis=1)[t >= 10]
     assert np.sqrt(np.mean(e**2)) < 0.10
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
+    """The compiled solver handles N = 1 (a one-column Jacobian) and N = 3."""
+    s = MPCSettings(horizon=horizon)
+    agent = SubsystemAgent("yaw", P, s)
+    ref = build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 2.0, horizon, "feasible", tmp_path_factory.mktemp("c"))
+    xr, ur = ref.window(0)
+    plan = agent.plan(0, 0, np.asarray(INITIAL_STATE, float), RefWindow(xr, ur), {})
+    assert plan.u.shape == (horizon,) and np.all(np.isfinite(plan.u))
+    assert plan.x_pred.shape == (horizon + 1, 12)
