@@ -273,3 +273,19 @@ def test_backstepping_baseline_tracks_within_10cm(tmp_path):
     assert rms <= 0.10
     assert load_summary(out)["controller"] == "bsc"
     assert wait_no_processes(port) == []
+
+
+@pytest.mark.parametrize("controller", ["dmpc", "cmpc"])
+def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller):
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--controller", controller, "--disturbance", "paper", "--duration", "40")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rec = read_recording(str(out / "run.mcap"))
+    by = rec.by_topic()
+    states = [e.data for e in by["dmpc/rov0/state"]]
+    rms, _ = rms_against_path(states, HelixPath())
+    assert rms <= 0.05, f"RMS {rms * 100:.2f} cm"
+    # the disturbance really acted: the recorded thrust messages carry it
+    dist = np.array([e.data["disturbance"] for e in by["dmpc/rov0/thrust"]])
+    assert np.abs(dist[:, :3]).max() > 4.9
+    assert wait_no_processes(port) == []
