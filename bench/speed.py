@@ -43,11 +43,9 @@ from agents.core import (
     CentralisedMPC,
     RefWindow,
     SubsystemAgent,
-    jit_cache_dir,
     shift_plan,
     wrap_heading_reference,
 )
-from agents.solver import GaussNewtonSQP
 from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import HelixPath
 from common.run_reference import RunReference, build_run_reference, default_cache_dir
@@ -320,17 +318,13 @@ def compare_solvers(params: RobotParams, settings: MPCSettings, trace: Trace, n:
 
 
 def cmpc_variants(params: RobotParams, settings: MPCSettings) -> dict:
-    """The centralised controllers to time: {key: (label, CentralisedMPC)}.
-
-    ``CentralisedMPC`` builds its SQP from interpreted CasADi SX (it only initialises the
-    agents); for a like-for-like comparison with the compiled subsystems the bench also
-    gives one the same ``GaussNewtonSQP`` compiled to C (cached in the JIT cache)."""
+    """The centralised controllers to time: {key: (label, CentralisedMPC)}: the SQP
+    compiled to C as the ``--controller cmpc`` process builds it (like the subsystems),
+    the SQP in interpreted CasADi SX as Algorithm 1's initialisation builds it, IPOPT."""
     out = {}
     if settings.jit:
-        cm = CentralisedMPC(params, settings)
-        cm.solver = GaussNewtonSQP(cm.b.central_residual(), cm.solver.lb, cm.solver.ub, max_iter=settings.max_iter, cache_dir=jit_cache_dir())
-        out["sqp_compiled"] = ("CMPC, sqp, compiled C", cm)
-    out["sqp_sx"] = ("CMPC, sqp, SX (as CentralisedMPC builds it)", CentralisedMPC(params, settings))
+        out["sqp_compiled"] = ("CMPC, sqp, compiled C", CentralisedMPC(params, settings, compiled=True))
+    out["sqp_sx"] = ("CMPC, sqp, SX (not compiled)", CentralisedMPC(params, settings))
     out["ipopt"] = ("CMPC, IPOPT", CentralisedMPC(params, settings.with_(solver="ipopt")))
     return out
 
@@ -601,7 +595,7 @@ def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) 
 
 
 def _pyplot():
-    """matplotlib with the Agg backend, or None if it is not installed (pip install -e '.[plot]')."""
+    """matplotlib with the Agg backend, or None if it is not installed."""
     try:
         import matplotlib
 
@@ -692,7 +686,7 @@ def write_plots(results: dict, cfg: BenchConfig, out: Path) -> list[str]:
     """The three PNGs; none (with a note on stderr) if matplotlib is missing."""
     plt = _pyplot()
     if plt is None:
-        progress("matplotlib is not installed (pip install -e '.[plot]'): no plots written")
+        progress("matplotlib is not installed: no plots written")
         return []
     paths = {"solvers": out / "solvers.png", "horizon": out / "horizon.png", "rounds": out / "rounds.png"}
     plot_solvers(plt, results["solvers"], paths["solvers"])

@@ -64,7 +64,7 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     assert (out / "launch" / "summary.json").is_file()
     assert [c for c in command_lines().values() if str(out) in c] == []
 
-    if importlib.util.find_spec("matplotlib") is None:  # the 'plot' extra is optional
+    if importlib.util.find_spec("matplotlib") is None:  # the bench then writes no plots
         assert report["plots"] == []
         return
     assert {p.rsplit("/", 1)[-1] for p in report["plots"]} == {"solvers.png", "horizon.png", "rounds.png"}
