@@ -31,7 +31,7 @@ from common.messages import EVENT, STATE, MessageError
 from common.node import Node
 from common.params import DT, INITIAL_STATE
 from common.reference import check_path, load_path
-from common.settings import WEIGHT_SETS
+from common.settings import WEIGHT_SETS, default_mixing
 from common.transport import add_zenoh_args, check_endpoint, make_config, open_session
 
 HERE = Path(__file__).resolve().parent
@@ -48,7 +48,7 @@ def build_parser() -> Parser:
     ap.add_argument("--controller", choices=["dmpc", "cmpc", "bsc"], default="dmpc", help="control scheme: distributed MPC (five agents), or a baseline in one process: centralised MPC, backstepping")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
     ap.add_argument("--rounds", type=int_in(1, 50), default=None, help="plan exchange rounds per step (default: 3 for coop, 1 for paper)")
-    ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: 0.5 coop, 1 paper)")
+    ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: min(0.5, 3/N) coop, 1 paper)")
     ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned", help="MPC weight set")
     ap.add_argument("--target", choices=["feasible", "kinematic"], default="feasible", help="what the controllers track: a feasible trajectory optimisation of the path, or the paper's kinematic reference")
     ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp", help="subproblem solver")
@@ -115,7 +115,7 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     zen = ["--connect", connect, "--mode", "client"]
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
-    mixing = cfg.mixing or (1.0 if cfg.dmpc == "paper" else 0.5)
+    mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
     specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen])]
     slow = parse_slow(cfg.slow)
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]

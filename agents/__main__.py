@@ -16,7 +16,7 @@ from common.keys import check_robot
 from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError
 from common.node import Node, die_with_parent, log
 from common.params import RobotParams
-from common.settings import WEIGHT_SETS, MPCSettings
+from common.settings import WEIGHT_SETS, MPCSettings, default_mixing
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
 from .backstepping import BacksteppingAgent
@@ -29,7 +29,7 @@ def build_parser() -> Parser:
     ap.add_argument("--robot", default="rov0", help="robot name, key prefix dmpc/<robot>/")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="formulation")
     ap.add_argument("--rounds", type=int_in(1, 50), default=3, help="exchange rounds per step")
-    ap.add_argument("--mixing", type=fraction, default=0.5, help="alpha in (0, 1]")
+    ap.add_argument("--mixing", type=fraction, default=None, help="alpha in (0, 1] (default: min(0.5, 3/N) coop, 1 paper)")
     ap.add_argument("--horizon", type=int_in(1, 100), default=6)
     ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned")
     ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp")
@@ -46,7 +46,7 @@ def settings_from_args(cfg) -> MPCSettings:
         horizon=cfg.horizon,
         formulation=cfg.dmpc,
         rounds=cfg.rounds,
-        mixing=cfg.mixing,
+        mixing=cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon),
         weights=WEIGHT_SETS[cfg.weights],
         solver=cfg.solver,
     ).validate()

@@ -162,3 +162,17 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
     plan = agent.plan(0, 0, np.asarray(INITIAL_STATE, float), RefWindow(xr, ur), {})
     assert plan.u.shape == (horizon,) and np.all(np.isfinite(plan.u))
     assert plan.x_pred.shape == (horizon + 1, 12)
+
+
+def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
+    """alpha = 0.5 rolls the robot over at N = 20 (the Jacobi iteration of five agents
+    loses stability on long horizons); the default, min(0.5, 3/N), tracks."""
+    ref = build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c"))
+    s = MPCSettings(horizon=20, jit=False)
+    assert s.mixing == pytest.approx(0.15)
+    res = run_dmpc(P, s, ref)
+    assert np.all(np.isfinite(res.u))
+    # it follows the target (which itself banks up to 1.2 rad in the start-up)
+    assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
+    with pytest.raises(Exception, match="attitude"):
+        run_dmpc(P, s.with_(mixing=0.5), ref)
