@@ -103,6 +103,31 @@ class AgentIO:
             self.inbox.close()
 
 
+def stop_on_signals(inbox: Inbox) -> dict:
+    """SIGINT/SIGTERM set the returned flag and wake the main loop (it then exits cleanly,
+    closing the Zenoh session)."""
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+        inbox.close()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    return stop
+
+
+def plan_message(plan, state: dict, ready_ns: int, final: bool, stale: bool) -> dict:
+    """The ``plan`` message (contract) of a core's Plan for the state it answers."""
+    return {
+        "seq": plan.seq, "t": state["t"], "controller": plan.controller, "round": plan.round, "final": final,
+        "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
+        "status": plan.status, "iterations": plan.iterations,
+        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(stale),
+        "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
+    }
+
+
 def main(cfg) -> int:
     die_with_parent()
     if cfg.role in ("cmpc", "bsc"):
@@ -114,15 +139,8 @@ def main(cfg) -> int:
     t0 = time.perf_counter()
     agent = SubsystemAgent(name, RobotParams(), settings)
     log(name, f"{settings.formulation} NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
-    stop = {"flag": False}
     inbox = Inbox()
-
-    def on_signal(signum, frame):
-        stop["flag"] = True
-        inbox.close()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(inbox)
     R = settings.rounds
     peer_timeout = cfg.peer_timeout or (0.02 if cfg.clock == "realtime" else 5.0)
     with open_session(config_from_args(cfg)) as session:
@@ -171,13 +189,7 @@ def main(cfg) -> int:
                     plan = agent.plan(k, r, x0, window, peer_plans)
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
                         time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
-                    node.publish(keys.plan(name), PLAN, {
-                        "seq": k, "t": state["t"], "controller": name, "round": r, "final": r == R - 1,
-                        "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
-                        "status": plan.status, "iterations": plan.iterations,
-                        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(plan.stale or (want and not have)),
-                        "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
-                    })
+                    node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(want and not have)))
                 inbox.discard_before(k - 1)
                 k += 1
             return 0
@@ -200,15 +212,8 @@ def run_centralised(cfg) -> int:
     else:
         ctrl = BacksteppingAgent(RobotParams(), settings.dt)
         log(name, "backstepping controller (LOS-style heading correction, docs/backstepping.md)")
-    stop = {"flag": False}
     inbox = Inbox()
-
-    def on_signal(signum, frame):
-        stop["flag"] = True
-        inbox.close()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(inbox)
     with open_session(config_from_args(cfg)) as session:
         node = Node(session, robot, name)
         io = AgentIO(name, inbox, settings.horizon)
@@ -232,12 +237,7 @@ def run_centralised(cfg) -> int:
                     break
                 ready_ns = time.time_ns()
                 plan = ctrl.plan(k, state["eta"] + state["nu"], RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"])))
-                node.publish(keys.plan(name), PLAN, {
-                    "seq": k, "t": state["t"], "controller": name, "round": 0, "final": True,
-                    "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
-                    "status": plan.status, "iterations": plan.iterations, "peer_seq": {}, "stale": False,
-                    "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
-                })
+                node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, True, False))
                 inbox.discard_before(k - 1)
                 k += 1
             return 0
