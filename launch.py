@@ -44,6 +44,7 @@ def build_parser() -> Parser:
         prog="launch.py",
         description="Run the transformer inspection robot under distributed MPC: plant, five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="Also: 'python launch.py study --out DIR' runs the paper's experiments and writes the report; 'python launch.py report RUN.mcap ... --out DIR' draws the paper's figures from recordings.",
     )
     ap.add_argument("--controller", choices=["dmpc", "cmpc", "bsc"], default="dmpc", help="control scheme: distributed MPC (five agents), or a baseline in one process: centralised MPC, backstepping")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
