@@ -66,9 +66,11 @@ def solve_feasible_reference(
     pos_ref = path.derivatives(t)[0]
     key = None
     if cache_dir is not None:
+        # the key covers the inputs and the code that computes the answer (model, this file)
+        code = b"".join(Path(__file__).with_name(n).read_bytes() for n in ("model.py", "feasible.py"))
         blob = json.dumps(
             [repr(params), asdict(settings), np.round(pos_ref, 12).tolist(), list(map(float, x0)), dt],
-        ).encode()
+        ).encode() + hashlib.sha256(code).digest()
         key = Path(cache_dir) / f"feasible-{hashlib.sha256(blob).hexdigest()[:20]}.npz"
         if key.is_file():
             data = np.load(key)
