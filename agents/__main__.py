@@ -117,6 +117,28 @@ def stop_on_signals(inbox: Inbox) -> dict:
     return stop
 
 
+def steps(inbox: Inbox, stop: dict, node: Node):
+    """Yield (k, state, reference window) for every step to plan, in order; when behind
+    (realtime) skip to the newest state. Ends on the final state, a signal or close."""
+    k = 0
+    while not stop["flag"]:
+        newest = max([s for s in inbox.seqs("state") if s >= k], default=k)
+        if newest > k:
+            node.event("skipped", f"skipped steps {k}..{newest - 1}", "warning", k)
+            k = newest
+        got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)  # noqa: B023 (called here)
+        if got is None:
+            if inbox.closed:
+                return
+            continue
+        state, ref = got
+        if state["final"]:
+            return
+        yield k, state, RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"]))
+        inbox.discard_before(k - 1)
+        k += 1
+
+
 def plan_message(plan, state: dict, ready_ns: int, final: bool, stale: bool) -> dict:
     """The ``plan`` message (contract) of a core's Plan for the state it answers."""
     return {
@@ -154,22 +176,8 @@ def main(cfg) -> int:
             node.subscribe(keys.event, io.on_event)
             node.publisher(keys.plan(name))
             node.declare_ready()
-            k = 0
-            while not stop["flag"]:
-                newest = max([s for s in inbox.seqs("state") if s >= k], default=k)
-                if newest > k:  # realtime: we fell behind; plan for the newest state
-                    node.event("skipped", f"skipped steps {k}..{newest - 1}", "warning", k)
-                    k = newest
-                got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)
-                if got is None:
-                    if inbox.closed:
-                        break
-                    continue
-                state, ref = got
-                if state["final"]:
-                    break
+            for k, state, window in steps(inbox, stop, node):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
-                window = RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"]))
                 for r in range(R):
                     if r == 0:
                         want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
@@ -190,8 +198,6 @@ def main(cfg) -> int:
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
                         time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
                     node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(want and not have)))
-                inbox.discard_before(k - 1)
-                k += 1
             return 0
         finally:
             inbox.close()
@@ -224,22 +230,10 @@ def run_centralised(cfg) -> int:
             node.subscribe(keys.event, io.on_event)
             node.publisher(keys.plan(name))
             node.declare_ready()
-            k = 0
-            while not stop["flag"]:
-                k = max([s for s in inbox.seqs("state") if s >= k], default=k)
-                got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)
-                if got is None:
-                    if inbox.closed:
-                        break
-                    continue
-                state, ref = got
-                if state["final"]:
-                    break
+            for k, state, window in steps(inbox, stop, node):
                 ready_ns = time.time_ns()
-                plan = ctrl.plan(k, state["eta"] + state["nu"], RefWindow(np.asarray(ref["x_ref"]), np.asarray(ref["u_ref"])))
+                plan = ctrl.plan(k, state["eta"] + state["nu"], window)
                 node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, True, False))
-                inbox.discard_before(k - 1)
-                k += 1
             return 0
         finally:
             inbox.close()
