@@ -23,6 +23,8 @@ import math
 from functools import lru_cache
 from pathlib import Path
 
+from .keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
+
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 FRAME_TRANSFORM = "foxglove.FrameTransform"
 POSE_IN_FRAME = "foxglove.PoseInFrame"
@@ -51,20 +53,6 @@ def load_schema(name: str) -> dict:
     if name not in SCHEMA_NAMES or not path.is_file():
         raise KeyError(name)
     return json.loads(path.read_text())
-
-
-class FoxgloveTopics:
-    """The Foxglove topics of robot ``robot``, under ``dmpc/<robot>/foxglove/``."""
-
-    def __init__(self, root: str):
-        """``root`` is the run's key prefix, ``Keys(robot).root`` (``dmpc/<robot>``)."""
-        base = f"{root}/foxglove"
-        self.tf = f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned->base_link
-        self.pose = f"{base}/pose"  #: foxglove.PoseInFrame: robot pose in ned, every state
-        self.path = f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
-        self.reference_path = f"{base}/reference_path"  #: foxglove.PosesInFrame: user's reference, once
-        self.target_path = f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
-        self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link
 
 
 # -- building blocks ----------------------------------------------------------------------

@@ -31,6 +31,8 @@ class Keys:
         self.plan_any = f"{self.root}/plan/*"
         self.alive_any = f"{self.root}/alive/*"
 
+        self.foxglove = FoxgloveTopics(self.root)  #: topics the recorder derives for Foxglove
+
     def plan(self, controller: str) -> str:
         return f"{self.root}/plan/{controller}"
 
@@ -40,3 +42,17 @@ class Keys:
 
     def role_of_alive(self, key: str) -> str:
         return str(key).rsplit("/", 1)[-1]
+
+
+class FoxgloveTopics:
+    """The Foxglove topics of robot ``robot``, under ``dmpc/<robot>/foxglove/``."""
+
+    def __init__(self, root: str):
+        """``root`` is the run's key prefix, ``Keys(robot).root`` (``dmpc/<robot>``)."""
+        base = f"{root}/foxglove"
+        self.tf = f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned->base_link
+        self.pose = f"{base}/pose"  #: foxglove.PoseInFrame: robot pose in ned, every state
+        self.path = f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
+        self.reference_path = f"{base}/reference_path"  #: foxglove.PosesInFrame: user's reference, once
+        self.target_path = f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
+        self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link
