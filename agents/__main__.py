@@ -59,7 +59,6 @@ class AgentIO:
         self.name = name
         self.inbox = inbox
         self.N = horizon
-        self.finished = False
 
     def on_state(self, sample):
         recv = time.time_ns()
@@ -99,7 +98,6 @@ class AgentIO:
         except MessageError:
             return
         if msg["source"] == "plant" and msg["kind"] in ("finished", "error", "stopped"):
-            self.finished = True
             self.inbox.close()
 
 
@@ -115,6 +113,22 @@ def stop_on_signals(inbox: Inbox) -> dict:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     return stop
+
+
+def controller_node(session, robot: str, name: str, inbox: Inbox, horizon: int, with_peers: bool) -> Node:
+    """A controller's Node: state, reference, events (and its peers' plans) filed in the
+    inbox, its plan publisher declared, then its liveliness token: ready."""
+    node = Node(session, robot, name)
+    io = AgentIO(name, inbox, horizon)
+    keys = node.keys
+    node.subscribe(keys.state, io.on_state)
+    node.subscribe(keys.reference, io.on_reference)
+    if with_peers:
+        node.subscribe(keys.plan_any, io.on_plan, remote_only=True)
+    node.subscribe(keys.event, io.on_event)
+    node.publisher(keys.plan(name))
+    node.declare_ready()
+    return node
 
 
 def steps(inbox: Inbox, stop: dict, node: Node):
@@ -166,16 +180,9 @@ def main(cfg) -> int:
     R = settings.rounds
     peer_timeout = cfg.peer_timeout or (0.02 if cfg.clock == "realtime" else 5.0)
     with open_session(config_from_args(cfg)) as session:
-        node = Node(session, robot, name)
-        io = AgentIO(name, inbox, settings.horizon)
+        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=True)
+        keys = node.keys
         try:
-            keys = node.keys
-            node.subscribe(keys.state, io.on_state)
-            node.subscribe(keys.reference, io.on_reference)
-            node.subscribe(keys.plan_any, io.on_plan, remote_only=True)
-            node.subscribe(keys.event, io.on_event)
-            node.publisher(keys.plan(name))
-            node.declare_ready()
             for k, state, window in steps(inbox, stop, node):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
                 for r in range(R):
@@ -221,15 +228,9 @@ def run_centralised(cfg) -> int:
     inbox = Inbox()
     stop = stop_on_signals(inbox)
     with open_session(config_from_args(cfg)) as session:
-        node = Node(session, robot, name)
-        io = AgentIO(name, inbox, settings.horizon)
+        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=False)
+        keys = node.keys
         try:
-            keys = node.keys
-            node.subscribe(keys.state, io.on_state)
-            node.subscribe(keys.reference, io.on_reference)
-            node.subscribe(keys.event, io.on_event)
-            node.publisher(keys.plan(name))
-            node.declare_ready()
             for k, state, window in steps(inbox, stop, node):
                 ready_ns = time.time_ns()
                 plan = ctrl.plan(k, state["eta"] + state["nu"], window)

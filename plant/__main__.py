@@ -52,12 +52,11 @@ def build_parser() -> Parser:
 class PlanBook:
     """Final plans by (seq, controller), validated against the limits before use."""
 
-    def __init__(self, node: Node, inbox: Inbox, controllers, horizon: int, tau_max):
+    def __init__(self, inbox: Inbox, controllers, horizon: int, tau_max):
         self.controllers = list(controllers)
         self.N = horizon
         self.inbox = inbox
         self.tau_max = np.asarray(tau_max)
-        self.node = node
 
     def on_plan(self, sample) -> None:
         recv = time.time_ns()
@@ -128,7 +127,7 @@ def main(cfg) -> int:
     with open_session(config_from_args(cfg)) as session:
         node = Node(session, robot, "plant")
         inbox = Inbox()
-        book = PlanBook(node, inbox, controllers, cfg.horizon, params.tau_max)
+        book = PlanBook(inbox, controllers, cfg.horizon, params.tau_max)
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
             for key in (node.keys.state, node.keys.reference, node.keys.thrust, node.keys.path):

@@ -235,43 +235,27 @@ def _port_open(port):
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def test_centralised_mpc_baseline_tracks_across_processes(tmp_path):
-    """--controller cmpc: one process deciding all five inputs, same messages."""
+@pytest.mark.parametrize(
+    "controller, u_shape, bound",
+    [("cmpc", (6, 5), 0.02), ("bsc", (5,), 0.10)],  # cmpc: N lists of 5; bsc: one list of 5
+)
+def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
+    """--controller cmpc (centralised MPC) and bsc (backstepping): one process deciding
+    all five inputs, with the same messages as the agents; cmpc within 2 cm, bsc 10 cm."""
     out = tmp_path / "run"
-    proc, port = run_launch(out, "--controller", "cmpc", "--duration", "20")
+    proc, port = run_launch(out, "--controller", controller, "--duration", "20")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rec = read_recording(str(out / "run.mcap"))
-    by = rec.by_topic()
-    plans = [e.data for e in by["dmpc/rov0/plan/cmpc"]]
+    by = read_recording(str(out / "run.mcap")).by_topic()
+    plans = [e.data for e in by[f"dmpc/rov0/plan/{controller}"]]
     assert [p["seq"] for p in plans] == list(range(200)) and not any(t.startswith("dmpc/rov0/plan/surge") for t in by)
     umax = np.asarray(P.tau_max)
     for p in plans:
         u = np.asarray(p["u"], float)
-        assert u.shape == (6, 5) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
-    states = [e.data for e in by["dmpc/rov0/state"]]
-    rms, _ = rms_against_path(states, HelixPath())
-    assert rms <= 0.02
-    s = load_summary(out)
-    assert s["controller"] == "cmpc" and set(s["solve_ms"]) == {"cmpc"}
-    assert wait_no_processes(port) == []
-
-
-def test_backstepping_baseline_tracks_within_10cm(tmp_path):
-    """--controller bsc: the Lyapunov backstepping baseline, its own process."""
-    out = tmp_path / "run"
-    proc, port = run_launch(out, "--controller", "bsc", "--duration", "20")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    rec = read_recording(str(out / "run.mcap"))
-    by = rec.by_topic()
-    plans = [e.data for e in by["dmpc/rov0/plan/bsc"]]
-    assert [p["seq"] for p in plans] == list(range(200))
-    umax = np.asarray(P.tau_max)
-    for p in plans:
-        u = np.asarray(p["u"], float)
-        assert u.shape == (5,) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
+        assert u.shape == u_shape and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
     rms, _ = rms_against_path([e.data for e in by["dmpc/rov0/state"]], HelixPath())
-    assert rms <= 0.10
-    assert load_summary(out)["controller"] == "bsc"
+    assert rms <= bound
+    s = load_summary(out)
+    assert s["controller"] == controller and set(s["solve_ms"]) == {controller}
     assert wait_no_processes(port) == []
 
 
