@@ -17,7 +17,6 @@ import datetime as _dt
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -32,7 +31,7 @@ from common.node import Node
 from common.params import DT, INITIAL_STATE
 from common.reference import check_path, load_path
 from common.settings import WEIGHT_SETS, default_mixing
-from common.transport import add_zenoh_args, check_endpoint, make_config, open_session
+from common.transport import add_zenoh_args, check_endpoint, free_port, make_config, open_session
 
 HERE = Path(__file__).resolve().parent
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
@@ -81,12 +80,6 @@ class Proc:
     spec: ProcSpec
     popen: subprocess.Popen
     lines: list = field(default_factory=list)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def connect_endpoint(listen: str) -> str:

@@ -10,7 +10,10 @@
    on the same states, beside the paper's Table 2;
 4. the Zenoh hops of the launch run (``latency_ms.plan_hop``, ``latency_ms.state_hop``);
 5. step cost against the horizon N (in-process, interpreted CasADi, ``jit=False``);
-6. tracking error and step latency against the exchange rounds K (``launch.py --rounds K``).
+6. tracking error and step latency against the exchange rounds K (``launch.py --rounds K``);
+7. where the CPU goes: each process's CPU per step in those launch runs (sampled from
+   /proc), and what one Zenoh message costs its publisher, the router and a subscriber
+   (``bench.cpu``): on a machine with few cores this, not the solvers, bounds the step.
 
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
@@ -25,6 +28,7 @@ import json
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -46,6 +50,8 @@ from agents.core import (
     shift_plan,
     wrap_heading_reference,
 )
+from bench.cpu import CpuSampler, cpu_per_step, message_cost
+from common.mcap_io import read_messages
 from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import HelixPath
 from common.run_reference import RunReference, build_run_reference, default_cache_dir
@@ -74,10 +80,11 @@ class BenchConfig:
     rounds_s: float = 20.0  #: simulated s per K (launch.py runs)
     jit: bool = True  #: compiled fast solver (False: interpreted CasADi, for tests)
     launch_timeout_s: float = 900.0  #: a launch.py run that takes longer is stopped
+    messages: int = 2000  #: messages of the Zenoh per-message CPU measurement (part 7)
 
 
 FULL = BenchConfig()
-QUICK = BenchConfig(collect_s=5.0, problems=20, launch_s=12.0, horizons=(1, 3, 6, 10), horizon_s=2.0, rounds=(1, 3), rounds_s=12.0)
+QUICK = BenchConfig(collect_s=5.0, problems=20, launch_s=12.0, horizons=(1, 3, 6, 10), horizon_s=2.0, rounds=(1, 3), rounds_s=12.0, messages=500)
 
 
 def progress(text: str) -> None:
@@ -378,15 +385,30 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
         shutil.rmtree(run_dir)
     cmd = [sys.executable, str(ROOT / "launch.py"), "--duration", f"{duration:g}", "--quiet", "--out", str(run_dir), *flags]
     t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sampler = CpuSampler(proc.pid)
+    sampler.start()
     try:
-        proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        _, stderr = proc.communicate(timeout=timeout)
         code = proc.returncode
-        err = (proc.stderr.strip().splitlines() or [""])[-1] if code else ""
+        err = (stderr.strip().splitlines() or [""])[-1] if code else ""
     except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)  # launch.py stops its processes on Ctrl-C
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
         code, err = None, f"timed out after {timeout:g} s"
+    finally:
+        sampler.stop()
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    return {"cmd": " ".join(["launch.py", *cmd[2:]]), "exit": code, "error": err, "wall_s": time.perf_counter() - t0, "summary": summary}
+    cpu = None
+    if (run_dir / "run.mcap").is_file() and code == 0:
+        stamps = [m.data["stamp_ns"] for m in read_messages(str(run_dir / "run.mcap"), valid_only=True) if m.topic.endswith("/state")]
+        cpu = cpu_per_step(sampler.samples, stamps)
+    return {"cmd": " ".join(["launch.py", *cmd[2:]]), "exit": code, "error": err, "wall_s": time.perf_counter() - t0, "summary": summary, "cpu": cpu}
 
 
 def launch_figures(run: dict) -> dict:
@@ -404,6 +426,7 @@ def launch_figures(run: dict) -> dict:
         "state_hop_ms": lat.get("state_hop"),
         "rms_position_error_m": s.get("rms_position_error_m"),
         "max_position_error_m": s.get("max_position_error_m"),
+        "cpu": run.get("cpu"),
         "cmd": run["cmd"],
     }
 
@@ -566,6 +589,27 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
     return out
 
 
+def rows_cpu(results: dict, cfg: BenchConfig) -> list:
+    """Part 7: CPU per step by process in the default launch run, the total for each K, and
+    Zenoh's CPU per message; the floor they set on the step latency."""
+    cores = results["cpu"]["cores"]
+    out = []
+    c = results["launch"].get("cpu")
+    if c:
+        for role, v in c["ms_per_step"].items():
+            what = "also the Zenoh router of the run" if role == "launch" else ""
+            out.append(row(7, f"CPU per step (launch.py, K = {MPCSettings().rounds}, {cfg.launch_s:g} s)", role, ms(v), "", f"{100 * v / c['total_ms_per_step']:.0f} % of all", what))
+    for K, x in results["rounds"].items():
+        ck, lat = x.get("cpu"), x.get("step_latency_ms") or {}
+        if ck:
+            floor = ck["total_ms_per_step"] / cores
+            out.append(row(7, "CPU per step, all processes", f"K = {K}", ms(ck["total_ms_per_step"]), "", f"/ {cores} cores = {ms(floor)} floor", f"step latency p50 {ms(lat.get('p50'))}; wall {ms(ck['wall_ms_per_step'])} per step; {ck['steps']} steps in {ck['window_s']:.1f} s sampled"))
+    m = results["cpu"]["message_cost"]
+    for who in ("publisher", "router", "subscriber"):
+        out.append(row(7, "Zenoh CPU per message", who, f"{m[who + '_us']:.0f} us", "", "", f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, three processes on loopback (python -m bench.cpu)"))
+    return out
+
+
 def header_lines(machine: dict, cfg: BenchConfig, quick: bool) -> list[str]:
     """The machine and the run's settings, above the table."""
     s = MPCSettings()
@@ -585,6 +629,7 @@ def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) 
         + rows_hops(results["launch"])
         + rows_horizon(results["horizon"], cfg.horizon_s)
         + rows_rounds(results["rounds"], cfg.rounds_s)
+        + rows_cpu(results, cfg)
     )
     lines = header_lines(machine, cfg, quick) + ["", "| # | benchmark | case | p50 | p99 | ratio | notes |", "|---|---|---|---|---|---|---|"]
     lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
@@ -712,17 +757,19 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     trace = instrumented_run(params, settings, ref)
     if trace.error:
         raise RuntimeError(f"the in-process DMPC run failed: {trace.error}")
-    progress(f"part 1/6: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
+    progress(f"part 1/7: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
     results["solvers"] = compare_solvers(params, settings, trace, cfg.problems)
-    progress(f"part 3/6: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
+    progress(f"part 3/7: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
     results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref)
-    progress(f"part 2/6 + 4/6: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
+    progress(f"part 2/7 + 4/7: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
     results["launch"] = launch_figures(run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s))
     results["transport"] = in_process_vs_zenoh(trace, results["launch"])
-    progress(f"part 5/6: step cost vs horizon N in {list(cfg.horizons)}")
+    progress(f"part 5/7: step cost vs horizon N in {list(cfg.horizons)}")
     results["horizon"] = horizon_sweep(params, cfg)
-    progress(f"part 6/6: tracking error and latency vs rounds K in {list(cfg.rounds)}")
+    progress(f"part 6/7: tracking error and latency vs rounds K in {list(cfg.rounds)}")
     results["rounds"] = rounds_sweep(cfg, out, results["launch"])
+    progress(f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)")
+    results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
 
     table = markdown_table(machine, cfg, quick, results)
     plots = write_plots(results, cfg, out)

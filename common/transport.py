@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import threading
 import time
 from collections import defaultdict
@@ -16,6 +17,13 @@ from collections import defaultdict
 import zenoh
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def free_port() -> int:
+    """A TCP port on loopback that is free now (for a run's own router endpoint)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client") -> None:

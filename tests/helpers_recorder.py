@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -18,17 +17,10 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import EVENT, PATH, PLAN, STATE, THRUST
-from common.transport import make_config
+from common.transport import free_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
 WAIT_S = 30.0  #: upper bound of every wait on another process
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager

@@ -29,8 +29,8 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         assert report["machine"][key]
     assert report["mode"] == "quick"
     # a progress line per phase on stderr
-    for part in range(1, 7):
-        assert f"{part}/6" in proc.stderr
+    for part in range(1, 8):
+        assert f"{part}/7" in proc.stderr
 
     res = report["results"]
     # 1: both solvers on the same problems, and they agree
@@ -60,6 +60,16 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     assert len(res["rounds"]) >= 2
     for r in res["rounds"].values():
         assert r["steps"] and positive(r["step_latency_ms"])
+    # 7: where the CPU goes: every process of the run sampled, Zenoh's cost per message
+    cpu = res["launch"]["cpu"]
+    assert {"plant", "recorder", "launch", *SUBSYSTEMS} <= set(cpu["ms_per_step"])
+    assert all(v > 0 for v in cpu["ms_per_step"].values())
+    assert abs(cpu["total_ms_per_step"] - sum(cpu["ms_per_step"].values())) < 1e-9
+    assert cpu["steps"] > 0 and cpu["wall_ms_per_step"] > 0
+    m = res["cpu"]["message_cost"]
+    assert m["received"] == m["messages"]
+    assert m["publisher_us"] > 0 and m["router_us"] > 0 and m["subscriber_us"] > 0
+    assert "| 7 | Zenoh CPU per message | router |" in report["table"]
     # the launch runs it made are where it says, and none of their processes is left
     assert (out / "launch" / "summary.json").is_file()
     assert [c for c in command_lines().values() if str(out) in c] == []
