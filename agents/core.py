@@ -279,8 +279,13 @@ class CentralisedMPC:
         window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
         guess = None if self._last is None else shift_plan(self._last[1], seq - self._last[0])
         U, res = self.solve(x0, window, guess)
+        status = res.status
+        if not res.usable:  # apply the previous plan shifted (or the target's inputs)
+            U = np.clip(window.u_ref if guess is None else guess, -self.b.umax, self.b.umax)
+            status = f"fallback({res.status})"
         self._last = (seq, U)
-        return Plan("cmpc", seq, 0, U, self.predict(x0, U, window), res.solve_ms, res.status, res.iterations)
+        x_pred, status = finite_prediction(self.predict(x0, U, window), x0, status)
+        return Plan("cmpc", seq, 0, U, x_pred, res.solve_ms, status, res.iterations)
 
 
 class SubsystemAgent:
@@ -317,8 +322,10 @@ class SubsystemAgent:
         U, _ = self._central.solve(x0, window)
         self.peers_initial = {n: U[:, s.input_index].copy() for n, s in SUBSYSTEMS.items()}
 
-    def assumed_controls(self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray) -> tuple[np.ndarray, dict, bool]:
-        """The (N, 5) assumed inputs: each peer's newest plan shifted to step ``seq``."""
+    def assumed_controls(self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray, u_target=None) -> tuple[np.ndarray, dict, bool]:
+        """The (N, 5) assumed inputs: each peer's newest plan shifted to step ``seq``; a
+        peer with no plan yet is assumed to apply the target's inputs (``u_target``, N x 5)
+        after step 0, Algorithm 1's initial plan at step 0."""
         U = np.zeros((self.N, NU))
         used, stale = {}, False
         for n, s in SUBSYSTEMS.items():
@@ -327,7 +334,10 @@ class SubsystemAgent:
                 continue
             pp = peers.get(n)
             if pp is None:
-                U[:, s.input_index] = self.peers_initial[n] if seq == 0 else 0.0
+                if seq == 0 and self.peers_initial:
+                    U[:, s.input_index] = self.peers_initial[n]
+                elif u_target is not None:
+                    U[:, s.input_index] = u_target[:, s.input_index]
                 stale = stale or seq > 0
                 used[n] = -1
                 continue
@@ -344,19 +354,36 @@ class SubsystemAgent:
         if seq == 0 and round_ == 0 and not self.peers_initial:
             self.initialise(x0, window)
         # own previous plan: this step's previous round, or the previous step's shifted
+        i = self.sub.input_index
         if self.own is None:
-            own_prev = self.peers_initial[self.name]
+            # the first plan: Algorithm 1's initialisation at step 0; a controller started
+            # (or restarted) mid-run rejoins from the target's inputs, its peers' newest
+            # plans assumed
+            own_prev = self.peers_initial[self.name] if self.peers_initial else np.array(window.u_ref[:, i], dtype=float)
         elif self.own.seq == seq:
             own_prev = self.own.u
         else:
             own_prev = shift_plan(self.own.u, seq - self.own.seq)
-        U, used, stale = self.assumed_controls(seq, peers, own_prev)
+        U, used, stale = self.assumed_controls(seq, peers, own_prev, window.u_ref)
         p = self.b.pack(x0, U, window)
         res = self.solver.solve(own_prev, p)
-        alpha = self.s.mixing
-        u_new = alpha * res.z + (1.0 - alpha) * own_prev
-        u_new = np.clip(u_new, -self.b.umax[self.sub.input_index], self.b.umax[self.sub.input_index])
-        U[:, self.sub.input_index] = u_new
-        x_pred = np.array(self._rollout(p, U.T)).T
+        status = res.status
+        if res.usable:
+            alpha = self.s.mixing
+            u_new = alpha * res.z + (1.0 - alpha) * own_prev
+        else:  # the solver failed: keep the previous plan (shifted), say so
+            u_new = own_prev
+            status = f"fallback({res.status})"
+        u_new = np.clip(u_new, -self.b.umax[i], self.b.umax[i])
+        U[:, i] = u_new
+        x_pred, status = finite_prediction(np.array(self._rollout(p, U.T)).T, x0, status)
         self.own = PeerPlan(seq, round_, u_new)
-        return Plan(self.name, seq, round_, u_new, x_pred, res.solve_ms, res.status, res.iterations, used, stale)
+        return Plan(self.name, seq, round_, u_new, x_pred, res.solve_ms, status, res.iterations, used, stale)
+
+
+def finite_prediction(x_pred: np.ndarray, x0: np.ndarray, status: str) -> tuple[np.ndarray, str]:
+    """A plan's predicted trajectory, never NaN: a non-finite prediction (the model left its
+    domain) is replaced by x0 held over the horizon, and the status says so."""
+    if np.all(np.isfinite(x_pred)):
+        return x_pred, status
+    return np.tile(np.asarray(x0, dtype=float), (x_pred.shape[0], 1)), f"{status}; prediction not finite, x0 held"

@@ -23,8 +23,11 @@ class LoopResult:
     statuses: dict
 
 
-def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10) -> LoopResult:
+def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10, restart: dict | None = None) -> LoopResult:
+    """``restart``: {subsystem: step}: that agent is replaced by a fresh one (no memory of
+    its plans) at that step, as a restarted process rejoins."""
     agents = {n: SubsystemAgent(n, params, settings) for n in SUBSYSTEMS}
+    restart = restart or {}
     plant = PlantSimulator(params, x0, settings.dt, plant_substeps, disturbance)
     K = ref.steps
     xs, us = [plant.x.copy()], []
@@ -36,6 +39,9 @@ def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, dist
         xr, ur = ref.window(k)
         window = RefWindow(xr, ur)
         latest = dict(final)
+        for n, at in restart.items():
+            if at == k:
+                agents[n] = SubsystemAgent(n, params, settings)
         for r in range(settings.rounds):
             plans = {n: a.plan(k, r, x, window, {m: p for m, p in latest.items() if m != n}) for n, a in agents.items()}
             latest = {n: PeerPlan(p.seq, p.round, p.u) for n, p in plans.items()}

@@ -12,6 +12,7 @@ residual ``r`` built in CasADi. Two solvers share that interface:
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import subprocess
 import tempfile
@@ -30,6 +31,10 @@ from .cfun import CompiledFunction
 CFLAGS = ("-O1", "-shared", "-fPIC")
 
 
+#: solver statuses whose solution is applied (ours, then IPOPT's return_status names)
+USABLE_STATUSES = frozenset({"ok", "max_iter", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded"})
+
+
 @dataclass
 class SolveResult:
     z: np.ndarray  #: the solution
@@ -37,6 +42,13 @@ class SolveResult:
     iterations: int
     status: str  #: "ok", or why not
     solve_ms: float  #: wall time inside solve(), ms
+
+    @property
+    def usable(self) -> bool:
+        """A solution to apply: finite, and the solver converged or stopped at its
+        iteration/time cap (the SQP's real-time iteration budget). A failed QP, NaN or an
+        infeasible/errored IPOPT solve is not: the controller then falls back."""
+        return bool(np.all(np.isfinite(self.z))) and math.isfinite(self.cost) and self.status in USABLE_STATUSES
 
 
 def compile_functions(name: str, functions, cache_dir: str | Path | None):

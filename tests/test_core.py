@@ -112,6 +112,58 @@ def test_dmpc_paper_formulation_tracks_the_feasible_reference(helix20):
     assert rms < 0.02
 
 
+def test_an_agent_restarted_mid_run_rejoins_and_tracking_holds(helix20):
+    """A fresh agent at step 80 (a restarted process: no plans of its own) starts from the
+    target's inputs and its peers' plans; the loop keeps tracking."""
+    res = run_dmpc(P, MPCSettings(), helix20, restart={"heave": 80, "yaw": 120})
+    rms, mx = position_error(res, HelixPath())
+    assert rms < 0.02 and mx < 0.04
+    assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= np.asarray(P.tau_max) + 1e-9)
+
+
+def test_a_failed_solve_falls_back_to_the_previous_plan_never_nan(helix20):
+    from agents.solver import SolveResult
+
+    agent = SubsystemAgent("surge", P, MPCSettings())
+    x0 = np.asarray(INITIAL_STATE, float)
+    xr, ur = helix20.window(0)
+    first = agent.plan(0, 0, x0, RefWindow(xr, ur), {})
+    assert first.status in ("ok", "max_iter")
+    # the second failure falls back to the first fallback, which is the same plan
+    for bad in (SolveResult(np.full(6, np.nan), np.nan, 3, "nan", 0.1), SolveResult(np.zeros(6), 1.0, 2, "qp_failed(-1)", 0.1)):
+        agent.solver.solve = lambda z0, p, bad=bad: bad
+        xr, ur = helix20.window(1)
+        plan = agent.plan(1, 0, x0, RefWindow(xr, ur), {})
+        assert plan.status == f"fallback({bad.status})"
+        assert_allclose(plan.u, shift_plan(first.u, 1))  # the previous plan, shifted
+        assert np.all(np.isfinite(plan.x_pred)) and np.all(np.isfinite(plan.u))
+
+
+def test_a_non_finite_prediction_is_replaced_and_reported():
+    from agents.core import finite_prediction
+
+    x0 = np.arange(12.0)
+    bad = np.ones((7, 12))
+    bad[3, 4] = np.nan
+    x_pred, status = finite_prediction(bad, x0, "ok")
+    assert np.all(x_pred == x0) and x_pred.shape == (7, 12) and "not finite" in status
+    good, st = finite_prediction(np.ones((7, 12)), x0, "ok")
+    assert st == "ok" and np.all(good == 1)
+
+
+def test_centralised_fallback_on_solver_failure(helix20):
+    from agents.solver import SolveResult
+
+    c = CentralisedMPC(P, MPCSettings())
+    x0 = np.asarray(INITIAL_STATE, float)
+    first = c.plan(0, x0, RefWindow(*helix20.window(0)))
+    c.solver.solve = lambda z0, p: SolveResult(np.full(30, np.nan), np.nan, 1, "nan", 0.1)
+    plan = c.plan(1, x0, RefWindow(*helix20.window(1)))
+    assert plan.status == "fallback(nan)"
+    assert_allclose(plan.u, shift_plan(first.u, 1))
+    assert np.all(np.isfinite(plan.x_pred))
+
+
 def test_agent_rejects_an_unknown_subsystem():
     with pytest.raises(ValueError, match="unknown subsystem"):
         SubsystemAgent("sway", P, MPCSettings())
