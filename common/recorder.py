@@ -5,8 +5,10 @@
 It subscribes to ``dmpc/<robot>/**``. The Zenoh callback only enqueues (key, payload bytes,
 receive time); one writer thread writes each message with ``log_time`` = receive time and
 ``publish_time`` = the message's ``stamp_ns`` (the receive time if it has none), derives
-the Foxglove topics from ``state`` and ``path`` messages, and flushes the chunk at least
-once a second so a killed recorder loses at most the last second. Once ready it declares
+the Foxglove topics from ``state`` and ``path`` messages, and flushes the chunk once its
+oldest message has waited ``--flush-interval`` (default ``FLUSH_INTERVAL_S`` = 0.5 s) and
+after each of the plant's events, so a SIGKILL loses at most the messages of its last
+flush interval (and any it had received but not yet written). Once ready it declares
 the liveliness token ``dmpc/<robot>/alive/recorder``. It finishes the file and exits 0 on
 the plant's ``finished`` event (which arrives after everything the plant published before
 it: same route, FIFO), on SIGINT and on SIGTERM.
@@ -30,7 +32,7 @@ from .mcap_io import McapRecorderWriter, dmpc_schema_name
 from .messages import EVENT, PATH, STATE, MessageError, type_for_key
 
 ROLE = "recorder"
-FLUSH_INTERVAL_S = 0.5  #: the writer thread flushes at least this often while data comes in
+FLUSH_INTERVAL_S = 0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
 
 
 def log(text: str) -> None:
@@ -66,6 +68,10 @@ class Recorder:
         self.received = 0  #: samples from the bus written
         self.invalid = 0  #: ... of which not valid for their type (kept as they came)
         self.derived = 0  #: Foxglove messages written
+        self.plant_events = 0  #: events from the plant written (each is flushed at once)
+        self.flushes = 0  #: flushes done by the writer thread
+        self.max_flush_lag_s = 0.0  #: longest receive -> flushed of any message (what a SIGKILL would have lost)
+        self._oldest_unflushed_ns = 0  #: receive time of the oldest unflushed message
         self.error: BaseException | None = None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
@@ -93,12 +99,18 @@ class Recorder:
         self._thread.join(timeout)
 
     def run(self) -> None:
-        """Write queued samples until ``stop``; flush every ``flush_interval_s`` while
-        there is something unflushed."""
-        last_flush, dirty = time.monotonic(), False
+        """Write queued samples until ``stop``.
+
+        The flush rule (what a SIGKILL can lose): the chunk in progress is flushed to the
+        file once the oldest message in it has waited ``flush_interval_s`` since it was
+        written, and at once after each of the plant's events (``started``, ``stopped``,
+        ``error``, ``deadline_miss``, ...). A killed recorder therefore loses the messages
+        written in its last ``flush_interval_s`` at most, plus what it had received but not
+        yet written (its queue; ``max_flush_lag_s`` measures both)."""
+        first_unflushed = None  # monotonic time the oldest unflushed message was written
         try:
             while True:
-                wait = max(0.0, last_flush + self.flush_interval_s - time.monotonic()) if dirty else None
+                wait = None if first_unflushed is None else max(0.0, first_unflushed + self.flush_interval_s - time.monotonic())
                 try:
                     item = self._queue.get(timeout=wait)
                 except queue.Empty:
@@ -106,15 +118,26 @@ class Recorder:
                 if item is self._STOP:
                     break
                 if item is not None:
+                    plant_events = self.plant_events
                     self.handle(*item)
-                    dirty = True
-                if dirty and time.monotonic() - last_flush >= self.flush_interval_s:
-                    self.writer.flush()
-                    last_flush, dirty = time.monotonic(), False
-            self.write_derived(self.deriver.on_finish(), time.time_ns(), None)
+                    if first_unflushed is None:
+                        first_unflushed, self._oldest_unflushed_ns = time.monotonic(), item[2]
+                    if self.plant_events != plant_events:
+                        self._flush()
+                        first_unflushed = None
+                if first_unflushed is not None and time.monotonic() - first_unflushed >= self.flush_interval_s:
+                    self._flush()
+                    first_unflushed = None
+            self.write_derived(self.deriver.on_finish(), time.time_ns(), None)  # the rest is written by finish()
         except BaseException as exc:  # noqa: BLE001 - reported by main, the file is finished there
             self.error = exc
             self.finished.set()
+
+    def _flush(self) -> None:
+        """Flush the chunk in progress to the file (and count how late that was)."""
+        self.writer.flush()
+        self.flushes += 1
+        self.max_flush_lag_s = max(self.max_flush_lag_s, (time.time_ns() - self._oldest_unflushed_ns) / 1e9)
 
     def handle(self, key: str, payload: bytes, receive_ns: int) -> None:
         """Write one sample and what derives from it.
@@ -136,8 +159,10 @@ class Recorder:
             self.write_derived(self.deriver.on_state(msg), receive_ns, publish_ns)
         elif mtype is PATH:
             self.write_derived(self.deriver.on_path(msg), receive_ns, publish_ns)
-        elif mtype is EVENT and msg["source"] == "plant" and msg["kind"] == "finished":
-            self.finished.set()
+        elif mtype is EVENT and msg["source"] == "plant":
+            self.plant_events += 1  # run() flushes after it
+            if msg["kind"] == "finished":
+                self.finished.set()
 
     def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
@@ -220,7 +245,8 @@ def main(config: RecorderConfig) -> int:
         return 1
     log(
         f"finished {config.out} {why} after {time.monotonic() - started:.1f} s: {writer.message_count} messages written "
-        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.derived} foxglove)"
+        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.derived} foxglove); "
+        f"{recorder.flushes} flushes, a message waited at most {recorder.max_flush_lag_s:.2f} s from receipt to flushed"
     )
     return 0
 
