@@ -7,9 +7,13 @@ Layout of a recording:
 - one channel per topic, message encoding ``json``; topics are the run's key expressions;
 - ``log_time`` is the recorder's receive time and ``publish_time`` the sender's
   ``stamp_ns``, both ns since the Unix epoch;
-- chunks compressed with zstd, flushed at least once a second by the recorder, so a file
-  whose writer died before ``finish()`` still gives back every flushed chunk
-  (``read_recording`` falls back to a stream reader for such files).
+- chunks compressed with zstd, flushed by the recorder at least every
+  ``common.recorder.FLUSH_INTERVAL_S`` (0.5 s) and after each of the plant's events, so a
+  file whose writer died before ``finish()`` still gives back every flushed chunk
+  (``read_recording`` falls back to a stream reader for such files);
+- a run's recording is one or more segments in its run directory: ``run.mcap``, then
+  ``run-2.mcap``, ``run-3.mcap``, ... when the recorder was restarted; all but the last
+  may be unfinished. ``run_segments`` lists them, ``read_run`` reads them all.
 
 Every message of a run is kept: a payload that is not valid for its type is written as it
 came, on its topic's channel (schema id 0 when the topic has no known type).
@@ -17,9 +21,12 @@ came, on its topic's channel (schema id 0 when the topic has no known type).
 from __future__ import annotations
 
 import json
+import re
 import struct
 import threading
 from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import zstandard
@@ -307,3 +314,95 @@ def _read_stream(path: str) -> Recording:
         except _TRUNCATION_ERRORS:
             pass  # the first incomplete record: everything before it is kept
     return Recording(messages, schemas, channels, False, metadata)
+
+
+# -- a run's segments -----------------------------------------------------------------------
+#: The first segment of a run's recording, in its run directory.
+RUN_MCAP = "run.mcap"
+
+
+def segment_path(first, n: int) -> Path:
+    """The n-th segment (from 1) of the recording whose first segment is ``first``:
+    ``run.mcap``, then ``run-2.mcap``, ``run-3.mcap``, ... beside it."""
+    first = Path(first)
+    return first if n == 1 else first.with_name(f"{first.stem}-{n}{first.suffix}")
+
+
+def run_segments(run_dir_or_mcap) -> list[Path]:
+    """The segments of one run's recording that exist, in order.
+
+    A directory means its ``run.mcap`` and ``run-<n>.mcap`` (n >= 2); a file ``X.mcap``
+    means itself and the ``X-<n>.mcap`` beside it (so ``run.mcap`` gives the whole run, and
+    ``run-2.mcap``, which has no ``run-2-<n>.mcap``, gives itself). Segments come in the
+    order of n; a missing number is skipped. Empty if there is no such file."""
+    p = Path(run_dir_or_mcap)
+    first = p / RUN_MCAP if p.is_dir() else p
+    later = re.compile(re.escape(first.stem) + r"-([1-9][0-9]*)" + re.escape(first.suffix))
+    numbered = []
+    if first.parent.is_dir():
+        for q in first.parent.iterdir():
+            m = later.fullmatch(q.name)
+            if m and int(m.group(1)) >= 2 and q.is_file():
+                numbered.append((int(m.group(1)), q))
+    return ([first] if first.is_file() else []) + [q for _, q in sorted(numbered)]
+
+
+class SegmentInfo(NamedTuple):
+    """What was read of one segment: ``finished`` True when its writer finished it (read by
+    the indexed reader), False when it was recovered by the stream reader (writer killed);
+    ``messages`` the number of messages read (recovered) from it."""
+
+    path: str
+    finished: bool
+    messages: int
+
+    def as_dict(self) -> dict:
+        return self._asdict()
+
+
+@dataclass(frozen=True)
+class RunRecording:
+    """A whole run's recording: every segment read, in segment order (``read_run``)."""
+
+    segments: list  #: SegmentInfo of each segment, in order
+    recordings: list  #: the Recording of each segment, in the same order
+
+    @property
+    def entries(self) -> list:
+        """Every entry of every segment: segment after segment, each in file order."""
+        return [e for rec in self.recordings for e in rec.entries]
+
+    @property
+    def finished(self) -> bool:
+        """True when every segment was finished by its writer."""
+        return all(s.finished for s in self.segments)
+
+    @property
+    def metadata(self) -> dict:
+        """Metadata records by name; the first segment's record wins over later ones."""
+        out: dict = {}
+        for rec in reversed(self.recordings):
+            out.update(rec.metadata)
+        return out
+
+    def messages(self, valid_only: bool = False) -> list:
+        """Every message as ``RecordedMessage``, in order (``valid_only``: as in
+        ``read_messages``)."""
+        return [e.message() for e in self.entries if not valid_only or is_valid(e)]
+
+    def by_topic(self) -> dict:
+        """Topic -> entries on it, in order."""
+        return group_by_topic(self.entries)
+
+
+def read_run(run_dir_or_mcap) -> RunRecording:
+    """Read every segment of a run (``run_segments``), each finished or not: a finished
+    segment with the indexed reader, a killed one up to its last flushed chunk.
+
+    Raises ``FileNotFoundError`` if the run has no segment."""
+    paths = run_segments(run_dir_or_mcap)
+    if not paths:
+        raise FileNotFoundError(f"no recording at {run_dir_or_mcap}")
+    recordings = [read_recording(str(p)) for p in paths]
+    segments = [SegmentInfo(str(p), r.finished, len(r.entries)) for p, r in zip(paths, recordings)]
+    return RunRecording(segments, recordings)
