@@ -221,6 +221,7 @@ THRUST = MessageType(
         F("plans_in_ns", "int", "plant's wall clock when the last plan for step k arrived, ns"),
         F("deadline_miss", "int_map", "controllers whose plan missed its deadline (1 each)"),
         F("plan_recv_ns", "int_map", "plant's wall clock when each controller's final plan for k arrived, ns", required=False),
+        F("fallback", "int_map", "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)", required=False),
     ),
 )
 EVENT = MessageType(

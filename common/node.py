@@ -73,7 +73,8 @@ class Node:
         self.publisher(key).put(mtype.encode(msg))
         return msg
 
-    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None) -> None:
+    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None, log: bool = True) -> None:
+        """Publish an ``event``; warnings and errors also go to stderr unless ``log`` is False."""
         msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
         if data is not None:
             msg["data"] = data
@@ -81,8 +82,8 @@ class Node:
             self.publish(self.keys.event, EVENT, msg)
         except (MessageError, zenoh.ZError):
             pass
-        if level != "info":
-            log(self.role, f"{level}: {text}")
+        if level != "info" and log:
+            _log(self.role, f"{level}: {text}")
 
     def subscribe(self, key: str, callback, remote_only: bool = False):
         """Declare a callback subscriber; ``remote_only`` skips this session's own
@@ -136,3 +137,6 @@ def die_with_parent() -> None:
 
 def log(role: str, text: str) -> None:
     print(f"[{role}] {text}", file=sys.stderr, flush=True)
+
+
+_log = log

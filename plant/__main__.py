@@ -21,8 +21,10 @@ from common.reference import load_path
 from common.run_reference import build_run_reference, default_cache_dir
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
-from .core import DISTURBANCES, PlantError, PlantSimulator
+from .core import DISTURBANCES, PlantError, PlantSimulator, SafeHold
 
+#: lockstep: while waiting for plans the plant re-sends the step's state this often, s
+RESEND_S = 1.0
 SUBSYSTEM_ORDER = ("surge", "heave", "roll", "pitch", "yaw")
 #: which of the actuated inputs [X, Z, K, M, N] each controller decides
 INPUTS_OF = {**{n: [i] for i, n in enumerate(SUBSYSTEM_ORDER)}, "cmpc": [0, 1, 2, 3, 4], "bsc": [0, 1, 2, 3, 4]}
@@ -153,6 +155,9 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
     realtime = cfg.clock == "realtime"
     last: dict[str, tuple[int, list]] = {}  # controller -> (seq, u) of its last applied plan
     misses = 0
+    hold = SafeHold(sim.params)
+    holding: set[str] = set()  # controllers under the safe hold
+    late: set[str] = set()  # controllers in a run of deadline misses
     node.publish(keys.path, PATH, {"seq": 0, "t": 0.0, "points": ref.eta_ref[: K + 1, :3].tolist(), "target_points": ref.x_target[: K + 1, :3].tolist(), "dt": DT})
     node.event("started", f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(book.controllers)}", data={"steps": K, "clock": cfg.clock, "disturbance": cfg.disturbance, "horizon": cfg.horizon, "target": ref.target, "reference": cfg.reference, "controllers": book.controllers})
     t_start = time.monotonic() + 0.05
@@ -175,8 +180,14 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         # step 0 is Algorithm 1's initialisation (every agent solves the centralised problem):
         # the plant waits for it as in lockstep, then starts the wall clock
         timed = realtime and k > 0
-        wait = max(0.0, tick + cfg.deadline * DT - time.monotonic()) if timed else cfg.plan_timeout
-        inbox.wait_for(lambda: book.complete(k) or stop["flag"], wait)
+        if timed:
+            inbox.wait_for(lambda: book.complete(k) or stop["flag"], max(0.0, tick + cfg.deadline * DT - time.monotonic()))
+        else:  # lockstep: re-send the step's inputs every second, for a controller that (re)joins late
+            give_up = time.monotonic() + cfg.plan_timeout
+            while not inbox.wait_for(lambda: book.complete(k) or stop["flag"], min(RESEND_S, max(0.0, give_up - time.monotonic()))) and time.monotonic() < give_up:
+                if not final:
+                    node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist()})
+                node.publish(keys.state, STATE, {**state, "resent": True})
         if stop["flag"]:
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
             return 130
@@ -188,17 +199,38 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             node.event("error", f"no plan from {', '.join(late)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
             return 1
         u5 = np.zeros(5)
+        out = []  # controllers whose plans have run out: the safe hold decides their inputs
         for c, p in got.items():
             if p is not None:  # kept as (samples, inputs): bsc sends one sample of 5
                 last[c] = (k, [p["u"]] if c == "bsc" else p["u"])
-            if c in last:  # this step's plan, or the previous one shifted to step k
-                seq0, u = last[c]
-                u5[INPUTS_OF[c]] = u[min(k - seq0, len(u) - 1)]
+            seq0, u = last.get(c, (k, []))
+            if k - seq0 < len(u):  # this step's plan, or an earlier one shifted to step k
+                u5[INPUTS_OF[c]] = u[k - seq0]
+            else:
+                out.append(c)
         miss = {c: 1 for c in missing}
         for c in missing:
             misses += 1
-            covered = f"its plan of step {last[c][0]} shifted" if c in last else "zero (no plan yet)"
-            node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c})
+            covered = "the safe hold (its plans ran out)" if c in out else f"its plan of step {last[c][0]} shifted"
+            first = c not in late  # say it on stderr once per run of misses
+            late.add(c)
+            node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c}, log=first)
+        late.intersection_update(missing)
+        for c in sorted(set(out) - holding):
+            node.event("fallback", f"{c}: no plan left to apply; the plant's safe hold takes its inputs (hold depth, level attitude, heading, brake surge)", "warning", k, t, data={"controller": c})
+        for c in sorted(holding - set(out)):
+            node.event("recovered", f"{c}: plans again, safe hold released for it", "info", k, t, data={"controller": c})
+        holding = set(out)
+        if out:
+            hold.engage(x)
+            safe = hold.inputs(x)
+            for c in out:
+                u5[INPUTS_OF[c]] = safe[INPUTS_OF[c]]
+        else:
+            hold.release()
+        # never a non-finite or over-limit command (plans are validated on arrival; belt and braces)
+        u5 = np.where(np.isfinite(u5), u5, hold.inputs(x))
+        u5 = np.clip(u5, -np.asarray(sim.params.tau_max), np.asarray(sim.params.tau_max))
         received = [p["_recv_ns"] for p in got.values() if p is not None]
         plans_in = max(received) if not missing else time.time_ns()  # last plan in, or the deadline
         try:
@@ -206,7 +238,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         except PlantError as exc:
             node.event("error", str(exc), "error", k, t)
             return 1
-        node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": miss, "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None}})
+        node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": miss, "fallback": {c: 1 for c in out}, "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None}})
         inbox.discard_before(k)
         if k == 0:
             t_start = time.monotonic() - DT  # tick 1 is now

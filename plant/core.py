@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.allocation import AllocationResult, ThrustAllocator
-from common.model import NX, plant_step_function
+from common.model import NX, actuated, inverse_dynamics, plant_step_function
 from common.params import RobotParams
 
 #: the plant stops the run if |phi| or |theta| exceeds this (J2 is singular at pi/2), rad
@@ -90,3 +90,51 @@ class PlantSimulator:
             )
         self.x = x_next
         return StepResult(x_next, alloc, w0)
+
+
+class SafeHold:
+    """The plant's safe fallback for a controller whose plans have run out (``--clock
+    realtime``: no plan for longer than its horizon). It holds the pose of the moment it was
+    engaged: the depth there, roll and pitch level, the heading there, and brakes surge to
+    rest. A PD law on the measured state about the static trim (the input that holds that
+    attitude at rest against the restoring forces), with natural frequencies ``omega``
+    (rad/s, critically damped) on the five actuated axes' masses including added mass,
+    clipped to the limits. The plant takes from it only the inputs of the controllers that
+    are out; the others keep their plans. Released when every controller is back."""
+
+    def __init__(self, params: RobotParams, omega=(1.0, 1.0, 2.0, 2.0, 2.0)):
+        self.params = params
+        m = np.asarray(params.mass_diag)[[0, 2, 3, 4, 5]]  # X, Z, K, M, N axes
+        w = np.asarray(omega, dtype=float)
+        self.kp = m * w**2
+        self.kp[0] = 0.0  # surge: brake only, no position hold (it has no reference then)
+        self.kd = 2.0 * m * w
+        self.umax = np.asarray(params.tau_max, dtype=float)
+        self.hold: np.ndarray | None = None  #: the held pose eta (6), None when released
+
+    @property
+    def engaged(self) -> bool:
+        return self.hold is not None
+
+    def engage(self, x) -> None:
+        if self.hold is None:
+            self.hold = np.asarray(x, dtype=float)[:6].copy()
+
+    def release(self) -> None:
+        self.hold = None
+
+    def inputs(self, x) -> np.ndarray:
+        """[X, Z, K, M, N] that hold the engaged pose from state x (finite, within limits)."""
+        x = np.asarray(x, dtype=float)
+        hold = self.hold if self.hold is not None else x[:6]
+        eta, nu = x[:6], x[6:]
+        phi, theta, psi = eta[3:6]
+        level = np.array([eta[0], eta[1], eta[2], 0.0, 0.0, eta[5]])
+        trim = actuated(inverse_dynamics(self.params, level, np.zeros(6), np.zeros(6)))
+        depth_err_body = math.cos(phi) * math.cos(theta) * (hold[2] - eta[2])  # NED down -> body z
+        heading_err = math.atan2(math.sin(hold[5] - psi), math.cos(hold[5] - psi))
+        err = np.array([0.0, depth_err_body, -phi, -theta, heading_err])
+        vel = nu[[0, 2, 3, 4, 5]]
+        u = trim + self.kp * err - self.kd * vel
+        u = np.where(np.isfinite(u), u, 0.0)
+        return np.clip(u, -self.umax, self.umax)
