@@ -302,19 +302,27 @@ def main(cfg) -> int:
 
 
 def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupted: bool, rec_code, wall_s: float) -> int:
-    from common.mcap_io import read_messages
+    """Summarise the run from its recording (every segment in ``out``: run.mcap, then the
+    run-<n>.mcap of each restarted recorder, each finished or recovered up to its last
+    flush), write summary.json, print the table, and return the exit code."""
+    from common.mcap_io import read_run, run_segments
     from common.summary import format_table, summarise
 
     summary = None
-    if mcap.exists():
+    if run_segments(out):
         try:
-            records = read_messages(str(mcap), valid_only=True)
-            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"]})
+            run = read_run(out)
+            records = run.messages(valid_only=True)
+            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"], **recording_fields(run, records)})
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)
+            if len(run.segments) > 1 or not run.finished:
+                print("recording segments  " + "; ".join(f"{Path(s.path).name}: {'finished' if s.finished else 'unfinished (recovered)'}, {s.messages} messages" for s in run.segments), flush=True)
             print(f"summary: {out / 'summary.json'}", flush=True)
         except Exception as exc:  # a broken recording must not hide the run's outcome
             print(f"launch.py: could not summarise {mcap}: {exc}", file=sys.stderr)
+    else:
+        print(f"launch.py: no recording in {out}: no summary", file=sys.stderr)
     if interrupted:
         print("launch.py: interrupted; every process stopped", file=sys.stderr)
         return 130
@@ -325,6 +333,18 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
         print(f"launch.py: error: recorder exited with code {rec_code}", file=sys.stderr)
         return 1
     return 0
+
+
+def recording_fields(run, records) -> dict:
+    """The summary's account of the recording it was computed from (part of ``finish``):
+    ``recording_segments`` [{path, finished, messages}], ``recording_finished`` (every
+    segment finished by its recorder) and ``recording_gaps``: the ranges [first, last] of
+    step numbers with no recorded state between the first and the last recorded one
+    (what a killed recorder lost before its successor started). ``records``: the run's
+    valid messages."""
+    seqs = sorted({m.data["seq"] for m in records if m.topic.endswith("/state")})
+    gaps = [[a + 1, b - 1] for a, b in zip(seqs, seqs[1:]) if b > a + 1]
+    return {"recording_segments": [s.as_dict() for s in run.segments], "recording_finished": run.finished, "recording_gaps": gaps}
 
 
 STUDY = [  # the paper's experiments: (controller, disturbance, horizon)
@@ -369,18 +389,19 @@ def study(cfg) -> int:
 
 
 def build_report_parser() -> Parser:
-    ap = Parser(prog="launch.py report", description="Draw the paper's figures (3-8) and Table 2 from MCAP recordings alone, with report.md.")
+    ap = Parser(prog="launch.py report", description="Draw the paper's figures (3-8) and Table 2 from MCAP recordings alone, with report.md. Each RUN is one run: a run directory (all its segments: run.mcap, run-2.mcap, ...) or an MCAP file X.mcap (read with the X-<n>.mcap beside it); a segment whose recorder was killed is read up to its last flushed chunk.")
     ap.add_argument("report", choices=["report"])
-    ap.add_argument("mcaps", nargs="+", metavar="RUN.mcap")
+    ap.add_argument("mcaps", nargs="+", metavar="RUN", help="run directory or MCAP file (finished or not)")
     ap.add_argument("--out", required=True, help="directory for the figures and report.md")
     return ap
 
 
 def report(cfg) -> int:
+    from common.mcap_io import run_segments
     from common.report import write_report
 
     for m in cfg.mcaps:
-        if not Path(m).is_file():
+        if not run_segments(m):
             raise ValueError(f"recording not found: {m}")
     print(f"report: {write_report(cfg.mcaps, cfg.out)}", flush=True)
     return 0

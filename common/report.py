@@ -1,6 +1,9 @@
 """The paper's figures and tables from recordings alone (``python launch.py report``).
 
-Every number and curve comes from the MCAP files given: the run's settings from the
+Every number and curve comes from the MCAP files given (each run is a run directory or an
+MCAP file, read with its later segments ``X-2.mcap``, ``X-3.mcap``, ... of a restarted
+recorder; any segment may be unfinished, i.e. its recorder was killed, and is then read up to
+its last flushed chunk): the run's settings from the
 ``dmpc.run`` metadata and the plant's ``started`` event, the trajectory from ``state``, the
 controls from ``thrust``, the computation time from the plans' ``solve_ms`` and the step
 latency from the stamps. Figures (PNG, matplotlib):
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .mcap_io import read_recording, read_messages
+from .mcap_io import read_run
 from .params import RobotParams
 from .summary import SETTLE_TIME_S, summarise
 
@@ -47,6 +50,7 @@ class Run:
     summary: dict
     label: str = ""
     per_update_ms: list = field(default_factory=list)
+    segments: list = field(default_factory=list)  #: SegmentInfo of each MCAP file read, in order
 
     @property
     def diverged(self) -> bool:
@@ -55,10 +59,15 @@ class Run:
 
 
 def load_run(path: str) -> Run:
-    """Reduce one MCAP file to a Run (raises ValueError for a file that is not a run)."""
-    rec = read_recording(str(path))
-    meta = rec.metadata.get("dmpc.run", {}) if isinstance(rec.metadata, dict) else {}
-    msgs = read_messages(str(path), valid_only=True)
+    """Reduce one run's recording to a Run: ``path`` is a run directory (its run.mcap,
+    run-2.mcap, ...) or an MCAP file ``X.mcap`` (with the ``X-<n>.mcap`` beside it), each
+    segment finished or not. Raises ValueError for a path that holds no recording of a run."""
+    try:
+        rec = read_run(path)
+    except FileNotFoundError:
+        raise ValueError(f"recording not found: {path}") from None
+    meta = rec.metadata.get("dmpc.run", {})
+    msgs = rec.messages(valid_only=True)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda s: s["seq"])
     thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda s: s["seq"])
     if not states:
@@ -95,6 +104,7 @@ def load_run(path: str) -> Run:
         tu=np.array([th["t"] for th in thrusts]),
         summary=summary,
         per_update_ms=[by_seq[k] for k in sorted(by_seq) if k > 0],  # step 0 is the initialisation
+        segments=list(rec.segments),
     )
 
 
@@ -191,6 +201,21 @@ def fig_controls(run: Run, path: Path, params: RobotParams) -> None:
 
 
 # -- the report ---------------------------------------------------------------------------
+def _recording_name(run: Run) -> str:
+    """`<run dir>/run.mcap` (+ the later segments' names) for the report's table."""
+    if not run.segments:
+        return f"`{Path(run.path).parent.name}/{Path(run.path).name}`"
+    first = Path(run.segments[0].path)
+    later = [Path(seg.path).name for seg in run.segments[1:]]
+    return f"`{first.parent.name}/{first.name}`" + (f" + {', '.join(f'`{n}`' for n in later)}" if later else "")
+
+
+def _recording_note(run: Run) -> str:
+    """'' when every segment was finished, else which were recovered from a killed recorder."""
+    killed = [Path(seg.path).name for seg in run.segments if not seg.finished]
+    return f"; recording unfinished (recorder killed, read up to its last flush): {', '.join(killed)}" if killed else ""
+
+
 def _cm(v) -> str:
     return "-" if v is None else f"{v * 100:.2f} cm"
 
@@ -234,13 +259,13 @@ def write_report(paths: list[str], out: str | Path) -> Path:
     lines += ["| recording | controller | N | disturbance | RMS | max | steps | outcome |", "|---|---|---|---|---|---|---|---|"]
     for r in runs:
         s = r.summary
-        outcome = "diverged / stopped" if r.diverged else "completed"
-        lines.append(f"| `{Path(r.path).parent.name}/{Path(r.path).name}` | {r.controller} | {r.horizon} | {r.disturbance} | {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} | {s['steps']} | {outcome} |")
+        outcome = ("diverged / stopped" if r.diverged else "completed") + _recording_note(r)
+        lines.append(f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} | {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} | {s['steps']} | {outcome} |")
     lines += ["", "## Table 2: computation time per update", ""]
     lines += ["| controller | this project, mean (ms) | p50 (ms) | paper (ms, MATLAB fmincon, i7-10700) |", "|---|---|---|---|"]
     t2 = {}
     for c in ("cmpc", "dmpc"):
-        rs = [r for r in base if r.controller == c]
+        rs = [r for r in base if r.controller == c and r.per_update_ms]
         if rs:
             v = np.asarray(rs[0].per_update_ms)
             t2[c] = float(v.mean())
@@ -277,5 +302,5 @@ def write_report(paths: list[str], out: str | Path) -> Path:
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps({"runs": [{"path": r.path, "controller": r.controller, "horizon": r.horizon, "disturbance": r.disturbance, "rms_position_error_m": r.summary["rms_position_error_m"], "max_position_error_m": r.summary["max_position_error_m"], "per_update_ms_mean": float(np.mean(r.per_update_ms)) if r.per_update_ms else None, "diverged": r.diverged} for r in runs], "table2_ms": t2, "figures": figures}, indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps({"runs": [{"path": r.path, "controller": r.controller, "horizon": r.horizon, "disturbance": r.disturbance, "rms_position_error_m": r.summary["rms_position_error_m"], "max_position_error_m": r.summary["max_position_error_m"], "per_update_ms_mean": float(np.mean(r.per_update_ms)) if r.per_update_ms else None, "diverged": r.diverged, "segments": [seg.as_dict() for seg in r.segments]} for r in runs], "table2_ms": t2, "figures": figures}, indent=2) + "\n")
     return report
