@@ -134,42 +134,7 @@ def wait_for(pred, timeout):
     return None
 
 
-def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path):
-    """SIGINT to launch.py mid-run: exit 130 within seconds, a finished MCAP, a summary of
-    what ran, no process left. A client joining the --listen endpoint sees the run."""
-    import zenoh
-
-    from common.transport import make_config
-
-    out = tmp_path / "run"
-    port = free_port()
-    err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
-    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
-    try:
-        got = []
-        conf = make_config(connect=[f"tcp/127.0.0.1:{port}"], mode="client")
-        with zenoh.open(wait_for(lambda: conf if _port_open(port) else None, 60) or conf) as session:
-            sub = session.declare_subscriber("dmpc/rov0/state", lambda s: got.append(bytes(s.payload)))
-            try:
-                assert wait_for(lambda: len(got) >= 20, 120), "no state reached a client joining the run"
-            finally:
-                sub.undeclare()
-        t0 = time.monotonic()
-        p.send_signal(signal.SIGINT)
-        code = p.wait(15)
-        assert code == 130
-        assert time.monotonic() - t0 < 10
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert wait_no_processes(port) == []
-    rec = read_recording(str(out / "run.mcap"))
-    assert rec.finished
-    states = rec.by_topic()["dmpc/rov0/state"]
-    assert len(states) >= 20
-    s = load_summary(out)
-    assert s["interrupted"] is True and s["steps"] >= 19
+# Ctrl-C (SIGINT to launch.py alone and to its process group, both clocks): tests/test_durability.py
 
 
 def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
@@ -225,14 +190,6 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     assert rec.finished
     errors = [e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("level") == "error"]
     assert errors and errors[0]["source"] == "plant"
-
-
-def _port_open(port):
-    import socket
-
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 @pytest.mark.parametrize(
