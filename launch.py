@@ -63,6 +63,7 @@ def build_parser() -> Parser:
     ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="seconds the plant waits for a plan before failing the run")
     ap.add_argument("--startup-timeout", type=positive_float, default=180.0, help="seconds to wait for every process to be ready")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--restarts", type=int_in(0, 100), default=3, help="times a controller or the recorder that dies or hangs during the run is restarted before the run fails")
     ap.add_argument("--slow", metavar="CONTROLLER:MS:EVERY", default=None, help="testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step")
     add_zenoh_args(ap, mode_default="router")
     return ap
@@ -72,7 +73,8 @@ def build_parser() -> Parser:
 class ProcSpec:
     role: str
     argv: list
-    critical: bool = True  #: its failure ends the run
+    critical: bool = True  #: its failure ends the run (unless it can be restarted)
+    restartable: bool = False  #: launch.py restarts it when it dies or hangs (bounded)
 
 
 @dataclass
@@ -110,12 +112,12 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
-    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen])]
+    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True)]
     slow = parse_slow(cfg.slow)
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
     for name in controllers:
         extra = ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])] if slow and slow[0] == name else []
-        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *zen]))
+        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *zen], restartable=True))
     specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(controllers), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
     return specs
 
@@ -128,10 +130,13 @@ class Supervisor:
         self.out_dir = out_dir
         self.lock = threading.Lock()
 
-    def start(self, spec: ProcSpec) -> None:
+    def start(self, spec: ProcSpec, attempt: int = 0) -> None:
+        """Start (attempt 0) or restart (attempt n: its log is appended to) a process."""
         env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
-        log = open(self.out_dir / "logs" / f"{spec.role}.log", "w")
+        log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
+        if attempt:
+            log.write(f"--- launch.py: restart {attempt} ---\n")
         p = subprocess.Popen(spec.argv, cwd=HERE, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, text=True, bufsize=1)
         proc = Proc(spec, p)
         self.procs[spec.role] = proc
@@ -178,9 +183,82 @@ class Supervisor:
                 except subprocess.TimeoutExpired:
                     pass
 
+    def kill(self, role: str) -> None:
+        """SIGKILL a process group at once (a hung process) and reap it."""
+        p = self.procs[role].popen
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
+
     def tail(self, role: str, n: int = 3) -> str:
         lines = [l for l in self.procs[role].lines if l.strip()] if role in self.procs else []
         return " | ".join(lines[-n:])
+
+
+class Restarter:
+    """Bounded restarts of the run's restartable processes (the controllers and the
+    recorder). A process that exits before the plant has finished is restarted with the
+    same command line (the recorder into the run's next segment, run-<n>.mcap); one whose
+    liveliness token is gone while the process still runs (hung: its Zenoh lease expired)
+    is killed first. Each restart is an ``event`` (kind ``restart``) on the bus, published
+    once the new process is ready for the recorder, so that the recording says so."""
+
+    def __init__(self, sup: Supervisor, node: Node, limit: int, out: Path):
+        self.sup, self.node, self.limit, self.out = sup, node, limit, out
+        self.count: dict[str, int] = {}
+        self.ready: set[str] = set()  # roles seen alive since their last (re)start
+        self.pending: dict[str, dict] = {}  # role -> restart event waiting for it to be ready
+        self.seq = 0  # the newest step seen on the bus (for the events' seq and t)
+
+    def check(self, restart: bool = True) -> str | None:
+        """One pass (``restart`` False: only publish the pending events); returns an error
+        text when a process is beyond its restarts."""
+        alive = self.node.alive()
+        for role, proc in list(self.sup.procs.items()):
+            if not proc.spec.restartable or not restart:
+                continue
+            if role in alive:
+                self.ready.add(role)
+            code = proc.popen.poll()
+            if code is None and role in self.ready and role not in alive:
+                reason = "hung (its liveliness token expired)"
+                self.sup.kill(role)
+            elif code is not None:
+                reason = f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals() else f"exited with code {code}"
+            else:
+                continue
+            n = self.count.get(role, 0) + 1
+            if n > self.limit:
+                return f"{role} {reason}; not restarted again: --restarts {self.limit} used up ({self.sup.tail(role)})"
+            self.count[role] = n
+            spec = proc.spec
+            if role == "recorder":  # a new segment: the killed one keeps its flushed chunks
+                argv = list(spec.argv)
+                argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
+                spec = ProcSpec(spec.role, argv, spec.critical, spec.restartable)
+            self.ready.discard(role)
+            self.sup.start(spec, attempt=n)
+            with self.sup.lock:
+                print(f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})", file=sys.stderr, flush=True)
+            self.pending[role] = {"role": role, "attempt": n, "limit": self.limit, "reason": reason, "step": self.seq, "wall_ns": time.time_ns()}
+        for role in [r for r in self.pending if r in alive and "recorder" in alive]:
+            d = self.pending.pop(role)
+            self.ready.add(role)
+            self.node.event("restart", f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s", "warning", self.seq, self.seq * DT, data=d, log=False)
+        return None
+
+    def flush_events(self, timeout: float = 5.0) -> None:
+        """Before the run ends: wait (bounded) for restarted processes to be ready, so that
+        their restart events reach the recording."""
+        deadline = time.monotonic() + timeout
+        while self.pending and time.monotonic() < deadline:
+            self.check(restart=False)
+            time.sleep(0.05)
 
 
 class Progress:
@@ -244,12 +322,14 @@ def main(cfg) -> int:
     t_start = time.monotonic()
     with open_session(conf) as session:
         node = Node(session, cfg.robot, "launch")
+        restarter = Restarter(sup, node, cfg.restarts, out)
 
         def on_state(sample):
             try:
                 msg = STATE.decode(bytes(sample.payload))
             except MessageError:
                 return
+            restarter.seq = max(restarter.seq, msg["seq"])
             progress.update(msg["seq"], sup.lock)
 
         def on_event(sample):
@@ -282,11 +362,16 @@ def main(cfg) -> int:
                     if code != 0:
                         outcome["error"] = outcome["error"] or f"plant exited with code {code}: {sup.tail('plant')}"
                     break
-                # after the plant's finished event the others end on their own (code 0)
-                bad = [(r, c) for r, c in sup.failed() if r != "plant" and (c != 0 or not outcome["finished"])]
+                # after the plant's finished event the others end on their own (code 0);
+                # before it, a controller or the recorder that dies or hangs is restarted
+                if not outcome["finished"]:
+                    outcome["error"] = outcome["error"] or restarter.check()
+                bad = [(r, c) for r, c in sup.failed() if r != "plant" and not sup.procs[r].spec.restartable]
+                bad += [(r, c) for r, c in sup.failed() if outcome["finished"] and c != 0 and r != "plant"]
                 if bad:
                     r, c = bad[0]
                     outcome["error"] = f"{r} exited with code {c}: {sup.tail(r)}"
+            restarter.flush_events()
             if sys.stderr.isatty() and not cfg.quiet:
                 print(file=sys.stderr)
             if outcome["error"] is None and not interrupted["flag"]:

@@ -183,6 +183,7 @@ def main(cfg) -> int:
         node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=True)
         keys = node.keys
         try:
+            was_late = False
             for k, state, window in steps(inbox, stop, node):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
                 for r in range(R):
@@ -198,8 +199,10 @@ def main(cfg) -> int:
                         pp = inbox.get(("plan", s, rr, p)) or inbox.latest(p)
                         if pp is not None:
                             peer_plans[p] = pp
-                    if not have and want:
-                        node.event("stale", f"step {k} round {r}: peers late, using their newest plans", "warning", k, state["t"])
+                    if not have and want:  # on stderr once per run of late rounds
+                        late = sorted({p for _, _, p in want} - {p for s, rr, p in want if inbox.get(("plan", s, rr, p)) is not None})
+                        node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, log=not was_late)
+                    was_late = bool(want and not have)
                     ready_ns = time.time_ns()
                     plan = agent.plan(k, r, x0, window, peer_plans)
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:

@@ -112,11 +112,33 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "completed": bool(finished),
         "rejected_messages": rejected,
         "errors": [e["text"] for e in events if e.get("level") == "error"],
+        **fault_fields(events, thrusts, plans),
         "mcap": mcap_path,
     }
     if extra:
         out.update(extra)
     return out
+
+
+def fault_fields(events, thrusts, plans) -> dict:
+    """What went wrong and how it was covered: ``restarts`` (launch.py's restart events:
+    role, attempt, reason, step), ``safe_hold_steps`` (steps on which the plant's safe hold
+    gave some controller's inputs, by controller) and ``solver_fallbacks`` (plans that kept
+    the previous plan because the solve failed, by controller)."""
+    restarts = [
+        {k: (e.get("data") or {}).get(k) for k in ("role", "attempt", "reason", "step")}
+        for e in events
+        if e.get("source") == "launch" and e.get("kind") == "restart"
+    ]
+    hold: dict[str, int] = defaultdict(int)
+    for th in thrusts:
+        for c in th.get("fallback") or {}:
+            hold[c] += 1
+    failed: dict[str, int] = defaultdict(int)
+    for p in plans:
+        if str(p.get("status", "")).startswith("fallback"):
+            failed[p.get("controller", "?")] += 1
+    return {"restarts": restarts, "safe_hold_steps": dict(hold), "solver_fallbacks": dict(failed)}
 
 
 def format_table(summary: dict) -> str:
@@ -132,6 +154,8 @@ def format_table(summary: dict) -> str:
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
+        *(["restarts          " + "; ".join(f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"])] if summary.get("restarts") else []),
+        *(["safe hold steps   " + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())] if summary.get("safe_hold_steps") else []),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]
     lines += [f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  max {f(s['max'], 1, ' ms')}" for n, s in summary["solve_ms"].items()]

@@ -137,11 +137,11 @@ def wait_for(pred, timeout):
 # Ctrl-C (SIGINT to launch.py alone and to its process group, both clocks): tests/test_durability.py
 
 
-def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
+def test_a_dying_agent_beyond_its_restarts_ends_the_run_with_a_clear_error(tmp_path):
     out = tmp_path / "run"
     port = free_port()
     err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
-    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120", "--restarts", "0"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     try:
         assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text(), 120)
         pid = agent_pid(port, "yaw")
@@ -157,7 +157,7 @@ def test_a_dying_agent_ends_the_run_with_a_clear_error(tmp_path):
             p.wait()
     assert p.returncode == 1
     last = [l for l in err.splitlines() if l.startswith("launch.py: error")]
-    assert last and "yaw" in last[-1]
+    assert last and "yaw killed by SIGKILL" in last[-1] and "--restarts 0 used up" in last[-1]
     assert "Traceback" not in err
     assert wait_no_processes(port) == []
     assert read_recording(str(out / "run.mcap")).finished
