@@ -312,10 +312,9 @@ def test_sigkill_of_the_recorder_keeps_every_flushed_message_and_report_reads_it
     assert "recording unfinished" in (out / "report.md").read_text()
 
 
-# Needs the lead's supervisor change (launch.py main()/Supervisor): a recorder that dies
-# mid-run is restarted with --out <run dir>/run-<n>.mcap and the run carries on.
-@pytest.mark.xfail(strict=False, reason="needs launch.py's supervisor to restart a dead recorder into run-2.mcap (the lead's change, not yet landed)")
 def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_run):
+    """launch.py's supervisor restarts the dead recorder with --out <run dir>/run-2.mcap;
+    the run carries on to its end and the summary covers both segments."""
     r = killed_recorder_run
     run = r["run"]
     assert r["code"] == 0, r["stderr"][-3000:]
@@ -334,6 +333,7 @@ def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_ru
     ]
     assert s["recording_gaps"] == ([[s1[-1] + 1, s2[0] - 1]] if s2[0] > s1[-1] + 1 else [])
     assert s["completed"] is True and s["interrupted"] is False
+    assert [(x["role"], x["attempt"]) for x in s["restarts"]] == [("recorder", 1)] and "SIGKILL" in s["restarts"][0]["reason"]
     # the report of the run directory reads both segments
     out = r["tmp"] / "report-run"
     proc = subprocess.run([sys.executable, str(ROOT / "launch.py"), "report", str(run.out), "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
