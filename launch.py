@@ -31,6 +31,7 @@ from common.node import Node
 from common.params import DT, INITIAL_STATE
 from common.reference import check_path, load_path
 from common.settings import WEIGHT_SETS, default_mixing
+from common.faults import parse_faults
 from common.transport import add_zenoh_args, check_endpoint, free_port, make_config, open_session
 
 HERE = Path(__file__).resolve().parent
@@ -109,6 +110,7 @@ def parse_slow(text: str | None):
 
 def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     zen = ["--connect", connect, "--mode", "client"]
+    faults = ["--faults", cfg.faults, "--fault-seed", str(cfg.fault_seed)] if cfg.faults else []
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
@@ -117,8 +119,8 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
     for name in controllers:
         extra = ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])] if slow and slow[0] == name else []
-        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *zen], restartable=True))
-    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(controllers), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *zen]))
+        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *faults, *zen], restartable=True))
+    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(controllers), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *faults, *zen]))
     return specs
 
 
@@ -289,6 +291,7 @@ class Progress:
 def validate(cfg) -> None:
     check_robot(cfg.robot)
     parse_slow(cfg.slow)
+    parse_faults(cfg.faults)
     for ep in cfg.listen + cfg.connect:
         check_endpoint(ep)
     if cfg.zenoh_config and not Path(cfg.zenoh_config).is_file():

@@ -7,17 +7,20 @@ The wrapper only moves messages around the controller core (``agents.core``): it
 from __future__ import annotations
 
 import signal
+import threading
 import time
 
 import numpy as np
 
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
-from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError
+from common import messages as M
+from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError, decode_on_key, number_array
 from common.node import Node, die_with_parent, log
-from common.params import RobotParams
+from common.params import DT, RobotParams
+from common.rejections import RejectionReporter
 from common.settings import WEIGHT_SETS, MPCSettings, default_mixing
-from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
+from common.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
 
 from .backstepping import BacksteppingAgent
 from .core import SUBSYSTEM_NAMES, CentralisedMPC, PeerPlan, RefWindow, SubsystemAgent
@@ -53,51 +56,107 @@ def settings_from_args(cfg) -> MPCSettings:
 
 
 class AgentIO:
-    """Callbacks that validate incoming messages and file them in the inbox."""
+    """Callbacks that validate incoming messages and file them in the inbox.
 
-    def __init__(self, name: str, inbox: Inbox, horizon: int):
+    Hostile input: a message that does not decode (``common.messages.decode_on_key``), a
+    reference window of the wrong length, a plan that is not from a peer or whose inputs
+    are not N finite numbers within the peer's limit, a state, reference or plan older
+    than the step before the newest state (``stale_seq``), a plan further ahead than two
+    steps past it (``future_seq``), or a second message for a slot already filled
+    (``duplicate``: the first one wins; the plant's flagged re-sends are not counted) is
+    counted in the inbox by reason and key and never filed. The newest state is what the
+    agent knows of the plant's step: a restarted agent starts from none and takes any, a
+    realtime agent that skips steps still sees every state. With a ``node``, the counts
+    are published as ``rejected`` events (``common.rejections``), the final ones on the
+    final state or the plant's end, before the main loop can see it and exit."""
+
+    def __init__(self, name: str, inbox: Inbox, horizon: int, node: Node | None = None):
         self.name = name
         self.inbox = inbox
         self.N = horizon
+        self.newest = -1  #: the newest state seq filed (-1: none yet)
+        self._lock = threading.Lock()  # check-then-file of one message at a time
+        self.reporter = RejectionReporter(node, inbox.rejections, lambda: (max(self.newest, 0), max(self.newest, 0) * DT)) if node is not None else None
+
+    def _check_seq(self, what: str, seq: int, ahead: int | None = None) -> None:
+        """Stale (older than the step before the newest state) or too far ahead."""
+        if self.newest >= 0 and seq < self.newest - 1:
+            raise MessageError(f"{what}: seq {seq} is older than step {self.newest - 1}", M.STALE_SEQ)
+        if ahead is not None and self.newest >= 0 and seq > self.newest + ahead:
+            raise MessageError(f"{what}: seq {seq} is ahead of step {self.newest + ahead}", M.FUTURE_SEQ)
+
+    def final_report(self) -> None:
+        """Publish the final rejection counts now (in the callback: the main loop may exit
+        as soon as it sees the end)."""
+        if self.reporter is not None:
+            self.reporter.close()
 
     def on_state(self, sample):
         recv = time.time_ns()
+        key = str(sample.key_expr)
         try:
-            msg = STATE.decode(bytes(sample.payload))
+            msg = decode_on_key(key, sample.payload, STATE)
+            seq = msg["seq"]
+            with self._lock:
+                self._check_seq("state", seq)
+                msg["_recv_ns"] = recv
+                if msg.get("resent"):  # the plant still waits for step seq: our plan may be lost
+                    self.inbox.put(("resent", seq), msg)
+                if self.inbox.get(("state", seq)) is not None:
+                    if msg.get("resent"):
+                        return
+                    raise MessageError(f"state: a second state for step {seq}", M.DUPLICATE)
+                self.newest = max(self.newest, seq)
+                if msg["final"]:
+                    self.final_report()  # before the main loop can see it and exit
+                self.inbox.put(("state", seq), msg)
         except MessageError as exc:
-            return self.inbox.reject(str(exc).split(":")[0])
-        msg["_recv_ns"] = recv
-        self.inbox.put(("state", msg["seq"]), msg)
+            self.inbox.reject(exc.reason, key)
 
     def on_reference(self, sample):
+        key = str(sample.key_expr)
         try:
-            msg = REFERENCE.decode(bytes(sample.payload))
+            msg = decode_on_key(key, sample.payload, REFERENCE)
             if len(msg["x_ref"]) != self.N + 1 or len(msg["u_ref"]) != self.N:
-                raise MessageError("reference: window length does not match the horizon")
+                raise MessageError("reference: window length does not match the horizon", M.SHAPE)
+            seq = msg["seq"]
+            with self._lock:
+                self._check_seq("reference", seq)
+                if self.inbox.get(("ref", seq)) is not None:
+                    if msg.get("resent"):
+                        return
+                    raise MessageError(f"reference: a second reference for step {seq}", M.DUPLICATE)
+                self.inbox.put(("ref", seq), msg)
         except MessageError as exc:
-            return self.inbox.reject(str(exc).split(":")[0])
-        self.inbox.put(("ref", msg["seq"]), msg)
+            self.inbox.reject(exc.reason, key)
 
     def on_plan(self, sample):
+        key = str(sample.key_expr)
         try:
-            msg = PLAN.decode(bytes(sample.payload))
+            msg = decode_on_key(key, sample.payload, PLAN)
             peer = msg["controller"]
             if peer not in SUBSYSTEM_NAMES or peer == self.name:
-                return
-            u = msg["u"]
-            if not (isinstance(u, list) and len(u) == self.N and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in u)):
-                raise MessageError(f"plan.u: expected {self.N} numbers")
+                raise MessageError(f"plan: {peer!r} is not a peer of {self.name}", M.UNKNOWN_CONTROLLER)
+            u = number_array("plan.u", msg["u"], (self.N,), M.TAU_MAX[SUBSYSTEM_NAMES.index(peer)])
+            seq, rnd = msg["seq"], msg["round"]
+            with self._lock:
+                self._check_seq("plan", seq, ahead=2)
+                if self.inbox.get(("plan", seq, rnd, peer)) is not None:
+                    if msg.get("resent"):
+                        return
+                    raise MessageError(f"plan: a second plan of {peer} for step {seq} round {rnd}", M.DUPLICATE)
+                self.inbox.put(("plan", seq, rnd, peer), PeerPlan(seq, rnd, u), latest_key=peer)
         except MessageError as exc:
-            return self.inbox.reject(str(exc).split(":")[0])
-        plan = PeerPlan(msg["seq"], msg["round"], np.asarray(msg["u"], dtype=float))
-        self.inbox.put(("plan", msg["seq"], msg["round"], peer), plan, latest_key=peer)
+            self.inbox.reject(exc.reason, key)
 
     def on_event(self, sample):
+        key = str(sample.key_expr)
         try:
-            msg = EVENT.decode(bytes(sample.payload))
-        except MessageError:
-            return
+            msg = decode_on_key(key, sample.payload, EVENT)
+        except MessageError as exc:
+            return self.inbox.reject(exc.reason, key)
         if msg["source"] == "plant" and msg["kind"] in ("finished", "error", "stopped"):
+            self.final_report()
             self.inbox.close()
 
 
@@ -115,11 +174,11 @@ def stop_on_signals(inbox: Inbox) -> dict:
     return stop
 
 
-def controller_node(session, robot: str, name: str, inbox: Inbox, horizon: int, with_peers: bool) -> Node:
+def controller_node(session, robot: str, name: str, inbox: Inbox, horizon: int, with_peers: bool, faults=None) -> Node:
     """A controller's Node: state, reference, events (and its peers' plans) filed in the
     inbox, its plan publisher declared, then its liveliness token: ready."""
-    node = Node(session, robot, name)
-    io = AgentIO(name, inbox, horizon)
+    node = Node(session, robot, name, faults)
+    io = AgentIO(name, inbox, horizon, node)
     keys = node.keys
     node.subscribe(keys.state, io.on_state)
     node.subscribe(keys.reference, io.on_reference)
@@ -131,16 +190,22 @@ def controller_node(session, robot: str, name: str, inbox: Inbox, horizon: int, 
     return node
 
 
-def steps(inbox: Inbox, stop: dict, node: Node):
+def steps(inbox: Inbox, stop: dict, node: Node, on_resend=None):
     """Yield (k, state, reference window) for every step to plan, in order; when behind
-    (realtime) skip to the newest state. Ends on the final state, a signal or close."""
+    (realtime) skip to the newest state. Ends on the final state, a signal or close. While
+    waiting, a re-sent state of the step just answered (the plant has not got every plan
+    for it) calls ``on_resend(k - 1)``, which publishes that plan again."""
     k = 0
     while not stop["flag"]:
         newest = max([s for s in inbox.seqs("state") if s >= k], default=k)
         if newest > k:
             node.event("skipped", f"skipped steps {k}..{newest - 1}", "warning", k)
             k = newest
-        got = inbox.wait_for(lambda: _step_inputs(inbox, k), 1.0)  # noqa: B023 (called here)
+        got = inbox.wait_for(lambda: _step_inputs(inbox, k) or (on_resend is not None and inbox.get(("resent", k - 1)) is not None), 1.0)  # noqa: B023 (called here)
+        if got is True:
+            inbox.pop(("resent", k - 1))
+            on_resend(k - 1)
+            continue
         if got is None:
             if inbox.closed:
                 return
@@ -175,16 +240,23 @@ def main(cfg) -> int:
     t0 = time.perf_counter()
     agent = SubsystemAgent(name, RobotParams(), settings)
     log(name, f"{settings.formulation} NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
-    inbox = Inbox()
+    faults = faults_from_args(cfg, name)
+    inbox = Inbox(latest_order=lambda p: (p.seq, p.round))
     stop = stop_on_signals(inbox)
     R = settings.rounds
     peer_timeout = cfg.peer_timeout or (0.02 if cfg.clock == "realtime" else 5.0)
     with open_session(config_from_args(cfg)) as session:
-        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=True)
+        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=True, faults=faults)
         keys = node.keys
         try:
             was_late = False
-            for k, state, window in steps(inbox, stop, node):
+            answered: dict = {}  # the final plan message of the last step answered
+
+            def resend(seq: int) -> None:
+                if answered.get("seq") == seq:
+                    node.publish(keys.plan(name), PLAN, {**answered, "resent": True})
+
+            for k, state, window in steps(inbox, stop, node, resend):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
                 for r in range(R):
                     if r == 0:
@@ -207,7 +279,9 @@ def main(cfg) -> int:
                     plan = agent.plan(k, r, x0, window, peer_plans)
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
                         time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
-                    node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(want and not have)))
+                    sent = node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(want and not have)))
+                    if r == R - 1:
+                        answered = sent
             return 0
         finally:
             inbox.close()
@@ -228,10 +302,11 @@ def run_centralised(cfg) -> int:
     else:
         ctrl = BacksteppingAgent(RobotParams(), settings.dt)
         log(name, "backstepping controller (LOS-style heading correction, docs/backstepping.md)")
+    faults = faults_from_args(cfg, name)
     inbox = Inbox()
     stop = stop_on_signals(inbox)
     with open_session(config_from_args(cfg)) as session:
-        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=False)
+        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=False, faults=faults)
         keys = node.keys
         try:
             for k, state, window in steps(inbox, stop, node):

@@ -11,15 +11,17 @@ import time
 
 import zenoh
 
+from .faults import FaultInjector
 from .keys import Keys
 from .messages import EVENT, MessageError, MessageType
 
 
 class Node:
-    def __init__(self, session: zenoh.Session, robot: str, role: str):
+    def __init__(self, session: zenoh.Session, robot: str, role: str, faults: FaultInjector | None = None):
         self.session = session
         self.keys = Keys(robot)
         self.role = role
+        self.faults = faults  #: the --faults injector on this process's outgoing messages
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
@@ -70,7 +72,13 @@ class Node:
         """Stamp, validate and publish msg on key; returns the message as sent."""
         msg = dict(msg)
         msg["stamp_ns"] = time.time_ns()
-        self.publisher(key).put(mtype.encode(msg))
+        data = mtype.encode(msg)
+        pub = self.publisher(key)
+        if self.faults is None:
+            pub.put(data)
+        else:
+            for d in self.faults.outgoing(key[len(self.keys.root) + 1 :], int(msg.get("seq", 0)), data):
+                pub.put(d)
         return msg
 
     def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None, log: bool = True) -> None:
@@ -94,7 +102,10 @@ class Node:
         return sub
 
     def close(self) -> None:
-        """Undeclare everything (before the session closes; see design.md on hangs)."""
+        """Undeclare everything (before the session closes; see design.md on hangs); first
+        report what the fault injector did, if there is one."""
+        if self.faults is not None and self.faults.counts:
+            self.event("faults_injected", f"injected {sum(self.faults.counts.values())} message faults", data=self.faults.summary())
         for s in self._subs:
             try:
                 s.undeclare()

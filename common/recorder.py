@@ -32,6 +32,8 @@ from .mcap_io import McapRecorderWriter, dmpc_schema_name
 from .messages import EVENT, PATH, STATE, MessageError, type_for_key
 
 ROLE = "recorder"
+#: seconds recorded after the plant's finished event (the other processes' last events)
+LINGER_S = 1.0
 FLUSH_INTERVAL_S = 0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
 
 
@@ -231,6 +233,10 @@ def main(config: RecorderConfig) -> int:
             try:
                 while not (stop.event.is_set() or recorder.finished.wait(0.1)):
                     pass
+                # the others' last words (final counts, faults injected) follow the plant's
+                # finished event within milliseconds: record a moment longer for them
+                if not stop.event.is_set():
+                    stop.event.wait(LINGER_S)
             finally:
                 token.undeclare()
                 subscriber.undeclare()

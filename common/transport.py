@@ -32,6 +32,17 @@ def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client"
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --listen/--connect are applied on top")
     g.add_argument("--mode", choices=("peer", "client", "router"), default=mode_default, help=f"Zenoh mode (default {mode_default})")
+    f = parser.add_argument_group("Fault injection (testing aid)")
+    f.add_argument("--faults", metavar="SPEC", default=None, help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/faults.py)")
+    f.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injector (default 0)")
+
+
+def faults_from_args(args, role: str):
+    """The FaultInjector of ``--faults`` (None without); a bad spec is a one-line ValueError."""
+    from .faults import FaultInjector, parse_faults
+
+    rules = parse_faults(getattr(args, "faults", None))
+    return FaultInjector(rules, getattr(args, "fault_seed", 0), role) if rules else None
 
 
 def check_endpoint(ep: str) -> str:
@@ -76,7 +87,10 @@ class Inbox:
     """Thread-safe store of the newest messages, fed by Zenoh callbacks, waited on by the
     process's main thread (``wait_for``). Keeps messages by key; readers look them up."""
 
-    def __init__(self):
+    def __init__(self, latest_order=None):
+        """``latest_order(msg)``: when given, ``latest`` keeps the message of highest order
+        (e.g. (seq, round)): a late, older message never replaces a newer one."""
+        self._order = latest_order
         self._cv = threading.Condition()
         self._items: dict[tuple, dict] = {}
         self._latest: dict[str, dict] = {}
@@ -87,12 +101,35 @@ class Inbox:
         with self._cv:
             self._items[slot] = msg
             if latest_key is not None:
-                self._latest[latest_key] = msg
+                old = self._latest.get(latest_key)
+                if old is None or self._order is None or self._order(msg) >= self._order(old):
+                    self._latest[latest_key] = msg
             self._cv.notify_all()
 
-    def reject(self, reason: str) -> None:
+    #: keys counted by name in a rejection snapshot; further keys are counted as "other"
+    MAX_REJECT_KEYS = 64
+
+    def reject(self, reason: str, key: str | None = None) -> None:
+        """Count one rejected message: by reason (``common.messages.REASONS``) and by the
+        key it came on (at most ``MAX_REJECT_KEYS`` keys by name: a flood on ever new keys
+        cannot grow the counts)."""
         with self._cv:
             self.rejected[reason] += 1
+            by_key = self.__dict__.setdefault("rejected_by_key", {})
+            if key is not None:
+                key = str(key)[:200]
+                key = key if key in by_key or len(by_key) < self.MAX_REJECT_KEYS else "other"
+                by_key[key] = by_key.get(key, 0) + 1
+
+    def rejections(self) -> dict:
+        """Cumulative rejection counts: {"total", "by_reason", "by_key"} (a snapshot)."""
+        with self._cv:
+            by_reason = dict(self.rejected)
+            return {"total": sum(by_reason.values()), "by_reason": by_reason, "by_key": dict(self.__dict__.get("rejected_by_key", {}))}
+
+    def pop(self, slot: tuple):
+        with self._cv:
+            return self._items.pop(slot, None)
 
     def get(self, slot: tuple):
         with self._cv:

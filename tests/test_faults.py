@@ -8,6 +8,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, wait_no_processes
 
 from common.mcap_io import read_run
@@ -128,3 +129,83 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(tmp_path):
     assert np.sqrt(np.mean(last10**2)) <= 0.03
     thrusts = [m.data for m in msgs if m.topic.endswith("/thrust")]
     assert all(np.all(np.isfinite(th["u_cmd"])) and np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
+
+
+def test_dropped_and_delayed_plans_in_realtime(tmp_path):
+    """Issue 5: 10 % of plan messages dropped and 5 % delayed by one step (seeded injector
+    in every controller's transport), --clock realtime: DMPC stays within 5 cm RMS, and no
+    late (stale) plan is ever applied as if current — checked input by input from the
+    recording: a controller's input at step k is its step-k plan's first sample when that
+    plan was in by the deadline, else the sample k - s of its last plan applied (step s)."""
+    faults = "plan/*:drop=0.1,delay=0.05@1"
+    p, port, err_path = start_launch(tmp_path, "--duration", "30", "--clock", "realtime", "--faults", faults, "--fault-seed", "11")
+    try:
+        p.wait(240)
+    finally:
+        stop_launch(p)
+    err = err_path.read_text()
+    assert p.returncode == 0, err[-3000:]
+    assert wait_no_processes(port) == []
+    s = load_summary(tmp_path / "run")
+    assert s["completed"] and s["steps"] == 300
+    assert s["rms_position_error_m"] <= 0.05
+    msgs = read_run(tmp_path / "run").messages(valid_only=True)
+    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    injected = {e["source"]: e["data"]["by_kind"] for e in events if e["kind"] == "faults_injected"}
+    assert set(injected) == set(SUBSYSTEMS)  # every agent injected and said so
+    sent = {c: sum(1 for m in msgs if m.topic.endswith(f"/plan/{c}")) for c in SUBSYSTEMS}
+    for c, kinds in injected.items():
+        total = sent[c] + kinds.get("drop", 0)  # the recorder saw every plan not dropped
+        assert 0.05 < kinds.get("drop", 0) / total < 0.15 and 0.01 < kinds.get("delay", 0) / total < 0.10, (c, kinds, total)
+    finals = {(m.data["seq"], m.data["controller"]): m.data for m in msgs if "/plan/" in m.topic and m.data["final"]}
+    thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
+    misses = sum(len(th["deadline_miss"]) for th in thrusts)
+    assert misses == s["deadline_misses"] > 0
+    late_arrivals = 0
+    last: dict = {}
+    for th in thrusts:
+        k = th["seq"]
+        for i, c in enumerate(SUBSYSTEMS):
+            if c in th["deadline_miss"]:
+                late_arrivals += (k, c) in finals  # delayed: recorded, never applied
+                s0 = last.get(c)
+                if s0 is not None and k - s0 < len(finals[(s0, c)]["u"]):
+                    assert th["u_cmd"][i] == finals[(s0, c)]["u"][k - s0], (k, c)
+            else:
+                assert th["u_cmd"][i] == finals[(k, c)]["u"][0], (k, c)
+                last[c] = k
+    assert late_arrivals > 0  # some delayed plans did arrive, one step late, unused
+
+
+SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
+
+
+def test_fault_spec_parsing_and_seeded_injection():
+    from common.faults import FaultInjector, parse_faults
+
+    rules = parse_faults("plan/*:drop=0.1,delay=0.05@2; state:reorder=0.5")
+    assert rules[0].matches("plan/surge") and not rules[0].matches("plan") and not rules[0].matches("state")
+    assert rules[0].delay_steps == 2 and rules[1].matches("state")
+    for bad, why in [("plan", "expected KEYS:FAULT"), ("plan/*:foo=1", "unknown fault"), ("x:drop=2", r"in \[0, 1\]"), ("x:delay=0.1@0", "at least 1"), ("x:drop=0.6,delay=0.6", "more than 1"), ("x:drop=a", "must be a number")]:
+        with pytest.raises(ValueError, match=why):
+            parse_faults(bad)
+
+    def run(seed):
+        fi = FaultInjector(rules, seed, "surge")
+        out = [int(p) for k in range(400) for p in fi.outgoing("plan/surge", k, str(k).encode())]
+        return out, fi.summary()["by_kind"]
+
+    out, kinds = run(5)
+    assert run(5) == (out, kinds)  # seeded: reproducible
+    assert run(6)[0] != out
+    # every message sent once, but the dropped ones and those still held (delayed past the end)
+    assert 400 - kinds["drop"] - 2 <= len(out) <= 400 - kinds["drop"] and kinds["drop"] > 0 and kinds["delay"] > 0
+    assert len(set(out)) == len(out)  # no duplicates asked for
+    # a delayed message goes out at step seq + 2, behind newer ones, never later
+    late = [(i, v) for i, v in enumerate(out) if i and v < out[i - 1]]
+    assert late and all(v + 1 <= max(out[:i]) <= v + 2 for i, v in late)
+    # the other key: every message or its successor, each exactly once
+    fi = FaultInjector(rules, 1, "plant")
+    got = [int(p) for k in range(100) for p in fi.outgoing("state", k, str(k).encode())]
+    assert sorted(got) == list(range(100)) or sorted(got) == list(range(99))  # a reorder may hold the last one
+    assert got != sorted(got)
