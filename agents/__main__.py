@@ -206,7 +206,7 @@ def steps(inbox: Inbox, stop: dict, node: Node, on_resend=None):
             inbox.pop(("resent", k - 1))
             on_resend(k - 1)
             continue
-        if got is None:
+        if not got:  # timed out (None), or closed (False)
             if inbox.closed:
                 return
             continue
