@@ -139,7 +139,7 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(tmp_pa
     """SIGSTOP of an agent in a real-time run: the plant's safe hold takes its input once
     its last plan runs out; when its liveliness lapses (the Zenoh lease, 10 s) launch.py
     kills and restarts it; its plans are applied again and tracking recovers."""
-    p, port, err_path = start_launch(tmp_path, "--duration", "40", "--clock", "realtime")
+    p, port, err_path = start_launch(tmp_path, "--duration", "30", "--clock", "realtime")
     try:
         assert wait_for(lambda: "processes ready" in err_path.read_text(), 180), err_path.read_text()[-2000:]
         time.sleep(3.0)
@@ -153,18 +153,18 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(tmp_pa
     assert p.returncode == 0, err[-3000:]
     assert wait_no_processes(port) == []
     s = load_summary(tmp_path / "run")
-    assert s["completed"] and s["steps"] == 400
+    assert s["completed"] and s["steps"] == 300
     assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("pitch", "hung (its liveliness token expired)")]
     held = s["safe_hold_steps"].get("pitch", 0)
     assert 60 <= held <= 200  # from its plan's end to its restart: about the lease
     msgs = read_run(tmp_path / "run").messages(valid_only=True)
     thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
     last_held = max(th["seq"] for th in thrusts if "pitch" in th.get("fallback", {}))
-    assert last_held < 300  # released well before the end: it planned again
+    assert last_held < 220  # released well before the end: it planned again
     assert all(np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     t, e = position_errors(states)
-    assert np.sqrt(np.mean(e[t >= 30.0 - 1e-9] ** 2)) <= 0.03
+    assert np.sqrt(np.mean(e[t >= 20.0 - 1e-9] ** 2)) <= 0.03  # its last 10 s
 
 
 def test_dropped_and_delayed_plans_in_realtime(tmp_path):
