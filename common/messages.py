@@ -5,9 +5,22 @@ time, s) and ``stamp_ns`` (the sender's wall clock when sent, ns since the Unix 
 ``decode`` validates a payload against its type and raises ``MessageError`` with a one-line
 reason, so nothing malformed (wrong type or length, NaN, infinity) reaches a controller or
 the plant.
+
+Hostile input (README, "Hostile and malformed input"): ``decode`` checks the payload's size
+before parsing it (``max_bytes``: ``MAX_PAYLOAD_BYTES``, or ``MAX_PATH_PAYLOAD_BYTES`` for
+the one-off ``path``), then JSON, then every field: its JSON type (``true`` is not a
+number, not even inside an array), its shape, finiteness and its limits (``F.bound``:
+generous physical bounds a legitimate sender never reaches, e.g. thrusts within the
+thrusters' limits, attitude within the model's domain), and that a step's ``t`` is
+``seq * DT``. Every ``MessageError`` carries a short, stable ``reason`` (one of
+``REASONS``); the receivers add the reasons that need context (unknown controller, stale or
+duplicate ``seq``) and count rejections by these codes, so that counts add up across
+processes (summary.json ``rejected_messages``).
 """
 from __future__ import annotations
 
+import itertools
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -15,15 +28,66 @@ from dataclasses import dataclass
 import numpy as np
 import orjson
 
+from .keys import CONTROLLERS
+from .params import DT, RobotParams
+
+# -- reasons a message is rejected (contract: the keys of summary.json rejected_messages) ---
+OVERSIZE = "oversize"  #: payload larger than its type's max_bytes (not parsed)
+JSON = "json"  #: not JSON (or not UTF-8, or nested too deep)
+NON_FINITE = "non_finite"  #: NaN or +-Infinity (JSON tokens, or a number beyond a double)
+SCHEMA = "schema"  #: not a JSON object, or a required field missing
+TYPE = "type"  #: a field of the wrong JSON type (e.g. true or "1" where a number belongs)
+SHAPE = "shape"  #: wrong length, rows of the wrong length, ragged or too long
+LIMIT = "limit"  #: a value beyond its limit (input or thrust limit, attitude domain, seq range)
+TIME = "time"  #: t does not match seq * DT
+UNKNOWN_CONTROLLER = "unknown_controller"  #: a plan from a controller that is not in the run
+KEY_MISMATCH = "key_mismatch"  #: published on another key than its content says (plan/<controller>)
+STALE_SEQ = "stale_seq"  #: seq older than what the receiver has moved past (a replay)
+FUTURE_SEQ = "future_seq"  #: seq further ahead than any legitimate sender can be
+DUPLICATE = "duplicate"  #: a second message for a slot already filled (the first one wins)
+REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE)
+
+#: largest payload of any type but ``path``, bytes. The largest legitimate ones are a plan or
+#: a reference at the largest horizon (N = 100: 1712 numbers, about 40 KB): 6x margin.
+MAX_PAYLOAD_BYTES = 256 * 1024
+#: largest ``path`` payload, bytes: the one-off path of the whole run (134 KB for 120 s);
+#: its matrices hold at most 10000 rows (a 1000 s run), at most about 1.4 MB of JSON
+MAX_PATH_PAYLOAD_BYTES = 2 * 1024 * 1024
+#: largest seq accepted (3 years of 0.1 s steps)
+MAX_SEQ = 10**9
+#: tolerance of t against seq * DT, s
+TIME_TOLERANCE_S = 1e-6
+
+_P = RobotParams()
+#: bounds of a 12-state [x, y, z, phi, theta, psi, u, v, w, p, q, r]: positions within 10 km,
+#: roll and pitch within the model's domain (J2 is singular at pi/2; the plant stops at
+#: 1.45 rad), heading (unwrapped) within 10^4 rad, velocities within 100 m/s or rad/s
+STATE_BOUND = (1e4, 1e4, 1e4, 1.5, 1.5, 1e4) + (100.0,) * 6
+#: bound of forces and moments that are not limited by the actuators (reference feed-forward
+#: of the kinematic target, disturbance, tau), N or N m
+FORCE_BOUND = 1e4
+#: limits of the actuated generalised forces [X, Z, K, M, N] (common.params), N and N m
+TAU_MAX = tuple(float(v) for v in _P.tau_max)
+#: limits of the thrusts T1..T5 (common.params), N
+THRUST_MAX = tuple(float(v) for v in _P.geometry.thrust_max)
+_REL = 1 + 1e-9  #: a limit is met up to rounding
+
 
 class MessageError(ValueError):
-    """A payload that is not a valid message of its type."""
+    """A payload that is not a valid message of its type; ``reason`` is one of ``REASONS``
+    (the message itself is one line)."""
+
+    def __init__(self, text: str, reason: str = SCHEMA):
+        super().__init__(text)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
 class F:
     """A field: ``kind`` one of int, number, string, bool, vector, matrix, int_map; vectors
-    have ``length`` (or None: any), matrices ``cols`` per row."""
+    have ``length`` (or None: any), matrices ``cols`` per row. ``bound``: for int a range
+    (lo, hi); for number, vector and matrix the largest magnitude, one for all or one per
+    element (vector) or column (matrix)."""
 
     name: str
     kind: str
@@ -31,21 +95,26 @@ class F:
     length: int | None = None
     cols: int | None = None
     required: bool = True
+    bound: object = None
 
 
 HEADER = (
-    F("seq", "int", "step index k the message belongs to"),
+    F("seq", "int", "step index k the message belongs to", bound=(0, MAX_SEQ)),
     F("t", "number", "simulation time of step k, s"),
-    F("stamp_ns", "int", "sender's wall clock when sent, ns since the Unix epoch"),
+    F("stamp_ns", "int", "sender's wall clock when sent, ns since the Unix epoch", bound=(0, 2**64 - 1)),
 )
 
 
 class MessageType:
-    def __init__(self, name: str, doc: str, fields: tuple):
+    def __init__(self, name: str, doc: str, fields: tuple, stepped: bool = False, max_bytes: int = MAX_PAYLOAD_BYTES):
+        """``stepped``: the message belongs to step ``seq`` at ``t = seq * DT``;
+        ``max_bytes``: larger payloads are rejected before they are parsed."""
         self.name = name
         self.doc = doc
         self.fields = HEADER + tuple(fields)
         self._by_name = {f.name: f for f in self.fields}
+        self.stepped = stepped
+        self.max_bytes = max_bytes
 
     # -- schema -------------------------------------------------------------------------
     def schema(self) -> dict:
@@ -68,11 +137,24 @@ class MessageType:
         return orjson.dumps(msg)  # validated above: no NaN or infinity can reach it
 
     def decode(self, payload: bytes | str) -> dict:
-        """Parse and validate; raises MessageError."""
+        """Check the size, parse and validate; raises MessageError (and nothing else)."""
+        try:
+            size = len(payload)
+        except TypeError:
+            raise MessageError(f"{self.name}: expected bytes", JSON) from None
+        if size > self.max_bytes:
+            raise MessageError(f"{self.name}: payload of {size} bytes, more than {self.max_bytes}", OVERSIZE)
+        if type(payload) not in (bytes, bytearray, memoryview, str):  # e.g. Zenoh's ZBytes
+            try:
+                payload = bytes(payload)
+            except Exception:  # noqa: BLE001 - whatever it is, it is not a payload
+                raise MessageError(f"{self.name}: expected bytes", JSON) from None
         try:
             msg = orjson.loads(payload)  # rejects NaN and Infinity literals
         except (orjson.JSONDecodeError, TypeError) as exc:
-            raise MessageError(f"{self.name}: not valid JSON ({str(exc)[:80]})") from None
+            if _non_finite_json(payload, exc):
+                raise MessageError(f"{self.name}: NaN or infinity, not valid JSON", NON_FINITE) from None
+            raise MessageError(f"{self.name}: not valid JSON ({str(exc)[:80]})", JSON) from None
         self.validate(msg)
         return msg
 
@@ -85,62 +167,129 @@ class MessageType:
                     raise MessageError(f"{self.name}: missing field '{f.name}'")
                 continue
             _check(self.name, f, msg[f.name])
-        if msg["seq"] < 0:
-            raise MessageError(f"{self.name}: seq must be >= 0")
+        if self.stepped and abs(msg["t"] - msg["seq"] * DT) > TIME_TOLERANCE_S:
+            raise MessageError(f"{self.name}: t = {msg['t']:.9g} s is not seq * {DT:g} s (seq {msg['seq']})", TIME)
+        if self is PLAN:
+            if msg["controller"] not in CONTROLLERS:
+                raise MessageError(f"plan: unknown controller {msg['controller'][:64]!r}", UNKNOWN_CONTROLLER)
+            _check_plan_inputs(msg["controller"], msg["u"])
 
 
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+#: the input [X, Z, K, M, N] that each subsystem controller decides
+_SUBSYSTEM_INPUT = {"surge": 0, "heave": 1, "roll": 2, "pitch": 3, "yaw": 4}
+
+
+def _check_plan_inputs(controller: str, u) -> None:
+    """A plan's ``u`` for its controller: 1..1000 numbers (a subsystem), rows of 5 (cmpc) or
+    5 numbers (bsc), within the limits of the inputs it decides. The receivers check the
+    horizon N besides."""
+    if not isinstance(u, list):
+        raise MessageError("plan.u: expected a list", TYPE)
+    if not 1 <= len(u) <= 1000:
+        raise MessageError("plan.u: expected 1 to 1000 samples", SHAPE)
+    if controller == "cmpc":
+        number_array("plan.u", u, (len(u), 5), TAU_MAX)
+    elif controller == "bsc":
+        number_array("plan.u", u, (5,), TAU_MAX)
+    else:
+        number_array("plan.u", u, (len(u),), TAU_MAX[_SUBSYSTEM_INPUT[controller]])
+
+
+def _non_finite_json(payload, exc) -> bool:
+    """Whether a payload that orjson refused is JSON but for NaN / Infinity (the standard
+    library reads those tokens) or a number beyond a double."""
+    if "infinity when parsed" in str(exc):
+        return True
+    if isinstance(payload, str):
+        payload = payload.encode("utf-8", "surrogatepass")
+    if not isinstance(payload, (bytes, bytearray, memoryview)) or not (b"NaN" in payload or b"Infinity" in payload):
+        return False
+    try:
+        json.loads(bytes(payload))
+    except Exception:  # noqa: BLE001 - any failure: it is not JSON, whatever the reason
+        return False
+    return True
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _check(tname: str, f: F, v) -> None:
     where = f"{tname}.{f.name}"
     k = f.kind
     if k == "int":
-        if not (isinstance(v, int) and not isinstance(v, bool)):
-            raise MessageError(f"{where}: expected an integer")
+        if not _is_int(v):
+            raise MessageError(f"{where}: expected an integer", TYPE)
+        if f.bound is not None and not f.bound[0] <= v <= f.bound[1]:
+            raise MessageError(f"{where}: expected an integer in {f.bound[0]}..{f.bound[1]}", LIMIT)
     elif k == "number":
-        if not _is_num(v):
-            raise MessageError(f"{where}: expected a finite number")
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise MessageError(f"{where}: expected a finite number", TYPE)
+        try:
+            finite = math.isfinite(v)
+        except OverflowError:  # an int beyond a double
+            finite = False
+        if not finite:
+            raise MessageError(f"{where}: expected a finite number", NON_FINITE)
+        if f.bound is not None and abs(v) > f.bound * _REL:
+            raise MessageError(f"{where}: magnitude beyond {f.bound:g}", LIMIT)
     elif k == "string":
-        if not isinstance(v, str) or len(v) > 4096:
-            raise MessageError(f"{where}: expected a string (at most 4096 characters)")
+        if not isinstance(v, str):
+            raise MessageError(f"{where}: expected a string", TYPE)
+        if len(v) > 4096:
+            raise MessageError(f"{where}: expected a string (at most 4096 characters)", SHAPE)
     elif k == "bool":
         if not isinstance(v, bool):
-            raise MessageError(f"{where}: expected true or false")
+            raise MessageError(f"{where}: expected true or false", TYPE)
     elif k == "vector":
-        if not isinstance(v, list) or (f.length is not None and len(v) != f.length) or len(v) > 10000:
-            raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers")
-        _check_numbers(where, v, 1)
+        if not isinstance(v, list):
+            raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", TYPE)
+        if (f.length is not None and len(v) != f.length) or len(v) > 10000:
+            raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", SHAPE)
+        _check_numbers(where, v, v, f.bound)
     elif k == "matrix":
-        if not isinstance(v, list) or len(v) > 10000 or not all(isinstance(row, list) for row in v):
-            raise MessageError(f"{where}: expected a list of rows")
+        if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
+            raise MessageError(f"{where}: expected a list of rows", TYPE)
+        if len(v) > 10000:
+            raise MessageError(f"{where}: expected at most 10000 rows", SHAPE)
         if v and f.cols is not None and any(len(row) != f.cols for row in v):
-            raise MessageError(f"{where}: expected rows of {f.cols} numbers")
+            raise MessageError(f"{where}: expected rows of {f.cols} numbers", SHAPE)
         if v:
-            _check_numbers(where, v, 2)
+            _check_numbers(where, v, itertools.chain.from_iterable(v), f.bound)
     elif k == "int_map":
-        if not isinstance(v, dict) or len(v) > 64:
-            raise MessageError(f"{where}: expected an object of integers")
-        if not all(isinstance(x, int) and not isinstance(x, bool) for x in v.values()):
-            raise MessageError(f"{where}: expected integer values")
+        if not isinstance(v, dict):
+            raise MessageError(f"{where}: expected an object of integers", TYPE)
+        if len(v) > 64:
+            raise MessageError(f"{where}: expected at most 64 entries", SHAPE)
+        if not all(_is_int(x) for x in v.values()):
+            raise MessageError(f"{where}: expected integer values", TYPE)
+        if f.bound is not None and not all(f.bound[0] <= x <= f.bound[1] for x in v.values()):
+            raise MessageError(f"{where}: expected integers in {f.bound[0]}..{f.bound[1]}", LIMIT)
     elif k == "any":
         pass
     else:  # pragma: no cover - a programming error in a type definition
         raise AssertionError(k)
 
 
-def _check_numbers(where: str, v: list, ndim: int) -> None:
-    """All entries finite JSON numbers (no bools, strings or nulls), checked by NumPy: a
-    plan's 84-number trajectory is validated in microseconds, not a Python loop."""
+_NUMBER_TYPES = {int, float}
+
+
+def _check_numbers(where: str, v: list, entries, bound) -> None:
+    """All entries (``entries``: v's numbers, flattened) JSON numbers, not bools, strings,
+    nulls or lists (checked on their Python types first: NumPy would read ``true`` as 1.0),
+    then finite and within ``bound`` (checked by NumPy: a plan's 84-number trajectory is
+    validated in microseconds, not a Python loop)."""
+    if not set(map(type, entries)) <= _NUMBER_TYPES:
+        raise MessageError(f"{where}: expected numbers only", TYPE)
     try:
-        arr = np.asarray(v)
-    except ValueError:  # ragged
-        raise MessageError(f"{where}: expected rows of equal length") from None
-    if arr.ndim != ndim or arr.dtype.kind not in "fi":
-        raise MessageError(f"{where}: expected finite numbers")
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        raise MessageError(f"{where}: expected finite numbers")
+        arr = np.asarray(v, dtype=float)
+    except (OverflowError, ValueError, TypeError):  # an int beyond a double
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE) from None
+    if not np.isfinite(arr).all():
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE)
+    if bound is not None and np.any(np.abs(arr) > np.asarray(bound) * _REL):
+        raise MessageError(f"{where}: a value beyond its limit", LIMIT)
 
 
 def _field_schema(f: F) -> dict:
@@ -174,48 +323,51 @@ STATE = MessageType(
     "state",
     "Plant state at step k (published by the plant before the controllers plan step k).",
     (
-        F("eta", "vector", "pose [x, y, z, phi, theta, psi] (m, rad), NED", 6),
-        F("nu", "vector", "body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6),
-        F("eta_ref", "vector", "the user's reference pose at t (level kinematic reference)", 6),
-        F("nu_ref", "vector", "the user's reference body velocity at t", 6),
+        F("eta", "vector", "pose [x, y, z, phi, theta, psi] (m, rad), NED", 6, bound=STATE_BOUND[:6]),
+        F("nu", "vector", "body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6, bound=STATE_BOUND[6:]),
+        F("eta_ref", "vector", "the user's reference pose at t (level kinematic reference)", 6, bound=STATE_BOUND[:6]),
+        F("nu_ref", "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]),
         F("final", "bool", "true for the state after the last step (no plans are awaited)"),
     ),
+    stepped=True,
 )
 REFERENCE = MessageType(
     "reference",
     "The target the controllers track over the horizon from step k (feasible or kinematic).",
     (
         F("target", "string", "'feasible' (trajectory optimisation) or 'kinematic'"),
-        F("x_ref", "matrix", "target states, N+1 rows of 12", cols=12),
-        F("u_ref", "matrix", "target actuated forces [X, Z, K, M, N], N rows of 5", cols=5),
+        F("x_ref", "matrix", "target states, N+1 rows of 12", cols=12, bound=STATE_BOUND),
+        F("u_ref", "matrix", "target actuated forces [X, Z, K, M, N], N rows of 5", cols=5, bound=FORCE_BOUND),
     ),
+    stepped=True,
 )
 PLAN = MessageType(
     "plan",
     "A controller's plan for step k: its inputs over the horizon and the predicted trajectory.",
     (
         F("controller", "string", "surge, heave, roll, pitch, yaw, cmpc or bsc"),
-        F("round", "int", "exchange round within step k (0-based)"),
+        F("round", "int", "exchange round within step k (0-based)", bound=(0, 999)),
         F("final", "bool", "true for the last round of step k (the one the plant applies)"),
-        F("u", "any", "inputs over the horizon: N numbers (subsystem) or N lists of 5 (cmpc)"),
+        F("u", "any", "inputs over the horizon: N numbers (subsystem), N lists of 5 (cmpc) or 5 numbers (bsc), within the input limits"),
         F("x_pred", "matrix", "predicted 12-state trajectory, N+1 rows", cols=12),
         F("solve_ms", "number", "wall time of the solve, inputs ready to solution, ms"),
         F("status", "string", "'ok' or why not"),
-        F("iterations", "int", "solver iterations"),
-        F("peer_seq", "int_map", "seq of each peer plan this plan was built on (-1: none)"),
+        F("iterations", "int", "solver iterations", bound=(0, 10**9)),
+        F("peer_seq", "int_map", "seq of each peer plan this plan was built on (-1: none)", bound=(-1, MAX_SEQ)),
         F("stale", "bool", "built on a peer plan older than the previous step"),
         F("state_recv_ns", "int", "agent's wall clock when the state of step k arrived, ns", required=False),
         F("ready_ns", "int", "agent's wall clock when this round's inputs were all in (solve start), ns", required=False),
     ),
+    stepped=True,
 )
 THRUST = MessageType(
     "thrust",
     "What the plant applied over step k: thrusts after saturation and the resulting force.",
     (
-        F("u_cmd", "vector", "commanded actuated forces [X, Z, K, M, N] (N, N m)", 5),
-        F("thrusts", "vector", "thrusts of T1..T5 after saturation, N", 5),
-        F("tau", "vector", "generalised force of the thrusters after saturation, no disturbance", 6),
-        F("disturbance", "vector", "disturbance generalised force at the start of the step", 6),
+        F("u_cmd", "vector", "commanded actuated forces [X, Z, K, M, N] (N, N m)", 5, bound=TAU_MAX),
+        F("thrusts", "vector", "thrusts of T1..T5 after saturation, N", 5, bound=THRUST_MAX),
+        F("tau", "vector", "generalised force of the thrusters after saturation, no disturbance", 6, bound=FORCE_BOUND),
+        F("disturbance", "vector", "disturbance generalised force at the start of the step", 6, bound=FORCE_BOUND),
         F("saturated", "bool", "a thruster hit its limit"),
         F("state_stamp_ns", "int", "stamp_ns of the state message of step k"),
         F("plans_in_ns", "int", "plant's wall clock when the last plan for step k arrived, ns"),
@@ -223,6 +375,7 @@ THRUST = MessageType(
         F("plan_recv_ns", "int_map", "plant's wall clock when each controller's final plan for k arrived, ns", required=False),
         F("fallback", "int_map", "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)", required=False),
     ),
+    stepped=True,
 )
 EVENT = MessageType(
     "event",
@@ -239,10 +392,11 @@ PATH = MessageType(
     "path",
     "The whole reference path of the run, sent once before step 0 (for display).",
     (
-        F("points", "matrix", "the user's reference positions [x, y, z], one per step", cols=3),
-        F("target_points", "matrix", "the controllers' target positions, one per step", cols=3),
-        F("dt", "number", "sampling period, s"),
+        F("points", "matrix", "the user's reference positions [x, y, z], one per step", cols=3, bound=STATE_BOUND[:3]),
+        F("target_points", "matrix", "the controllers' target positions, one per step", cols=3, bound=STATE_BOUND[:3]),
+        F("dt", "number", "sampling period, s", bound=3600.0),
     ),
+    max_bytes=MAX_PATH_PAYLOAD_BYTES,
 )
 
 TYPES = {m.name: m for m in (STATE, REFERENCE, PLAN, THRUST, EVENT, PATH)}
@@ -254,3 +408,61 @@ def type_for_key(key: str) -> MessageType | None:
     if len(parts) >= 3 and parts[2] == "plan":
         return PLAN
     return TYPES.get(parts[2]) if len(parts) == 3 else None
+
+
+def max_bytes_for_key(key: str) -> int:
+    """The largest payload accepted (or recorded whole) on a key."""
+    mtype = type_for_key(key)
+    return mtype.max_bytes if mtype is not None else MAX_PAYLOAD_BYTES
+
+
+def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
+    """Decode a payload received on ``key`` (a Zenoh ``ZBytes`` or bytes): its size is
+    checked before it is copied or parsed, and a plan must come on ``plan/<its
+    controller>``. ``mtype`` defaults to the key's type. Raises MessageError only."""
+    key = str(key)
+    mtype = mtype or type_for_key(key)
+    if mtype is None:
+        raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
+    try:
+        size = len(payload)
+    except TypeError:
+        raise MessageError(f"{mtype.name}: expected bytes", JSON) from None
+    if size > mtype.max_bytes:
+        raise MessageError(f"{mtype.name}: payload of {size} bytes, more than {mtype.max_bytes}", OVERSIZE)
+    msg = mtype.decode(payload)
+    if mtype is PLAN:
+        on_key = key.rsplit("/", 1)[-1]
+        if on_key not in CONTROLLERS:
+            raise MessageError(f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER)
+        if on_key != msg["controller"]:
+            raise MessageError(f"plan: from {msg['controller']!r} on the key of {on_key!r}", KEY_MISMATCH)
+    return msg
+
+
+def number_array(where: str, v, shape: tuple, bound=None) -> np.ndarray:
+    """``v`` (decoded JSON) as a float array of ``shape``: JSON numbers only (no bools),
+    finite, magnitudes within ``bound`` (scalar, or per last index). Raises MessageError."""
+    if not isinstance(v, list):
+        raise MessageError(f"{where}: expected a list", TYPE)
+    if len(shape) == 2:
+        if not all(isinstance(row, list) for row in v):
+            raise MessageError(f"{where}: expected a list of rows", TYPE)
+        entries = itertools.chain.from_iterable(v)
+    else:
+        entries = v
+    if not set(map(type, entries)) <= _NUMBER_TYPES:
+        raise MessageError(f"{where}: expected numbers only", TYPE)
+    try:
+        arr = np.asarray(v, dtype=float)
+    except OverflowError:
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE) from None
+    except (ValueError, TypeError):  # ragged
+        raise MessageError(f"{where}: expected numbers of shape {shape}", SHAPE) from None
+    if arr.shape != tuple(shape):
+        raise MessageError(f"{where}: expected numbers of shape {tuple(shape)}", SHAPE)
+    if not np.isfinite(arr).all():
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE)
+    if bound is not None and np.any(np.abs(arr) > np.asarray(bound) * _REL):
+        raise MessageError(f"{where}: beyond the limit", LIMIT)
+    return arr
