@@ -8,16 +8,19 @@ that does not come within ``--plan-timeout`` ends the run with a clear error.
 from __future__ import annotations
 
 import signal
+import threading
 import time
 
 import numpy as np
 
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import CONTROLLERS, check_robot
-from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError
+from common import messages as M
+from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError, decode_on_key, number_array
 from common.node import Node, die_with_parent, log
 from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import load_path
+from common.rejections import RejectionReporter
 from common.run_reference import build_run_reference, default_cache_dir
 from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
 
@@ -52,46 +55,69 @@ def build_parser() -> Parser:
 
 
 class PlanBook:
-    """Final plans by (seq, controller), validated against the limits before use."""
+    """Final plans by (seq, controller), validated against the limits before use.
 
-    def __init__(self, inbox: Inbox, controllers, horizon: int, tau_max):
+    Hostile input (``on_plan``): a plan that does not decode, comes from a controller not
+    in the run or on another controller's key, has inputs of the wrong shape, non-finite
+    or beyond the limits, is older than the step before the plant's (``stale_seq``),
+    further ahead than the next step (``future_seq``, no agent can be: it plans for a
+    state the plant has published), or fills a (seq, round, controller) slot, or the final
+    plan of (seq, controller), that is filled already (``duplicate``: the first one wins)
+    is counted in the inbox by reason and key, and never filed. With a ``node``, the
+    counts are published as ``rejected`` events (``common.rejections``)."""
+
+    def __init__(self, inbox: Inbox, controllers, horizon: int, tau_max, node: Node | None = None):
         self.controllers = list(controllers)
         self.N = horizon
         self.inbox = inbox
         self.tau_max = np.asarray(tau_max)
+        self.step = 0  #: the step the plant waits for (the newest asked of ``complete``)
+        self._lock = threading.Lock()  # check-then-file of one plan at a time
+        self.reporter = RejectionReporter(node, inbox.rejections, lambda: (self.step, self.step * DT)) if node is not None else None
 
     def on_plan(self, sample) -> None:
         recv = time.time_ns()
+        key = str(sample.key_expr)
         try:
-            msg = PLAN.decode(bytes(sample.payload))
+            msg = decode_on_key(key, sample.payload, PLAN)
             name = msg["controller"]
             if name not in self.controllers:
-                raise MessageError(f"plan: unknown controller {name!r}")
+                raise MessageError(f"plan: controller {name!r} is not in this run", M.UNKNOWN_CONTROLLER)
             self._check_inputs(name, msg["u"])
+            seq, rnd = msg["seq"], msg["round"]
+            with self._lock:
+                if seq < self.step - 1:
+                    raise MessageError(f"plan: seq {seq} of {name} is older than step {self.step - 1}", M.STALE_SEQ)
+                if seq > self.step + 1:
+                    raise MessageError(f"plan: seq {seq} of {name} is ahead of step {self.step + 1}", M.FUTURE_SEQ)
+                if self.inbox.get(("seen", seq, rnd, name)) is not None or (msg["final"] and self.inbox.get(("plan", seq, name)) is not None):
+                    if msg.get("resent"):  # the sender's own re-send: the first copy is in
+                        return
+                    raise MessageError(f"plan: a second plan of {name} for step {seq} round {rnd}", M.DUPLICATE)
+                self.inbox.put(("seen", seq, rnd, name), True)
+                self.inbox.put(("round", seq, name), max(rnd, self.inbox.get(("round", seq, name)) or 0))
+                if msg["final"]:
+                    msg["_recv_ns"] = recv
+                    self.inbox.put(("plan", seq, name), msg)
         except MessageError as exc:
-            self.inbox.reject(str(exc).split(":")[0])
-            return
-        self.inbox.put(("round", msg["seq"], name), msg["round"])
-        if msg["final"]:
-            msg["_recv_ns"] = recv
-            self.inbox.put(("plan", msg["seq"], name), msg)
+            self.inbox.reject(exc.reason, key)
 
     def _check_inputs(self, name: str, u) -> None:
-        """u: N numbers for a subsystem, N lists of 5 for cmpc; finite, within limits."""
+        """u: N numbers for a subsystem, N lists of 5 for cmpc, 5 numbers for bsc; JSON
+        numbers (no bools), finite, within the input limits."""
         if name not in INPUTS_OF:
-            raise MessageError(f"plan: controller {name!r} not supported by this plant")
+            raise MessageError(f"plan: controller {name!r} not supported by this plant", M.UNKNOWN_CONTROLLER)
         idx = INPUTS_OF[name]
         shape = (5,) if name == "bsc" else (self.N,) if len(idx) == 1 else (self.N, len(idx))
-        try:
-            arr = np.asarray(u, dtype=float) if isinstance(u, list) else None
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
-            raise MessageError(f"plan.u: expected finite numbers of shape {shape}")
-        if np.any(np.abs(arr) > self.tau_max[idx] * (1 + 1e-9)):
-            raise MessageError("plan.u: beyond the input limit")
+        number_array("plan.u", u, shape, self.tau_max[idx])
+
+    def close(self) -> None:
+        """Publish the final rejection counts (if any; before the node closes)."""
+        if self.reporter is not None:
+            self.reporter.close()
 
     def complete(self, seq: int):
+        self.step = max(self.step, seq)  # the plant asks for step seq: it has published it
         plans = [self.inbox.get(("plan", seq, c)) for c in self.controllers]
         return plans if all(p is not None for p in plans) else None
 
@@ -129,7 +155,7 @@ def main(cfg) -> int:
     with open_session(config_from_args(cfg)) as session:
         node = Node(session, robot, "plant")
         inbox = Inbox()
-        book = PlanBook(inbox, controllers, cfg.horizon, params.tau_max)
+        book = PlanBook(inbox, controllers, cfg.horizon, params.tau_max, node)
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
             for key in (node.keys.state, node.keys.reference, node.keys.thrust, node.keys.path):
@@ -143,6 +169,7 @@ def main(cfg) -> int:
                 return 1
             return run(cfg, node, inbox, book, sim, ref, stop)
         finally:
+            book.close()  # the final rejection counts, before the session closes
             inbox.close()
             node.close()
 
