@@ -12,6 +12,23 @@ flush interval (and any it had received but not yet written). Once ready it decl
 the liveliness token ``dmpc/<robot>/alive/recorder``. It finishes the file and exits 0 on
 the plant's ``finished`` event (which arrives after everything the plant published before
 it: same route, FIFO), on SIGINT and on SIGTERM.
+
+Invalid and oversized payloads (hostile input): a payload that is not a valid message of
+its key's type is written as it came, on its topic (so a recording shows what was on the
+bus), and counted by reason (``common.messages.REASONS``) and key. A payload larger than
+its type's cap (``common.messages.max_bytes_for_key``: 256 KiB, 2 MiB for ``path``) is
+not kept whole: its size is checked in the Zenoh callback, before it is copied into the
+queue, and only its first ``RECORD_HEAD_BYTES`` go in, as one JSON record on
+``dmpc/<robot>/recorder/truncated`` (``{"key", "size", "reason": "oversize", "head"}``),
+counted as ``oversize``. So a flood of large messages costs neither memory nor disk. As a
+backstop, while more than ``MAX_QUEUED_BYTES`` wait in the queue (the disk is slower than
+the bus), any payload larger than ``RECORD_HEAD_BYTES`` is recorded the same way with
+reason ``backlog`` (counted apart, in ``backlog``: it may have been valid): memory stays
+bounded and nothing is dropped silently. The recorder rejects nothing, so it publishes
+nothing; it writes its counts into the recording itself, as ``event`` messages of source
+``recorder``, kind ``rejected`` (``common.rejections``: cumulative, at most one a second
+while they change, and a last one when it stops), which summary.json reads with the
+others'.
 """
 from __future__ import annotations
 
@@ -29,12 +46,19 @@ import orjson
 from .foxglove import FoxgloveDeriver
 from .keys import Keys, check_robot
 from .mcap_io import McapRecorderWriter, dmpc_schema_name
-from .messages import EVENT, PATH, STATE, MessageError, type_for_key
+from .messages import EVENT, OVERSIZE, PATH, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
+from .rejections import EVENT_KIND as REJECTED_KIND
+from .rejections import INTERVAL_S as REJECTED_INTERVAL_S
 
 ROLE = "recorder"
 #: seconds recorded after the plant's finished event (the other processes' last events)
 LINGER_S = 1.0
 FLUSH_INTERVAL_S = 0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
+#: bytes kept of a payload over its type's cap (and of a large one while the queue is full)
+RECORD_HEAD_BYTES = 1024
+#: bytes of payloads waiting in the queue past which large payloads are truncated too
+MAX_QUEUED_BYTES = 64 * 1024 * 1024
+BACKLOG = "backlog"  #: reason of a payload truncated because the queue was full
 
 
 def log(text: str) -> None:
@@ -69,6 +93,12 @@ class Recorder:
         self.finished = threading.Event()  #: set once the plant's "finished" event is written (or writing failed)
         self.received = 0  #: samples from the bus written
         self.invalid = 0  #: ... of which not valid for their type (kept as they came)
+        self.truncated = 0  #: ... of which over the cap or in a backlog: only the head kept
+        self.rejected: dict = {"total": 0, "by_reason": {}, "by_key": {}, "backlog": 0}  #: invalid ones counted
+        self._rejected_written = (0, 0)  # (total, backlog) of the last counts written
+        self._rejected_at = 0.0  # monotonic time they were written
+        self._queued_bytes = 0  # payload bytes in the queue
+        self._queued_lock = threading.Lock()
         self.derived = 0  #: Foxglove messages written
         self.plant_events = 0  #: events from the plant written (each is flushed at once)
         self.flushes = 0  #: flushes done by the writer thread
@@ -79,14 +109,32 @@ class Recorder:
         self._thread: threading.Thread | None = None
 
     # -- the Zenoh side -------------------------------------------------------------------
-    def enqueue(self, key: str, payload: bytes, receive_ns: int) -> None:
-        """Queue one sample for the writer thread (cheap: called in the Zenoh callback)."""
-        self._queue.put((key, payload, receive_ns))
+    def enqueue(self, key: str, payload: bytes, receive_ns: int, size: int | None = None) -> None:
+        """Queue one sample for the writer thread (cheap: called in the Zenoh callback).
+
+        ``size`` (the payload's real size) marks ``payload`` as its head only (``truncate``)."""
+        if size is None:
+            size = len(payload)
+            with self._queued_lock:
+                backlog = size > RECORD_HEAD_BYTES and self._queued_bytes + size > MAX_QUEUED_BYTES
+            if backlog or size > max_bytes_for_key(key):
+                return self.enqueue(key, payload[:RECORD_HEAD_BYTES], receive_ns, size)
+            with self._queued_lock:
+                self._queued_bytes += size
+            self._queue.put((key, payload, receive_ns))
+        else:
+            self._queue.put((key, payload, receive_ns, size))
 
     def on_sample(self, sample) -> None:
-        """Zenoh subscriber callback: receive time first, then enqueue."""
+        """Zenoh subscriber callback: receive time first, then enqueue (an oversized payload
+        is cut to its head before it is queued)."""
         receive_ns = time.time_ns()
-        self.enqueue(str(sample.key_expr), sample.payload.to_bytes(), receive_ns)
+        key = str(sample.key_expr)
+        size = len(sample.payload)
+        if size > max_bytes_for_key(key):
+            self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size)
+        else:
+            self.enqueue(key, sample.payload.to_bytes(), receive_ns)
 
     # -- the writer thread ----------------------------------------------------------------
     def start(self) -> None:
@@ -94,11 +142,17 @@ class Recorder:
         self._thread.start()
 
     def stop(self, timeout: float = 30.0) -> None:
-        """Write everything queued so far, then end the writer thread."""
+        """Write everything queued so far, then end the writer thread (and write the last
+        counts of invalid payloads)."""
         if self._thread is None:
             return
         self._queue.put(self._STOP)
         self._thread.join(timeout)
+        if not self._thread.is_alive() and self.error is None:
+            try:
+                self.write_rejections(force=True)
+            except Exception as exc:  # noqa: BLE001 - reported by main like a writer error
+                self.error = exc
 
     def run(self) -> None:
         """Write queued samples until ``stop``.
@@ -141,17 +195,24 @@ class Recorder:
         self.flushes += 1
         self.max_flush_lag_s = max(self.max_flush_lag_s, (time.time_ns() - self._oldest_unflushed_ns) / 1e9)
 
-    def handle(self, key: str, payload: bytes, receive_ns: int) -> None:
+    def handle(self, key: str, payload: bytes, receive_ns: int, size: int | None = None) -> None:
         """Write one sample and what derives from it.
 
-        ``receive_ns``: recorder's wall clock at reception, ns since the Unix epoch."""
+        ``receive_ns``: recorder's wall clock at reception, ns since the Unix epoch;
+        ``size``: the payload was cut to its head (``enqueue``), this was its size."""
+        if size is not None:
+            return self._handle_truncated(key, payload, receive_ns, size)
+        with self._queued_lock:
+            self._queued_bytes -= len(payload)
         mtype = type_for_key(key)
         msg = None
         if mtype is not None:
             try:
-                msg = mtype.decode(payload)
-            except MessageError:
+                msg = decode_on_key(key, payload, mtype)
+            except MessageError as exc:
                 self.invalid += 1
+                self._count(exc.reason, key)
+        self.write_rejections()
         publish_ns = _stamp_of(msg if msg is not None else _loose_json(payload), receive_ns)
         self.writer.write(key, payload, receive_ns, publish_ns, dmpc_schema_name(mtype.name) if mtype else None)
         self.received += 1
@@ -165,6 +226,42 @@ class Recorder:
             self.plant_events += 1  # run() flushes after it
             if msg["kind"] == "finished":
                 self.finished.set()
+
+    def _handle_truncated(self, key: str, head: bytes, receive_ns: int, size: int) -> None:
+        """Record the head of a payload that was not kept whole, clearly marked."""
+        reason = OVERSIZE if size > max_bytes_for_key(key) else BACKLOG
+        record = {"key": key, "size": size, "reason": reason, "head": bytes(head[:RECORD_HEAD_BYTES]).decode("utf-8", "backslashreplace")}
+        self.writer.write_json(f"{self.keys.root}/recorder/truncated", record, receive_ns, receive_ns, None)
+        self.received += 1
+        self.truncated += 1
+        if reason == BACKLOG:
+            self.rejected["backlog"] += 1
+        else:
+            self.invalid += 1
+            self._count(reason, key)
+        self.write_rejections()
+
+    def _count(self, reason: str, key: str) -> None:
+        """Count one invalid payload by reason and key (64 keys by name, then "other")."""
+        r = self.rejected
+        r["total"] += 1
+        r["by_reason"][reason] = r["by_reason"].get(reason, 0) + 1
+        key = key[:200] if key[:200] in r["by_key"] or len(r["by_key"]) < 64 else "other"
+        r["by_key"][key] = r["by_key"].get(key, 0) + 1
+
+    def write_rejections(self, force: bool = False) -> None:
+        """Write the cumulative counts of invalid payloads into the recording as an event of
+        source recorder, kind rejected: when they changed, at most once a second (``force``:
+        now, at the end)."""
+        state = (self.rejected["total"], self.rejected["backlog"])
+        if state == self._rejected_written or (not force and time.monotonic() - self._rejected_at < REJECTED_INTERVAL_S):
+            return
+        self._rejected_written, self._rejected_at = state, time.monotonic()
+        now = time.time_ns()
+        data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.rejected.items()}
+        text = f"{state[0]} invalid messages recorded as they came" + (f", {state[1]} large ones cut in a backlog" if state[1] else "")
+        msg = {"seq": 0, "t": 0.0, "stamp_ns": now, "source": ROLE, "level": "warning", "kind": REJECTED_KIND, "text": text, "data": data}
+        self.writer.write(self.keys.event, EVENT.encode(msg), now, now, dmpc_schema_name(EVENT.name))
 
     def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
@@ -251,7 +348,7 @@ def main(config: RecorderConfig) -> int:
         return 1
     log(
         f"finished {config.out} {why} after {time.monotonic() - started:.1f} s: {writer.message_count} messages written "
-        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.derived} foxglove); "
+        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.truncated} of them cut to their head, {recorder.derived} foxglove); "
         f"{recorder.flushes} flushes, a message waited at most {recorder.max_flush_lag_s:.2f} s from receipt to flushed"
     )
     return 0

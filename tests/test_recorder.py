@@ -22,6 +22,12 @@ from helpers_recorder import (
 )
 
 KEYS = Keys("rov0")
+
+
+def from_bus(e) -> bool:
+    """An entry that came from the bus: not a Foxglove topic derived by the recorder, nor its
+    own count of the invalid payloads it kept (an event of source recorder)."""
+    return "/foxglove/" not in e.topic and not (isinstance(e.data, dict) and e.data.get("source") == "recorder")
 BLOCK = zenoh.CongestionControl.BLOCK  # the test must not drop its own messages
 MALFORMED_STATE = b'{"seq": 3, "eta": "not a vector", "stamp_ns": 42}'
 NOT_JSON = b"\xff\xfe garbage"
@@ -71,7 +77,7 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
 
     rec = read_recording(str(out))
     assert rec.finished
-    bus = [e for e in rec.entries if "/foxglove/" not in e.topic]
+    bus = [e for e in rec.entries if from_bus(e)]
     # every message, in publish order (one publisher, one route: FIFO), bytes unchanged
     assert [(e.topic, e.raw) for e in bus[:-1]] == [(k, p) for k, p, _, _ in sent]
     assert bus[-1].data["kind"] == "finished"
@@ -114,7 +120,7 @@ def test_signal_mid_run_finishes_the_file(tmp_path, sig):
         sent = publish_run(session, steps=5)
         # bounded wait: the recorder flushes at least every 0.5 s, so the messages show up
         # in the unfinished file; then stop it mid-run (no finished event)
-        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if "/foxglove/" not in e.topic]) == len(sent))
+        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent))
         assert not read_recording(str(out)).finished
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=WAIT_S)
@@ -122,18 +128,18 @@ def test_signal_mid_run_finishes_the_file(tmp_path, sig):
     assert f"on {sig.name}" in err and "Traceback" not in err
     rec = read_recording(str(out))
     assert rec.finished  # read by the indexed reader
-    assert [(e.topic, e.raw) for e in rec.entries if "/foxglove/" not in e.topic] == [(k, p) for k, p, _, _ in sent]
+    assert [(e.topic, e.raw) for e in rec.entries if from_bus(e)] == [(k, p) for k, p, _, _ in sent]
 
 
 def test_killed_recorder_leaves_the_flushed_messages(tmp_path):
     with recording_session(tmp_path) as (session, proc, out):
         sent = publish_run(session, steps=5)
-        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if "/foxglove/" not in e.topic]) == len(sent))
+        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent))
         proc.kill()
         proc.wait(WAIT_S)
     rec = read_recording(str(out))
     assert not rec.finished
-    assert [(e.topic, e.raw) for e in rec.entries if "/foxglove/" not in e.topic] == [(k, p) for k, p, _, _ in sent]
+    assert [(e.topic, e.raw) for e in rec.entries if from_bus(e)] == [(k, p) for k, p, _, _ in sent]
 
 
 def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
