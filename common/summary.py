@@ -94,12 +94,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
     hops = hop_latencies(states, plans, thrusts)
     misses = sum(len(th.get("deadline_miss") or {}) for th in thrusts)
     finished = [e for e in events if e.get("source") == "plant" and e.get("kind") == "finished"]
-    rejected = {}
-    for e in events:
-        data = e.get("data") or {}
-        if isinstance(data, dict) and isinstance(data.get("rejected_messages"), dict):
-            for reason, n in data["rejected_messages"].items():
-                rejected[reason] = rejected.get(reason, 0) + int(n)
+    rejected = rejected_messages(events)
     out = {
         "controller": controller,
         "steps": len(thrusts),
@@ -141,6 +136,43 @@ def fault_fields(events, thrusts, plans) -> dict:
     return {"restarts": restarts, "safe_hold_steps": dict(hold), "solver_fallbacks": dict(failed)}
 
 
+def _counts(d) -> dict:
+    """{name: n} with the non-negative integer entries of d only (a reader of a hostile
+    recording trusts nothing)."""
+    if not isinstance(d, dict):
+        return {}
+    return {str(k): v for k, v in d.items() if isinstance(v, int) and not isinstance(v, bool) and v >= 0}
+
+
+def rejected_messages(events) -> dict:
+    """``rejected_messages`` of summary.json: every process's rejected messages, from the
+    last of its ``rejected`` events (``common.rejections``: cumulative counts, by reason and
+    by key; the recorder's are the invalid payloads it kept), or from a larger total in its
+    ``finished`` event's ``data.rejected_messages`` (by reason; the plant's). Returns
+    ``{"total", "by_reason", "by_process": {source: {"total", "by_reason", "by_key"}}}``."""
+    procs: dict[str, dict] = {}
+    for e in events:
+        data, src = e.get("data"), e.get("source")
+        if not isinstance(data, dict) or not isinstance(src, str):
+            continue
+        if e.get("kind") == "rejected" and isinstance(data.get("by_reason"), dict):
+            by_reason, by_key = _counts(data["by_reason"]), _counts(data.get("by_key"))
+        elif isinstance(data.get("rejected_messages"), dict):
+            by_reason, by_key = _counts(data["rejected_messages"]), None
+        else:
+            continue
+        old = procs.get(src)
+        total = sum(by_reason.values())
+        if old is not None and total < old["total"]:
+            continue  # counts are cumulative: an older report
+        procs[src] = {"total": total, "by_reason": by_reason, "by_key": by_key if by_key is not None else (old or {}).get("by_key", {})}
+    by_reason: dict[str, int] = defaultdict(int)
+    for p in procs.values():
+        for r, n in p["by_reason"].items():
+            by_reason[r] += n
+    return {"total": sum(p["total"] for p in procs.values()), "by_reason": dict(sorted(by_reason.items())), "by_process": dict(sorted(procs.items()))}
+
+
 def format_table(summary: dict) -> str:
     """A human-readable table of the summary."""
 
@@ -154,6 +186,7 @@ def format_table(summary: dict) -> str:
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
+        *([f"rejected msgs     {rej['total']}: " + ", ".join(f"{r} {n}" for r, n in rej["by_reason"].items()) + " (by process: " + ", ".join(f"{s} {p['total']}" for s, p in rej["by_process"].items()) + ")"] if (rej := summary.get("rejected_messages") or {}).get("total") else []),
         *(["restarts          " + "; ".join(f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"])] if summary.get("restarts") else []),
         *(["safe hold steps   " + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())] if summary.get("safe_hold_steps") else []),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
