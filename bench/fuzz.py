@@ -1,0 +1,445 @@
+"""A fuzzer for a running run: seeded garbage on every key of the run, from a session that
+joins it like any other process.
+
+    python -m bench.fuzz --connect tcp/127.0.0.1:7447 --robot rov0 --duration 20 --seed 1
+
+It connects to the run's Zenoh endpoint (launch.py's ``--listen``) as a client, listens to
+``state``, ``reference`` and ``plan/*`` (to replay real messages later), and publishes at
+``--rate`` messages a second, each on a key and in a category drawn from
+``random.Random(seed)``:
+
+* on ``state``, ``reference``, ``plan/<controller>`` (every controller name, in the run or
+  not), ``thrust``, ``event`` and ``path``: broken JSON, wrong types (``true`` in a number
+  array, a number as a string, null...), wrong lengths, NaN and +-Infinity, values beyond
+  their limits, a ``t`` that is not ``seq * 0.1 s``;
+* on ``plan/*``: plans from unknown controllers (on ``plan/<unknown>``, or naming one);
+* on ``state``, ``reference`` and ``plan/*``: replays of real messages captured at least
+  ten steps earlier (old seq) and duplicates of the newest one, byte for byte;
+* large messages, about ``--large-bytes`` (1 MiB) each at ``--large-rate`` (3) a second on
+  any key: a flood.
+
+Every message of the first three kinds is checked, before it is sent, to be invalid for
+``common.messages.decode_on_key`` (drawn again if not), so that every process that
+decodes it must reject it: the counts it prints are what the run must have counted. Replays
+and duplicates are valid messages, rejected by their receivers as ``stale_seq`` or
+``duplicate``. It sends nothing that is a valid new message (a spoof: the run cannot tell
+one from the real thing without authentication). At the end it prints how many it sent
+per key and category (``--json FILE`` also writes them, with the SHA-256 of every payload
+sent per key). Publications use congestion control BLOCK: none is dropped.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import random
+import sys
+import threading
+import time
+from collections import defaultdict, deque
+
+from common.cli import Parser, positive_float
+from common.keys import CONTROLLERS, Keys, check_robot
+from common.messages import MessageError, decode_on_key
+from common.params import DT
+from common.transport import make_config, open_session
+
+#: categories of garbage: every message of these is invalid for decode_on_key
+INVALID = ("broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits", "bad_time", "unknown_controller", "large")
+#: copies of real messages: valid, rejected by their receivers as stale_seq or duplicate
+COPIES = ("replay", "duplicate")
+CATEGORIES = INVALID + COPIES
+#: controller names that are not controllers (one key chunk each)
+UNKNOWN_NAMES = ("fuzz", "sway", "Surge", "surge2", "cmpc_", "x" * 40, "plant", "recorder")
+#: replays are of messages at least this many steps older than the newest captured
+REPLAY_AGE = 10
+#: tries to draw an invalid payload before a category is given up for one message
+TRIES = 20
+#: deepest nesting of the broken JSON it sends. The run's processes parse with orjson, which
+#: stops at 1024 levels; but common.mcap_io reads a recording with the standard library's
+#: json, which raises RecursionError (not caught there) on about 1000 levels, so a deeper
+#: payload kept by the recorder makes the run's summary fail (reported; tests/test_hostile.py
+#: has the case, expected to fail until the reader is fixed)
+MAX_DEPTH = 800
+
+
+def build_parser() -> Parser:
+    ap = Parser(
+        prog="bench.fuzz",
+        description="Publish seeded garbage on every key of a running run (broken JSON, wrong types and lengths, NaN and infinity, values beyond limits, unknown controllers, replays, duplicates, large messages) and print how many of each were sent.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="the run's Zenoh endpoint (launch.py --listen), e.g. tcp/127.0.0.1:7447 (required, repeatable)")
+    ap.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/...")
+    ap.add_argument("--duration", type=positive_float, default=20.0, help="seconds of fuzzing")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the garbage (random.Random)")
+    ap.add_argument("--rate", type=positive_float, default=50.0, help="small messages per second, all keys together")
+    ap.add_argument("--large-rate", type=float, default=3.0, help="large messages per second (0: none)")
+    ap.add_argument("--large-bytes", type=int, default=1 << 20, help="size of a large message, bytes")
+    ap.add_argument("--json", metavar="FILE", default=None, help="also write the counts (and payload digests) to FILE as JSON")
+    ap.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --connect is applied on top")
+    ap.add_argument("--mode", choices=("peer", "client"), default="client", help="Zenoh mode")
+    return ap
+
+
+def check_args(ap: Parser, cfg) -> None:
+    if not cfg.connect:
+        ap.error("--connect ENDPOINT is required (the run's --listen endpoint)")
+    try:
+        check_robot(cfg.robot)
+    except ValueError as exc:
+        ap.error(str(exc))
+    if not (cfg.large_rate >= 0 and cfg.large_rate <= 100):
+        ap.error(f"--large-rate: expected a number in 0..100, got {cfg.large_rate:g}")
+    if not (1024 <= cfg.large_bytes <= 64 << 20):
+        ap.error(f"--large-bytes: expected 1024..{64 << 20}, got {cfg.large_bytes}")
+    if cfg.rate > 10_000:
+        ap.error(f"--rate: at most 10000 messages a second, got {cfg.rate:g}")
+
+
+# -- valid templates (mutated into garbage) --------------------------------------------------
+def _template(kind: str, seq: int, controller: str = "surge") -> dict:
+    """A valid message of ``kind`` at step seq (the starting point of a mutation)."""
+    t = seq * DT
+    if kind == "state":
+        return {"seq": seq, "t": t, "eta": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2], "nu": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0], "eta_ref": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2], "nu_ref": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0], "final": False}
+    if kind == "reference":
+        return {"seq": seq, "t": t, "target": "feasible", "x_ref": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7, "u_ref": [[1.0, 0.0, 0.0, 0.0, 0.0]] * 6}
+    if kind == "plan":
+        u = [[0.5] * 5] * 6 if controller == "cmpc" else [0.5] * 5 if controller == "bsc" else [0.5] * 6
+        return {"seq": seq, "t": t, "controller": controller, "round": 0, "final": True, "u": u, "x_pred": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7, "solve_ms": 0.2, "status": "ok", "iterations": 2, "peer_seq": {"heave": seq - 1}, "stale": False}
+    if kind == "thrust":
+        return {"seq": seq, "t": t, "u_cmd": [1.0, 0.0, 0.0, 0.0, 0.0], "thrusts": [0.5, 0.5, 0.0, 0.0, 0.0], "tau": [1.0, 0, 0, 0, 0, 0], "disturbance": [0.0] * 6, "saturated": False, "state_stamp_ns": time.time_ns(), "plans_in_ns": time.time_ns(), "deadline_miss": {}}
+    if kind == "event":
+        return {"seq": seq, "t": t, "source": "fuzz", "level": "info", "kind": "fuzz", "text": "a fuzzed event"}
+    if kind == "path":
+        return {"seq": 0, "t": 0.0, "points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]], "target_points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]], "dt": DT}
+    raise KeyError(kind)
+
+
+#: numeric fields of each kind: (field, "vector" | "matrix" | "number" | "int")
+_NUMERIC = {
+    "state": [("eta", "vector"), ("nu", "vector"), ("eta_ref", "vector"), ("nu_ref", "vector"), ("t", "number"), ("seq", "int")],
+    "reference": [("x_ref", "matrix"), ("u_ref", "matrix"), ("t", "number"), ("seq", "int")],
+    "plan": [("u", "vector"), ("x_pred", "matrix"), ("solve_ms", "number"), ("round", "int"), ("iterations", "int"), ("seq", "int")],
+    "thrust": [("u_cmd", "vector"), ("thrusts", "vector"), ("tau", "vector"), ("disturbance", "vector"), ("seq", "int")],
+    "event": [("t", "number"), ("seq", "int"), ("stamp_ns", "int")],
+    "path": [("points", "matrix"), ("target_points", "matrix"), ("dt", "number")],
+}
+#: a value beyond its limit, per (kind, field)
+_BEYOND = {
+    "state": [("eta", 3, 2.0), ("eta", 4, -1.6), ("eta", 0, 5e4), ("nu", 5, 500.0), ("seq", None, -1), ("seq", None, 10**12)],
+    "reference": [("x_ref", 3, 3.0), ("u_ref", 0, 5e4), ("seq", None, -5)],
+    "plan": [("u", 0, 50.0), ("u", 2, -8.5), ("round", None, 5000), ("iterations", None, -1), ("seq", None, -1)],
+    "thrust": [("thrusts", 0, 60.0), ("thrusts", 4, -200.0), ("u_cmd", 0, 9.0), ("u_cmd", 1, -10.5), ("tau", 0, 1e5)],
+    "event": [("seq", None, -1), ("stamp_ns", None, -1), ("seq", None, 10**10)],
+    "path": [("points", 0, 2e4), ("dt", None, 1e5)],
+}
+
+
+class Fuzzer:
+    """Draws the garbage; knows the run's keys and the real messages captured so far."""
+
+    def __init__(self, robot: str, seed: int, large_bytes: int):
+        self.keys = Keys(robot)
+        self.rng = random.Random(seed)
+        self.large_bytes = large_bytes
+        self.plan_keys = [self.keys.plan(c) for c in CONTROLLERS] + [self.keys.plan(n) for n in UNKNOWN_NAMES[:3]]
+        k = self.keys
+        self.kind_of = {k.state: "state", k.reference: "reference", k.thrust: "thrust", k.event: "event", k.path: "path", **{p: "plan" for p in self.plan_keys}}
+        self.captured: dict[str, deque] = defaultdict(lambda: deque(maxlen=400))  # key -> (seq, payload)
+        self.newest_seq = 0
+        self._lock = threading.Lock()
+        self.sent: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+        self.digests: dict[str, list[str]] = defaultdict(list)
+        self.gave_up = 0  #: draws of an invalid payload that failed TRIES times (not sent)
+
+    # -- capture ------------------------------------------------------------------------
+    def on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        try:
+            msg = decode_on_key(key, payload)
+        except MessageError:
+            return
+        with self._lock:
+            self.captured[key].append((msg["seq"], payload))
+            self.newest_seq = max(self.newest_seq, msg["seq"])
+
+    # -- drawing ------------------------------------------------------------------------
+    def categories(self, key: str) -> list[str]:
+        kind = self.kind_of[key]
+        cats = ["broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits"]
+        if kind in ("state", "reference", "plan", "thrust"):
+            cats.append("bad_time")
+        if kind == "plan":
+            cats.append("unknown_controller")
+        if kind in ("state", "reference", "plan"):
+            cats += ["replay", "duplicate"]
+        return cats
+
+    def draw(self, large: bool = False) -> tuple[str, str, bytes] | None:
+        """(key, category, payload) of the next message, or None when nothing fits (a
+        replay before anything was captured)."""
+        rng = self.rng
+        key = rng.choice(sorted(self.kind_of))
+        if large:
+            cat = "large"
+        else:
+            cat = rng.choice(self.categories(key))
+        if cat in COPIES:
+            payload = self._copy(key, cat)
+            if payload is None:
+                return None
+            return key, cat, payload
+        for _ in range(TRIES):
+            k2, payload = self._invalid(key, cat)
+            if _invalid_for(k2, payload):
+                return k2, cat, payload
+        self.gave_up += 1
+        return None
+
+    def _copy(self, key: str, cat: str) -> bytes | None:
+        with self._lock:
+            held = list(self.captured.get(key, ()))
+            newest = self.newest_seq
+        if not held:
+            return None
+        if cat == "duplicate":
+            return held[-1][1]
+        old = [p for s, p in held if s <= newest - REPLAY_AGE]
+        return self.rng.choice(old) if old else None
+
+    def _base(self, key: str) -> dict:
+        kind = self.kind_of[key]
+        controller = key.rsplit("/", 1)[-1] if kind == "plan" else "surge"
+        if controller not in CONTROLLERS:
+            controller = "surge"
+        with self._lock:
+            seq = self.newest_seq
+        return _template(kind, seq, controller)
+
+    def _invalid(self, key: str, cat: str) -> tuple[str, bytes]:
+        """(key, payload) of category cat; the key may change (unknown controllers)."""
+        rng = self.rng
+        kind = self.kind_of[key]
+        msg = self._base(key)
+        msg["stamp_ns"] = time.time_ns()
+        if cat == "broken_json":
+            text = json.dumps(msg).encode()
+            choice = rng.randrange(6)
+            if choice == 0:
+                return key, text[: rng.randrange(1, max(2, len(text) - 1))]
+            if choice == 1:
+                return key, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+            if choice == 2:
+                return key, b"\xff\xfe" + text
+            if choice == 3:  # nested arrays, unclosed (deeper than MAX_DEPTH: see its comment)
+                return key, b"[" * rng.randrange(1, MAX_DEPTH)
+            if choice == 4:
+                return key, text.replace(b'"', b"'")
+            return key, text + b"}garbage"
+        if cat == "wrong_types":
+            field, shape = rng.choice(_NUMERIC[kind] + [(f, "other") for f in ("final", "controller", "source", "status", "target") if f in msg])
+            bad = rng.choice([True, False, None, "1.0", {"a": 1}, [1, 2], "x"])
+            if shape == "vector" and isinstance(msg.get(field), list) and msg[field] and not isinstance(msg[field][0], list):
+                v = list(msg[field])
+                v[rng.randrange(len(v))] = rng.choice([True, False, None, "1.0", [1.0]])
+                msg[field] = v
+            elif shape == "matrix" and msg.get(field):
+                rows = [list(r) for r in msg[field]]
+                r = rng.randrange(len(rows))
+                rows[r][rng.randrange(len(rows[r]))] = rng.choice([True, False, None, "0.5"])
+                msg[field] = rows
+            else:
+                msg[field] = bad
+            if rng.random() < 0.1:
+                return key, json.dumps(rng.choice([[msg], "state", 42, None, True])).encode()
+            return key, json.dumps(msg).encode()
+        if cat == "wrong_lengths":
+            choices = [f for f, s in _NUMERIC[kind] if s in ("vector", "matrix")]
+            if kind == "event":
+                msg["text"] = "x" * rng.randrange(4097, 6000)
+                return key, json.dumps(msg).encode()
+            field = rng.choice(choices)
+            v = msg[field]
+            if rng.random() < 0.5 and isinstance(v[0], list):
+                rows = [list(r) for r in v]
+                r = rng.randrange(len(rows))
+                rows[r] = rows[r][:-1] if rng.random() < 0.5 else rows[r] + [0.0]
+                msg[field] = rows
+            elif isinstance(v[0], list):
+                msg[field] = [] if field == "u" else [[0.0] * rng.choice((1, 11, 13))] * len(v)
+            else:
+                msg[field] = [] if rng.random() < 0.3 else (v[:-1] if rng.random() < 0.5 else v + [0.0])
+            if rng.random() < 0.1:  # a field missing
+                msg.pop(rng.choice([f for f in msg if f not in ("stamp_ns",)]))
+            return key, json.dumps(msg).encode()
+        if cat == "non_finite":
+            token = rng.choice(["NaN", "Infinity", "-Infinity", "1e400", "-1e999"])
+            field, shape = rng.choice(_NUMERIC[kind])
+            marker = "__NONFINITE__"
+            if shape == "vector" and isinstance(msg[field], list) and not isinstance(msg[field][0], list):
+                v = list(msg[field])
+                v[rng.randrange(len(v))] = marker
+                msg[field] = v
+            elif shape == "matrix":
+                rows = [list(r) for r in msg[field]]
+                r = rng.randrange(len(rows))
+                rows[r][rng.randrange(len(rows[r]))] = marker
+                msg[field] = rows
+            else:
+                msg[field] = marker
+            return key, json.dumps(msg).replace(f'"{marker}"', token).encode()
+        if cat == "beyond_limits":
+            field, index, value = rng.choice(_BEYOND[kind])
+            if index is None:
+                msg[field] = value
+            elif isinstance(msg[field][0], list):
+                rows = [list(r) for r in msg[field]]
+                rows[rng.randrange(len(rows))][index % len(rows[0])] = value
+                msg[field] = rows
+            else:
+                v = list(msg[field])
+                v[index % len(v)] = value
+                msg[field] = v
+            return key, json.dumps(msg).encode()
+        if cat == "bad_time":
+            msg["t"] = msg["seq"] * DT + rng.choice([0.05, -0.05, 1.0, 1e3])
+            return key, json.dumps(msg).encode()
+        if cat == "unknown_controller":
+            name = rng.choice(UNKNOWN_NAMES)
+            choice = rng.randrange(3)
+            if choice == 0:  # on its own key, naming itself
+                key = self.keys.plan(name)
+                msg["controller"] = name
+            elif choice == 1:  # on an unknown key, naming a real controller
+                key = self.keys.plan(name)
+            else:  # on a real controller's key, naming an unknown one
+                msg["controller"] = name
+            return key, json.dumps(msg).encode()
+        if cat == "large":
+            pad = self.large_bytes - 200
+            choice = rng.randrange(3)
+            if choice == 0:
+                msg["status" if kind == "plan" else "junk"] = "x" * pad
+                msg.pop("seq", None)  # invalid even under a cap that allows it
+                return key, json.dumps(msg).encode()
+            if choice == 1:
+                return key, b"[" + b"0.5," * (pad // 4) + b"true]"
+            return key, bytes(rng.randrange(256) for _ in range(256)) * (pad // 256)
+        raise KeyError(cat)
+
+    def record(self, key: str, cat: str, payload: bytes) -> None:
+        self.sent[key][cat] += 1
+        self.digests[key].append(hashlib.sha256(payload).hexdigest())
+
+    def report(self) -> dict:
+        sent = {k: dict(sorted(v.items())) for k, v in sorted(self.sent.items())}
+        by_cat: dict[str, int] = defaultdict(int)
+        for v in sent.values():
+            for c, n in v.items():
+                by_cat[c] += n
+        return {
+            "sent": sent,
+            "by_category": dict(sorted(by_cat.items())),
+            "total": sum(by_cat.values()),
+            "invalid_by_key": {k: sum(n for c, n in v.items() if c in INVALID) for k, v in sent.items()},
+            "copies_by_key": {k: sum(n for c, n in v.items() if c in COPIES) for k, v in sent.items()},
+            "gave_up": self.gave_up,
+            "digests": {k: v for k, v in sorted(self.digests.items())},
+        }
+
+
+def _invalid_for(key: str, payload: bytes) -> bool:
+    """Whether every process that decodes payload on key must reject it."""
+    try:
+        decode_on_key(key, payload)
+    except MessageError:
+        return True
+    return False
+
+
+def run(cfg) -> dict:
+    fz = Fuzzer(cfg.robot, cfg.seed, cfg.large_bytes)
+    conf = make_config((), cfg.connect, cfg.zenoh_config, cfg.mode)
+    import zenoh  # only the process needs it
+
+    with open_session(conf) as session:
+        subs, pubs = [], {}
+        try:
+            for key in (fz.keys.state, fz.keys.reference, fz.keys.plan_any):
+                subs.append(session.declare_subscriber(key, fz.on_sample, allowed_origin=zenoh.Locality.REMOTE))
+
+            def publisher(key):
+                if key not in pubs:
+                    pubs[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                return pubs[key]
+
+            t0 = time.monotonic()
+            end = t0 + cfg.duration
+            n_small = n_large = 0
+            while True:
+                now = time.monotonic()
+                if now >= end:
+                    break
+                due_small = (now - t0) * cfg.rate
+                due_large = (now - t0) * cfg.large_rate
+                if n_large < due_large:
+                    n_large += 1
+                    got = fz.draw(large=True)
+                elif n_small < due_small:
+                    n_small += 1
+                    got = fz.draw()
+                else:
+                    next_small = t0 + n_small / cfg.rate
+                    next_large = t0 + n_large / cfg.large_rate if cfg.large_rate > 0 else end
+                    time.sleep(max(0.0, min(next_small, next_large, end) - time.monotonic()))
+                    continue
+                if got is None:
+                    continue
+                key, cat, payload = got
+                publisher(key).put(payload)
+                fz.record(key, cat, payload)
+        finally:
+            for s in subs:
+                s.undeclare()
+            for p in pubs.values():
+                p.undeclare()
+    out = fz.report()
+    out.update(robot=cfg.robot, seed=cfg.seed, duration_s=cfg.duration, rate=cfg.rate, large_rate=cfg.large_rate, large_bytes=cfg.large_bytes)
+    return out
+
+
+def format_report(rep: dict) -> str:
+    cats = [c for c in CATEGORIES if c in rep["by_category"]]
+    width = max([len(k) for k in rep["sent"]] + [3])
+    lines = [f"{'key':<{width}}  " + "  ".join(f"{c:>{max(len(c), 4)}}" for c in cats) + "   total"]
+    for key, v in rep["sent"].items():
+        lines.append(f"{key:<{width}}  " + "  ".join(f"{v.get(c, 0):>{max(len(c), 4)}}" for c in cats) + f"  {sum(v.values()):>6}")
+    lines.append(f"{'all':<{width}}  " + "  ".join(f"{rep['by_category'][c]:>{max(len(c), 4)}}" for c in cats) + f"  {rep['total']:>6}")
+    lines.append(f"sent {rep['total']} messages in {rep['duration_s']:g} s (seed {rep['seed']}); every one but the {sum(rep['copies_by_key'].values())} replays and duplicates is invalid for its key")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    cfg = ap.parse_args(argv)
+    check_args(ap, cfg)
+    try:
+        rep = run(cfg)
+    except ValueError as exc:  # a bad endpoint, no router there
+        print(f"bench.fuzz: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(format_report(rep), flush=True)
+    if cfg.json:
+        with open(cfg.json, "w") as fh:
+            json.dump(rep, fh, indent=1)
+            fh.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
