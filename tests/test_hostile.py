@@ -556,7 +556,7 @@ def test_fuzzer_on_every_key_of_a_realtime_run(tmp_path):
     assert launch.returncode == 0, logs.read_text()[-4000:]
     fz = json.loads(fuzz_json.read_text())
     s = load_summary(out)
-    print(f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm")
+    print(f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
     print(json.dumps({src: p["total"] for src, p in s["rejected_messages"]["by_process"].items()}))
 
     # no process crashed: no error, none restarted, the plant finished
