@@ -326,6 +326,7 @@ def main(cfg) -> int:
     with open_session(conf) as session:
         node = Node(session, cfg.robot, "launch")
         restarter = Restarter(sup, node, cfg.restarts, out)
+        roles_of_run = {"plant", "recorder", *(SUBSYSTEMS if cfg.controller == "dmpc" else [cfg.controller])}
 
         def on_state(sample):
             try:
@@ -339,6 +340,8 @@ def main(cfg) -> int:
             try:
                 msg = EVENT.decode(bytes(sample.payload))
             except MessageError:
+                return
+            if msg["source"] not in roles_of_run:  # not one of this run's processes
                 return
             if msg["level"] == "error" and outcome["error"] is None:
                 outcome["error"] = f"{msg['source']}: {msg['text']}"

@@ -55,12 +55,9 @@ UNKNOWN_NAMES = ("fuzz", "sway", "Surge", "surge2", "cmpc_", "x" * 40, "plant", 
 REPLAY_AGE = 10
 #: tries to draw an invalid payload before a category is given up for one message
 TRIES = 20
-#: deepest nesting of the broken JSON it sends. The run's processes parse with orjson, which
-#: stops at 1024 levels; but common.mcap_io reads a recording with the standard library's
-#: json, which raises RecursionError (not caught there) on about 1000 levels, so a deeper
-#: payload kept by the recorder makes the run's summary fail (reported; tests/test_hostile.py
-#: has the case, expected to fail until the reader is fixed)
-MAX_DEPTH = 800
+#: deepest nesting of the broken JSON it sends: past orjson's 1024 levels (the processes)
+#: and the standard library's ~1000 (the recording's reader), both of which must reject it
+MAX_DEPTH = 5000
 
 
 def build_parser() -> Parser:
@@ -234,7 +231,7 @@ class Fuzzer:
                 return key, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
             if choice == 2:
                 return key, b"\xff\xfe" + text
-            if choice == 3:  # nested arrays, unclosed (deeper than MAX_DEPTH: see its comment)
+            if choice == 3:  # nested arrays, unclosed, up to MAX_DEPTH deep
                 return key, b"[" * rng.randrange(1, MAX_DEPTH)
             if choice == 4:
                 return key, text.replace(b'"', b"'")

@@ -272,9 +272,11 @@ def group_by_topic(messages) -> dict:
 
 
 def _decode(raw: bytes):
+    """The JSON of a recorded payload, or None (not JSON: the recorder keeps what came,
+    garbage included; RecursionError: nested deeper than the parser goes)."""
     try:
         return json.loads(raw)
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):
         return None
 
 

@@ -70,14 +70,22 @@ def hop_latencies(states, plans, thrusts) -> dict:
 
 
 def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
-    """records: iterable of (topic, log_time_ns, publish_time_ns, message dict)."""
+    """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
+    copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
+    on the bus) the first recorded counts, as the receivers take the first."""
     states, thrusts, events, plans = [], [], [], []
     solve = defaultdict(list)
     plans_per_ctrl = defaultdict(int)
+    seen = set()
     for topic, log_ns, pub_ns, msg in records:
         if not isinstance(msg, dict):
             continue
         kind = topic.split("/")[2] if topic.count("/") >= 2 else topic
+        if kind in ("state", "thrust", "plan"):
+            slot = (topic, msg.get("seq"), msg.get("round"))
+            if slot in seen:
+                continue
+            seen.add(slot)
         if kind == "state":
             states.append(msg)
         elif kind == "thrust":

@@ -22,7 +22,7 @@ from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import load_path
 from common.rejections import RejectionReporter
 from common.run_reference import build_run_reference, default_cache_dir
-from common.transport import Inbox, add_zenoh_args, config_from_args, open_session
+from common.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
 
 from .core import DISTURBANCES, PlantError, PlantSimulator, SafeHold
 
@@ -144,6 +144,7 @@ def main(cfg) -> int:
     ref = build_run_reference(params, path, INITIAL_STATE, DT, cfg.duration, cfg.horizon, cfg.target, cfg.cache_dir)
     log("plant", f"reference '{path.name}' ({cfg.target}) ready in {time.perf_counter() - t0:.1f} s, {ref.steps} steps")
     sim = PlantSimulator(params, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance)
+    faults = faults_from_args(cfg, "plant")
     stop = {"flag": False}
 
     def on_signal(signum, frame):
@@ -153,7 +154,7 @@ def main(cfg) -> int:
     signal.signal(signal.SIGINT, on_signal)
 
     with open_session(config_from_args(cfg)) as session:
-        node = Node(session, robot, "plant")
+        node = Node(session, robot, "plant", faults)
         inbox = Inbox()
         book = PlanBook(inbox, controllers, cfg.horizon, params.tau_max, node)
         try:
@@ -213,7 +214,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             give_up = time.monotonic() + cfg.plan_timeout
             while not inbox.wait_for(lambda: book.complete(k) or stop["flag"], min(RESEND_S, max(0.0, give_up - time.monotonic()))) and time.monotonic() < give_up:
                 if not final:
-                    node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist()})
+                    node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist(), "resent": True})
                 node.publish(keys.state, STATE, {**state, "resent": True})
         if stop["flag"]:
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)

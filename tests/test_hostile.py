@@ -459,7 +459,6 @@ def test_recorder_memory_is_bounded_when_the_disk_is_slower_than_the_bus(tmp_pat
     rec.writer.finish()
 
 
-@pytest.mark.xfail(reason="common.mcap_io reads payloads with json.loads and does not catch RecursionError: a deeply nested payload kept by the recorder breaks read_messages (and the run's summary)", raises=RecursionError, strict=False)
 def test_a_recording_with_deeply_nested_garbage_reads_back(tmp_path):
     from common.mcap_io import read_messages
 

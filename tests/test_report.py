@@ -60,3 +60,16 @@ def test_report_rejects_a_missing_recording(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "launch.py"), "report", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "r")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "recording not found" in proc.stderr
+
+
+def test_summary_takes_the_first_copy_of_a_step():
+    """A re-sent, duplicated or replayed state/plan/thrust counts once: the first copy."""
+    from common.summary import summarise
+
+    def st(k, x):
+        return {"seq": k, "t": k * 0.1, "eta": [x, 0, 0, 0, 0, 0], "nu": [0] * 6, "eta_ref": [0] * 6, "nu_ref": [0] * 6, "final": False}
+
+    recs = [("dmpc/rov0/state", 1, 1, st(k, 0.0)) for k in range(150)]
+    recs += [("dmpc/rov0/state", 2, 2, st(120, 5.0)), ("dmpc/rov0/state", 2, 2, st(130, 5.0))]  # replays, far off
+    s = summarise(recs, "dmpc", "x.mcap")
+    assert s["rms_position_error_m"] == 0.0 and s["max_position_error_m"] == 0.0
