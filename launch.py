@@ -202,19 +202,27 @@ class Supervisor:
         return " | ".join(lines[-n:])
 
 
+#: a process still running this long after its liveliness token went is hung (a process
+#: that ends normally undeclares its token and exits within a fraction of a second), s
+HANG_GRACE_S = 3.0
+
+
 class Restarter:
     """Bounded restarts of the run's restartable processes (the controllers and the
-    recorder). A process that exits before the plant has finished is restarted with the
-    same command line (the recorder into the run's next segment, run-<n>.mcap); one whose
-    liveliness token is gone while the process still runs (hung: its Zenoh lease expired)
-    is killed first. Each restart is an ``event`` (kind ``restart``) on the bus, published
-    once the new process is ready for the recorder, so that the recording says so."""
+    recorder). A process that fails (exits non-zero, or is killed) before the plant has
+    finished is restarted with the same command line (the recorder into the run's next
+    segment, run-<n>.mcap); one whose liveliness token is gone while the process still
+    runs ``HANG_GRACE_S`` later (hung: its Zenoh lease expired) is killed first. A clean
+    exit (code 0) is not restarted. Each restart is an ``event`` (kind ``restart``) on the
+    bus, published once the new process is ready for the recorder, so that the recording
+    says so."""
 
     def __init__(self, sup: Supervisor, node: Node, limit: int, out: Path):
         self.sup, self.node, self.limit, self.out = sup, node, limit, out
         self.count: dict[str, int] = {}
         self.ready: set[str] = set()  # roles seen alive since their last (re)start
         self.pending: dict[str, dict] = {}  # role -> restart event waiting for it to be ready
+        self.missing_since: dict[str, float] = {}  # role -> when its token went while it runs
         self.seq = 0  # the newest step seen on the bus (for the events' seq and t)
 
     def check(self, restart: bool = True) -> str | None:
@@ -227,9 +235,14 @@ class Restarter:
             if role in alive:
                 self.ready.add(role)
             code = proc.popen.poll()
-            if code is None and role in self.ready and role not in alive:
+            gone = code is None and role in self.ready and role not in alive
+            if not gone:
+                self.missing_since.pop(role, None)
+            if gone and time.monotonic() - self.missing_since.setdefault(role, time.monotonic()) > HANG_GRACE_S:
                 reason = "hung (its liveliness token expired)"
                 self.sup.kill(role)
+            elif code == 0:  # a clean exit: it saw the run's end (or was told to stop)
+                continue
             elif code is not None:
                 reason = f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals() else f"exited with code {code}"
             else:

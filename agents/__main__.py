@@ -250,6 +250,7 @@ def main(cfg) -> int:
         keys = node.keys
         try:
             was_late = False
+            absent: set[str] = set()  # peers late at their last wait (see below)
             answered: dict = {}  # the final plan message of the last step answered
 
             def resend(seq: int) -> None:
@@ -263,23 +264,32 @@ def main(cfg) -> int:
                         want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
                     else:
                         want = [(k, r - 1, p) for p in peers]
-                    have = inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in want), peer_timeout)
+                    # wait (bounded) for the peers' plans, but not again for a peer that was
+                    # late last time until it delivers: a dead or hung peer costs one timeout,
+                    # not one per round, and the others still meet the realtime deadline
+                    wait_on = [w for w in want if w[2] not in absent]
+                    if wait_on:
+                        inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in wait_on), peer_timeout)  # noqa: B023 (called here)
                     if stop["flag"]:
                         break
-                    peer_plans = {}
+                    peer_plans, came = {}, set()
                     for s, rr, p in want:
-                        pp = inbox.get(("plan", s, rr, p)) or inbox.latest(p)
+                        pp = inbox.get(("plan", s, rr, p))
+                        if pp is not None:
+                            came.add(p)
+                        pp = pp or inbox.latest(p)
                         if pp is not None:
                             peer_plans[p] = pp
-                    if not have and want:  # on stderr once per run of late rounds
-                        late = sorted({p for _, _, p in want} - {p for s, rr, p in want if inbox.get(("plan", s, rr, p)) is not None})
+                    late = sorted({p for _, _, p in want} - came)
+                    absent = (absent | set(late)) - came
+                    if late:  # on stderr once per run of late rounds
                         node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, log=not was_late)
-                    was_late = bool(want and not have)
+                    was_late = bool(late)
                     ready_ns = time.time_ns()
                     plan = agent.plan(k, r, x0, window, peer_plans)
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
                         time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
-                    sent = node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(want and not have)))
+                    sent = node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(late)))
                     if r == R - 1:
                         answered = sent
             return 0

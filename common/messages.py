@@ -134,7 +134,10 @@ class MessageType:
         msg = dict(msg)
         msg.setdefault("stamp_ns", time.time_ns())
         self.validate(msg)
-        return orjson.dumps(msg)  # validated above: no NaN or infinity can reach it
+        try:  # validated above: no NaN or infinity can reach it
+            return orjson.dumps(msg)
+        except (TypeError, orjson.JSONEncodeError) as exc:  # e.g. an int beyond 64 bits in a free-form field
+            raise MessageError(f"{self.name}: not encodable as JSON ({str(exc).splitlines()[0][:80]})", TYPE) from None
 
     def decode(self, payload: bytes | str) -> dict:
         """Check the size, parse and validate; raises MessageError (and nothing else)."""

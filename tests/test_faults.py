@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
 import pytest
-from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, wait_no_processes
+from background import scenario, wait_for
+from e2e import agent_pid, load_summary
 
 from common.mcap_io import read_run
 from common.params import DT, INITIAL_STATE, RobotParams
@@ -53,37 +53,6 @@ def test_safe_hold_inputs_are_finite_for_any_state():
 # -- real processes over Zenoh -------------------------------------------------------------
 
 
-def wait_for(pred, timeout: float, every: float = 0.1) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(every)
-    return False
-
-
-def start_launch(tmp_path, *args):
-    """launch.py as a real process; returns (popen, port, stderr file path)."""
-    port = free_port()
-    err_path = tmp_path / "launch.err"
-    err = open(err_path, "w")  # noqa: SIM115 (closed by the caller's stop_launch)
-    p = subprocess.Popen(launch_cmd(tmp_path / "run", port, *args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, text=True, start_new_session=True)
-    p.err_file = err
-    return p, port, err_path
-
-
-def stop_launch(p) -> None:
-    """Leave nothing running, whatever happened."""
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-    p.err_file.close()
-
-
 def position_errors(states) -> tuple[np.ndarray, np.ndarray]:
     """(t, |p - p_helix(t)|) of recorded states, against the helix formula itself."""
     t = np.array([s["t"] for s in states])
@@ -92,31 +61,32 @@ def position_errors(states) -> tuple[np.ndarray, np.ndarray]:
     return t, np.linalg.norm(pos - ref, axis=1)
 
 
-def test_a_killed_agent_is_restarted_and_tracking_recovers(tmp_path):
+def kill_heave_after_10s(run) -> None:
+    assert run.ready(), run.stderr()[-2000:]
+    time.sleep(10.0)  # real time: sim time follows the wall clock
+    old = agent_pid(run.port, "heave")
+    assert old
+    os.kill(old, signal.SIGKILL)
+    assert wait_for(lambda: agent_pid(run.port, "heave") not in (None, old), 30)
+
+
+scenario("killed", ["--duration", "40", "--clock", "realtime"], kill_heave_after_10s, users=("test_a_killed_agent_is_restarted_and_tracking_recovers",))
+
+
+def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     """Issue 5: SIGKILL of an agent 10 s into a 40 s real-time run: launch.py restarts it,
     the plant covers the gap, the run completes, and the RMS position error over the last
     10 s is within 3 cm."""
-    p, port, err_path = start_launch(tmp_path, "--duration", "40", "--clock", "realtime")
-    try:
-        assert wait_for(lambda: "processes ready" in err_path.read_text(), 180), err_path.read_text()[-2000:]
-        time.sleep(10.0)  # real time: sim time follows the wall clock
-        old = agent_pid(port, "heave")
-        assert old
-        os.kill(old, signal.SIGKILL)
-        assert wait_for(lambda: agent_pid(port, "heave") not in (None, old), 30)
-        p.wait(120)
-    finally:
-        stop_launch(p)
-    err = err_path.read_text()
-    assert p.returncode == 0, err[-3000:]
+    run = background["killed"].result()
+    err = run.stderr()
+    assert run.returncode == 0, err[-3000:]
     assert "Traceback" not in err
-    assert wait_no_processes(port) == []
-    s = load_summary(tmp_path / "run")
+    assert run.left == []
+    s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 400
     assert [(r["role"], r["attempt"], r["reason"]) for r in s["restarts"]] == [("heave", 1, "killed by SIGKILL")]
     assert 80 <= s["restarts"][0]["step"] <= 140
-    run = read_run(tmp_path / "run")
-    msgs = run.messages(valid_only=True)
+    msgs = read_run(run.out).messages(valid_only=True)
     events = [m.data for m in msgs if m.topic.endswith("/event")]
     assert any(e["kind"] == "restart" and e["source"] == "launch" for e in events)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
@@ -135,29 +105,30 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(tmp_path):
     assert all(np.all(np.isfinite(th["u_cmd"])) and np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
 
 
-def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(tmp_path):
+def stop_pitch_after_3s(run) -> None:
+    assert run.ready(), run.stderr()[-2000:]
+    time.sleep(3.0)
+    old = agent_pid(run.port, "pitch")
+    assert old
+    os.kill(old, signal.SIGSTOP)
+
+
+scenario("hung", ["--duration", "30", "--clock", "realtime"], stop_pitch_after_3s, users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",))
+
+
+def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(background):
     """SIGSTOP of an agent in a real-time run: the plant's safe hold takes its input once
     its last plan runs out; when its liveliness lapses (the Zenoh lease, 10 s) launch.py
     kills and restarts it; its plans are applied again and tracking recovers."""
-    p, port, err_path = start_launch(tmp_path, "--duration", "30", "--clock", "realtime")
-    try:
-        assert wait_for(lambda: "processes ready" in err_path.read_text(), 180), err_path.read_text()[-2000:]
-        time.sleep(3.0)
-        old = agent_pid(port, "pitch")
-        assert old
-        os.kill(old, signal.SIGSTOP)
-        p.wait(150)
-    finally:
-        stop_launch(p)
-    err = err_path.read_text()
-    assert p.returncode == 0, err[-3000:]
-    assert wait_no_processes(port) == []
-    s = load_summary(tmp_path / "run")
+    run = background["hung"].result()
+    assert run.returncode == 0, run.stderr()[-3000:]
+    assert run.left == []
+    s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 300
     assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("pitch", "hung (its liveliness token expired)")]
     held = s["safe_hold_steps"].get("pitch", 0)
     assert 60 <= held <= 200  # from its plan's end to its restart: about the lease
-    msgs = read_run(tmp_path / "run").messages(valid_only=True)
+    msgs = read_run(run.out).messages(valid_only=True)
     thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
     last_held = max(th["seq"] for th in thrusts if "pitch" in th.get("fallback", {}))
     assert last_held < 220  # released well before the end: it planned again
@@ -167,25 +138,22 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(tmp_pa
     assert np.sqrt(np.mean(e[t >= 20.0 - 1e-9] ** 2)) <= 0.03  # its last 10 s
 
 
-def test_dropped_and_delayed_plans_in_realtime(tmp_path):
+scenario("faults", ["--duration", "30", "--clock", "realtime", "--faults", "plan/*:drop=0.1,delay=0.05@1", "--fault-seed", "11"], users=("test_dropped_and_delayed_plans_in_realtime",))
+
+
+def test_dropped_and_delayed_plans_in_realtime(background):
     """Issue 5: 10 % of plan messages dropped and 5 % delayed by one step (seeded injector
     in every controller's transport), --clock realtime: DMPC stays within 5 cm RMS, and no
     late (stale) plan is ever applied as if current — checked input by input from the
     recording: a controller's input at step k is its step-k plan's first sample when that
     plan was in by the deadline, else the sample k - s of its last plan applied (step s)."""
-    faults = "plan/*:drop=0.1,delay=0.05@1"
-    p, port, err_path = start_launch(tmp_path, "--duration", "30", "--clock", "realtime", "--faults", faults, "--fault-seed", "11")
-    try:
-        p.wait(240)
-    finally:
-        stop_launch(p)
-    err = err_path.read_text()
-    assert p.returncode == 0, err[-3000:]
-    assert wait_no_processes(port) == []
-    s = load_summary(tmp_path / "run")
+    run = background["faults"].result()
+    assert run.returncode == 0, run.stderr()[-3000:]
+    assert run.left == []
+    s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 300
     assert s["rms_position_error_m"] <= 0.05
-    msgs = read_run(tmp_path / "run").messages(valid_only=True)
+    msgs = read_run(run.out).messages(valid_only=True)
     events = [m.data for m in msgs if m.topic.endswith("/event")]
     injected = {e["source"]: e["data"]["by_kind"] for e in events if e["kind"] == "faults_injected"}
     assert set(injected) == set(SUBSYSTEMS)  # every agent injected and said so

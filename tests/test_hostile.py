@@ -12,7 +12,6 @@ import hashlib
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -35,7 +34,8 @@ from common.summary import format_table, rejected_messages, summarise
 from common.transport import Inbox
 from plant.__main__ import PlanBook
 
-from e2e import ROOT, free_port, launch_cmd, load_summary, wait_no_processes
+from background import scenario
+from e2e import ROOT, load_summary
 
 KEYS = Keys("rov0")
 N = 6
@@ -94,6 +94,13 @@ KEY_OF = {"state": KEYS.state, "reference": KEYS.reference, "plan": KEYS.plan("h
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=20),
+    lambda c: st.lists(c, max_size=8) | st.dictionaries(st.text(max_size=10), c, max_size=6),
+    max_leaves=30,
+)
+#: what a valid message's free-form field (event data) may hold: JSON that encodes (finite,
+#: integers within 64 bits: an encoder refuses more, MessageError then)
+encodable_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=20),
     lambda c: st.lists(c, max_size=8) | st.dictionaries(st.text(max_size=10), c, max_size=6),
     max_leaves=30,
 )
@@ -180,7 +187,7 @@ def valid_messages(draw):
     elif name == "thrust":
         msg = {"seq": k, "t": k * DT, "u_cmd": [draw(st.floats(-m, m)) for m in M.TAU_MAX], "thrusts": [draw(st.floats(-m, m)) for m in M.THRUST_MAX], "tau": vec(6, 1e3), "disturbance": vec(6, 10), "saturated": draw(st.booleans()), "state_stamp_ns": draw(st.integers(-(2**63), 2**63)), "plans_in_ns": draw(st.integers(0, 2**63)), "deadline_miss": draw(st.dictionaries(st.sampled_from(CONTROLLERS), st.just(1)))}
     elif name == "event":
-        msg = {"seq": k, "t": draw(finite), "source": draw(st.text(max_size=20)), "level": draw(st.sampled_from(["info", "warning", "error"])), "kind": draw(st.text(max_size=20)), "text": draw(st.text(max_size=200)), "data": draw(json_values.filter(lambda v: not _non_finite(v)))}
+        msg = {"seq": k, "t": draw(finite), "source": draw(st.text(max_size=20)), "level": draw(st.sampled_from(["info", "warning", "error"])), "kind": draw(st.text(max_size=20)), "text": draw(st.text(max_size=200)), "data": draw(encodable_values)}
     else:
         pts = draw(st.lists(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3), max_size=50))
         msg = {"seq": k, "t": draw(finite), "points": pts, "target_points": pts[::-1], "dt": draw(st.floats(1e-3, 10))}
@@ -204,6 +211,14 @@ def test_valid_messages_round_trip(case):
     name, msg = case
     mtype = TYPES[name]
     assert mtype.decode(mtype.encode(msg)) == msg
+
+
+def test_an_unencodable_message_is_a_message_error():
+    """An integer beyond 64 bits in a free-form field: refused with MessageError (a
+    process's event then is not sent), never a TypeError."""
+    with pytest.raises(MessageError) as info:
+        EVENT.encode({"seq": 0, "t": 0.0, "source": "x", "level": "info", "kind": "k", "text": "", "data": 2**64})
+    assert info.value.reason == M.TYPE
 
 
 # -- reasons, one example each --------------------------------------------------------------
@@ -500,60 +515,56 @@ def test_fuzz_garbage_is_invalid_for_every_decoder():
 
 # -- end to end --------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_fuzzer_on_every_key_of_a_realtime_run(tmp_path):
-    """launch.py --clock realtime --duration 30; 20 s of bench.fuzz through --listen."""
+def fuzz_the_run(run) -> None:
+    """Driver of the 'fuzzed' background run: once the plant has started (seen on a session
+    of our own), 20 s of bench.fuzz through the run's --listen endpoint."""
     import zenoh
 
-    from common.mcap_io import read_run
     from common.transport import make_config
 
-    out, port = tmp_path / "run", free_port()
-    fuzz_json = tmp_path / "fuzz.json"
-    t0 = time.monotonic()
-    logs = tmp_path / "launch.log"
-    log_fh = open(logs, "w")  # a file, not a pipe: nobody reads a pipe while the run goes on
-    launch = subprocess.Popen(launch_cmd(out, port, "--clock", "realtime", "--duration", "30"), cwd=ROOT, stdout=log_fh, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    fuzz = None
+    run.data["t0"] = time.monotonic()
+    started = []
+    session = None
+    deadline = time.monotonic() + 300
+    while session is None and time.monotonic() < deadline and run.popen.poll() is None:
+        try:
+            session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{run.port}"]))
+        except Exception:  # the router is not up yet
+            time.sleep(0.5)
+    assert session is not None, "could not join the run"
+    with session:
+        sub = session.declare_subscriber(KEYS.event, lambda s: started.append(1) if b'"kind":"started"' in s.payload.to_bytes() and b'"source":"plant"' in s.payload.to_bytes() else None)
+        try:
+            while not started and time.monotonic() < deadline and run.popen.poll() is None:
+                time.sleep(0.1)
+        finally:
+            sub.undeclare()
+    assert started, f"the run did not start: {run.popen.poll()}"
+    fuzz_json = run.tmp / "fuzz.json"
+    fuzz = subprocess.Popen([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{run.port}", "--duration", "20", "--seed", "1", "--json", str(fuzz_json)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # bounded wait for the plant's started event, on a session of our own
-        started = []
-        session = None
-        deadline = time.monotonic() + 300
-        while session is None and time.monotonic() < deadline and launch.poll() is None:
-            try:
-                session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
-            except Exception:  # the router is not up yet
-                time.sleep(0.5)
-        assert session is not None, "could not join the run"
-        with session:
-            sub = session.declare_subscriber(KEYS.event, lambda s: started.append(1) if b'"kind":"started"' in s.payload.to_bytes() and b'"source":"plant"' in s.payload.to_bytes() else None)
-            try:
-                while not started and time.monotonic() < deadline and launch.poll() is None:
-                    time.sleep(0.1)
-            finally:
-                sub.undeclare()
-        assert started, f"the run did not start: {launch.poll()}"
-        fuzz = subprocess.Popen([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{port}", "--duration", "20", "--seed", "1", "--json", str(fuzz_json)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        f_out, f_err = fuzz.communicate(timeout=120)
-        assert fuzz.returncode == 0, f_err[-3000:]
-        launch.wait(timeout=180)
+        _, f_err = fuzz.communicate(timeout=120)
     finally:
-        if fuzz is not None and fuzz.poll() is None:
+        if fuzz.poll() is None:
             fuzz.kill()
             fuzz.communicate()
-        if launch.poll() is None:  # Ctrl-C to its group: it stops everything it started
-            os.killpg(launch.pid, signal.SIGINT)
-            try:
-                launch.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(launch.pid, signal.SIGKILL)
-                launch.wait(10)
-        log_fh.close()
-        left = wait_no_processes(port)
-    wall = time.monotonic() - t0
-    assert left == [], left
-    assert launch.returncode == 0, logs.read_text()[-4000:]
-    fz = json.loads(fuzz_json.read_text())
+    assert fuzz.returncode == 0, f_err[-3000:]
+    run.data["fuzz_json"] = fuzz_json
+
+
+scenario("fuzzed", ["--clock", "realtime", "--duration", "30"], fuzz_the_run, users=("test_fuzzer_on_every_key_of_a_realtime_run",))
+
+
+def test_fuzzer_on_every_key_of_a_realtime_run(background):
+    """launch.py --clock realtime --duration 30; 20 s of bench.fuzz through --listen."""
+    from common.mcap_io import read_run
+
+    run = background["fuzzed"].result()
+    out = run.out
+    wall = time.monotonic() - run.data["t0"]
+    assert run.left == [], run.left
+    assert run.returncode == 0, run.stderr()[-4000:]
+    fz = json.loads(run.data["fuzz_json"].read_text())
     s = load_summary(out)
     print(f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
     print(json.dumps({src: p["total"] for src, p in s["rejected_messages"]["by_process"].items()}))
