@@ -53,6 +53,8 @@ class BackgroundRun(threading.Thread):
         self.data: dict = {}  #: what the driver stored
         self.error: str | None = None
         self.t_ready: float | None = None
+        self.on_end = None  #: called when the run is over (frees its slot, conftest.py)
+        self.launched = threading.Event()  #: set once the thread has been started
 
     def ready(self, timeout: float = 240.0) -> bool:
         """Wait until launch.py says every process is ready (for drivers)."""
@@ -75,6 +77,12 @@ class BackgroundRun(threading.Thread):
                 self._stop_launch()
         self.returncode = self.popen.returncode if self.popen is not None else None
         self.left = wait_no_processes(self.port)
+        if self.on_end is not None:
+            self.on_end()
+
+    def start(self) -> None:
+        super().start()
+        self.launched.set()
 
     def _stop_launch(self) -> None:
         p = self.popen
@@ -88,6 +96,8 @@ class BackgroundRun(threading.Thread):
             p.wait()
 
     def result(self) -> BackgroundRun:
+        if not self.launched.wait(4 * (self.timeout + 60)):
+            raise AssertionError(f"{self.name} was never started")
         self.join(self.timeout + 60)
         if self.is_alive():
             raise AssertionError(f"{self.name} did not end")

@@ -21,25 +21,35 @@ if str(ROOT) not in sys.path:
 os.environ.setdefault("PYTHONPATH", str(ROOT))
 
 
-#: seconds between the starts of two background runs
-STAGGER_S = 6.0
+#: background runs at a time, and seconds between two starts: a run's start-up (8
+#: processes importing CasADi) or a third realtime loop on 2 cores starves the others' loops
+#: (every controller misses its deadline: not what those tests are about)
+PARALLEL_RUNS = 2
+STAGGER_S = 10.0
 
 
 @pytest.fixture(scope="session")
 def background(request, tmp_path_factory):
     """The background runs (tests/background.py) that the selected tests use, started at
-    the first use, ``STAGGER_S`` apart so that their start-ups (8 processes importing
-    CasADi and loading compiled code) do not starve each other's realtime loops; waited
-    for at the end of the session."""
+    the first use in declaration order, ``PARALLEL_RUNS`` at a time, ``STAGGER_S`` apart;
+    waited for at the end of the session."""
+    import threading
+
     from background import REGISTRY, BackgroundRun
 
     wanted = {item.name.split("[")[0] for item in request.session.items}
-    runs = {}
-    for name, sc in REGISTRY.items():
-        if wanted & set(sc["users"]):
-            runs[name] = BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"])
-            runs[name].start()
+    runs = {name: BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"]) for name, sc in REGISTRY.items() if wanted & set(sc["users"])}
+    slots = threading.Semaphore(PARALLEL_RUNS)
+
+    def schedule():
+        for r in runs.values():
+            slots.acquire()
+            r.on_end = slots.release
+            r.start()
             time.sleep(STAGGER_S)
+
+    threading.Thread(target=schedule, name="background-runs", daemon=True).start()
     yield runs
     for r in runs.values():
-        r.join(r.timeout + 60)
+        if r.launched.is_set():
+            r.join(r.timeout + 60)
