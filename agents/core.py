@@ -97,6 +97,14 @@ class Plan:
     stale: bool = False  #: built on a peer plan older than the previous step
 
 
+#: roll and pitch beyond this are penalised in every MPC's cost (the feasible targets keep
+#: within 1.2 rad; the plant's model ends at 1.45 rad), rad
+ATTITUDE_SOFT_MAX = 1.25
+#: weight of that penalty's residual: 1e3 rad^-1, i.e. 1e6 per rad^2 in the cost, as the
+#: terminal position weight
+ATTITUDE_WEIGHT = 1e3
+
+
 def shift_plan(u: np.ndarray, steps: int) -> np.ndarray:
     """The paper's assumed controls: drop the first ``steps`` samples, repeat the last."""
     u = np.asarray(u, dtype=float)
@@ -177,6 +185,17 @@ class ProblemBuilder:
             res.append(sw[rows] * (xs[k][rows] - self.Xr[rows, k]))
         return ca.vertcat(*res)
 
+    def _attitude_residual(self, xs):
+        """A soft bound on roll and pitch: zero within ``ATTITUDE_SOFT_MAX`` (beyond every
+        feasible target's attitude, so normal tracking never feels it), then growing
+        linearly (a squared hinge in the cost) so steeply that no plan banks the robot out
+        of the model's domain while it recovers from far off its target."""
+        res = []
+        for x in xs[1:]:
+            for j in (3, 4):
+                res.append(ATTITUDE_WEIGHT * ca.fmax(0, ca.fabs(x[j]) - ATTITUDE_SOFT_MAX))
+        return ca.vertcat(*res)
+
     def with_own(self, i: int, z):
         """U_assumed with row i (subsystem i's input) replaced by the decision z."""
         rows = [self.Ua[j, :] if j != i else ca.reshape(z, 1, self.N) for j in range(NU)]
@@ -185,7 +204,8 @@ class ProblemBuilder:
     def coop_residual(self, i: int) -> ca.Function:
         z = self.sym("z", self.N)
         U = self.with_own(i, z)
-        r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, [i]))
+        xs = self._rollout(U)
+        r = ca.vertcat(self._state_residual(xs, list(range(NX))), self._input_residual(U, [i]), self._attitude_residual(xs))
         return ca.Function(f"r_coop_{i}", [z, self.p], [r])
 
     def paper_residual(self, sub: Subsystem) -> ca.Function:
@@ -212,19 +232,21 @@ class ProblemBuilder:
             return ca.vertcat(f(x_full, expand_actuated(uk)), xdot[0:6], xdot[6 + vi])
 
         y = ca.vertcat(self.x0, self.x0[rows])
-        res = []
+        res, poses = [], [None]
         for k in range(self.N):
             y = rk4(f_aug, y, (self.Ua[:, k], z[k]), self.s.dt, self.s.substeps)
             sw = self.sQ if k + 1 < self.N else self.sP
             res.append(sw[rows] * (y[NX:] - self.Xr[rows, k + 1]))
+            poses.append(y[NX : NX + 6])
         U = self.with_own(i, z)
-        r = ca.vertcat(*res, self._input_residual(U, [i]))
+        r = ca.vertcat(*res, self._input_residual(U, [i]), self._attitude_residual(poses))
         return ca.Function(f"r_paper_{i}", [z, self.p], [r])
 
     def central_residual(self) -> ca.Function:
         z = self.sym("z", NU * self.N)
         U = ca.reshape(z, NU, self.N)
-        r = ca.vertcat(self._state_residual(self._rollout(U), list(range(NX))), self._input_residual(U, list(range(NU))))
+        xs = self._rollout(U)
+        r = ca.vertcat(self._state_residual(xs, list(range(NX))), self._input_residual(U, list(range(NU))), self._attitude_residual(xs))
         return ca.Function("r_central", [z, self.p], [r])
 
     def rollout_function(self) -> ca.Function:

@@ -9,7 +9,7 @@ import numpy as np
 from common.params import INITIAL_STATE, RobotParams
 from common.run_reference import RunReference
 from common.settings import MPCSettings
-from plant.core import PlantSimulator
+from plant.core import Coverage, PlantSimulator
 
 from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent
 
@@ -21,13 +21,18 @@ class LoopResult:
     u: np.ndarray  #: (K, 5) applied actuated forces
     solve_ms: dict  #: subsystem -> list of solve times
     statuses: dict
+    held_steps: int = 0  #: steps on which the safe hold gave some input (outage)
 
 
-def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10, restart: dict | None = None) -> LoopResult:
+def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10, restart: dict | None = None, outage: tuple[int, int] | None = None) -> LoopResult:
     """``restart``: {subsystem: step}: that agent is replaced by a fresh one (no memory of
-    its plans) at that step, as a restarted process rejoins."""
+    its plans) at that step, as a restarted process rejoins. ``outage`` (start, steps): no
+    agent plans in those steps (all stopped, or starved); the plant covers them as the
+    plant process does (``plant.core.Coverage``: shifted plans, then the safe hold)."""
     agents = {n: SubsystemAgent(n, params, settings) for n in SUBSYSTEMS}
     restart = restart or {}
+    cover = Coverage(params, {n: [s.input_index] for n, s in SUBSYSTEMS.items()})
+    held = 0
     plant = PlantSimulator(params, x0, settings.dt, plant_substeps, disturbance)
     K = ref.steps
     xs, us = [plant.x.copy()], []
@@ -42,6 +47,13 @@ def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, dist
         for n, at in restart.items():
             if at == k:
                 agents[n] = SubsystemAgent(n, params, settings)
+        if outage is not None and outage[0] <= k < outage[0] + outage[1]:
+            u5, out = cover.command(k, x, {n: None for n in SUBSYSTEMS})
+            held += bool(out)
+            plant.step(u5, k * settings.dt)
+            xs.append(plant.x.copy())
+            us.append(u5)
+            continue
         for r in range(settings.rounds):
             plans = {n: a.plan(k, r, x, window, {m: p for m, p in latest.items() if m != n}) for n, a in agents.items()}
             latest = {n: PeerPlan(p.seq, p.round, p.u) for n, p in plans.items()}
@@ -49,8 +61,8 @@ def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, dist
                 solve_ms[n].append(p.solve_ms)
                 statuses[n][p.status] = statuses[n].get(p.status, 0) + 1
         final = latest
-        u5 = np.array([final[n].u[0] for n in SUBSYSTEMS])
+        u5, _ = cover.command(k, x, {n: list(final[n].u) for n in SUBSYSTEMS})
         plant.step(u5, k * settings.dt)
         xs.append(plant.x.copy())
         us.append(u5)
-    return LoopResult(np.arange(K + 1) * settings.dt, np.array(xs), np.array(us), solve_ms, statuses)
+    return LoopResult(np.arange(K + 1) * settings.dt, np.array(xs), np.array(us), solve_ms, statuses, held)

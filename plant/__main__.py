@@ -24,7 +24,7 @@ from common.rejections import RejectionReporter
 from common.run_reference import build_run_reference, default_cache_dir
 from common.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
 
-from .core import DISTURBANCES, PlantError, PlantSimulator, SafeHold
+from .core import DISTURBANCES, Coverage, PlantError, PlantSimulator
 
 #: lockstep: while waiting for plans the plant re-sends the step's state this often, s
 RESEND_S = 1.0
@@ -181,9 +181,8 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
     keys = node.keys
     K = ref.steps
     realtime = cfg.clock == "realtime"
-    last: dict[str, tuple[int, list]] = {}  # controller -> (seq, u) of its last applied plan
     misses = 0
-    hold = SafeHold(sim.params)
+    cover = Coverage(sim.params, INPUTS_OF)  # plans, shifted plans, then the safe hold
     holding: set[str] = set()  # controllers under the safe hold
     late: set[str] = set()  # controllers in a run of deadline misses
     node.publish(keys.path, PATH, {"seq": 0, "t": 0.0, "points": ref.eta_ref[: K + 1, :3].tolist(), "target_points": ref.x_target[: K + 1, :3].tolist(), "dt": DT})
@@ -226,20 +225,12 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             detail = ", ".join(f"{c} {'none' if r < 0 else f'round {r}'}" for c, r in rounds.items())
             node.event("error", f"no plan from {', '.join(late)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
             return 1
-        u5 = np.zeros(5)
-        out = []  # controllers whose plans have run out: the safe hold decides their inputs
-        for c, p in got.items():
-            if p is not None:  # kept as (samples, inputs): bsc sends one sample of 5
-                last[c] = (k, [p["u"]] if c == "bsc" else p["u"])
-            seq0, u = last.get(c, (k, []))
-            if k - seq0 < len(u):  # this step's plan, or an earlier one shifted to step k
-                u5[INPUTS_OF[c]] = u[k - seq0]
-            else:
-                out.append(c)
+        # kept as samples over the horizon: bsc sends one sample of 5
+        u5, out = cover.command(k, x, {c: (None if p is None else [p["u"]] if c == "bsc" else p["u"]) for c, p in got.items()})
         miss = {c: 1 for c in missing}
         for c in missing:
             misses += 1
-            covered = "the safe hold (its plans ran out)" if c in out else f"its plan of step {last[c][0]} shifted"
+            covered = "the safe hold (its plans ran out)" if c in out else f"its plan of step {cover.last[c][0]} shifted"
             first = c not in late  # say it on stderr once per run of misses
             late.add(c)
             node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c}, log=first)
@@ -249,16 +240,6 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         for c in sorted(holding - set(out)):
             node.event("recovered", f"{c}: plans again, safe hold released for it", "info", k, t, data={"controller": c})
         holding = set(out)
-        if out:
-            hold.engage(x)
-            safe = hold.inputs(x)
-            for c in out:
-                u5[INPUTS_OF[c]] = safe[INPUTS_OF[c]]
-        else:
-            hold.release()
-        # never a non-finite or over-limit command (plans are validated on arrival; belt and braces)
-        u5 = np.where(np.isfinite(u5), u5, hold.inputs(x))
-        u5 = np.clip(u5, -np.asarray(sim.params.tau_max), np.asarray(sim.params.tau_max))
         received = [p["_recv_ns"] for p in got.values() if p is not None]
         plans_in = max(received) if not missing else time.time_ns()  # last plan in, or the deadline
         try:

@@ -138,3 +138,39 @@ class SafeHold:
         u = trim + self.kp * err - self.kd * vel
         u = np.where(np.isfinite(u), u, 0.0)
         return np.clip(u, -self.umax, self.umax)
+
+
+class Coverage:
+    """What the plant applies of each controller at step k: its step-k plan; without one,
+    its last plan shifted to step k while that lasts; after that the safe hold's input. The
+    command is always finite and within the limits. ``inputs_of``: controller -> the indices
+    of [X, Z, K, M, N] it decides."""
+
+    def __init__(self, params: RobotParams, inputs_of: dict):
+        self.inputs_of = inputs_of
+        self.umax = np.asarray(params.tau_max, dtype=float)
+        self.hold = SafeHold(params)
+        self.last: dict[str, tuple[int, list]] = {}  #: controller -> (seq, samples) of its last plan
+
+    def command(self, k: int, x, plans: dict) -> tuple[np.ndarray, list]:
+        """plans: controller -> its step-k samples (a list over the horizon, each a number or
+        a list for several inputs) or None. Returns (u5, controllers under the safe hold)."""
+        u5 = np.zeros(5)
+        out = []
+        for c, u in plans.items():
+            if u is not None:
+                self.last[c] = (k, u)
+            seq0, samples = self.last.get(c, (k, []))
+            if k - seq0 < len(samples):
+                u5[self.inputs_of[c]] = samples[k - seq0]
+            else:
+                out.append(c)
+        if out:
+            self.hold.engage(x)
+            safe = self.hold.inputs(x)
+            for c in out:
+                u5[self.inputs_of[c]] = safe[self.inputs_of[c]]
+        else:
+            self.hold.release()
+        u5 = np.where(np.isfinite(u5), u5, self.hold.inputs(x))
+        return np.clip(u5, -self.umax, self.umax), out

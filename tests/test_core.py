@@ -121,6 +121,29 @@ def test_an_agent_restarted_mid_run_rejoins_and_tracking_holds(helix20):
     assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= np.asarray(P.tau_max) + 1e-9)
 
 
+def test_the_loop_recovers_from_an_outage_of_every_agent(helix20):
+    """No agent plans for 1.3 s (all stopped or starved): the plant applies their plans
+    shifted for 0.6 s, then the safe hold levels the robot, which is then far off the
+    banked target. The MPCs' soft attitude bound keeps the recovery in the model's domain
+    (without it the robot rolled over within 1 s, in processes and in this loop) and the
+    loop gets back onto the path."""
+    res = run_dmpc(P, MPCSettings(), helix20, outage=(95, 13))
+    assert res.held_steps == 13 - (6 - 1)  # the plan of step 94 covers 95..99
+    assert np.abs(res.x[:, 3:5]).max() < 1.3
+    path = HelixPath().position(res.t)
+    assert np.linalg.norm(res.x[-1, :3] - path[-1]) < 0.02  # back on the path at 20 s
+    assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= np.asarray(P.tau_max) + 1e-9)
+
+
+def test_without_the_attitude_bound_the_outage_rolls_the_robot_over(helix20, monkeypatch):
+    import agents.core as core
+    from plant.core import PlantError
+
+    monkeypatch.setattr(core, "ATTITUDE_WEIGHT", 0.0)
+    with pytest.raises(PlantError, match="attitude"):
+        run_dmpc(P, MPCSettings(jit=False), helix20, outage=(95, 13))
+
+
 def test_a_failed_solve_falls_back_to_the_previous_plan_never_nan(helix20):
     from agents.solver import SolveResult
 
@@ -217,8 +240,8 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
 
 
 def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
-    """alpha = 0.5 rolls the robot over at N = 20 (the Jacobi iteration of five agents
-    loses stability on long horizons); the default, min(0.5, 3/N), tracks."""
+    """alpha = 0.5 fails at N = 20 (the Jacobi iteration of five agents loses stability on
+    long horizons); the default, min(0.5, 3/N), tracks."""
     ref = build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c"))
     s = MPCSettings(horizon=20, jit=False)
     assert s.mixing == pytest.approx(0.15)
@@ -226,5 +249,8 @@ def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     assert np.all(np.isfinite(res.u))
     # it follows the target (which itself banks up to 1.2 rad in the start-up)
     assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
-    with pytest.raises(Exception, match="attitude"):
-        run_dmpc(P, s.with_(mixing=0.5), ref)
+    # alpha = 0.5 used to roll the robot over here; the MPC's soft attitude bound now
+    # keeps it in the model's domain, but it still leaves the target
+    bad = run_dmpc(P, s.with_(mixing=0.5), ref)
+    assert np.linalg.norm(bad.x[-1, :3] - ref.x_target[ref.steps, :3]) > 0.05
+    assert np.abs(bad.x[:, 3:5]).max() < 1.45
