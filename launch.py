@@ -223,6 +223,9 @@ class Restarter:
         self.ready: set[str] = set()  # roles seen alive since their last (re)start
         self.pending: dict[str, dict] = {}  # role -> restart event waiting for it to be ready
         self.missing_since: dict[str, float] = {}  # role -> when its token went while it runs
+        # restarted roles whose token has not been seen absent since: the token there may
+        # still be the dead process's, on its way out, not the new one's
+        self.old_token: set[str] = set()
         self.seq = 0  # the newest step seen on the bus (for the events' seq and t)
 
     def check(self, restart: bool = True) -> str | None:
@@ -232,7 +235,9 @@ class Restarter:
         for role, proc in list(self.sup.procs.items()):
             if not proc.spec.restartable or not restart:
                 continue
-            if role in alive:
+            if role not in alive:
+                self.old_token.discard(role)
+            if role in alive and role not in self.old_token:  # not the dead process's token
                 self.ready.add(role)
             code = proc.popen.poll()
             gone = code is None and role in self.ready and role not in alive
@@ -257,11 +262,14 @@ class Restarter:
                 argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
                 spec = ProcSpec(spec.role, argv, spec.critical, spec.restartable)
             self.ready.discard(role)
+            self.old_token.add(role)
+            self.missing_since.pop(role, None)
             self.sup.start(spec, attempt=n)
             with self.sup.lock:
                 print(f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})", file=sys.stderr, flush=True)
             self.pending[role] = {"role": role, "attempt": n, "limit": self.limit, "reason": reason, "step": self.seq, "wall_ns": time.time_ns()}
-        for role in [r for r in self.pending if r in alive and "recorder" in alive]:
+        alive = self.node.alive()
+        for role in [r for r in self.pending if r in alive and r not in self.old_token and "recorder" in alive]:
             d = self.pending.pop(role)
             self.ready.add(role)
             self.node.event("restart", f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s", "warning", self.seq, self.seq * DT, data=d, log=False)
@@ -390,7 +398,8 @@ def main(cfg) -> int:
                 if bad:
                     r, c = bad[0]
                     outcome["error"] = f"{r} exited with code {c}: {sup.tail(r)}"
-            restarter.flush_events()
+            if not interrupted["flag"]:
+                restarter.flush_events()
             if sys.stderr.isatty() and not cfg.quiet:
                 print(file=sys.stderr)
             if outcome["error"] is None and not interrupted["flag"]:

@@ -259,6 +259,8 @@ def main(cfg) -> int:
 
             for k, state, window in steps(inbox, stop, node, resend):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
+                absent.clear()  # each step waits once for every peer again: a peer that is slow,
+                # or back, is re-admitted; a dead one costs one timeout per step, not per round
                 for r in range(R):
                     if r == 0:
                         want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
@@ -292,7 +294,7 @@ def main(cfg) -> int:
                     sent = node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(late)))
                     if r == R - 1:
                         answered = sent
-            return 0
+            return 130 if stop["flag"] else 0  # stopped by a signal, not by the run's end
         finally:
             inbox.close()
             node.close()

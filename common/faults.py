@@ -126,8 +126,9 @@ class FaultInjector:
                 self._delayed[key].append((seq + rule.delay_steps, payload))
             elif kind == "duplicate":
                 now += [payload, payload]
-            elif kind == "reorder":
-                self._swapped[key].append(payload)
+            elif kind == "reorder":  # the one held before goes now; this one waits for the next
+                now += self._swapped.pop(key, [])
+                self._swapped[key] = [payload]
                 return self._release(key, seq, now, keep_swapped=True)
             else:
                 now.append(payload)
@@ -143,6 +144,15 @@ class FaultInjector:
                 self._delayed[key] = [(s, p) for s, p in held if s > seq]
                 now += due
         return now
+
+    def flush(self) -> list[tuple[str, bytes]]:
+        """(key, payload) of every message still held back (delayed or reordered past the
+        last message on its key), to send at the end: held, not dropped."""
+        out = [(k, p) for k, held in self._swapped.items() for p in held]
+        out += [(k, p) for k, held in self._delayed.items() for _, p in held]
+        self._swapped.clear()
+        self._delayed.clear()
+        return out
 
     def summary(self) -> dict:
         """Counts by fault kind (over all keys) and by 'kind:key'."""

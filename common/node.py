@@ -104,8 +104,14 @@ class Node:
     def close(self) -> None:
         """Undeclare everything (before the session closes; see design.md on hangs); first
         report what the fault injector did, if there is one."""
-        if self.faults is not None and self.faults.counts:
-            self.event("faults_injected", f"injected {sum(self.faults.counts.values())} message faults", data=self.faults.summary())
+        if self.faults is not None:
+            for key, payload in self.faults.flush():  # held back, never dropped
+                try:
+                    self.publisher(f"{self.keys.root}/{key}").put(payload)
+                except zenoh.ZError:
+                    pass
+            if self.faults.counts:
+                self.event("faults_injected", f"injected {sum(self.faults.counts.values())} message faults", data=self.faults.summary())
         for s in self._subs:
             try:
                 s.undeclare()

@@ -192,6 +192,11 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         t = k * DT
         if realtime:  # wait for the tick (interruptibly)
             tick = t_start + t
+            behind = time.monotonic() - tick
+            if behind > DT and k > 1:  # more than a period late (starved): the clock slips, so
+                t_start += behind  # that this step still gets its deadline (not zero)
+                tick += behind
+                node.event("clock_slip", f"the plant was {behind * 1e3:.0f} ms behind its clock at step {k}; the clock slips by that much", "warning", k, t, data={"behind_s": behind})
             inbox.wait_for(lambda: stop["flag"], max(0.0, tick - time.monotonic()))
         if stop["flag"]:
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)

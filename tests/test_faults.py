@@ -213,3 +213,13 @@ def test_fault_spec_parsing_and_seeded_injection():
     got = [int(p) for k in range(100) for p in fi.outgoing("state", k, str(k).encode())]
     assert sorted(got) == list(range(100)) or sorted(got) == list(range(99))  # a reorder may hold the last one
     assert got != sorted(got)
+
+
+def test_held_back_messages_are_sent_at_the_end_not_lost():
+    from common.faults import FaultInjector, parse_faults
+
+    fi = FaultInjector(parse_faults("plan/*:reorder=1"), 0, "surge")
+    sent = [p for k in range(5) for p in fi.outgoing("plan/surge", k, str(k).encode())]
+    assert [int(p) for p in sent] == [0, 1, 2, 3]  # each one behind the next
+    assert fi.flush() == [("plan/surge", b"4")]  # the last, held, goes out at close
+    assert fi.flush() == []
