@@ -149,7 +149,9 @@ class Coverage:
     def __init__(self, params: RobotParams, inputs_of: dict):
         self.inputs_of = inputs_of
         self.umax = np.asarray(params.tau_max, dtype=float)
-        self.hold = SafeHold(params)
+        # one hold per controller: each holds the pose of the moment its own plans ran out
+        self.holds = {c: SafeHold(params) for c in inputs_of}
+        self._spare = SafeHold(params)  # for a non-finite sample (never expected)
         self.last: dict[str, tuple[int, list]] = {}  #: controller -> (seq, samples) of its last plan
 
     def command(self, k: int, x, plans: dict) -> tuple[np.ndarray, list]:
@@ -165,12 +167,15 @@ class Coverage:
                 u5[self.inputs_of[c]] = samples[k - seq0]
             else:
                 out.append(c)
-        if out:
-            self.hold.engage(x)
-            safe = self.hold.inputs(x)
-            for c in out:
-                u5[self.inputs_of[c]] = safe[self.inputs_of[c]]
-        else:
-            self.hold.release()
-        u5 = np.where(np.isfinite(u5), u5, self.hold.inputs(x))
+        for c in plans:
+            hold = self.holds[c]
+            if c in out:
+                hold.engage(x)
+                u5[self.inputs_of[c]] = hold.inputs(x)[self.inputs_of[c]]
+            else:
+                hold.release()
+        if not np.all(np.isfinite(u5)):
+            self._spare.release()
+            self._spare.engage(x)
+            u5 = np.where(np.isfinite(u5), u5, self._spare.inputs(x))
         return np.clip(u5, -self.umax, self.umax), out

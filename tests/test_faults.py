@@ -223,3 +223,20 @@ def test_held_back_messages_are_sent_at_the_end_not_lost():
     assert [int(p) for p in sent] == [0, 1, 2, 3]  # each one behind the next
     assert fi.flush() == [("plan/surge", b"4")]  # the last, held, goes out at close
     assert fi.flush() == []
+
+
+def test_each_held_controller_keeps_the_pose_of_its_own_hold():
+    """Heave held from step 0 (depth 0.4), yaw from step 5 (after a turn): yaw holds the
+    heading of step 5, not that of heave's hold."""
+    from plant.core import Coverage
+
+    cover = Coverage(P, {"heave": [1], "yaw": [4]})
+    x = np.zeros(12)
+    x[2], x[5] = 0.4, 0.1
+    cover.command(0, x, {"heave": None, "yaw": [0.0] * 6})  # heave out (no plan ever)
+    x[5] = 0.7  # the robot turned meanwhile
+    _, out = cover.command(6, x, {"heave": None, "yaw": None})  # yaw's plan of step 0 ran out
+    assert out == ["heave", "yaw"]
+    assert cover.holds["yaw"].hold[5] == 0.7 and cover.holds["heave"].hold[5] == 0.1
+    u5, _ = cover.command(7, x, {"heave": None, "yaw": None})
+    assert abs(u5[4]) < 1e-9  # at the heading it holds: no yaw moment
