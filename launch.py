@@ -13,6 +13,7 @@ the recording alone.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -232,13 +233,14 @@ class Restarter:
         """One pass (``restart`` False: only publish the pending events); returns an error
         text when a process is beyond its restarts."""
         alive = self.node.alive()
+        for role in self.sup.procs:
+            if role not in alive:
+                self.old_token.discard(role)
+            elif role not in self.old_token:  # the token is this process's, not a dead one's
+                self.ready.add(role)
         for role, proc in list(self.sup.procs.items()):
             if not proc.spec.restartable or not restart:
                 continue
-            if role not in alive:
-                self.old_token.discard(role)
-            if role in alive and role not in self.old_token:  # not the dead process's token
-                self.ready.add(role)
             code = proc.popen.poll()
             gone = code is None and role in self.ready and role not in alive
             if not gone:
@@ -260,7 +262,7 @@ class Restarter:
             if role == "recorder":  # a new segment: the killed one keeps its flushed chunks
                 argv = list(spec.argv)
                 argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
-                spec = ProcSpec(spec.role, argv, spec.critical, spec.restartable)
+                spec = dataclasses.replace(spec, argv=argv)
             self.ready.discard(role)
             self.old_token.add(role)
             self.missing_since.pop(role, None)
@@ -268,11 +270,9 @@ class Restarter:
             with self.sup.lock:
                 print(f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})", file=sys.stderr, flush=True)
             self.pending[role] = {"role": role, "attempt": n, "limit": self.limit, "reason": reason, "step": self.seq, "wall_ns": time.time_ns()}
-        alive = self.node.alive()
-        for role in [r for r in self.pending if r in alive and r not in self.old_token and "recorder" in alive]:
+        for role in [r for r in self.pending if r in self.ready and "recorder" in self.ready]:
             d = self.pending.pop(role)
-            self.ready.add(role)
-            self.node.event("restart", f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s", "warning", self.seq, self.seq * DT, data=d, log=False)
+            self.node.event("restart", f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s", "warning", self.seq, self.seq * DT, data=d, stderr=False)
         return None
 
     def flush_events(self, timeout: float = 5.0) -> None:
@@ -347,7 +347,6 @@ def main(cfg) -> int:
     with open_session(conf) as session:
         node = Node(session, cfg.robot, "launch")
         restarter = Restarter(sup, node, cfg.restarts, out)
-        roles_of_run = {"plant", "recorder", *(SUBSYSTEMS if cfg.controller == "dmpc" else [cfg.controller])}
 
         def on_state(sample):
             try:
@@ -362,7 +361,7 @@ def main(cfg) -> int:
                 msg = EVENT.decode(bytes(sample.payload))
             except MessageError:
                 return
-            if msg["source"] not in roles_of_run:  # not one of this run's processes
+            if msg["source"] not in sup.procs:  # not one of this run's processes
                 return
             if msg["level"] == "error" and outcome["error"] is None:
                 outcome["error"] = f"{msg['source']}: {msg['text']}"

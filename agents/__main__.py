@@ -85,6 +85,16 @@ class AgentIO:
         if ahead is not None and self.newest >= 0 and seq > self.newest + ahead:
             raise MessageError(f"{what}: seq {seq} is ahead of step {self.newest + ahead}", M.FUTURE_SEQ)
 
+    def _first_copy(self, slot: tuple, msg: dict, what: str) -> bool:
+        """Whether msg is the first for its inbox slot (the caller files it); False for the
+        sender's own flagged re-send of a filled slot (ignored); a MessageError (duplicate)
+        for any other second copy: the first one wins."""
+        if self.inbox.get(slot) is None:
+            return True
+        if msg.get("resent"):
+            return False
+        raise MessageError(f"{what}: a second copy for step {slot[1]}", M.DUPLICATE)
+
     def final_report(self) -> None:
         """Publish the final rejection counts now (in the callback: the main loop may exit
         as soon as it sees the end)."""
@@ -102,10 +112,8 @@ class AgentIO:
                 msg["_recv_ns"] = recv
                 if msg.get("resent"):  # the plant still waits for step seq: our plan may be lost
                     self.inbox.put(("resent", seq), msg)
-                if self.inbox.get(("state", seq)) is not None:
-                    if msg.get("resent"):
-                        return
-                    raise MessageError(f"state: a second state for step {seq}", M.DUPLICATE)
+                if not self._first_copy(("state", seq), msg, "state"):
+                    return
                 self.newest = max(self.newest, seq)
                 if msg["final"]:
                     self.final_report()  # before the main loop can see it and exit
@@ -122,10 +130,8 @@ class AgentIO:
             seq = msg["seq"]
             with self._lock:
                 self._check_seq("reference", seq)
-                if self.inbox.get(("ref", seq)) is not None:
-                    if msg.get("resent"):
-                        return
-                    raise MessageError(f"reference: a second reference for step {seq}", M.DUPLICATE)
+                if not self._first_copy(("ref", seq), msg, "reference"):
+                    return
                 self.inbox.put(("ref", seq), msg)
         except MessageError as exc:
             self.inbox.reject(exc.reason, key)
@@ -141,10 +147,8 @@ class AgentIO:
             seq, rnd = msg["seq"], msg["round"]
             with self._lock:
                 self._check_seq("plan", seq, ahead=2)
-                if self.inbox.get(("plan", seq, rnd, peer)) is not None:
-                    if msg.get("resent"):
-                        return
-                    raise MessageError(f"plan: a second plan of {peer} for step {seq} round {rnd}", M.DUPLICATE)
+                if not self._first_copy(("plan", seq, rnd, peer), msg, f"plan of {peer} round {rnd}"):
+                    return
                 self.inbox.put(("plan", seq, rnd, peer), PeerPlan(seq, rnd, u), latest_key=peer)
         except MessageError as exc:
             self.inbox.reject(exc.reason, key)
@@ -285,7 +289,7 @@ def main(cfg) -> int:
                     late = sorted({p for _, _, p in want} - came)
                     absent = (absent | set(late)) - came
                     if late:  # on stderr once per run of late rounds
-                        node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, log=not was_late)
+                        node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, stderr=not was_late)
                     was_late = bool(late)
                     ready_ns = time.time_ns()
                     plan = agent.plan(k, r, x0, window, peer_plans)

@@ -24,6 +24,7 @@ import random
 import re
 from collections import defaultdict
 from dataclasses import dataclass, field
+from functools import cache
 
 KINDS = ("drop", "delay", "duplicate", "reorder")
 
@@ -41,6 +42,7 @@ class FaultRule:
         return _compile(self.keys).fullmatch(key) is not None
 
 
+@cache  # matched on every outgoing message
 def _compile(expr: str) -> re.Pattern:
     parts = []
     for chunk in expr.split("/"):

@@ -427,13 +427,7 @@ def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
     mtype = mtype or type_for_key(key)
     if mtype is None:
         raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
-    try:
-        size = len(payload)
-    except TypeError:
-        raise MessageError(f"{mtype.name}: expected bytes", JSON) from None
-    if size > mtype.max_bytes:
-        raise MessageError(f"{mtype.name}: payload of {size} bytes, more than {mtype.max_bytes}", OVERSIZE)
-    msg = mtype.decode(payload)
+    msg = mtype.decode(payload)  # its size first, before it is copied or parsed
     if mtype is PLAN:
         on_key = key.rsplit("/", 1)[-1]
         if on_key not in CONTROLLERS:

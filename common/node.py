@@ -81,8 +81,8 @@ class Node:
                 pub.put(d)
         return msg
 
-    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None, log: bool = True) -> None:
-        """Publish an ``event``; warnings and errors also go to stderr unless ``log`` is False."""
+    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None, stderr: bool = True) -> None:
+        """Publish an ``event``; warnings and errors also go to stderr unless ``stderr`` is False."""
         msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
         if data is not None:
             msg["data"] = data
@@ -90,8 +90,8 @@ class Node:
             self.publish(self.keys.event, EVENT, msg)
         except (MessageError, zenoh.ZError):
             pass
-        if level != "info" and log:
-            _log(self.role, f"{level}: {text}")
+        if level != "info" and stderr:
+            log(self.role, f"{level}: {text}")
 
     def subscribe(self, key: str, callback, remote_only: bool = False):
         """Declare a callback subscriber; ``remote_only`` skips this session's own
@@ -155,5 +155,3 @@ def die_with_parent() -> None:
 def log(role: str, text: str) -> None:
     print(f"[{role}] {text}", file=sys.stderr, flush=True)
 
-
-_log = log

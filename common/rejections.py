@@ -57,7 +57,7 @@ class RejectionReporter:
             self.published_total = counts["total"]
             seq, t = self.step()
             # on stderr the first time only: the recording and the summary hold them all
-            self.node.event(EVENT_KIND, describe(counts), "warning", seq, t, data=counts, log=not self._logged)
+            self.node.event(EVENT_KIND, describe(counts), "warning", seq, t, data=counts, stderr=not self._logged)
             self._logged = True
             return True
 

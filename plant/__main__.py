@@ -205,7 +205,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         final = k == K
         if not final:
             xr, ur = ref.window(k)
-            node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist()})
+            window = node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist()})
         state = node.publish(keys.state, STATE, {"seq": k, "t": t, "eta": x[:6].tolist(), "nu": x[6:].tolist(), "eta_ref": ref.eta_ref[k].tolist(), "nu_ref": ref.nu_ref[k].tolist(), "final": final})
         if final:
             break
@@ -217,8 +217,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         else:  # lockstep: re-send the step's inputs every second, for a controller that (re)joins late
             give_up = time.monotonic() + cfg.plan_timeout
             while not inbox.wait_for(lambda: book.complete(k) or stop["flag"], min(RESEND_S, max(0.0, give_up - time.monotonic()))) and time.monotonic() < give_up:
-                if not final:
-                    node.publish(keys.reference, REFERENCE, {"seq": k, "t": t, "target": ref.target, "x_ref": xr.tolist(), "u_ref": ur.tolist(), "resent": True})
+                node.publish(keys.reference, REFERENCE, {**window, "resent": True})
                 node.publish(keys.state, STATE, {**state, "resent": True})
         if stop["flag"]:
             node.event("stopped", f"stopped by signal at step {k}", "warning", k, t)
@@ -226,9 +225,9 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
         got = {c: inbox.get(("plan", k, c)) for c in book.controllers}
         missing = [c for c, p in got.items() if p is None]
         if missing and not timed:
-            late, rounds = book.laggards(k)
+            laggards, rounds = book.laggards(k)
             detail = ", ".join(f"{c} {'none' if r < 0 else f'round {r}'}" for c, r in rounds.items())
-            node.event("error", f"no plan from {', '.join(late)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
+            node.event("error", f"no plan from {', '.join(laggards)} for step {k} within {cfg.plan_timeout:g} s (last received: {detail})", "error", k, t, data={"rounds": rounds})
             return 1
         # kept as samples over the horizon: bsc sends one sample of 5
         u5, out = cover.command(k, x, {c: (None if p is None else [p["u"]] if c == "bsc" else p["u"]) for c, p in got.items()})
@@ -238,7 +237,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             covered = "the safe hold (its plans ran out)" if c in out else f"its plan of step {cover.last[c][0]} shifted"
             first = c not in late  # say it on stderr once per run of misses
             late.add(c)
-            node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c}, log=first)
+            node.event("deadline_miss", f"{c}: no plan for step {k} by the deadline; applying {covered}", "warning", k, t, data={"controller": c}, stderr=first)
         late.intersection_update(missing)
         for c in sorted(set(out) - holding):
             node.event("fallback", f"{c}: no plan left to apply; the plant's safe hold takes its inputs (hold depth, level attitude, heading, brake surge)", "warning", k, t, data={"controller": c})

@@ -112,10 +112,6 @@ class SafeHold:
         self.umax = np.asarray(params.tau_max, dtype=float)
         self.hold: np.ndarray | None = None  #: the held pose eta (6), None when released
 
-    @property
-    def engaged(self) -> bool:
-        return self.hold is not None
-
     def engage(self, x) -> None:
         if self.hold is None:
             self.hold = np.asarray(x, dtype=float)[:6].copy()

@@ -17,7 +17,7 @@ import time
 import traceback
 from pathlib import Path
 
-from e2e import ROOT, launch_cmd, wait_no_processes
+from e2e import ROOT, launch_cmd, wait_for, wait_no_processes
 
 from common.transport import free_port
 
@@ -29,15 +29,6 @@ def scenario(name: str, args: list, drive=None, users: tuple = ()) -> None:
     """Declare a background run: launch.py ``args``; ``drive(run)`` acts on it while it
     goes (the run is started and ready); ``users``: the test functions that check it."""
     REGISTRY[name] = {"args": list(args), "drive": drive, "users": tuple(users)}
-
-
-def wait_for(pred, timeout: float, every: float = 0.1) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(every)
-    return False
 
 
 class BackgroundRun(threading.Thread):

@@ -13,6 +13,18 @@ from common.transport import free_port
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def wait_for(pred, timeout: float, every: float = 0.05):
+    """Poll ``pred`` until it is truthy (returned) or ``timeout`` s pass (then its last,
+    falsy, value)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(every)
+    return pred()
+
+
 def launch_cmd(out: Path, port: int, *args) -> list:
     return [sys.executable, str(ROOT / "launch.py"), "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *args]
 

@@ -29,7 +29,7 @@ from common.keys import Keys
 from common.mcap_io import McapRecorderWriter, read_recording, read_run, run_segments
 from common.recorder import FLUSH_INTERVAL_S, Recorder
 
-from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run
+from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run, wait_for
 from helpers_recorder import event_payload, state_payload
 
 STATE_KEY = "dmpc/rov0/state"
@@ -102,16 +102,6 @@ def test_report_reads_a_run_directory_of_segments(tmp_path):
 
 
 # -- the recorder's flush rule, without processes -----------------------------------------
-def _wait(pred, timeout: float, poll_s: float = 0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(poll_s)
-    return pred()
-
-
 def _on_disk(path: Path) -> list:
     """The bus messages a reader gets from the file now (the writer still running, so
     flushed data only; the Foxglove topics derived from them left out)."""
@@ -126,14 +116,14 @@ def test_recorder_flushes_after_its_interval_and_after_each_plant_event(tmp_path
     try:
         t0 = time.monotonic()
         rec.enqueue(STATE_KEY, state_payload(0), time.time_ns())
-        assert _wait(lambda: any(d.get("seq") == 0 for d in _on_disk(path)), 5.0)
+        assert wait_for(lambda: any(d.get("seq") == 0 for d in _on_disk(path)), 5.0)
         took = time.monotonic() - t0
         assert 0.25 <= took <= 2.0, f"flushed after {took:.2f} s with a 0.3 s interval"
         # a plant event is flushed at once, with what came before it
         rec.flush_interval_s = 60.0
         rec.enqueue(STATE_KEY, state_payload(1), time.time_ns())
         rec.enqueue("dmpc/rov0/event", event_payload("started"), time.time_ns())
-        assert _wait(lambda: [d.get("kind", d.get("seq")) for d in _on_disk(path)] == [0, 1, "started"], 5.0)
+        assert wait_for(lambda: [d.get("kind", d.get("seq")) for d in _on_disk(path)] == [0, 1, "started"], 5.0)
         # another source's event waits for the interval like any message
         rec.enqueue("dmpc/rov0/event", event_payload("stale", source="surge"), time.time_ns())
         time.sleep(0.5)
@@ -194,7 +184,7 @@ class LaunchRun:
 
         from common.transport import make_config
 
-        assert _wait(lambda: _port_open(self.port) or self.popen.poll() is not None, timeout, 0.05) and self.popen.poll() is None, self.stderr()[-2000:]
+        assert wait_for(lambda: _port_open(self.port) or self.popen.poll() is not None, timeout, 0.05) and self.popen.poll() is None, self.stderr()[-2000:]
         self._session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{self.port}"], mode="client"))
         self._sub = self._session.declare_subscriber(STATE_KEY, self._on_state)
 
@@ -206,7 +196,7 @@ class LaunchRun:
         self.states.append((seq, time.monotonic()))
 
     def wait_states(self, n: int, timeout: float = 180.0) -> None:
-        assert _wait(lambda: len(self.states) >= n or self.popen.poll() is not None, timeout, 0.01) and len(self.states) >= n, f"{len(self.states)} states seen; launch exit {self.popen.poll()}: {self.stderr()[-2000:]}"
+        assert wait_for(lambda: len(self.states) >= n or self.popen.poll() is not None, timeout, 0.01) and len(self.states) >= n, f"{len(self.states)} states seen; launch exit {self.popen.poll()}: {self.stderr()[-2000:]}"
         self.note_sessions()
 
     def note_sessions(self) -> None:
@@ -362,7 +352,7 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
             run.popen.send_signal(signal.SIGINT)
         code = run.popen.wait(STOP_WITHIN_S + 10)
         t_exit = time.monotonic() - t0
-        assert _wait(lambda: not run.left(), STOP_WITHIN_S + 5, 0.05), run.left()
+        assert wait_for(lambda: not run.left(), STOP_WITHIN_S + 5, 0.05), run.left()
         t_gone = time.monotonic() - t0
         print(f"\nCtrl-C ({target}, {clock}): launch.py exited after {t_exit:.2f} s, every process gone after {t_gone:.2f} s")
         assert code == 130, run.stderr()[-2000:]

@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 import pytest
-from background import scenario, wait_for
-from e2e import agent_pid, load_summary
+from background import scenario
+from e2e import agent_pid, load_summary, wait_for
 
 from common.mcap_io import read_run
 from common.params import DT, INITIAL_STATE, RobotParams

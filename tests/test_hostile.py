@@ -380,7 +380,7 @@ class FakeNode:
     def publisher(self, key):
         return None
 
-    def event(self, kind, text, level="info", seq=0, t=0.0, data=None, log=True):
+    def event(self, kind, text, level="info", seq=0, t=0.0, data=None, stderr=True):
         self.events.append({"kind": kind, "text": text, "level": level, "seq": seq, "data": json.loads(json.dumps(data))})
 
 

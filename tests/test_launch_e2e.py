@@ -15,7 +15,7 @@ from common.mcap_io import read_recording
 from common.params import RobotParams
 from common.reference import CsvPath, HelixPath
 
-from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, run_launch, wait_no_processes
+from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, run_launch, wait_for, wait_no_processes
 from paths import PATHS, write_csv
 
 P = RobotParams()
@@ -122,16 +122,6 @@ def test_paper_formulation_runs_across_processes(tmp_path):
     assert {p["round"] for p in plans} == {0} and all(p["final"] for p in plans)
     rms, _ = rms_against_path(states, HelixPath())
     assert rms <= 0.02
-
-
-def wait_for(pred, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    return None
 
 
 # Ctrl-C (SIGINT to launch.py alone and to its process group, both clocks): tests/test_durability.py
