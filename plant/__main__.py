@@ -121,6 +121,14 @@ class PlanBook:
         plans = [self.inbox.get(("plan", seq, c)) for c in self.controllers]
         return plans if all(p is not None for p in plans) else None
 
+    def step_done(self, seq: int) -> None:
+        """Step ``seq`` is applied: forget the plans of steps before ``seq - 1``. Not of
+        ``seq - 1``: until the plant asks for step ``seq + 1`` its stale rule still takes
+        them, so their slots must still be there for a copy to be a duplicate (forgotten
+        a step early, a copy that came while the plant waited for the next tick was filed
+        as new, uncounted: more of them the slower the machine)."""
+        self.inbox.discard_before(seq - 1)
+
     def laggards(self, seq: int) -> tuple[list, dict]:
         """The controllers furthest behind in step seq, and every controller's last round
         received for it (-1: nothing)."""
@@ -252,7 +260,7 @@ def run(cfg, node: Node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref,
             node.event("error", str(exc), "error", k, t)
             return 1
         node.publish(keys.thrust, THRUST, {"seq": k, "t": t, "u_cmd": u5.tolist(), "thrusts": res.allocation.thrusts.tolist(), "tau": res.allocation.tau.tolist(), "disturbance": res.disturbance.tolist(), "saturated": res.allocation.saturated, "state_stamp_ns": state["stamp_ns"], "plans_in_ns": plans_in, "deadline_miss": miss, "fallback": {c: 1 for c in out}, "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None}})
-        inbox.discard_before(k)
+        book.step_done(k)
         if k == 0:
             t_start = time.monotonic() - DT  # tick 1 is now
     rejected = dict(inbox.rejected)

@@ -301,6 +301,25 @@ def test_plan_book_replays_duplicates_and_the_future():
     assert total(b.inbox) == 6
 
 
+def test_a_copy_that_comes_between_two_steps_is_counted():
+    """A copy of a plan that comes after the plant applied step 5 but before it asks for
+    step 6 (it waits for the next tick: most of a realtime period, longer on a slow
+    machine) is a duplicate, never filed as new."""
+    b = book()
+    send = lambda m: b.on_plan(Sample(KEYS.plan(m["controller"]), PLAN.encode(m)))  # noqa: E731
+    b.complete(5)
+    send(plan(4, "surge"))
+    send(plan(5, "surge"))
+    b.step_done(5)  # applied; the next tick has not come
+    send(plan(4, "surge"))
+    send(plan(5, "surge"))
+    assert b.inbox.rejections()["by_reason"] == {M.DUPLICATE: 2}
+    b.complete(6)  # the next tick: step 4 is stale now, step 5 a late duplicate
+    send(plan(4, "surge"))
+    send(plan(5, "surge"))
+    assert b.inbox.rejections()["by_reason"] == {M.DUPLICATE: 3, M.STALE_SEQ: 1}
+
+
 def test_plan_book_checks_the_horizon_and_limits_of_each_controller():
     b = PlanBook(Inbox(), ["cmpc"], N, P.tau_max)
     b.on_plan(Sample(KEYS.plan("cmpc"), PLAN.encode(plan(0, "cmpc"))))
