@@ -25,15 +25,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common import priority
+from common.admission import Gate
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
-from common.messages import EVENT, STATE, MessageError
+from common.messages import EVENT, STATE, MessageError, decode_on_key
+from common.rejections import RejectionReporter
 from common.node import Node
 from common.params import DT, INITIAL_STATE
 from common.reference import check_path, load_path
 from common.settings import WEIGHT_SETS, default_mixing
 from common.faults import parse_faults
-from common.transport import add_zenoh_args, check_endpoint, free_port, make_config, open_session
+from common.transport import Inbox, add_zenoh_args, check_endpoint, free_port, make_config, open_session
 
 HERE = Path(__file__).resolve().parent
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
@@ -66,6 +69,8 @@ def build_parser() -> Parser:
     ap.add_argument("--startup-timeout", type=positive_float, default=180.0, help="seconds to wait for every process to be ready")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--restarts", type=int_in(0, 100), default=3, help="times a controller or the recorder that dies or hangs during the run is restarted before the run fails")
+    ap.add_argument("--priorities", choices=["on", "off"], default="on", help="scheduling tiers: the plant, controllers and router first, the recorder next, a (re)started process warming up last (docs/realtime.md); off: all at launch.py's")
+    ap.add_argument("--rt-priority", type=int_in(1, 99), default=None, metavar="P", help="run the control tier under SCHED_FIFO priority P (needs root or CAP_SYS_NICE; off by default)")
     ap.add_argument("--slow", metavar="CONTROLLER:MS:EVERY", default=None, help="testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step")
     add_zenoh_args(ap, mode_default="router")
     return ap
@@ -77,6 +82,7 @@ class ProcSpec:
     argv: list
     critical: bool = True  #: its failure ends the run (unless it can be restarted)
     restartable: bool = False  #: launch.py restarts it when it dies or hangs (bounded)
+    tier: str = "control"  #: its scheduling tier once ready (common.priority); it warms up below
 
 
 @dataclass
@@ -115,7 +121,7 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
-    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True)]
+    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True, tier="record")]
     slow = parse_slow(cfg.slow)
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
     for name in controllers:
@@ -128,19 +134,30 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
 class Supervisor:
     """Starts, watches and stops the processes of one run."""
 
-    def __init__(self, out_dir: Path):
+    def __init__(self, out_dir: Path, tiers: priority.Tiers):
         self.procs: dict[str, Proc] = {}
         self.out_dir = out_dir
+        self.tiers = tiers
         self.lock = threading.Lock()
 
     def start(self, spec: ProcSpec, attempt: int = 0) -> None:
-        """Start (attempt 0) or restart (attempt n: its log is appended to) a process."""
+        """Start (attempt 0) or restart (attempt n: its log is appended to) a process: a
+        control-tier process in the warm-up tier, told to take the control tier as it
+        declares itself ready; the recorder in its own tier."""
         env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+        env.pop(priority.READY_ENV, None)
+        tiers = self.tiers
+        warm = spec.tier == "control" and tiers.enabled and tiers.permitted
+        if warm:
+            env[priority.READY_ENV] = tiers.control.encode()
         log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
         if attempt:
             log.write(f"--- launch.py: restart {attempt} ---\n")
         p = subprocess.Popen(spec.argv, cwd=HERE, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, text=True, bufsize=1)
+        if tiers.enabled:  # before it has started a thread of its own: they inherit it
+            priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
+            tiers.roles[spec.role] = "warmup, then control" if warm else spec.tier
         proc = Proc(spec, p)
         self.procs[spec.role] = proc
         threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
@@ -332,7 +349,9 @@ def main(cfg) -> int:
     mcap = out / "run.mcap"
     listen = cfg.listen or [f"tcp/127.0.0.1:{free_port()}"]
     conf = make_config(listen, cfg.connect, cfg.zenoh_config, cfg.mode)
-    sup = Supervisor(out)
+    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")  # before the router's threads start
+    tiers.roles["launch"] = "control"
+    sup = Supervisor(out, tiers)
     interrupted = {"flag": False}
 
     def on_sigint(signum, frame):
@@ -348,30 +367,43 @@ def main(cfg) -> int:
         node = Node(session, cfg.robot, "launch")
         restarter = Restarter(sup, node, cfg.restarts, out)
 
-        def on_state(sample):
+        # what launch.py (the router's process) decodes is gated and counted like the others
+        counts = Inbox()
+        gate = Gate(counts.reject)
+        reporter = RejectionReporter(node, counts.rejections, lambda: (restarter.seq, restarter.seq * DT))
+
+        def decoded(sample, mtype):
+            key = str(sample.key_expr)
+            if not gate.admit(sample, key):
+                return None
             try:
-                msg = STATE.decode(bytes(sample.payload))
-            except MessageError:
+                return decode_on_key(key, sample.payload, mtype)
+            except MessageError as exc:
+                counts.reject(exc.reason, key)
+                return None
+
+        def on_state(sample):
+            msg = decoded(sample, STATE)
+            if msg is None:
                 return
             restarter.seq = max(restarter.seq, msg["seq"])
             progress.update(msg["seq"], sup.lock)
 
         def on_event(sample):
-            try:
-                msg = EVENT.decode(bytes(sample.payload))
-            except MessageError:
-                return
-            if msg["source"] not in sup.procs:  # not one of this run's processes
+            msg = decoded(sample, EVENT)
+            if msg is None or msg["source"] not in sup.procs:  # not one of this run's processes
                 return
             if msg["level"] == "error" and outcome["error"] is None:
                 outcome["error"] = f"{msg['source']}: {msg['text']}"
             if msg["source"] == "plant" and msg["kind"] == "finished":
                 outcome["finished"] = True
+                reporter.close()  # the final counts, while the recorder still records
 
         try:
             node.subscribe(node.keys.state, on_state)
             node.subscribe(node.keys.event, on_event)
             print(f"[launch] run directory {out}; Zenoh router on {', '.join(listen)}", file=sys.stderr, flush=True)
+            print(f"[launch] priorities: {tiers.describe()}", file=sys.stderr, flush=True)
             for spec in process_specs(cfg, connect_endpoint(listen[0]), mcap):
                 sup.start(spec)
             roles = set(sup.procs)
@@ -408,6 +440,7 @@ def main(cfg) -> int:
             # controllers and plant first, the recorder last so that it records their ends
             sup.stop([r for r in sup.procs if r != "recorder"])
             sup.stop(["recorder"], grace=10.0)
+            reporter.close()
             node.close()
     rec_code = sup.procs["recorder"].popen.returncode if "recorder" in sup.procs else None
     return finish(cfg, out, mcap, sup, outcome, interrupted["flag"], rec_code, time.monotonic() - t_start)
@@ -425,7 +458,7 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
         try:
             run = read_run(out)
             records = run.messages(valid_only=True)
-            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "error": outcome["error"], **recording_fields(run, records)})
+            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "priorities": sup.tiers.summary(), "error": outcome["error"], **recording_fields(run, records)})
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)
             if len(run.segments) > 1 or not run.finished:
@@ -510,6 +543,8 @@ def build_report_parser() -> Parser:
 
 def report(cfg) -> int:
     from common.mcap_io import run_segments
+
+    priority.lower_to(priority.BACKGROUND_NICE)  # never the running controllers' CPU
     from common.report import write_report
 
     for m in cfg.mcaps:

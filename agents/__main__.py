@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from common.admission import Gate
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
 from common import messages as M
@@ -76,6 +77,7 @@ class AgentIO:
         self.N = horizon
         self.newest = -1  #: the newest state seq filed (-1: none yet)
         self._lock = threading.Lock()  # check-then-file of one message at a time
+        self.gate = Gate(inbox.reject)  # each publisher's budget, before anything is decoded
         self.reporter = RejectionReporter(node, inbox.rejections, lambda: (max(self.newest, 0), max(self.newest, 0) * DT)) if node is not None else None
 
     def _check_seq(self, what: str, seq: int, ahead: int | None = None) -> None:
@@ -104,6 +106,8 @@ class AgentIO:
     def on_state(self, sample):
         recv = time.time_ns()
         key = str(sample.key_expr)
+        if not self.gate.admit(sample, key):
+            return
         try:
             msg = decode_on_key(key, sample.payload, STATE)
             seq = msg["seq"]
@@ -123,6 +127,8 @@ class AgentIO:
 
     def on_reference(self, sample):
         key = str(sample.key_expr)
+        if not self.gate.admit(sample, key):
+            return
         try:
             msg = decode_on_key(key, sample.payload, REFERENCE)
             if len(msg["x_ref"]) != self.N + 1 or len(msg["u_ref"]) != self.N:
@@ -138,7 +144,12 @@ class AgentIO:
 
     def on_plan(self, sample):
         key = str(sample.key_expr)
+        if not self.gate.admit(sample, key):
+            return
         try:
+            on_key = key.rsplit("/", 1)[-1]  # the key alone rules out a non-peer, undecoded
+            if on_key not in SUBSYSTEM_NAMES or on_key == self.name:
+                raise MessageError(f"plan: on the key of {on_key[:64]!r}, not a peer of {self.name}", M.UNKNOWN_CONTROLLER)
             msg = decode_on_key(key, sample.payload, PLAN)
             peer = msg["controller"]
             if peer not in SUBSYSTEM_NAMES or peer == self.name:
@@ -155,6 +166,8 @@ class AgentIO:
 
     def on_event(self, sample):
         key = str(sample.key_expr)
+        if not self.gate.admit(sample, key):
+            return
         try:
             msg = decode_on_key(key, sample.payload, EVENT)
         except MessageError as exc:

@@ -16,7 +16,12 @@ It connects to the run's Zenoh endpoint (launch.py's ``--listen``) as a client, 
 * on ``state``, ``reference`` and ``plan/*``: replays of real messages captured at least
   ten steps earlier (old seq) and duplicates of the newest one, byte for byte;
 * large messages, about ``--large-bytes`` (1 MiB) each at ``--large-rate`` (3) a second on
-  any key: a flood.
+  any key: a flood;
+* heavy messages (``--heavy-rate``, none by default): ``--heavy-bytes`` (200 KB) of valid
+  JSON under the size cap, on ``state``, ``reference`` and the subsystems' plan keys, that
+  a receiver must parse whole before it can tell it is not a message (a vector of
+  thousands of numbers): the flood that costs the receivers most, which their per-publisher
+  byte budget (``common.admission``) limits.
 
 Every message of the first three kinds is checked, before it is sent, to be invalid for
 ``common.messages.decode_on_key`` (drawn again if not), so that every process that
@@ -45,7 +50,7 @@ from common.params import DT
 from common.transport import make_config, open_session
 
 #: categories of garbage: every message of these is invalid for decode_on_key
-INVALID = ("broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits", "bad_time", "unknown_controller", "large")
+INVALID = ("broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits", "bad_time", "unknown_controller", "large", "heavy")
 #: copies of real messages: valid, rejected by their receivers as stale_seq or duplicate
 COPIES = ("replay", "duplicate")
 CATEGORIES = INVALID + COPIES
@@ -70,9 +75,11 @@ def build_parser() -> Parser:
     ap.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/...")
     ap.add_argument("--duration", type=positive_float, default=20.0, help="seconds of fuzzing")
     ap.add_argument("--seed", type=int, default=1, help="seed of the garbage (random.Random)")
-    ap.add_argument("--rate", type=positive_float, default=50.0, help="small messages per second, all keys together")
+    ap.add_argument("--rate", type=float, default=50.0, help="small messages per second, all keys together (0: none)")
     ap.add_argument("--large-rate", type=float, default=3.0, help="large messages per second (0: none)")
     ap.add_argument("--large-bytes", type=int, default=1 << 20, help="size of a large message, bytes")
+    ap.add_argument("--heavy-rate", type=float, default=0.0, help="heavy messages per second: valid JSON, under the size cap, that must be parsed whole to be rejected (0: none)")
+    ap.add_argument("--heavy-bytes", type=int, default=200_000, help="size of a heavy message, bytes (under the 256 KiB cap)")
     ap.add_argument("--json", metavar="FILE", default=None, help="also write the counts (and payload digests) to FILE as JSON")
     ap.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --connect is applied on top")
     ap.add_argument("--mode", choices=("peer", "client"), default="client", help="Zenoh mode")
@@ -90,8 +97,12 @@ def check_args(ap: Parser, cfg) -> None:
         ap.error(f"--large-rate: expected a number in 0..100, got {cfg.large_rate:g}")
     if not (1024 <= cfg.large_bytes <= 64 << 20):
         ap.error(f"--large-bytes: expected 1024..{64 << 20}, got {cfg.large_bytes}")
-    if cfg.rate > 10_000:
-        ap.error(f"--rate: at most 10000 messages a second, got {cfg.rate:g}")
+    if not (0 <= cfg.heavy_rate <= 1000):
+        ap.error(f"--heavy-rate: expected a number in 0..1000, got {cfg.heavy_rate:g}")
+    if not (1024 <= cfg.heavy_bytes <= 250_000):
+        ap.error(f"--heavy-bytes: expected 1024..250000 (under the size cap), got {cfg.heavy_bytes}")
+    if not (0 <= cfg.rate <= 10_000):
+        ap.error(f"--rate: expected a number in 0..10000 messages a second, got {cfg.rate:g}")
 
 
 # -- valid templates (mutated into garbage) --------------------------------------------------
@@ -137,13 +148,17 @@ _BEYOND = {
 class Fuzzer:
     """Draws the garbage; knows the run's keys and the real messages captured so far."""
 
-    def __init__(self, robot: str, seed: int, large_bytes: int):
+    def __init__(self, robot: str, seed: int, large_bytes: int, heavy_bytes: int = 200_000):
         self.keys = Keys(robot)
         self.rng = random.Random(seed)
         self.large_bytes = large_bytes
+        self.heavy_bytes = heavy_bytes
+        self._heavy: dict[str, bytes] = {}  # key -> its heavy payload
         self.plan_keys = [self.keys.plan(c) for c in CONTROLLERS] + [self.keys.plan(n) for n in UNKNOWN_NAMES[:3]]
         k = self.keys
         self.kind_of = {k.state: "state", k.reference: "reference", k.thrust: "thrust", k.event: "event", k.path: "path", **{p: "plan" for p in self.plan_keys}}
+        #: where heavy messages go: keys every control process decodes
+        self.heavy_keys = [k.state, k.reference] + [k.plan(c) for c in CONTROLLERS[:5]]
         self.captured: dict[str, deque] = defaultdict(lambda: deque(maxlen=400))  # key -> (seq, payload)
         self.newest_seq = 0
         self._lock = threading.Lock()
@@ -175,12 +190,14 @@ class Fuzzer:
             cats += ["replay", "duplicate"]
         return cats
 
-    def draw(self, large: bool = False) -> tuple[str, str, bytes] | None:
+    def draw(self, large: bool = False, heavy: bool = False) -> tuple[str, str, bytes] | None:
         """(key, category, payload) of the next message, or None when nothing fits (a
         replay before anything was captured)."""
         rng = self.rng
-        key = rng.choice(sorted(self.kind_of))
-        if large:
+        key = rng.choice(self.heavy_keys if heavy else sorted(self.kind_of))
+        if heavy:
+            cat = "heavy"
+        elif large:
             cat = "large"
         else:
             cat = rng.choice(self.categories(key))
@@ -315,6 +332,12 @@ class Fuzzer:
             else:  # on a real controller's key, naming an unknown one
                 msg["controller"] = name
             return key, json.dumps(msg).encode()
+        if cat == "heavy":  # a vector of thousands of numbers where a few belong; made once
+            if key not in self._heavy:  # per key: the flooder's own cost stays small
+                field = next(f for f, shape in _NUMERIC[kind] if shape in ("vector", "matrix"))
+                msg[field] = [0.5] * max(1, (self.heavy_bytes - 400) // 4)
+                self._heavy[key] = json.dumps(msg, separators=(",", ":")).encode()
+            return key, self._heavy[key]
         if cat == "large":
             pad = self.large_bytes - 200
             choice = rng.randrange(3)
@@ -358,7 +381,7 @@ def _invalid_for(key: str, payload: bytes) -> bool:
 
 
 def run(cfg) -> dict:
-    fz = Fuzzer(cfg.robot, cfg.seed, cfg.large_bytes)
+    fz = Fuzzer(cfg.robot, cfg.seed, cfg.large_bytes, cfg.heavy_bytes)
     conf = make_config((), cfg.connect, cfg.zenoh_config, cfg.mode)
     import zenoh  # only the process needs it
 
@@ -375,23 +398,19 @@ def run(cfg) -> dict:
 
             t0 = time.monotonic()
             end = t0 + cfg.duration
-            n_small = n_large = 0
+            sent = {"large": 0, "heavy": 0, "small": 0}
+            rates = {"large": cfg.large_rate, "heavy": cfg.heavy_rate, "small": cfg.rate}
             while True:
                 now = time.monotonic()
                 if now >= end:
                     break
-                due_small = (now - t0) * cfg.rate
-                due_large = (now - t0) * cfg.large_rate
-                if n_large < due_large:
-                    n_large += 1
-                    got = fz.draw(large=True)
-                elif n_small < due_small:
-                    n_small += 1
-                    got = fz.draw()
+                due = [kind for kind, n in sent.items() if n < (now - t0) * rates[kind]]
+                if due:
+                    sent[due[0]] += 1
+                    got = fz.draw(large=due[0] == "large", heavy=due[0] == "heavy")
                 else:
-                    next_small = t0 + n_small / cfg.rate
-                    next_large = t0 + n_large / cfg.large_rate if cfg.large_rate > 0 else end
-                    time.sleep(max(0.0, min(next_small, next_large, end) - time.monotonic()))
+                    nxt = min([t0 + n / rates[kind] for kind, n in sent.items() if rates[kind] > 0] + [end])
+                    time.sleep(max(0.0, nxt - time.monotonic()))
                     continue
                 if got is None:
                     continue
@@ -404,7 +423,7 @@ def run(cfg) -> dict:
             for p in pubs.values():
                 p.undeclare()
     out = fz.report()
-    out.update(robot=cfg.robot, seed=cfg.seed, duration_s=cfg.duration, rate=cfg.rate, large_rate=cfg.large_rate, large_bytes=cfg.large_bytes)
+    out.update(robot=cfg.robot, seed=cfg.seed, duration_s=cfg.duration, rate=cfg.rate, large_rate=cfg.large_rate, large_bytes=cfg.large_bytes, heavy_rate=cfg.heavy_rate, heavy_bytes=cfg.heavy_bytes)
     return out
 
 

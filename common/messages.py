@@ -45,7 +45,8 @@ KEY_MISMATCH = "key_mismatch"  #: published on another key than its content says
 STALE_SEQ = "stale_seq"  #: seq older than what the receiver has moved past (a replay)
 FUTURE_SEQ = "future_seq"  #: seq further ahead than any legitimate sender can be
 DUPLICATE = "duplicate"  #: a second message for a slot already filled (the first one wins)
-REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE)
+RATE_LIMITED = "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.admission)
+REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE, RATE_LIMITED)
 
 #: largest payload of any type but ``path``, bytes. The largest legitimate ones are a plan or
 #: a reference at the largest horizon (N = 100: 1712 numbers, about 40 KB): 6x margin.
@@ -420,18 +421,20 @@ def max_bytes_for_key(key: str) -> int:
 
 
 def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
-    """Decode a payload received on ``key`` (a Zenoh ``ZBytes`` or bytes): its size is
-    checked before it is copied or parsed, and a plan must come on ``plan/<its
-    controller>``. ``mtype`` defaults to the key's type. Raises MessageError only."""
+    """Decode a payload received on ``key`` (a Zenoh ``ZBytes`` or bytes). What the key
+    alone rules out is rejected before the payload is touched (a key of no message, a plan
+    on the key of no controller), then its size before it is copied or parsed; a plan must
+    come on ``plan/<its controller>``. ``mtype`` defaults to the key's type. Raises
+    MessageError only."""
     key = str(key)
     mtype = mtype or type_for_key(key)
     if mtype is None:
         raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
+    on_key = key.rsplit("/", 1)[-1] if mtype is PLAN else None
+    if on_key is not None and on_key not in CONTROLLERS:
+        raise MessageError(f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER)
     msg = mtype.decode(payload)  # its size first, before it is copied or parsed
-    if mtype is PLAN:
-        on_key = key.rsplit("/", 1)[-1]
-        if on_key not in CONTROLLERS:
-            raise MessageError(f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER)
+    if on_key is not None:
         if on_key != msg["controller"]:
             raise MessageError(f"plan: from {msg['controller']!r} on the key of {on_key!r}", KEY_MISMATCH)
     return msg

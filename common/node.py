@@ -14,6 +14,7 @@ import zenoh
 from .faults import FaultInjector
 from .keys import Keys
 from .messages import EVENT, MessageError, MessageType
+from .priority import become_ready
 
 
 class Node:
@@ -55,7 +56,12 @@ class Node:
             return roles - self._alive
 
     def declare_ready(self) -> None:
-        """Declare this process's liveliness token: it is ready to take part in the run."""
+        """Declare this process's liveliness token: it is ready to take part in the run.
+        First it takes the control tier that launch.py gave it for then (it warmed up at a
+        lower priority: ``common.priority``)."""
+        said = become_ready()
+        if said:
+            log(self.role, said)
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
 
     # -- publishing -----------------------------------------------------------------------

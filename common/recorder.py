@@ -24,7 +24,9 @@ counted as ``oversize``. So a flood of large messages costs neither memory nor d
 backstop, while more than ``MAX_QUEUED_BYTES`` wait in the queue (the disk is slower than
 the bus), any payload larger than ``RECORD_HEAD_BYTES`` is recorded the same way with
 reason ``backlog`` (counted apart, in ``backlog``: it may have been valid): memory stays
-bounded and nothing is dropped silently. The recorder rejects nothing, so it publishes
+bounded and nothing is dropped silently. A publisher beyond its budget
+(``common.admission``: a flood) has the rest of its payloads recorded the same way, reason
+``rate_limited``, counted like a rejection. The recorder rejects nothing, so it publishes
 nothing; it writes its counts into the recording itself, as ``event`` messages of source
 ``recorder``, kind ``rejected`` (``common.rejections``: cumulative, at most one a second
 while they change, and a last one when it stops), which summary.json reads with the
@@ -43,10 +45,11 @@ from dataclasses import dataclass
 
 import orjson
 
+from .admission import Gate
 from .foxglove import FoxgloveDeriver
 from .keys import Keys, check_robot
 from .mcap_io import McapRecorderWriter, dmpc_schema_name
-from .messages import EVENT, OVERSIZE, PATH, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
+from .messages import EVENT, OVERSIZE, PATH, RATE_LIMITED, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
 from .rejections import EVENT_KIND as REJECTED_KIND
 from .rejections import INTERVAL_S as REJECTED_INTERVAL_S
 
@@ -107,13 +110,17 @@ class Recorder:
         self.error: BaseException | None = None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
+        self.gate = Gate(lambda reason, key: None)  # counted by the writer thread (handle)
 
     # -- the Zenoh side -------------------------------------------------------------------
-    def enqueue(self, key: str, payload: bytes, receive_ns: int, size: int | None = None) -> None:
+    def enqueue(self, key: str, payload: bytes, receive_ns: int, size: int | None = None, reason: str | None = None) -> None:
         """Queue one sample for the writer thread (cheap: called in the Zenoh callback).
 
-        ``size`` (the payload's real size) marks ``payload`` as its head only (``truncate``)."""
-        if size is None:
+        ``size`` (the payload's real size) marks ``payload`` as its head only, cut for
+        ``reason`` (default: oversize or backlog, whichever applies)."""
+        if reason is not None:
+            self._queue.put((key, payload, receive_ns, size, reason))
+        elif size is None:
             size = len(payload)
             with self._queued_lock:
                 backlog = size > RECORD_HEAD_BYTES and self._queued_bytes + size > MAX_QUEUED_BYTES
@@ -131,7 +138,9 @@ class Recorder:
         receive_ns = time.time_ns()
         key = str(sample.key_expr)
         size = len(sample.payload)
-        if size > max_bytes_for_key(key):
+        if not self.gate.admit(sample, key):  # beyond its publisher's budget: the head only
+            self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size, RATE_LIMITED)
+        elif size > max_bytes_for_key(key):
             self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size)
         else:
             self.enqueue(key, sample.payload.to_bytes(), receive_ns)
@@ -195,13 +204,13 @@ class Recorder:
         self.flushes += 1
         self.max_flush_lag_s = max(self.max_flush_lag_s, (time.time_ns() - self._oldest_unflushed_ns) / 1e9)
 
-    def handle(self, key: str, payload: bytes, receive_ns: int, size: int | None = None) -> None:
+    def handle(self, key: str, payload: bytes, receive_ns: int, size: int | None = None, reason: str | None = None) -> None:
         """Write one sample and what derives from it.
 
         ``receive_ns``: recorder's wall clock at reception, ns since the Unix epoch;
         ``size``: the payload was cut to its head (``enqueue``), this was its size."""
         if size is not None:
-            return self._handle_truncated(key, payload, receive_ns, size)
+            return self._handle_truncated(key, payload, receive_ns, size, reason)
         with self._queued_lock:
             self._queued_bytes -= len(payload)
         mtype = type_for_key(key)
@@ -227,9 +236,11 @@ class Recorder:
             if msg["kind"] == "finished":
                 self.finished.set()
 
-    def _handle_truncated(self, key: str, head: bytes, receive_ns: int, size: int) -> None:
-        """Record the head of a payload that was not kept whole, clearly marked."""
-        reason = OVERSIZE if size > max_bytes_for_key(key) else BACKLOG
+    def _handle_truncated(self, key: str, head: bytes, receive_ns: int, size: int, reason: str | None = None) -> None:
+        """Record the head of a payload that was not kept whole, clearly marked: over its
+        cap (oversize), in a backlog, or beyond its publisher's budget (rate_limited,
+        counted like a rejection, as the control processes count it)."""
+        reason = reason or (OVERSIZE if size > max_bytes_for_key(key) else BACKLOG)
         record = {"key": key, "size": size, "reason": reason, "head": bytes(head[:RECORD_HEAD_BYTES]).decode("utf-8", "backslashreplace")}
         self.writer.write_json(f"{self.keys.root}/recorder/truncated", record, receive_ns, receive_ns, None)
         self.received += 1
@@ -306,11 +317,7 @@ def main(config: RecorderConfig) -> int:
     from .node import die_with_parent
     from .transport import open_session  # zenoh is imported only by the process
 
-    die_with_parent()
-    try:  # the recorder is not on the control path: let the controllers have the CPU first
-        os.nice(10)
-    except OSError:
-        pass
+    die_with_parent()  # its scheduling tier is launch.py's to set (common.priority)
 
     keys = Keys(config.robot)
     try:

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from common.admission import Gate
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import CONTROLLERS, check_robot
 from common import messages as M
@@ -73,12 +74,18 @@ class PlanBook:
         self.tau_max = np.asarray(tau_max)
         self.step = 0  #: the step the plant waits for (the newest asked of ``complete``)
         self._lock = threading.Lock()  # check-then-file of one plan at a time
+        self.gate = Gate(inbox.reject)  # each publisher's budget, before anything is decoded
         self.reporter = RejectionReporter(node, inbox.rejections, lambda: (self.step, self.step * DT)) if node is not None else None
 
     def on_plan(self, sample) -> None:
         recv = time.time_ns()
         key = str(sample.key_expr)
+        if not self.gate.admit(sample, key):
+            return
         try:
+            on_key = key.rsplit("/", 1)[-1]  # the key alone rules out a controller not in the run
+            if on_key not in self.controllers:
+                raise MessageError(f"plan: on the key of {on_key[:64]!r}, not a controller of this run", M.UNKNOWN_CONTROLLER)
             msg = decode_on_key(key, sample.payload, PLAN)
             name = msg["controller"]
             if name not in self.controllers:
