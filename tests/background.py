@@ -25,10 +25,12 @@ from common.transport import free_port
 REGISTRY: dict[str, dict] = {}
 
 
-def scenario(name: str, args: list, drive=None, users: tuple = ()) -> None:
+def scenario(name: str, args: list, drive=None, users: tuple = (), exclusive: bool = False) -> None:
     """Declare a background run: launch.py ``args``; ``drive(run)`` acts on it while it
-    goes (the run is started and ready); ``users``: the test functions that check it."""
-    REGISTRY[name] = {"args": list(args), "drive": drive, "users": tuple(users)}
+    goes (the run is started and ready); ``users``: the test functions that check it;
+    ``exclusive``: it loads the machine by design (a flood, a fuzzer), so it runs with no
+    other background run beside it, whose deadlines it would take."""
+    REGISTRY[name] = {"args": list(args), "drive": drive, "users": tuple(users), "exclusive": exclusive}
 
 
 class BackgroundRun(threading.Thread):

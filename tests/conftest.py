@@ -1,4 +1,5 @@
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,13 +39,20 @@ def background(request, tmp_path_factory):
     from background import REGISTRY, BackgroundRun
 
     wanted = {item.name.split("[")[0] for item in request.session.items}
-    runs = {name: BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"]) for name, sc in REGISTRY.items() if wanted & set(sc["users"])}
+    picked = {name: sc for name, sc in REGISTRY.items() if wanted & set(sc["users"])}
+    runs = {name: BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"]) for name, sc in picked.items()}
     slots = threading.Semaphore(PARALLEL_RUNS)
 
+    def release(n):
+        for _ in range(n):
+            slots.release()
+
     def schedule():
-        for r in runs.values():
-            slots.acquire()
-            r.on_end = slots.release
+        for name, r in runs.items():
+            n = PARALLEL_RUNS if picked[name]["exclusive"] else 1  # an exclusive run takes every slot
+            for _ in range(n):
+                slots.acquire()
+            r.on_end = lambda n=n: release(n)
             r.start()
             time.sleep(STAGGER_S)
 
@@ -53,3 +61,35 @@ def background(request, tmp_path_factory):
     for r in runs.values():
         if r.launched.is_set():
             r.join(r.timeout + 60)
+
+
+# -- a slower, busier machine, on purpose -------------------------------------------------
+
+#: a busy loop that does nothing but burn one core; it exits when its parent (pytest) goes
+HOG = "import os, sys\nwhile os.getppid() != 1:\n    for _ in range(100000):\n        pass\n"
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--cpu-hog", type=int, default=0, metavar="N",
+        help="keep N busy-loop processes (at the tests' own priority) running beside the tests for "
+        "the whole session: a machine that is slower and busier than an idle one",
+    )
+
+
+def pytest_configure(config):
+    n = config.getoption("--cpu-hog")
+    if n < 0:
+        raise pytest.UsageError("--cpu-hog N: N must be 0 or more")
+    config._cpu_hogs = [subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)]
+
+
+def pytest_unconfigure(config):
+    for p in getattr(config, "_cpu_hogs", []):
+        p.kill()
+        p.wait()
+
+
+def pytest_report_header(config):
+    n = len(getattr(config, "_cpu_hogs", []))
+    return f"cpu hogs: {n} busy-loop process{'es' if n != 1 else ''} beside the tests" if n else None

@@ -333,7 +333,7 @@ def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_ru
 
 
 # -- Ctrl-C ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.realtime)])
 @pytest.mark.parametrize("target", ["process", "group"])
 def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, target):
     """SIGINT to launch.py mid-run (to the process alone, or to its process group as a

@@ -11,12 +11,14 @@ import pytest
 from background import scenario
 from e2e import agent_pid, load_summary, wait_for
 
+from common import priority
 from common.mcap_io import read_run
 from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import HelixPath
 from plant.core import PlantSimulator, SafeHold
 
 P = RobotParams()
+pytestmark = pytest.mark.realtime  # run beside a CPU hog by the README's test command
 
 
 def test_safe_hold_levels_the_robot_and_holds_depth_and_heading():
@@ -62,12 +64,24 @@ def position_errors(states) -> tuple[np.ndarray, np.ndarray]:
 
 
 def kill_heave_after_10s(run) -> None:
+    """SIGKILL heave 10 s in; then follow its successor's scheduling tier from /proc: the
+    nice values of its threads as soon as it is seen, and once it plans again."""
     assert run.ready(), run.stderr()[-2000:]
     time.sleep(10.0)  # real time: sim time follows the wall clock
     old = agent_pid(run.port, "heave")
+    others = {name: agent_pid(run.port, name) for name in ("surge", "roll", "pitch", "yaw")}
     assert old
+    run.data["kill_ns"] = time.time_ns()
     os.kill(old, signal.SIGKILL)
-    assert wait_for(lambda: agent_pid(run.port, "heave") not in (None, old), 30)
+    new = wait_for(lambda: agent_pid(run.port, "heave") not in (None, old) and agent_pid(run.port, "heave"), 30)
+    assert new
+    # seen in its warm-up tier (launch.py sets it just after the start: poll a moment)
+    warm = wait_for(lambda: set(priority.nice_of_threads(new)) == {priority.WARMUP_NICE}, 5, every=0.01)
+    run.data["warming_nice"] = {priority.WARMUP_NICE} if warm else set(priority.nice_of_threads(new))
+    run.data["others_nice_while_warming"] = {n: set(priority.nice_of_threads(pid)) for n, pid in others.items()}
+    # promoted as it declares itself ready (within its warm-up, bounded)
+    wait_for(lambda: set(priority.nice_of_threads(new)) == {priority.CONTROL_NICE}, 60)
+    run.data["ready_nice"] = set(priority.nice_of_threads(new))
 
 
 scenario("killed", ["--duration", "40", "--clock", "realtime"], kill_heave_after_10s, users=("test_a_killed_agent_is_restarted_and_tracking_recovers",))
@@ -85,12 +99,15 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 400
     assert [(r["role"], r["attempt"], r["reason"]) for r in s["restarts"]] == [("heave", 1, "killed by SIGKILL")]
-    assert 80 <= s["restarts"][0]["step"] <= 140
     msgs = read_run(run.out).messages(valid_only=True)
     events = [m.data for m in msgs if m.topic.endswith("/event")]
     assert any(e["kind"] == "restart" and e["source"] == "launch" for e in events)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     assert [x["seq"] for x in states] == list(range(401))
+    # the restart is recorded at the step of the kill (launch.py polls every 0.2 s), on a
+    # slow machine too, where the plant's clock may have slipped before it
+    at_kill = max(x["seq"] for x in states if x["stamp_ns"] <= run.data["kill_ns"])
+    assert at_kill <= s["restarts"][0]["step"] <= at_kill + 10, (at_kill, s["restarts"])
     # the restarted heave agent's plans are applied again: plans of it after the restart
     k_restart = s["restarts"][0]["step"]
     assert any(m.data["seq"] > k_restart + 20 for m in msgs if m.topic.endswith("/plan/heave"))
@@ -98,6 +115,14 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     assert s["safe_hold_steps"].get("heave", 0) > 0 and set(s["safe_hold_steps"]) == {"heave"}
     kinds = [e["kind"] for e in events if e["source"] == "plant" and e["kind"] in ("fallback", "recovered")]
     assert kinds == ["fallback", "recovered"]
+    # the successor warmed up below the running controllers, then took their tier
+    tiers = s["priorities"]
+    if tiers["permitted"]:
+        assert run.data["warming_nice"] == {priority.WARMUP_NICE}
+        assert run.data["ready_nice"] == {priority.CONTROL_NICE}
+        assert all(n == {priority.CONTROL_NICE} for n in run.data["others_nice_while_warming"].values()), run.data
+    else:  # documented fallback: one tier for all controllers
+        assert run.data["warming_nice"] == run.data["ready_nice"]
     t, e = position_errors(states)
     last10 = e[t >= 30.0 - 1e-9]
     assert np.sqrt(np.mean(last10**2)) <= 0.03
@@ -113,7 +138,7 @@ def stop_pitch_after_3s(run) -> None:
     os.kill(old, signal.SIGSTOP)
 
 
-scenario("hung", ["--duration", "30", "--clock", "realtime"], stop_pitch_after_3s, users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",))
+scenario("hung", ["--duration", "40", "--clock", "realtime"], stop_pitch_after_3s, users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",))
 
 
 def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(background):
@@ -124,18 +149,26 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(backgr
     assert run.returncode == 0, run.stderr()[-3000:]
     assert run.left == []
     s = load_summary(run.out)
-    assert s["completed"] and s["steps"] == 300
+    assert s["completed"] and s["steps"] == 400
     assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("pitch", "hung (its liveliness token expired)")]
-    held = s["safe_hold_steps"].get("pitch", 0)
-    assert 60 <= held <= 200  # from its plan's end to its restart: about the lease
+    restart = s["restarts"][0]["step"]
     msgs = read_run(run.out).messages(valid_only=True)
     thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
-    last_held = max(th["seq"] for th in thrusts if "pitch" in th.get("fallback", {}))
-    assert last_held < 220  # released well before the end: it planned again
+    held = [th["seq"] for th in thrusts if "pitch" in th.get("fallback", {})]
+    assert held and set(s["safe_hold_steps"]) == {"pitch"} and s["safe_hold_steps"]["pitch"] == len(held)
+    # one hold, from the step its last plan ran out to the step it planned again
+    assert held == list(range(held[0], held[-1] + 1))
+    applied = [th["seq"] for th in thrusts if th["seq"] < held[0] and "pitch" not in th["deadline_miss"]]
+    assert held[0] == applied[-1] + s["horizon"]  # its last plan applied, shifted, covered the rest
+    # released only by its successor, after its restart (the lease, ~10 s, then
+    # HANG_GRACE_S), within a warm-up's time of it: 10 s, on a slow machine too
+    assert restart < held[-1] < restart + 100, (restart, held[-1])
+    assert not [th for th in thrusts if th["seq"] > held[-1] and "pitch" in th["deadline_miss"]][5:]  # it keeps up
     assert all(np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     t, e = position_errors(states)
-    assert np.sqrt(np.mean(e[t >= 20.0 - 1e-9] ** 2)) <= 0.03  # its last 10 s
+    assert t[-1] - held[-1] * DT >= 12.0  # the tracking window below starts after the release
+    assert np.sqrt(np.mean(e[t >= 30.0 - 1e-9] ** 2)) <= 0.03  # its last 10 s
 
 
 scenario("faults", ["--duration", "30", "--clock", "realtime", "--faults", "plan/*:drop=0.1,delay=0.05@1", "--fault-seed", "11"], users=("test_dropped_and_delayed_plans_in_realtime",))

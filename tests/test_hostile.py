@@ -533,10 +533,9 @@ def test_fuzz_garbage_is_invalid_for_every_decoder():
 
 
 # -- end to end --------------------------------------------------------------------------------------
-@pytest.mark.slow
-def fuzz_the_run(run) -> None:
-    """Driver of the 'fuzzed' background run: once the plant has started (seen on a session
-    of our own), 20 s of bench.fuzz through the run's --listen endpoint."""
+def fuzz_the_run(run, *fuzz_args: str) -> None:
+    """Driver of a fuzzed background run: once the plant has started (seen on a session of
+    our own), bench.fuzz with ``fuzz_args`` through the run's --listen endpoint."""
     import zenoh
 
     from common.transport import make_config
@@ -560,7 +559,7 @@ def fuzz_the_run(run) -> None:
             sub.undeclare()
     assert started, f"the run did not start: {run.popen.poll()}"
     fuzz_json = run.tmp / "fuzz.json"
-    fuzz = subprocess.Popen([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{run.port}", "--duration", "20", "--seed", "1", "--json", str(fuzz_json)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fuzz = subprocess.Popen([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{run.port}", *fuzz_args, "--json", str(fuzz_json)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _, f_err = fuzz.communicate(timeout=120)
     finally:
@@ -571,9 +570,10 @@ def fuzz_the_run(run) -> None:
     run.data["fuzz_json"] = fuzz_json
 
 
-scenario("fuzzed", ["--clock", "realtime", "--duration", "30"], fuzz_the_run, users=("test_fuzzer_on_every_key_of_a_realtime_run",))
+scenario("fuzzed", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, "--duration", "20", "--seed", "1"), users=("test_fuzzer_on_every_key_of_a_realtime_run",), exclusive=True)
 
 
+@pytest.mark.realtime
 def test_fuzzer_on_every_key_of_a_realtime_run(background):
     """launch.py --clock realtime --duration 30; 20 s of bench.fuzz through --listen."""
     from common.mcap_io import read_run
@@ -634,3 +634,53 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
         for k in (KEYS.state, KEYS.reference):
             assert p["by_key"].get(k, 0) == invalid.get(k, 0) + copies.get(k, 0), (name, k)
         assert p["total"] >= sum(invalid.get(k, 0) + copies.get(k, 0) for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event])
+
+
+#: the flood: heavy messages only (valid JSON under the size cap, each to be parsed whole
+#: before it can be rejected) at 120 a second, 24 MB/s, three times a publisher's byte budget
+FLOOD = ("--duration", "12", "--seed", "2", "--rate", "0", "--large-rate", "0", "--heavy-rate", "120", "--heavy-bytes", "200000")
+scenario("flooded", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, *FLOOD), users=("test_a_flood_costs_the_flooder_its_budget_not_the_controllers_cpu",), exclusive=True)
+
+
+@pytest.mark.realtime
+def test_a_flood_costs_the_flooder_its_budget_not_the_controllers_cpu(background):
+    """12 s of heavy messages from one publisher in a 30 s realtime run: each receiving
+    process decodes no more than the publisher's byte budget of them and drops the rest
+    undecoded (rate_limited), counting every one exactly once and none of the run's own;
+    the loop keeps its deadlines and its tracking."""
+    from common.admission import BYTES_PER_S
+
+    run = background["flooded"].result()
+    assert run.left == [], run.left
+    assert run.returncode == 0, run.stderr()[-4000:]
+    fz = json.loads(run.data["fuzz_json"].read_text())
+    s = load_summary(run.out)
+    rej = s["rejected_messages"]["by_process"]
+    print(f"\nflood of {fz['total']} heavy messages; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms p99 {s['step_latency_ms']['p99']:.1f} ms")
+    print(json.dumps({src: p["by_reason"] for src, p in rej.items()}))
+    assert s["completed"] and s["errors"] == [] and s["restarts"] == []
+    sent = fz["invalid_by_key"]
+    assert fz["total"] == fz["by_category"]["heavy"] == sum(sent.values()) > 1000
+    plan_sent = sum(n for k, n in sent.items() if "/plan/" in k)
+    # what each process receives of the flood, counted exactly once (and nothing else is)
+    expect = {"recorder": fz["total"], "plant": plan_sent, "launch": sent.get(KEYS.state, 0)}
+    expect.update({c: fz["total"] for c in ("surge", "heave", "roll", "pitch", "yaw")})
+    context = (M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE)
+    for proc, n in expect.items():
+        p = rej[proc]
+        # the flood fails its shape check before any seq rule, so it is counted under a
+        # content reason or as rate_limited, once; the run's own messages only ever under
+        # a context reason (a plan that came more than a step late is stale)
+        assert p["total"] - sum(p["by_reason"].get(r, 0) for r in context) == n, (proc, p)
+        limited = p["by_reason"].get(M.RATE_LIMITED, 0)
+        decoded = n - limited
+        # decoded at most the budget: one second's burst plus the flood's 12 s (+1 s slack)
+        assert decoded * 200_000 <= BYTES_PER_S * (1 + 13), (proc, decoded)
+        # and a publisher within its budget (launch.py gets the flood's states only) loses nothing
+        over = n * 200_000 > BYTES_PER_S * 14
+        assert (limited > 0) == over, (proc, n, limited)
+    assert rej["launch"]["by_reason"].get(M.RATE_LIMITED, 0) == 0
+    # the loop keeps its deadlines and its tracking (measured: 18 misses of 1500 plans and
+    # 0.03 cm with one CPU hog; without the budgets 386 misses and 34 cm)
+    assert s["deadline_misses"] <= 60
+    assert s["rms_position_error_m"] <= 0.01
