@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from common.admission import Gate
+from common.admission import Gate, receiver_max_bytes
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import check_robot
 from common import messages as M
@@ -77,7 +77,7 @@ class AgentIO:
         self.N = horizon
         self.newest = -1  #: the newest state seq filed (-1: none yet)
         self._lock = threading.Lock()  # check-then-file of one message at a time
-        self.gate = Gate(inbox.reject)  # each publisher's budget, before anything is decoded
+        self.gate = Gate(inbox.reject, max_bytes=receiver_max_bytes(horizon))  # size, then each publisher's budget
         self.reporter = RejectionReporter(node, inbox.rejections, lambda: (max(self.newest, 0), max(self.newest, 0) * DT)) if node is not None else None
 
     def _check_seq(self, what: str, seq: int, ahead: int | None = None) -> None:
@@ -177,6 +177,17 @@ class AgentIO:
             self.inbox.close()
 
 
+#: readmission waits of a late peer come at most this many steps apart
+READMIT_EVERY = 32
+
+
+def readmission_due(steps_absent: int) -> bool:
+    """Whether a peer late at a wait ``steps_absent`` steps ago, and not heard from since, is
+    waited for again this step: 1, 2, 4, ... steps after, then every ``READMIT_EVERY``."""
+    d = steps_absent
+    return d > 0 and ((d & (d - 1) == 0 and d <= READMIT_EVERY) or d % READMIT_EVERY == 0)
+
+
 def stop_on_signals(inbox: Inbox) -> dict:
     """SIGINT/SIGTERM set the returned flag and wake the main loop (it then exits cleanly,
     closing the Zenoh session)."""
@@ -267,7 +278,7 @@ def main(cfg) -> int:
         keys = node.keys
         try:
             was_late = False
-            absent: set[str] = set()  # peers late at their last wait (see below)
+            absent: dict[str, int] = {}  # peer -> the step it was late at a wait, not delivered since
             answered: dict = {}  # the final plan message of the last step answered
 
             def resend(seq: int) -> None:
@@ -276,17 +287,18 @@ def main(cfg) -> int:
 
             for k, state, window in steps(inbox, stop, node, resend):
                 x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
-                absent.clear()  # each step waits once for every peer again: a peer that is slow,
-                # or back, is re-admitted; a dead one costs one timeout per step, not per round
+                readmit = {p for p, since in absent.items() if readmission_due(k - since)}
                 for r in range(R):
                     if r == 0:
                         want = [(k - 1, R - 1, p) for p in peers] if k > 0 else []
                     else:
                         want = [(k, r - 1, p) for p in peers]
-                    # wait (bounded) for the peers' plans, but not again for a peer that was
-                    # late last time until it delivers: a dead or hung peer costs one timeout,
-                    # not one per round, and the others still meet the realtime deadline
-                    wait_on = [w for w in want if w[2] not in absent]
+                    # wait (bounded) for the peers' plans, but not for a peer that was late
+                    # and has not delivered since, but in round 0 of the steps its readmission
+                    # is due (readmission_due): a slow peer is back a step later, a hung or
+                    # dead one costs a timeout every few seconds, not one a step (which, on a
+                    # busy machine, carried all the others past the realtime deadline)
+                    wait_on = [w for w in want if w[2] not in absent or (r == 0 and w[2] in readmit)]
                     if wait_on:
                         inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in wait_on), peer_timeout)  # noqa: B023 (called here)
                     if stop["flag"]:
@@ -300,7 +312,10 @@ def main(cfg) -> int:
                         if pp is not None:
                             peer_plans[p] = pp
                     late = sorted({p for _, _, p in want} - came)
-                    absent = (absent | set(late)) - came
+                    for p in late:
+                        absent.setdefault(p, k)
+                    for p in came:
+                        absent.pop(p, None)
                     if late:  # on stderr once per run of late rounds
                         node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, stderr=not was_late)
                     was_late = bool(late)

@@ -22,6 +22,60 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 ROLES = ("plant", "surge", "heave", "roll", "pitch", "yaw", "cmpc", "bsc", "recorder")
 
 
+# -- how fast this machine is today ---------------------------------------------------------
+
+
+def speed_reference(repeats: int = 300) -> dict:
+    """A CPU-speed reference to read every other figure against: the same fixed work timed
+    the same way on any machine or day, so that a reader can scale a figure measured
+    elsewhere (a machine half as fast doubles both).
+
+    * ``solve_ms``: one fixed compiled subsystem solve (heave, the default settings, from
+      rest at the start of the helix, its own previous solution as the warm start: the
+      same iterations every time), median of ``repeats``;
+    * ``python_ms``: a fixed pure-Python loop (10^5 additions), median of 31: the
+      interpreter's speed, which bounds the processes' message handling.
+    Also the 1-minute load average when it was measured."""
+    import numpy as np
+
+    from agents.core import RefWindow, SubsystemAgent
+    from common.params import INITIAL_STATE, RobotParams
+    from common.settings import MPCSettings
+
+    settings = MPCSettings()
+    agent = SubsystemAgent("heave", RobotParams(), settings)
+    x0 = np.asarray(INITIAL_STATE, dtype=float)
+    N = settings.horizon
+    x_ref = np.tile(x0, (N + 1, 1))
+    x_ref[:, 2] += np.linspace(0.0, 0.05, N + 1)  # a small dive: a problem with work in it
+    window = RefWindow(x_ref, np.zeros((N, 5)))
+    for _ in range(20):  # the compiled code loaded, the warm start settled
+        agent.plan(1, 0, x0, window, {})
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        agent.plan(1, 0, x0, window, {})
+        times.append((time.perf_counter() - t0) * 1e3)
+    loops = []
+    for _ in range(31):
+        t0 = time.perf_counter()
+        acc = 0
+        for i in range(100_000):
+            acc += i
+        loops.append((time.perf_counter() - t0) * 1e3)
+    try:
+        load = round(os.getloadavg()[0], 2)
+    except OSError:
+        load = None
+    return {"solve_ms": float(np.median(times)), "python_ms": float(np.median(loops)), "load_1min": load}
+
+
+def describe_reference(ref: dict) -> str:
+    """One line for the top of a benchmark's output."""
+    return (f"**CPU-speed reference** (to scale these figures to another machine or day): a fixed compiled heave solve "
+            f"{ref['solve_ms']:.3f} ms, a fixed Python loop {ref['python_ms']:.2f} ms (medians; 1-min load {ref['load_1min']})")
+
+
 # -- per-process CPU of a run ---------------------------------------------------------------
 
 

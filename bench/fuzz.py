@@ -58,6 +58,9 @@ CATEGORIES = INVALID + COPIES
 UNKNOWN_NAMES = ("fuzz", "sway", "Surge", "surge2", "cmpc_", "x" * 40, "plant", "recorder")
 #: replays are of messages at least this many steps older than the newest captured
 REPLAY_AGE = 10
+#: seconds the session stays open after the last message (closed at once, the last large
+#: messages were seen lost between the router and some receivers)
+LINGER_S = 1.0
 #: tries to draw an invalid payload before a category is given up for one message
 TRIES = 20
 #: deepest nesting of the broken JSON it sends: past orjson's 1024 levels (the processes)
@@ -417,6 +420,7 @@ def run(cfg) -> dict:
                 key, cat, payload = got
                 publisher(key).put(payload)
                 fz.record(key, cat, payload)
+            time.sleep(LINGER_S)  # what is queued goes out before the session closes: exact counts
         finally:
             for s in subs:
                 s.undeclare()

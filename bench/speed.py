@@ -50,7 +50,7 @@ from agents.core import (
     shift_plan,
     wrap_heading_reference,
 )
-from bench.cpu import CpuSampler, cpu_per_step, message_cost
+from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
 from common.mcap_io import read_messages
 from common.params import DT, INITIAL_STATE, RobotParams
 from common.reference import HelixPath
@@ -610,11 +610,13 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
     return out
 
 
-def header_lines(machine: dict, cfg: BenchConfig, quick: bool) -> list[str]:
-    """The machine and the run's settings, above the table."""
+def header_lines(machine: dict, cfg: BenchConfig, quick: bool, reference: dict) -> list[str]:
+    """The machine, how fast it is today, and the run's settings, above the table."""
     s = MPCSettings()
     fast = "compiled C" if cfg.jit else "interpreted SX"
     return [
+        f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}",
+        describe_reference(reference),
         f"**Machine:** {machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), Python {machine['python']}, casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, eclipse-zenoh {machine['eclipse-zenoh']}); 1-min load average before the run {machine['load_1min_start']}",
         f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); in-process step times leave out step 0 (it also holds the centralised initialisation)",
     ]
@@ -631,7 +633,7 @@ def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) 
         + rows_rounds(results["rounds"], cfg.rounds_s)
         + rows_cpu(results, cfg)
     )
-    lines = header_lines(machine, cfg, quick) + ["", "| # | benchmark | case | p50 | p99 | ratio | notes |", "|---|---|---|---|---|---|---|"]
+    lines = header_lines(machine, cfg, quick, results["reference"]) + ["", "| # | benchmark | case | p50 | p99 | ratio | notes |", "|---|---|---|---|---|---|---|"]
     lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
     return "\n".join(lines)
 
@@ -751,6 +753,8 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     settings = MPCSettings(jit=cfg.jit)
     machine = machine_info()
     results: dict = {}
+    progress("CPU-speed reference: a fixed compiled solve and a fixed Python loop")
+    results["reference"] = speed_reference()
 
     progress(f"collecting problems: in-process coop DMPC, {cfg.collect_s:g} s of helix")
     ref = helix_reference(params, cfg.collect_s, settings.horizon)

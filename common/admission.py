@@ -19,6 +19,9 @@ so each Zenoh callback first asks a ``Gate``:
   backstop: a lockstep run's rate has no bound but the machine's speed (a plant at ~175
   steps a second sends ~500 messages a second here), and a small message costs Zenoh
   ~80 us to deliver but only ~6 us to reject, so little is saved below it anyway.
+* by its size, before anything else: a payload larger than its key's cap (state and thrust
+  8 KiB, event 64 KiB, plans and references ``horizon_max_bytes(N)``: 15 KiB at N = 6) is
+  ``oversize`` without being parsed;
 * by its key, where the key alone says no (``Gate.admit``'s caller: a plan on the key of a
   controller that is not a peer, ``common.messages.decode_on_key`` for keys of no message).
 
@@ -32,7 +35,7 @@ from __future__ import annotations
 import threading
 import time
 
-from .messages import RATE_LIMITED
+from .messages import OVERSIZE, PLAN, RATE_LIMITED, REFERENCE, horizon_max_bytes, max_bytes_for_key, type_for_key
 
 #: a publisher's sustained budget at one receiving process, messages a second
 MSGS_PER_S = 5000.0
@@ -44,25 +47,20 @@ MAX_PUBLISHERS = 256
 UNSTAMPED = "unstamped"  #: the publisher name of a sample without a timestamp
 
 
-#: the environment variable that overrides the budgets of every process of a run, as
-#: "MSGS_PER_S,BYTES_PER_S" ("inf,inf": none); a benchmarking aid (bench.load)
-BUDGET_ENV = "DMPC_PUBLISHER_BUDGET"
+#: the environment variable that turns every gate of a run off ("off": no caps by key, no
+#: budgets; each type's own cap still holds in decoding); a benchmarking aid (bench.load)
+ADMISSION_ENV = "DMPC_ADMISSION"
 
 
-def budget_from_env() -> tuple[float, float]:
-    """(messages, bytes) a second: ``BUDGET_ENV`` if set, else the defaults."""
-    import os
+def receiver_max_bytes(horizon: int):
+    """``max_bytes`` of a receiver that knows the run's horizon: plans and references held
+    to ``horizon_max_bytes``, the rest to their type's cap."""
+    cap = horizon_max_bytes(horizon)
 
-    text = os.environ.get(BUDGET_ENV)
-    if not text:
-        return MSGS_PER_S, BYTES_PER_S
-    try:
-        msgs, nbytes = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{BUDGET_ENV}: expected MSGS_PER_S,BYTES_PER_S, got {text!r}") from None
-    if not (msgs > 0 and nbytes > 0):
-        raise ValueError(f"{BUDGET_ENV}: budgets must be positive, got {text!r}")
-    return msgs, nbytes
+    def max_bytes(key: str) -> int:
+        return cap if type_for_key(key) in (PLAN, REFERENCE) else max_bytes_for_key(key)
+
+    return max_bytes
 
 
 def publisher_of(sample) -> str:
@@ -82,21 +80,30 @@ class Gate:
     ``admit(sample)`` says whether a sample may be decoded, and counts a refusal with
     ``count(RATE_LIMITED, key)`` (an ``Inbox.reject``)."""
 
-    def __init__(self, count, msgs_per_s: float | None = None, bytes_per_s: float | None = None, clock=time.monotonic):
-        """Budgets default to ``budget_from_env()``."""
+    def __init__(self, count, msgs_per_s: float = MSGS_PER_S, bytes_per_s: float = BYTES_PER_S, clock=time.monotonic, max_bytes=None):
+        """``max_bytes(key)``: the largest payload taken on a key (e.g.
+        ``receiver_max_bytes``), checked first (``oversize``)."""
+        import os
+
         self.count = count
-        default = budget_from_env()
-        self.rates = (float(default[0] if msgs_per_s is None else msgs_per_s), float(default[1] if bytes_per_s is None else bytes_per_s))
+        self.max_bytes = max_bytes
+        self.rates = (float(msgs_per_s), float(bytes_per_s))
+        self.enabled = os.environ.get(ADMISSION_ENV) != "off"
         self.clock = clock
         self._buckets: dict[str, list] = {}  # publisher -> [messages left, bytes left, when]
         self._lock = threading.Lock()
         self.dropped = 0  #: samples refused so far
 
     def admit(self, sample, key: str | None = None) -> bool:
+        if not self.enabled:
+            return True
         try:
             size = len(sample.payload)
         except TypeError:
             size = 0
+        if self.max_bytes is not None and size > self.max_bytes(str(sample.key_expr) if key is None else key):
+            self.count(OVERSIZE, str(sample.key_expr) if key is None else key)
+            return False
         who = publisher_of(sample)
         now = self.clock()
         m_rate, b_rate = self.rates

@@ -48,9 +48,16 @@ DUPLICATE = "duplicate"  #: a second message for a slot already filled (the firs
 RATE_LIMITED = "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.admission)
 REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE, RATE_LIMITED)
 
-#: largest payload of any type but ``path``, bytes. The largest legitimate ones are a plan or
-#: a reference at the largest horizon (N = 100: 1712 numbers, about 40 KB): 6x margin.
+#: largest payload of a plan or a reference, bytes: the largest legitimate ones, at the
+#: largest horizon (N = 100: 1712 numbers), are about 40 KB: 6x margin. A receiver that
+#: knows the run's horizon holds them to ``horizon_max_bytes(N)`` before decoding.
 MAX_PAYLOAD_BYTES = 256 * 1024
+#: largest payload of the messages whose size does not grow with the horizon (state,
+#: thrust: under 1 KB), bytes
+MAX_FIXED_PAYLOAD_BYTES = 8 * 1024
+#: largest ``event`` payload, bytes: a text of at most 4096 characters and its data (a
+#: process's rejection counts by key: under 4 KB)
+MAX_EVENT_PAYLOAD_BYTES = 64 * 1024
 #: largest ``path`` payload, bytes: the one-off path of the whole run (134 KB for 120 s);
 #: its matrices hold at most 10000 rows (a 1000 s run), at most about 1.4 MB of JSON
 MAX_PATH_PAYLOAD_BYTES = 2 * 1024 * 1024
@@ -334,6 +341,7 @@ STATE = MessageType(
         F("final", "bool", "true for the state after the last step (no plans are awaited)"),
     ),
     stepped=True,
+    max_bytes=MAX_FIXED_PAYLOAD_BYTES,
 )
 REFERENCE = MessageType(
     "reference",
@@ -380,6 +388,7 @@ THRUST = MessageType(
         F("fallback", "int_map", "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)", required=False),
     ),
     stepped=True,
+    max_bytes=MAX_FIXED_PAYLOAD_BYTES,
 )
 EVENT = MessageType(
     "event",
@@ -391,6 +400,7 @@ EVENT = MessageType(
         F("text", "string", "human-readable text"),
         F("data", "any", "kind-specific details", required=False),
     ),
+    max_bytes=MAX_EVENT_PAYLOAD_BYTES,
 )
 PATH = MessageType(
     "path",
@@ -412,6 +422,13 @@ def type_for_key(key: str) -> MessageType | None:
     if len(parts) >= 3 and parts[2] == "plan":
         return PLAN
     return TYPES.get(parts[2]) if len(parts) == 3 else None
+
+
+def horizon_max_bytes(horizon: int) -> int:
+    """The largest plan or reference a receiver of a run with horizon N takes, bytes: about
+    three times the largest legitimate one (~360 bytes a sample: 12 states and 5 inputs),
+    never above ``MAX_PAYLOAD_BYTES``."""
+    return min(MAX_PAYLOAD_BYTES, 8192 + 1024 * (horizon + 1))
 
 
 def max_bytes_for_key(key: str) -> int:

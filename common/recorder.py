@@ -138,10 +138,10 @@ class Recorder:
         receive_ns = time.time_ns()
         key = str(sample.key_expr)
         size = len(sample.payload)
-        if not self.gate.admit(sample, key):  # beyond its publisher's budget: the head only
-            self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size, RATE_LIMITED)
-        elif size > max_bytes_for_key(key):
+        if size > max_bytes_for_key(key):  # over its type's cap: the head only, no budget spent
             self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size)
+        elif not self.gate.admit(sample, key):  # beyond its publisher's budget: the head only
+            self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size, RATE_LIMITED)
         else:
             self.enqueue(key, sample.payload.to_bytes(), receive_ns)
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from common.admission import Gate
+from common.admission import Gate, receiver_max_bytes
 from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
 from common.keys import CONTROLLERS, check_robot
 from common import messages as M
@@ -74,7 +74,7 @@ class PlanBook:
         self.tau_max = np.asarray(tau_max)
         self.step = 0  #: the step the plant waits for (the newest asked of ``complete``)
         self._lock = threading.Lock()  # check-then-file of one plan at a time
-        self.gate = Gate(inbox.reject)  # each publisher's budget, before anything is decoded
+        self.gate = Gate(inbox.reject, max_bytes=receiver_max_bytes(horizon))  # size, then each publisher's budget
         self.reporter = RejectionReporter(node, inbox.rejections, lambda: (self.step, self.step * DT)) if node is not None else None
 
     def on_plan(self, sample) -> None:

@@ -1,5 +1,4 @@
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -65,29 +64,28 @@ def background(request, tmp_path_factory):
 
 # -- a slower, busier machine, on purpose -------------------------------------------------
 
-#: a busy loop that does nothing but burn one core; it exits when its parent (pytest) goes
-HOG = "import os, sys\nwhile os.getppid() != 1:\n    for _ in range(100000):\n        pass\n"
-
 
 def pytest_addoption(parser):
     parser.addoption(
         "--cpu-hog", type=int, default=0, metavar="N",
         help="keep N busy-loop processes (at the tests' own priority) running beside the tests for "
-        "the whole session: a machine that is slower and busier than an idle one",
+        "the whole session: a machine that is slower and busier than an idle one (bench/hog.py)",
     )
 
 
 def pytest_configure(config):
+    from bench.hog import start_hogs
+
     n = config.getoption("--cpu-hog")
     if n < 0:
         raise pytest.UsageError("--cpu-hog N: N must be 0 or more")
-    config._cpu_hogs = [subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)]
+    config._cpu_hogs = start_hogs(n)
 
 
 def pytest_unconfigure(config):
-    for p in getattr(config, "_cpu_hogs", []):
-        p.kill()
-        p.wait()
+    from bench.hog import stop_hogs
+
+    stop_hogs(getattr(config, "_cpu_hogs", []))
 
 
 def pytest_report_header(config):

@@ -107,8 +107,8 @@ def test_an_agent_drops_a_flood_undecoded_and_keeps_every_state_of_the_plant():
 
     inbox = Inbox()
     io_ = AgentIO("heave", inbox, N)
-    io_.gate = Gate(inbox.reject, msgs_per_s=1e9, bytes_per_s=1_000_000, clock=Clock())
-    heavy = orjson.dumps({"seq": 1, "t": 0.1, "stamp_ns": 1, "eta": [0.5] * 20000})  # ~100 KB
+    io_.gate = Gate(inbox.reject, msgs_per_s=1e9, bytes_per_s=100_000, clock=Clock(), max_bytes=io_.gate.max_bytes)
+    heavy = orjson.dumps({"seq": 1, "t": 0.1, "stamp_ns": 1, "eta": [0.5] * 1700})  # ~7 KB: under the cap
     for _ in range(50):
         io_.on_state(Sample(KEYS.state, heavy, "flooder"))
     for k in range(20):
@@ -116,7 +116,7 @@ def test_an_agent_drops_a_flood_undecoded_and_keeps_every_state_of_the_plant():
         io_.on_state(Sample(KEYS.state, M.STATE.encode(st), "plant"))
     r = inbox.rejections()
     assert r["total"] == 50 and r["by_reason"][M.RATE_LIMITED] == 50 - r["by_reason"][M.SHAPE]
-    assert r["by_reason"][M.SHAPE] == 1_000_000 // len(heavy)  # what its budget let through
+    assert len(heavy) < M.MAX_FIXED_PAYLOAD_BYTES and r["by_reason"][M.SHAPE] == 100_000 // len(heavy)  # what its budget let through
     assert sorted(inbox.seqs("state")) == list(range(20))  # none of the plant's lost
 
 
@@ -156,3 +156,39 @@ def test_the_recorder_keeps_the_head_of_what_a_flood_brings_past_its_budget(tmp_
     assert len(whole) == 10 and len(cut) == 15
     assert all(e.data["reason"] == M.RATE_LIMITED and e.data["size"] == len(payload) and len(e.data["head"]) <= RECORD_HEAD_BYTES for e in cut)
     assert rec.rejected["by_reason"] == {M.SCHEMA: 10, M.RATE_LIMITED: 15} and rec.rejected["by_key"] == {KEYS.state: 25}
+
+
+def test_a_payload_over_its_keys_cap_is_oversize_before_it_costs_any_budget():
+    """Caps by key, before the budget: state and thrust 8 KiB, plans and references by the
+    run's horizon (horizon_max_bytes), the rest their type's."""
+    from common.admission import receiver_max_bytes
+
+    cap = receiver_max_bytes(N)
+    assert cap(KEYS.state) == cap(KEYS.thrust) == M.MAX_FIXED_PAYLOAD_BYTES
+    assert cap(KEYS.plan("surge")) == cap(KEYS.reference) == M.horizon_max_bytes(N) < 16 * 1024
+    assert cap(KEYS.event) == M.MAX_EVENT_PAYLOAD_BYTES and cap(KEYS.path) == M.MAX_PATH_PAYLOAD_BYTES
+    assert M.horizon_max_bytes(100) < M.MAX_PAYLOAD_BYTES
+    inbox, count = counter()
+    gate = Gate(count, msgs_per_s=1e9, bytes_per_s=100_000, clock=Clock(), max_bytes=cap)
+    big_plan = b"0" * (M.horizon_max_bytes(N) + 1)
+    assert not any(gate.admit(Sample(KEYS.plan("surge"), big_plan)) for _ in range(100))
+    assert all(gate.admit(Sample(KEYS.plan("surge"), b"0" * 10_000)) for _ in range(10))  # the budget is untouched
+    assert inbox.rejections()["by_reason"] == {M.OVERSIZE: 100}
+
+
+def test_the_largest_legitimate_messages_fit_their_caps():
+    """A plan and a reference at N = 100 (the largest horizon), the centralised plan, a
+    state, a thrust and an event with the longest text and a full rejection count."""
+    from common.messages import EVENT, PLAN, REFERENCE, STATE, THRUST
+
+    n = 100
+    x = [[-0.123456789012345] * 12] * (n + 1)
+    plan = {"seq": 10**6, "t": 10**6 * DT, "controller": "cmpc", "round": 49, "final": True, "u": [[-0.123456789012345] * 5] * n, "x_pred": x, "solve_ms": 123.456789, "status": "fallback(max_iter)", "iterations": 100, "peer_seq": {c: 10**6 for c in ("surge", "heave", "roll", "pitch", "yaw")}, "stale": True, "state_recv_ns": 2**62, "ready_ns": 2**62}
+    ref = {"seq": 10**6, "t": 10**6 * DT, "target": "feasible", "x_ref": x, "u_ref": [[-0.123456789012345] * 5] * n}
+    assert 3 * len(PLAN.encode(plan)) < M.horizon_max_bytes(n) * 1.5 and len(REFERENCE.encode(ref)) < M.horizon_max_bytes(n) / 2
+    st = {"seq": 10**6, "t": 10**6 * DT, "eta": [-1234.56789012345] * 3 + [-1.23456789012345] * 3, "nu": [-12.3456789012345] * 6, "eta_ref": [-1234.56789012345] * 3 + [-1.23456789012345] * 3, "nu_ref": [-12.3456789012345] * 6, "final": False, "resent": True}
+    th = {"seq": 10**6, "t": 10**6 * DT, "u_cmd": [-1.23456789012345] * 5, "thrusts": [-1.23456789012345] * 5, "tau": [-1.23456789012345] * 6, "disturbance": [-1.23456789012345] * 6, "saturated": True, "state_stamp_ns": 2**62, "plans_in_ns": 2**62, "deadline_miss": {c: 1 for c in ("surge", "heave", "roll", "pitch", "yaw")}, "plan_recv_ns": {c: 2**62 for c in ("surge", "heave", "roll", "pitch", "yaw")}, "fallback": {c: 1 for c in ("surge", "heave", "roll", "pitch", "yaw")}}
+    assert 4 * len(STATE.encode(st)) < M.MAX_FIXED_PAYLOAD_BYTES and 4 * len(THRUST.encode(th)) < M.MAX_FIXED_PAYLOAD_BYTES
+    counts = {"total": 10**6, "by_reason": {r: 10**5 for r in M.REASONS}, "by_key": {f"dmpc/rov0/plan/{'x' * 40}{i}": 10**5 for i in range(65)}}
+    ev = {"seq": 10**6, "t": 10**6 * DT, "source": "recorder", "level": "warning", "kind": "rejected", "text": "x" * 4096, "data": counts}
+    assert 2 * len(EVENT.encode(ev)) < M.MAX_EVENT_PAYLOAD_BYTES

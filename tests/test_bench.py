@@ -24,7 +24,11 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     # one Markdown table with the machine on top, printed and stored alike
     assert report["table"] in proc.stdout
     assert proc.stdout.count("| # | benchmark |") == 1
-    assert report["table"].startswith("**Machine:**")
+    assert report["table"].startswith("**Measured:**") and "**Machine:**" in report["table"]
+    # the CPU-speed reference beside the figures, so a reader can scale them
+    ref = report["results"]["reference"]
+    assert 0 < ref["solve_ms"] < 100 and 0 < ref["python_ms"] < 1000
+    assert f"{ref['solve_ms']:.3f} ms" in report["table"].split("| # |")[0]
     for key in ("cpu", "cores", "python", "casadi"):
         assert report["machine"][key]
     assert report["mode"] == "quick"

@@ -63,6 +63,14 @@ def position_errors(states) -> tuple[np.ndarray, np.ndarray]:
     return t, np.linalg.norm(pos - ref, axis=1)
 
 
+def misses_by_controller(thrusts) -> dict:
+    out: dict = {}
+    for th in thrusts:
+        for c in th["deadline_miss"]:
+            out[c] = out.get(c, 0) + 1
+    return out
+
+
 def kill_heave_after_10s(run) -> None:
     """SIGKILL heave 10 s in; then follow its successor's scheduling tier from /proc: the
     nice values of its threads as soon as it is seen, and once it plans again."""
@@ -128,6 +136,10 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     assert np.sqrt(np.mean(last10**2)) <= 0.03
     thrusts = [m.data for m in msgs if m.topic.endswith("/thrust")]
     assert all(np.all(np.isfinite(th["u_cmd"])) and np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
+    # the others kept their deadlines through the kill and the restart: a few misses each
+    misses = misses_by_controller(thrusts)
+    print(f"\ndeadline misses {misses}; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
+    assert all(n <= 5 for c, n in misses.items() if c != "heave"), misses
 
 
 def stop_pitch_after_3s(run) -> None:
@@ -165,6 +177,10 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(backgr
     assert restart < held[-1] < restart + 100, (restart, held[-1])
     assert not [th for th in thrusts if th["seq"] > held[-1] and "pitch" in th["deadline_miss"]][5:]  # it keeps up
     assert all(np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
+    # the others do not wait for the hung one past what their deadline leaves: a few misses each
+    misses = misses_by_controller(thrusts)
+    print(f"\ndeadline misses {misses}; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
+    assert all(n <= 5 for c, n in misses.items() if c != "pitch"), misses
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     t, e = position_errors(states)
     assert t[-1] - held[-1] * DT >= 12.0  # the tracking window below starts after the release
@@ -273,3 +289,14 @@ def test_each_held_controller_keeps_the_pose_of_its_own_hold():
     assert cover.holds["yaw"].hold[5] == 0.7 and cover.holds["heave"].hold[5] == 0.1
     u5, _ = cover.command(7, x, {"heave": None, "yaw": None})
     assert abs(u5[4]) < 1e-9  # at the heading it holds: no yaw moment
+
+
+
+def test_a_late_peer_is_waited_for_again_soon_then_every_few_seconds():
+    """A peer late at a wait is waited for again 1, 2, 4, ..., 32 steps later, then every
+    32: a slow peer is back the step after; a hung one costs 14 waits in 300 steps, not 300."""
+    from agents.__main__ import READMIT_EVERY, readmission_due
+
+    due = [d for d in range(0, 301) if readmission_due(d)]
+    assert due[:6] == [1, 2, 4, 8, 16, 32] and all(b - a <= READMIT_EVERY for a, b in zip(due, due[1:]))
+    assert len(due) == 14 and not readmission_due(0) and not readmission_due(3)

@@ -636,18 +636,20 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
         assert p["total"] >= sum(invalid.get(k, 0) + copies.get(k, 0) for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event])
 
 
-#: the flood: heavy messages only (valid JSON under the size cap, each to be parsed whole
-#: before it can be rejected) at 120 a second, 24 MB/s, three times a publisher's byte budget
+#: the flood: heavy messages only (200 KB of valid JSON each, under the types' 256 KiB
+#: cap, which a receiver would have to parse whole to reject) at 120 a second, 24 MB/s
 FLOOD = ("--duration", "12", "--seed", "2", "--rate", "0", "--large-rate", "0", "--heavy-rate", "120", "--heavy-bytes", "200000")
-scenario("flooded", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, *FLOOD), users=("test_a_flood_costs_the_flooder_its_budget_not_the_controllers_cpu",), exclusive=True)
+scenario("flooded", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, *FLOOD), users=("test_a_flood_costs_the_flooder_not_the_controllers",), exclusive=True)
 
 
 @pytest.mark.realtime
-def test_a_flood_costs_the_flooder_its_budget_not_the_controllers_cpu(background):
-    """12 s of heavy messages from one publisher in a 30 s realtime run: each receiving
-    process decodes no more than the publisher's byte budget of them and drops the rest
-    undecoded (rate_limited), counting every one exactly once and none of the run's own;
-    the loop keeps its deadlines and its tracking."""
+def test_a_flood_costs_the_flooder_not_the_controllers(background):
+    """12 s of heavy messages from one publisher in a 30 s realtime run. Every control
+    process (the agents, the plant, launch.py) rejects each one by its size before parsing
+    it (caps by key: 8 KiB for a state, horizon_max_bytes for plans and references); the
+    recorder, which keeps what it can, parses no more of them than the publisher's byte
+    budget and keeps the head of the rest. Each is counted exactly once by every receiver,
+    and none of the run's own is; the loop keeps its deadlines and its tracking."""
     from common.admission import BYTES_PER_S
 
     run = background["flooded"].result()
@@ -668,19 +670,18 @@ def test_a_flood_costs_the_flooder_its_budget_not_the_controllers_cpu(background
     context = (M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE)
     for proc, n in expect.items():
         p = rej[proc]
-        # the flood fails its shape check before any seq rule, so it is counted under a
-        # content reason or as rate_limited, once; the run's own messages only ever under
+        # the flood fails a size or shape check before any seq rule, so it is counted under
+        # a content reason or as rate_limited, once; the run's own messages only ever under
         # a context reason (a plan that came more than a step late is stale)
         assert p["total"] - sum(p["by_reason"].get(r, 0) for r in context) == n, (proc, p)
-        limited = p["by_reason"].get(M.RATE_LIMITED, 0)
-        decoded = n - limited
-        # decoded at most the budget: one second's burst plus the flood's 12 s (+1 s slack)
-        assert decoded * 200_000 <= BYTES_PER_S * (1 + 13), (proc, decoded)
-        # and a publisher within its budget (launch.py gets the flood's states only) loses nothing
-        over = n * 200_000 > BYTES_PER_S * 14
-        assert (limited > 0) == over, (proc, n, limited)
-    assert rej["launch"]["by_reason"].get(M.RATE_LIMITED, 0) == 0
-    # the loop keeps its deadlines and its tracking (measured: 18 misses of 1500 plans and
-    # 0.03 cm with one CPU hog; without the budgets 386 misses and 34 cm)
+        if proc != "recorder":  # none parsed
+            assert p["by_reason"].get(M.OVERSIZE, 0) == n, (proc, p)
+    # the recorder: states cut to their head by size, plans and references parsed up to the
+    # budget (one second's burst and the flood's 12 s, +1 s slack), the rest cut to their head
+    r = rej["recorder"]["by_reason"]
+    assert r.get(M.OVERSIZE, 0) == sent.get(KEYS.state, 0)
+    parsed = fz["total"] - r.get(M.OVERSIZE, 0) - r.get(M.RATE_LIMITED, 0)
+    assert r.get(M.RATE_LIMITED, 0) > 0 and parsed * 200_000 <= BYTES_PER_S * (1 + 13), r
+    # the loop keeps its deadlines and its tracking
     assert s["deadline_misses"] <= 60
     assert s["rms_position_error_m"] <= 0.01
