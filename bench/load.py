@@ -1,7 +1,7 @@
 """The realtime loop on a slow, busy machine: realtime runs beside CPU hogs, with and
 without the scheduling tiers and the publishers' budgets, measured side by side.
 
-    python -m bench.load [--hogs 1] [--duration 30] [--out DIR] [--only NAME ...]
+    python -m bench.load [--hogs 1] [--cores N] [--duration 30] [--out DIR] [--only NAME ...]
 
 Each case is a ``launch.py --clock realtime`` run (DMPC, the helix, ideal model and
 perfect state, no disturbance) beside ``--hogs`` busy loops at nice 0 (other work on the
@@ -57,6 +57,7 @@ def build_parser() -> Parser:
     ap.add_argument("--hogs", type=int_in(0, 16), default=1, help="busy-loop processes beside the loaded cases")
     ap.add_argument("--duration", type=positive_float, default=30.0, help="simulated (= wall) time of each run, s")
     ap.add_argument("--out", default=str(ROOT / "runs" / "load"), help="directory of the runs and load.json")
+    ap.add_argument("--cores", type=int_in(1, 1024), default=None, help="pin this benchmark, its runs and its hogs to the first CORES CPUs (a smaller machine); default: all")
     ap.add_argument("--only", nargs="+", choices=sorted(CASES), metavar="CASE", help=f"run only these cases: {', '.join(CASES)}")
     return ap
 
@@ -170,6 +171,8 @@ def table(rows: list[dict], hogs: int) -> str:
 
 def main(argv=None) -> int:
     cfg = build_parser().parse_args(argv)
+    if cfg.cores:  # inherited by every process started from here
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: cfg.cores])
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     names = cfg.only or list(CASES)
@@ -183,7 +186,7 @@ def main(argv=None) -> int:
             rows.append(run_case(name, cfg.hogs, cfg.duration, out))
     except KeyboardInterrupt:
         return 130
-    text = f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, {os.cpu_count()} cores\n{describe_reference(ref)}\n\n" + table(rows, cfg.hogs)
+    text = f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, {len(os.sched_getaffinity(0))} of {os.cpu_count()} cores\n{describe_reference(ref)}\n\n" + table(rows, cfg.hogs)
     print(text, flush=True)
     (out / "load.json").write_text(json.dumps({"reference": ref, "hogs": cfg.hogs, "duration_s": cfg.duration, "rows": rows, "table": text}, indent=2) + "\n")
     return 0 if all(r.get("exit") == 0 for r in rows) else 1

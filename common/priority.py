@@ -136,9 +136,10 @@ def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
     ``rt_priority``: SCHED_FIFO priority of the control tier (raises ValueError, one line,
     when it is not permitted)."""
     base = os.getpriority(os.PRIO_PROCESS, 0)
-    if not enabled:
+    if not enabled or not sys.platform.startswith("linux"):
         same = Tier(base)
-        return Tiers(same, same, same, same, permitted=False, enabled=False)
+        note = "" if enabled else "turned off (--priorities off)"
+        return Tiers(same, same, same, same, permitted=False, enabled=False, note=note or "scheduling tiers need Linux")
     control = Tier(CONTROL_NICE, rt_priority)
     try:
         apply(os.getpid(), control)
