@@ -336,12 +336,17 @@ def validate(cfg) -> None:
         raise ValueError(f"Zenoh config file not found: {cfg.zenoh_config}")
     path = load_path(cfg.reference)
     check_path(path, INITIAL_STATE[:3], cfg.duration)
+    if cfg.rt_priority and cfg.priorities == "off":
+        raise ValueError("--rt-priority needs --priorities on")
     if cfg.duration < 10 * DT:
         raise ValueError(f"duration must be at least {10 * DT:g} s")
 
 
 def main(cfg) -> int:
     validate(cfg)
+    # launch.py takes the control tier before its router's threads start (they inherit it)
+    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
+    tiers.roles["launch"] = "control"
     out = Path(cfg.out) if cfg.out else HERE / "runs" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     if out.exists() and (out / "run.mcap").exists():
         raise ValueError(f"run directory {out} already holds a recording; choose another --out")
@@ -349,8 +354,6 @@ def main(cfg) -> int:
     mcap = out / "run.mcap"
     listen = cfg.listen or [f"tcp/127.0.0.1:{free_port()}"]
     conf = make_config(listen, cfg.connect, cfg.zenoh_config, cfg.mode)
-    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")  # before the router's threads start
-    tiers.roles["launch"] = "control"
     sup = Supervisor(out, tiers)
     interrupted = {"flag": False}
 

@@ -52,16 +52,22 @@ def test_unknown_controller(tmp_path):
     assert_one_line_error(run(["--controller", "pid", "--out", str(tmp_path / "r")]), "--controller")
 
 
-@pytest.mark.parametrize("flag, value", [("--rounds", "0"), ("--mixing", "1.5"), ("--horizon", "-1"), ("--dmpc", "x"), ("--robot", "a/b"), ("--listen", "nonsense")])
+@pytest.mark.parametrize("flag, value", [("--rounds", "0"), ("--mixing", "1.5"), ("--horizon", "-1"), ("--dmpc", "x"), ("--robot", "a/b"), ("--listen", "nonsense"), ("--rt-priority", "0"), ("--rt-priority", "100"), ("--priorities", "max")])
 def test_other_bad_flags(flag, value, tmp_path):
     proc = run([flag, value, "--out", str(tmp_path / "r")])
     assert_one_line_error(proc, "error")
 
 
+def test_rt_priority_without_the_tiers_is_refused_before_anything_starts(tmp_path):
+    proc = run(["--rt-priority", "10", "--priorities", "off", "--out", str(tmp_path / "r")])
+    assert_one_line_error(proc, "--rt-priority needs --priorities on")
+    assert not (tmp_path / "r").exists()
+
+
 def test_help_explains_the_flags():
     proc = run(["--help"])
     assert proc.returncode == 0
-    for flag in ("--controller", "--dmpc", "--rounds", "--mixing", "--reference", "--duration", "--horizon", "--disturbance", "--clock", "--out", "--robot", "--listen", "--connect", "--zenoh-config"):
+    for flag in ("--controller", "--dmpc", "--rounds", "--mixing", "--reference", "--duration", "--horizon", "--disturbance", "--clock", "--out", "--robot", "--listen", "--connect", "--zenoh-config", "--priorities", "--rt-priority"):
         assert flag in proc.stdout
 
 
