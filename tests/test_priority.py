@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import time
 
 import pytest
@@ -115,3 +116,14 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
     assert s["tiers"]["control"] == {"nice": priority.CONTROL_NICE, "rt": rt}
     assert s["roles"]["recorder"] == "record" and s["roles"]["heave"] == "warmup, then control" and s["roles"]["launch"] == "control"
     assert wait_no_processes(port) == []
+
+
+def test_the_background_tier_only_ever_lowers_a_process():
+    """launch.py report puts itself in the background tier (nice 10); a process that was
+    already lower stays where it was."""
+    code = "import os; from common import priority; priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    for start in (0, 15):  # nice -n is relative to ours
+        out = subprocess.run(["nice", "-n", str(start), sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        assert int(out.stdout) == max(min(base + start, 19), priority.BACKGROUND_NICE)
