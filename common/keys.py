@@ -1,4 +1,4 @@
-"""Key expressions of a run (contract; documented in the README). MCAP topics are these."""
+"""Key expressions of a run (contract; documented in docs/contract.md). MCAP topics are these."""
 from __future__ import annotations
 
 import re

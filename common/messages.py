@@ -6,7 +6,7 @@ time, s) and ``stamp_ns`` (the sender's wall clock when sent, ns since the Unix 
 reason, so nothing malformed (wrong type or length, NaN, infinity) reaches a controller or
 the plant.
 
-Hostile input (README, "Hostile and malformed input"): ``decode`` checks the payload's size
+Hostile input (docs/failures.md, "Hostile and malformed input"): ``decode`` checks the payload's size
 before parsing it (``max_bytes``: ``MAX_PAYLOAD_BYTES``, or ``MAX_PATH_PAYLOAD_BYTES`` for
 the one-off ``path``), then JSON, then every field: its JSON type (``true`` is not a
 number, not even inside an array), its shape, finiteness and its limits (``F.bound``:

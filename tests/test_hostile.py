@@ -1,4 +1,4 @@
-"""Hostile and malformed input on the bus (README, "Hostile and malformed input").
+"""Hostile and malformed input on the bus (docs/failures.md, "Hostile and malformed input").
 
 Property-based (Hypothesis): every decoder raises MessageError and nothing else, on any
 bytes and on mutated valid messages; valid messages round-trip; the plant's and the agents'
