@@ -6,7 +6,7 @@ residual ``r`` built in CasADi. Two solvers share that interface:
 * ``GaussNewtonSQP`` (default, ``--solver sqp``): Gauss-Newton SQP. Each iteration solves
   the *bounded* quadratic model exactly with DAQP (a dual active-set QP solver), then takes
   an Armijo backtracking step on the true cost. A Newton step merely clipped to the box is
-  not a QP solution and makes one-shot DMPC oscillate (model.md); this is.
+  not a QP solution and made one-shot DMPC oscillate in a prototype; this is.
 * ``IpoptSolver`` (``--solver ipopt``): CasADi's IPOPT with default options, the reference.
 """
 from __future__ import annotations

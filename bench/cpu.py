@@ -91,7 +91,7 @@ def _stat(pid: int) -> tuple[int, float] | None:
 
 
 def role_of(pid: int) -> str | None:
-    """The role a run's process names on its command line (design.md), 'launch' for
+    """The role a run's process names on its command line (docs/contract.md), 'launch' for
     launch.py (which also runs the Zenoh router), None for anything else."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as fh:

@@ -1,7 +1,7 @@
 """A dynamically feasible reference: an offline trajectory optimisation of the whole run.
 
 The paper's kinematic reference asks for zero side-slip and level attitude, which this
-underactuated robot cannot do on the helix (model.md, "The reference"). Here we solve, once
+underactuated robot cannot do on the helix. Here we solve, once
 before the run, the optimal control problem
 
     min  sum_k  w_pos |p_k - rho(t_k)|^2 + w_att (phi_k^2 + theta_k^2)

@@ -1,4 +1,4 @@
-"""MCAP writing and reading for the run's recordings (contract: design.md, "MCAP facts").
+"""MCAP writing and reading for the run's recordings (contract: docs/contract.md).
 
 Layout of a recording:
 

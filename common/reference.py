@@ -1,8 +1,8 @@
 """Reference paths and the paper's kinematic (level) reference derived from them.
 
 A *path* gives the NED position rho(t) (m) and its first two time derivatives. From it the
-kinematic reference of the paper's Section 3 is derived, in its consistent "level" form
-(model.md): phi_R = theta_R = 0, psi_R = atan2(y_dot, x_dot) unwrapped in time,
+kinematic reference of the paper's Section 3 is derived, in its consistent "level" form:
+phi_R = theta_R = 0, psi_R = atan2(y_dot, x_dot) unwrapped in time,
 u_R = |horizontal velocity|, v_R = 0, w_R = z_dot, p_R = q_R = 0, r_R = psi_R_dot. That
 reference satisfies eta_dot = J(eta) nu exactly but is not dynamically feasible (the robot
 has no sway thruster); see ``common.feasible`` for a feasible one.

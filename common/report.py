@@ -31,7 +31,7 @@ PAPER_TABLE2 = {"cmpc": 0.3729, "dmpc": 0.0348}
 #: the paper's Fig. 5 claim: with N = 1 and N = 3 the DMPC trajectories diverge
 PAPER_DIVERGING_HORIZONS = (1, 3)
 FAILED_RMS_M = 1.0  #: a run whose error exceeds this, or that stopped early, diverged
-GOOD_RMS_M = 0.02  #: issue 2's tracking bar
+GOOD_RMS_M = 0.02  #: the tracking bar (RMS, m)
 
 
 @dataclass

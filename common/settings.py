@@ -1,4 +1,4 @@
-"""Controller tuning, kept apart from the physical parameters (style.md, point 1)."""
+"""Controller tuning, kept apart from the physical parameters."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace

@@ -1,6 +1,6 @@
 """Zenoh sessions for every process: one set of CLI flags, one way to open a session.
 
-Layout (measured, design.md): ``launch.py`` runs a Zenoh *router* listening on the run's
+Layout (measured on these machines): ``launch.py`` runs a Zenoh *router* listening on the run's
 ``--listen`` endpoint; every other process is a *client* that ``--connect``s to it. A
 process on another host joins the run the same way: ``--connect tcp/<launch host>:<port>``.
 Multicast scouting is off unless a ``--zenoh-config`` file says otherwise.

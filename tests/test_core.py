@@ -202,7 +202,7 @@ def test_centralised_mpc_plan_respects_limits(helix20):
 
 def test_fast_solver_and_ipopt_track_equally(helix20):
     """The same closed loop with the compiled Gauss-Newton SQP and with IPOPT: RMS errors
-    within 10 % or 2 mm of each other, whichever is larger (issue 3's equivalence)."""
+    within 10 % or 2 mm of each other, whichever is larger (the equivalence bar)."""
     settings = paper_settings(target="feasible")
     fast = position_error(run_dmpc(P, settings, helix20), HelixPath())[0]
     ref = position_error(run_dmpc(P, settings.with_(solver="ipopt"), helix20), HelixPath())[0]
@@ -210,7 +210,7 @@ def test_fast_solver_and_ipopt_track_equally(helix20):
 
 
 def test_backstepping_loop_tracks_the_feasible_target(helix20):
-    """Backstepping in one process (no Zenoh): within issue 4's 10 cm, worse than MPC."""
+    """Backstepping in one process (no Zenoh): within 10 cm, worse than MPC."""
     from agents.backstepping import BacksteppingController
     from plant.core import PlantSimulator
 

@@ -1,4 +1,4 @@
-"""Recording durability (issue 5, part 6), with real processes over Zenoh on loopback.
+"""Recording durability, with real processes over Zenoh on loopback.
 
 * After a SIGKILL of the recorder mid-run, the file it was writing gives back every
   message up to its last flush (a contiguous prefix of the run's states), and

@@ -96,7 +96,7 @@ scenario("killed", ["--duration", "40", "--clock", "realtime"], kill_heave_after
 
 
 def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
-    """Issue 5: SIGKILL of an agent 10 s into a 40 s real-time run: launch.py restarts it,
+    """SIGKILL of an agent 10 s into a 40 s real-time run: launch.py restarts it,
     the plant covers the gap, the run completes, and the RMS position error over the last
     10 s is within 3 cm."""
     run = background["killed"].result()
@@ -191,7 +191,7 @@ scenario("faults", ["--duration", "30", "--clock", "realtime", "--faults", "plan
 
 
 def test_dropped_and_delayed_plans_in_realtime(background):
-    """Issue 5: 10 % of plan messages dropped and 5 % delayed by one step (seeded injector
+    """10 % of plan messages dropped and 5 % delayed by one step (seeded injector
     in every controller's transport), --clock realtime: DMPC stays within 5 cm RMS, and no
     late (stale) plan is ever applied as if current — checked input by input from the
     recording: a controller's input at step k is its step-k plan's first sample when that

@@ -15,7 +15,7 @@ from common.reference import HelixPath, kinematic_reference
 P = RobotParams()
 
 
-# -- an independent NumPy oracle, written from model.md, not from common/model.py ----------
+# -- an independent NumPy oracle, written from the paper's equations (signs restored), not from common/model.py ----------
 def numpy_xdot(p: RobotParams, x, tau):
     x = np.asarray(x, float)
     ph, th, ps = x[3:6]
@@ -75,7 +75,7 @@ def test_kinetic_energy_constant_without_forces_damping_or_net_buoyancy():
 
 
 def test_input_matrix_follows_from_thruster_positions():
-    """B_T derived from r x F equals the table in model.md for the default geometry."""
+    """B_T derived from r x F equals the paper's Table 1 for the default geometry."""
     g = ThrusterGeometry()
     L1, L2, L3, L4 = g.L1, g.L2, g.L3, g.L4
     table = np.array([

@@ -1,0 +1,42 @@
+"""The documentation lives in the repository: every relative link in README.md and docs/
+leads to a file that exists, the README stays short and opens with its two commands, and
+no page names files outside the repository."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from e2e import ROOT
+
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def relative_links(page: Path) -> list[str]:
+    return [t for t in LINK.findall(page.read_text()) if not re.match(r"[a-z]+:", t) and not t.startswith("#")]
+
+
+def test_every_relative_link_leads_to_a_file():
+    dangling = []
+    for page in PAGES:
+        for target in relative_links(page):
+            path = (page.parent / target.split("#", 1)[0]).resolve()
+            if not path.exists() or ROOT not in path.parents:
+                dangling.append(f"{page.relative_to(ROOT)} -> {target}")
+    assert dangling == []
+    assert sum(len(relative_links(p)) for p in PAGES) > 20  # the check checks something
+
+
+def test_the_readme_is_short_and_opens_with_the_two_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.encode()) <= 10 * 1024
+    blocks = re.findall(r"```bash\n(.*?)\n```", text, flags=re.S)
+    assert "python launch.py" in blocks[0] and "pytest" in blocks[1]
+    assert blocks[1] in (ROOT / ".ci" / "run").read_text()  # CI runs exactly the README's tests
+
+
+def test_no_page_points_outside_the_repository():
+    for page in PAGES:
+        text = page.read_text()
+        assert "../shared" not in text and "design.md" not in text, page
+        assert not re.search(r"\b[Ii]ssue \d+", text), page
