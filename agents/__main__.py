@@ -150,10 +150,8 @@ class AgentIO:
             on_key = key.rsplit("/", 1)[-1]  # the key alone rules out a non-peer, undecoded
             if on_key not in SUBSYSTEM_NAMES or on_key == self.name:
                 raise MessageError(f"plan: on the key of {on_key[:64]!r}, not a peer of {self.name}", M.UNKNOWN_CONTROLLER)
-            msg = decode_on_key(key, sample.payload, PLAN)
+            msg = decode_on_key(key, sample.payload, PLAN)  # its controller is the key's
             peer = msg["controller"]
-            if peer not in SUBSYSTEM_NAMES or peer == self.name:
-                raise MessageError(f"plan: {peer!r} is not a peer of {self.name}", M.UNKNOWN_CONTROLLER)
             u = number_array("plan.u", msg["u"], (self.N,), M.TAU_MAX[SUBSYSTEM_NAMES.index(peer)])
             seq, rnd = msg["seq"], msg["round"]
             with self._lock:

@@ -2,8 +2,11 @@
 
 A flood of hostile messages must cost the flooder, not the controllers. Every message a
 process decodes costs it CPU (an agent: ~10 us for a small one, ~1 ms for a 250 KB one),
-so each Zenoh callback first asks a ``Gate``:
+so each Zenoh callback first asks a ``Gate``, cheapest check first:
 
+* by its size: a payload larger than its key's cap (state and thrust 8 KiB, event 64 KiB,
+  plans and references ``horizon_max_bytes(N)``: 15 KiB at N = 6) is ``oversize``, never
+  parsed, and spends no budget;
 * by its publisher: each publisher (the Zenoh id in the sample's timestamp; every process of
   a run timestamps what it sends, and a publisher that does not is stamped by the router,
   so all unstamped publishers share the router's budget) has a token bucket of
@@ -19,11 +22,9 @@ so each Zenoh callback first asks a ``Gate``:
   backstop: a lockstep run's rate has no bound but the machine's speed (a plant at ~175
   steps a second sends ~500 messages a second here), and a small message costs Zenoh
   ~80 us to deliver but only ~6 us to reject, so little is saved below it anyway.
-* by its size, before anything else: a payload larger than its key's cap (state and thrust
-  8 KiB, event 64 KiB, plans and references ``horizon_max_bytes(N)``: 15 KiB at N = 6) is
-  ``oversize`` without being parsed;
-* by its key, where the key alone says no (``Gate.admit``'s caller: a plan on the key of a
-  controller that is not a peer, ``common.messages.decode_on_key`` for keys of no message).
+
+Then, in the caller, by its key where the key alone says no (a plan on the key of a
+controller that is not a peer; ``common.messages.decode_on_key`` for keys of no message).
 
 What Zenoh itself spends delivering a message to the callback (~80 us of CPU per message
 and subscriber on these machines) is spent before any of this; only the router could drop
@@ -32,6 +33,7 @@ publisher from another nor count what they drop (docs/realtime.md).
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -76,15 +78,13 @@ def publisher_of(sample) -> str:
 
 
 class Gate:
-    """Token buckets per publisher (``MSGS_PER_S``, ``BYTES_PER_S``, one second's burst);
-    ``admit(sample)`` says whether a sample may be decoded, and counts a refusal with
-    ``count(RATE_LIMITED, key)`` (an ``Inbox.reject``)."""
+    """A cap by key and token buckets per publisher (``MSGS_PER_S``, ``BYTES_PER_S``, one
+    second's burst); ``admit(sample)`` says whether a sample may be decoded, and counts a
+    refusal with ``count(OVERSIZE or RATE_LIMITED, key)`` (an ``Inbox.reject``)."""
 
     def __init__(self, count, msgs_per_s: float = MSGS_PER_S, bytes_per_s: float = BYTES_PER_S, clock=time.monotonic, max_bytes=None):
         """``max_bytes(key)``: the largest payload taken on a key (e.g.
         ``receiver_max_bytes``), checked first (``oversize``)."""
-        import os
-
         self.count = count
         self.max_bytes = max_bytes
         self.rates = (float(msgs_per_s), float(bytes_per_s))
@@ -97,12 +97,13 @@ class Gate:
     def admit(self, sample, key: str | None = None) -> bool:
         if not self.enabled:
             return True
+        key = str(sample.key_expr) if key is None else key
         try:
             size = len(sample.payload)
         except TypeError:
             size = 0
-        if self.max_bytes is not None and size > self.max_bytes(str(sample.key_expr) if key is None else key):
-            self.count(OVERSIZE, str(sample.key_expr) if key is None else key)
+        if self.max_bytes is not None and size > self.max_bytes(key):
+            self.count(OVERSIZE, key)
             return False
         who = publisher_of(sample)
         now = self.clock()
@@ -124,5 +125,5 @@ class Gate:
                 b[1] -= size
                 return True
             self.dropped += 1
-        self.count(RATE_LIMITED, str(sample.key_expr) if key is None else key)
+        self.count(RATE_LIMITED, key)
         return False

@@ -108,8 +108,9 @@ class Node:
         return sub
 
     def close(self) -> None:
-        """Undeclare everything (before the session closes: a process that still has a callback subscriber declared hangs at exit); first
-        report what the fault injector did, if there is one."""
+        """Undeclare everything before the session closes (a process that still has a
+        callback subscriber declared hangs at exit); first report what the fault injector
+        did, if there is one."""
         if self.faults is not None:
             for key, payload in self.faults.flush():  # held back, never dropped
                 try:

@@ -86,10 +86,8 @@ class PlanBook:
             on_key = key.rsplit("/", 1)[-1]  # the key alone rules out a controller not in the run
             if on_key not in self.controllers:
                 raise MessageError(f"plan: on the key of {on_key[:64]!r}, not a controller of this run", M.UNKNOWN_CONTROLLER)
-            msg = decode_on_key(key, sample.payload, PLAN)
+            msg = decode_on_key(key, sample.payload, PLAN)  # its controller is the key's
             name = msg["controller"]
-            if name not in self.controllers:
-                raise MessageError(f"plan: controller {name!r} is not in this run", M.UNKNOWN_CONTROLLER)
             self._check_inputs(name, msg["u"])
             seq, rnd = msg["seq"], msg["round"]
             with self._lock:
