@@ -25,18 +25,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import priority
-from common.admission import Gate
-from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
-from common.keys import check_robot
-from common.messages import EVENT, STATE, MessageError, decode_on_key
-from common.rejections import RejectionReporter
-from common.node import Node
-from common.params import DT, INITIAL_STATE
-from common.reference import check_path, load_path
-from common.settings import WEIGHT_SETS, default_mixing
-from common.faults import parse_faults
-from common.transport import Inbox, add_zenoh_args, check_endpoint, free_port, make_config, open_session
+from common.process import priority
+from common.bus.admission import Gate
+from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
+from common.bus.keys import check_robot
+from common.bus.messages import EVENT, STATE, MessageError, decode_on_key
+from common.bus.rejections import RejectionReporter
+from common.bus.node import Node
+from common.model.params import DT, INITIAL_STATE
+from common.reference.path import check_path, load_path
+from common.control.settings import WEIGHT_SETS, default_mixing
+from common.bus.faults import parse_faults
+from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, free_port, make_config, open_session
 
 HERE = Path(__file__).resolve().parent
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
@@ -82,7 +82,7 @@ class ProcSpec:
     argv: list
     critical: bool = True  #: its failure ends the run (unless it can be restarted)
     restartable: bool = False  #: launch.py restarts it when it dies or hangs (bounded)
-    tier: str = "control"  #: its scheduling tier once ready (common.priority); it warms up below
+    tier: str = "control"  #: its scheduling tier once ready (common.process.priority); it warms up below
 
 
 @dataclass
@@ -121,7 +121,7 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
-    specs = [ProcSpec("recorder", [PYTHON, "-m", "common.recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True, tier="record")]
+    specs = [ProcSpec("recorder", [PYTHON, "-m", "recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True, tier="record")]
     slow = parse_slow(cfg.slow)
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
     for name in controllers:
@@ -453,8 +453,8 @@ def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupt
     """Summarise the run from its recording (every segment in ``out``: run.mcap, then the
     run-<n>.mcap of each restarted recorder, each finished or recovered up to its last
     flush), write summary.json, print the table, and return the exit code."""
-    from common.mcap_io import read_run, run_segments
-    from common.summary import format_table, summarise
+    from common.recording.mcap_io import read_run, run_segments
+    from analysis.summary import format_table, summarise
 
     summary = None
     if run_segments(out):
@@ -529,7 +529,7 @@ def study(cfg) -> int:
                 return 2
         if (run_dir / "run.mcap").exists():
             mcaps.append(str(run_dir / "run.mcap"))
-    from common.report import write_report
+    from analysis.report import write_report
 
     report = write_report(mcaps, out / "report")
     print(f"report: {report}", flush=True)
@@ -545,10 +545,10 @@ def build_report_parser() -> Parser:
 
 
 def report(cfg) -> int:
-    from common.mcap_io import run_segments
+    from common.recording.mcap_io import run_segments
 
     priority.lower_to(priority.BACKGROUND_NICE)  # never the running controllers' CPU
-    from common.report import write_report
+    from analysis.report import write_report
 
     for m in cfg.mcaps:
         if not run_segments(m):

@@ -12,16 +12,16 @@ import time
 
 import numpy as np
 
-from common.admission import Gate, receiver_max_bytes
-from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
-from common.keys import check_robot
-from common import messages as M
-from common.messages import EVENT, PLAN, REFERENCE, STATE, MessageError, decode_on_key, number_array
-from common.node import Node, die_with_parent, log
-from common.params import DT, RobotParams
-from common.rejections import RejectionReporter
-from common.settings import WEIGHT_SETS, MPCSettings, default_mixing
-from common.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
+from common.bus.admission import Gate, receiver_max_bytes
+from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
+from common.bus.keys import check_robot
+from common.bus import messages as M
+from common.bus.messages import EVENT, PLAN, REFERENCE, STATE, MessageError, decode_on_key, number_array
+from common.bus.node import Node, die_with_parent, log
+from common.model.params import DT, RobotParams
+from common.bus.rejections import RejectionReporter
+from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing
+from common.bus.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
 
 from .backstepping import BacksteppingAgent
 from .core import SUBSYSTEM_NAMES, CentralisedMPC, PeerPlan, RefWindow, SubsystemAgent
@@ -59,7 +59,7 @@ def settings_from_args(cfg) -> MPCSettings:
 class AgentIO:
     """Callbacks that validate incoming messages and file them in the inbox.
 
-    Hostile input: a message that does not decode (``common.messages.decode_on_key``), a
+    Hostile input: a message that does not decode (``common.bus.messages.decode_on_key``), a
     reference window of the wrong length, a plan that is not from a peer or whose inputs
     are not N finite numbers within the peer's limit, a state, reference or plan older
     than the step before the newest state (``stale_seq``), a plan further ahead than two
@@ -68,7 +68,7 @@ class AgentIO:
     counted in the inbox by reason and key and never filed. The newest state is what the
     agent knows of the plant's step: a restarted agent starts from none and takes any, a
     realtime agent that skips steps still sees every state. With a ``node``, the counts
-    are published as ``rejected`` events (``common.rejections``), the final ones on the
+    are published as ``rejected`` events (``common.bus.rejections``), the final ones on the
     final state or the plant's end, before the main loop can see it and exit."""
 
     def __init__(self, name: str, inbox: Inbox, horizon: int, node: Node | None = None):

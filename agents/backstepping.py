@@ -4,7 +4,7 @@ A robot without a sway thruster cannot track a path by position feedback on all 
 route taken here: line-of-sight (LOS) guidance turns the horizontal path into a desired
 heading (with side-slip compensation) and a desired surge speed (with along-track
 correction); backstepping controllers track heading, surge speed and depth; roll and pitch
-are held level. Each loop is a Lyapunov design on the model of common/model.py
+are held level. Each loop is a Lyapunov design on the model of common/model/dynamics.py
 (M nu_dot = tau - C(nu) nu - D(nu) nu - g(eta)); derivatives of the virtual controls are
 taken by finite differences over the control period (command-filtered backstepping).
 No networking here: ``BacksteppingController.control(seq, x, path sample) -> tau``.
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from common.model import coriolis, damping, restoring
-from common.params import RobotParams
+from common.model.dynamics import coriolis, damping, restoring
+from common.model.params import RobotParams
 
 
 @dataclass(frozen=True)

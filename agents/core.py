@@ -26,10 +26,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from common.model import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
-from common.params import RobotParams
-from common.run_reference import default_cache_dir
-from common.settings import MPCSettings
+from common.model.dynamics import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
+from common.model.params import RobotParams
+from common.reference.run import default_cache_dir
+from common.control.settings import MPCSettings
 
 from .solver import SOLVERS, GaussNewtonSQP, SolveResult, compile_functions
 

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.params import INITIAL_STATE, RobotParams
-from common.run_reference import RunReference
-from common.settings import MPCSettings
+from common.model.params import INITIAL_STATE, RobotParams
+from common.reference.run import RunReference
+from common.control.settings import MPCSettings
 from plant.core import Coverage, PlantSimulator
 
 from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent

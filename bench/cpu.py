@@ -39,8 +39,8 @@ def speed_reference(repeats: int = 300) -> dict:
     import numpy as np
 
     from agents.core import RefWindow, SubsystemAgent
-    from common.params import INITIAL_STATE, RobotParams
-    from common.settings import MPCSettings
+    from common.model.params import INITIAL_STATE, RobotParams
+    from common.control.settings import MPCSettings
 
     settings = MPCSettings()
     agent = SubsystemAgent("heave", RobotParams(), settings)
@@ -178,7 +178,7 @@ def _cpu_s() -> float:
 
 
 def _session(mode: str, endpoint: str, listen: bool):
-    from common.transport import make_config, open_session
+    from common.bus.transport import make_config, open_session
 
     conf = make_config(listen=[endpoint] if listen else (), connect=() if listen else [endpoint], mode=mode)
     return open_session(conf)
@@ -254,7 +254,7 @@ def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
 def message_cost(n: int = 2000, rate: float = 1000.0, size: int = 2000, timeout: float = 120.0) -> dict:
     """CPU microseconds per message of a publisher, the router and a subscriber, three
     processes on loopback, n messages of ``size`` bytes at ``rate`` Hz."""
-    from common.transport import free_port
+    from common.bus.transport import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     me = [sys.executable, "-m", "bench.cpu"]

@@ -13,8 +13,8 @@ import json
 import casadi as ca
 import numpy as np
 
-from common.model import coriolis, damping, restoring, rotation_J1
-from common.params import RobotParams
+from common.model.dynamics import coriolis, damping, restoring, rotation_J1
+from common.model.params import RobotParams
 
 
 def min_force_fraction(p: RobotParams, V: float, R: float, Vz: float = 0.0, attitude_max: float = 1.2):

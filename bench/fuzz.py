@@ -21,10 +21,10 @@ It connects to the run's Zenoh endpoint (launch.py's ``--listen``) as a client, 
   JSON under the size cap, on ``state``, ``reference`` and the subsystems' plan keys, that
   a receiver must parse whole before it can tell it is not a message (a vector of
   thousands of numbers): the flood that costs the receivers most, which their per-publisher
-  byte budget (``common.admission``) limits.
+  byte budget (``common.bus.admission``) limits.
 
 Every message of the first three kinds is checked, before it is sent, to be invalid for
-``common.messages.decode_on_key`` (drawn again if not), so that every process that
+``common.bus.messages.decode_on_key`` (drawn again if not), so that every process that
 decodes it must reject it: the counts it prints are what the run must have counted. Replays
 and duplicates are valid messages, rejected by their receivers as ``stale_seq`` or
 ``duplicate``. It sends nothing that is a valid new message (a spoof: the run cannot tell
@@ -43,11 +43,11 @@ import threading
 import time
 from collections import defaultdict, deque
 
-from common.cli import Parser, positive_float
-from common.keys import CONTROLLERS, Keys, check_robot
-from common.messages import MessageError, decode_on_key
-from common.params import DT
-from common.transport import make_config, open_session
+from common.process.cli import Parser, positive_float
+from common.bus.keys import CONTROLLERS, Keys, check_robot
+from common.bus.messages import MessageError, decode_on_key
+from common.model.params import DT
+from common.bus.transport import make_config, open_session
 
 #: categories of garbage: every message of these is invalid for decode_on_key
 INVALID = ("broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits", "bad_time", "unknown_controller", "large", "heavy")

@@ -13,7 +13,7 @@ robot's computer):
   (its warm-up, below the running controllers or beside them);
 * ``flood`` / ``flood, admission off``: 12 s of heavy garbage from one publisher
   (``bench.fuzz --heavy-rate 120``: 200 KB of valid JSON each, 24 MB/s) against the
-  receivers' caps by key and per-publisher budgets (``common.admission``), or neither
+  receivers' caps by key and per-publisher budgets (``common.bus.admission``), or neither
   (``DMPC_ADMISSION=off``: each type's own cap only).
 
 For each: deadline misses (in all, and of the worst controller), the controllers under the
@@ -35,8 +35,8 @@ from pathlib import Path
 
 from bench.cpu import describe_reference, speed_reference
 from bench.hog import start_hogs, stop_hogs
-from common.cli import Parser, int_in, positive_float
-from common.transport import free_port
+from common.process.cli import Parser, int_in, positive_float
+from common.bus.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOOD = ["--duration", "12", "--seed", "2", "--rate", "0", "--large-rate", "0", "--heavy-rate", "120", "--heavy-bytes", "200000"]
@@ -117,7 +117,7 @@ def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
 
 def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
     """The figures of one case from its summary and recording."""
-    from common.mcap_io import read_run
+    from common.recording.mcap_io import read_run
 
     row = {"case": name, "exit": code}
     if not (run_dir / "summary.json").exists():

@@ -51,12 +51,12 @@ from agents.core import (
     wrap_heading_reference,
 )
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
-from common.mcap_io import read_messages
-from common.params import DT, INITIAL_STATE, RobotParams
-from common.reference import HelixPath
-from common.run_reference import RunReference, build_run_reference, default_cache_dir
-from common.settings import MPCSettings
-from common.summary import SETTLE_TIME_S, percentiles
+from common.recording.mcap_io import read_messages
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.reference.path import HelixPath
+from common.reference.run import RunReference, build_run_reference, default_cache_dir
+from common.control.settings import MPCSettings
+from analysis.summary import SETTLE_TIME_S, percentiles
 from plant.core import PlantError, PlantSimulator
 
 ROOT = Path(__file__).resolve().parents[1]

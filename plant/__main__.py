@@ -13,17 +13,17 @@ import time
 
 import numpy as np
 
-from common.admission import Gate, receiver_max_bytes
-from common.cli import Parser, fraction, int_in, positive_float, run_entry_point
-from common.keys import CONTROLLERS, check_robot
-from common import messages as M
-from common.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError, decode_on_key, number_array
-from common.node import Node, die_with_parent, log
-from common.params import DT, INITIAL_STATE, RobotParams
-from common.reference import load_path
-from common.rejections import RejectionReporter
-from common.run_reference import build_run_reference, default_cache_dir
-from common.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
+from common.bus.admission import Gate, receiver_max_bytes
+from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
+from common.bus.keys import CONTROLLERS, check_robot
+from common.bus import messages as M
+from common.bus.messages import PATH, PLAN, REFERENCE, STATE, THRUST, MessageError, decode_on_key, number_array
+from common.bus.node import Node, die_with_parent, log
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.reference.path import load_path
+from common.bus.rejections import RejectionReporter
+from common.reference.run import build_run_reference, default_cache_dir
+from common.bus.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
 
 from .core import DISTURBANCES, Coverage, PlantError, PlantSimulator
 
@@ -65,7 +65,7 @@ class PlanBook:
     state the plant has published), or fills a (seq, round, controller) slot, or the final
     plan of (seq, controller), that is filled already (``duplicate``: the first one wins)
     is counted in the inbox by reason and key, and never filed. With a ``node``, the
-    counts are published as ``rejected`` events (``common.rejections``)."""
+    counts are published as ``rejected`` events (``common.bus.rejections``)."""
 
     def __init__(self, inbox: Inbox, controllers, horizon: int, tau_max, node: Node | None = None):
         self.controllers = list(controllers)

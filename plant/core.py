@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.allocation import AllocationResult, ThrustAllocator
-from common.model import NX, actuated, inverse_dynamics, plant_step_function
-from common.params import RobotParams
+from common.model.allocation import AllocationResult, ThrustAllocator
+from common.model.dynamics import NX, actuated, inverse_dynamics, plant_step_function
+from common.model.params import RobotParams
 
 #: the plant stops the run if |phi| or |theta| exceeds this (J2 is singular at pi/2), rad
 ATTITUDE_LIMIT = 1.45

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from e2e import ROOT, launch_cmd, wait_for, wait_no_processes
 
-from common.transport import free_port
+from common.bus.transport import free_port
 
 #: name -> {"args", "drive", "users"}, filled by the test modules at import
 REGISTRY: dict[str, dict] = {}

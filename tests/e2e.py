@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from common.transport import free_port
+from common.bus.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 

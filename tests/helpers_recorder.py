@@ -15,9 +15,9 @@ from pathlib import Path
 
 import zenoh
 
-from common.keys import Keys
-from common.messages import EVENT, PATH, PLAN, STATE, THRUST
-from common.transport import free_port, make_config
+from common.bus.keys import Keys
+from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST
+from common.bus.transport import free_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
 WAIT_S = 30.0  #: upper bound of every wait on another process
@@ -54,8 +54,8 @@ class AliveWatch:
 
 @contextlib.contextmanager
 def recorder_process(port: int, out: Path, robot: str = "rov0", extra=()):
-    """``python -m common.recorder recorder ...`` connected to the router; killed on exit."""
-    cmd = [sys.executable, "-m", "common.recorder", "recorder", "--robot", robot, "--out", str(out), "--connect", f"tcp/127.0.0.1:{port}", *extra]
+    """``python -m recorder recorder ...`` connected to the router; killed on exit."""
+    cmd = [sys.executable, "-m", "recorder", "recorder", "--robot", robot, "--out", str(out), "--connect", f"tcp/127.0.0.1:{port}", *extra]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         yield proc

@@ -1,15 +1,15 @@
-"""Admission before decoding: per-publisher budgets (common.admission), checks by key, and
+"""Admission before decoding: per-publisher budgets (common.bus.admission), checks by key, and
 what the control processes' callbacks and the recorder do with a flood. In process; the
 flood across real processes is in test_hostile.py."""
 from __future__ import annotations
 
 import orjson
 
-from common import messages as M
-from common.admission import BYTES_PER_S, MAX_PUBLISHERS, MSGS_PER_S, UNSTAMPED, Gate, publisher_of
-from common.keys import Keys
-from common.params import DT, RobotParams
-from common.transport import Inbox
+from common.bus import messages as M
+from common.bus.admission import BYTES_PER_S, MAX_PUBLISHERS, MSGS_PER_S, UNSTAMPED, Gate, publisher_of
+from common.bus.keys import Keys
+from common.model.params import DT, RobotParams
+from common.bus.transport import Inbox
 
 KEYS = Keys("rov0")
 N = 6
@@ -91,7 +91,7 @@ def test_the_budgets_are_far_above_what_a_legitimate_publisher_sends():
     """The busiest legitimate publisher to one process: the plant in a lockstep run at ~175
     steps a second (state, reference, thrust at horizon 6), or a controller's plans at
     horizon 100; each must be under a tenth of the byte budget and a third of the messages'."""
-    from common.messages import PLAN, REFERENCE, STATE, THRUST
+    from common.bus.messages import PLAN, REFERENCE, STATE, THRUST
 
     st = {"seq": 5, "t": 5 * DT, "eta": [0.1] * 6, "nu": [0.1] * 6, "eta_ref": [0.1] * 6, "nu_ref": [0.1] * 6, "final": False}
     ref = {"seq": 5, "t": 5 * DT, "target": "feasible", "x_ref": [[0.123456789] * 12] * (N + 1), "u_ref": [[0.123456789] * 5] * N}
@@ -137,8 +137,8 @@ def test_a_plan_on_the_key_of_no_peer_is_rejected_before_it_is_decoded():
 
 
 def test_the_recorder_keeps_the_head_of_what_a_flood_brings_past_its_budget(tmp_path):
-    from common.mcap_io import McapRecorderWriter, read_recording
-    from common.recorder import RECORD_HEAD_BYTES, Recorder
+    from common.recording.mcap_io import McapRecorderWriter, read_recording
+    from recorder.core import RECORD_HEAD_BYTES, Recorder
 
     path = tmp_path / "r.mcap"
     writer = McapRecorderWriter(str(path))
@@ -161,7 +161,7 @@ def test_the_recorder_keeps_the_head_of_what_a_flood_brings_past_its_budget(tmp_
 def test_a_payload_over_its_keys_cap_is_oversize_before_it_costs_any_budget():
     """Caps by key, before the budget: state and thrust 8 KiB, plans and references by the
     run's horizon (horizon_max_bytes), the rest their type's."""
-    from common.admission import receiver_max_bytes
+    from common.bus.admission import receiver_max_bytes
 
     cap = receiver_max_bytes(N)
     assert cap(KEYS.state) == cap(KEYS.thrust) == M.MAX_FIXED_PAYLOAD_BYTES
@@ -179,7 +179,7 @@ def test_a_payload_over_its_keys_cap_is_oversize_before_it_costs_any_budget():
 def test_the_largest_legitimate_messages_fit_their_caps():
     """A plan and a reference at N = 100 (the largest horizon), the centralised plan, a
     state, a thrust and an event with the longest text and a full rejection count."""
-    from common.messages import EVENT, PLAN, REFERENCE, STATE, THRUST
+    from common.bus.messages import EVENT, PLAN, REFERENCE, STATE, THRUST
 
     n = 100
     x = [[-0.123456789012345] * 12] * (n + 1)

@@ -6,11 +6,11 @@ from numpy.testing import assert_allclose
 from agents.core import SUBSYSTEMS, CentralisedMPC, ProblemBuilder, RefWindow, SubsystemAgent, shift_plan, wrap_heading_reference
 from agents.loop import run_dmpc
 from agents.solver import GaussNewtonSQP, IpoptSolver
-from common.model import discrete_dynamics
-from common.params import DT, INITIAL_STATE, RobotParams
-from common.reference import HelixPath
-from common.run_reference import build_run_reference
-from common.settings import MPCSettings, paper_settings
+from common.model.dynamics import discrete_dynamics
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.reference.path import HelixPath
+from common.reference.run import build_run_reference
+from common.control.settings import MPCSettings, paper_settings
 
 P = RobotParams()
 

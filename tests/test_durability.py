@@ -25,9 +25,9 @@ from pathlib import Path
 
 import pytest
 
-from common.keys import Keys
-from common.mcap_io import McapRecorderWriter, read_recording, read_run, run_segments
-from common.recorder import FLUSH_INTERVAL_S, Recorder
+from common.bus.keys import Keys
+from common.recording.mcap_io import McapRecorderWriter, read_recording, read_run, run_segments
+from recorder.core import FLUSH_INTERVAL_S, Recorder
 
 from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run, wait_for
 from helpers_recorder import event_payload, state_payload
@@ -182,7 +182,7 @@ class LaunchRun:
     def subscribe(self, timeout: float = 60.0) -> None:
         import zenoh
 
-        from common.transport import make_config
+        from common.bus.transport import make_config
 
         assert wait_for(lambda: _port_open(self.port) or self.popen.poll() is not None, timeout, 0.05) and self.popen.poll() is None, self.stderr()[-2000:]
         self._session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{self.port}"], mode="client"))
@@ -255,7 +255,7 @@ def killed_recorder_run(tmp_path_factory):
     try:
         run.subscribe()
         run.wait_states(100)
-        pid = run.pid_of(" -m common.recorder recorder ")
+        pid = run.pid_of(" -m recorder recorder ")
         assert pid, "no recorder process found"
         t_kill = time.monotonic()
         os.kill(pid, signal.SIGKILL)
@@ -343,7 +343,7 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
     try:
         run.subscribe()
         run.wait_states(25)
-        assert run.pid_of(" -m common.recorder recorder ") and run.pid_of(" -m plant plant ")
+        assert run.pid_of(" -m recorder recorder ") and run.pid_of(" -m plant plant ")
         assert len(run.sessions) >= 8  # launch.py, the plant, five agents, the recorder
         t0 = time.monotonic()
         if target == "group":

@@ -11,10 +11,10 @@ import pytest
 from background import scenario
 from e2e import agent_pid, load_summary, wait_for
 
-from common import priority
-from common.mcap_io import read_run
-from common.params import DT, INITIAL_STATE, RobotParams
-from common.reference import HelixPath
+from common.process import priority
+from common.recording.mcap_io import read_run
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.reference.path import HelixPath
 from plant.core import PlantSimulator, SafeHold
 
 P = RobotParams()
@@ -234,7 +234,7 @@ SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
 
 
 def test_fault_spec_parsing_and_seeded_injection():
-    from common.faults import FaultInjector, parse_faults
+    from common.bus.faults import FaultInjector, parse_faults
 
     rules = parse_faults("plan/*:drop=0.1,delay=0.05@2; state:reorder=0.5")
     assert rules[0].matches("plan/surge") and not rules[0].matches("plan") and not rules[0].matches("state")
@@ -265,7 +265,7 @@ def test_fault_spec_parsing_and_seeded_injection():
 
 
 def test_held_back_messages_are_sent_at_the_end_not_lost():
-    from common.faults import FaultInjector, parse_faults
+    from common.bus.faults import FaultInjector, parse_faults
 
     fi = FaultInjector(parse_faults("plan/*:reorder=1"), 0, "surge")
     sent = [p for k in range(5) for p in fi.outgoing("plan/surge", k, str(k).encode())]

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common import foxglove as fx
-from common.model import rotation_J1
+from common.recording import foxglove as fx
+from common.model.dynamics import rotation_J1
 
 STAMP = 1_700_000_123_456_789_012  # ns since the Unix epoch
 
@@ -118,7 +118,7 @@ def test_known_yaw():
 
 @pytest.mark.parametrize("phi,theta,psi", [(0.3, 0.0, 0.0), (0.0, -0.4, 0.0), (0.2, -0.3, 2.5), (-1.0, 1.2, -3.0)])
 def test_quaternion_is_the_models_body_to_ned_rotation(phi, theta, psi):
-    """Against an independent formulation: common.model.rotation_J1 (Rzyx, CasADi)."""
+    """Against an independent formulation: common.model.dynamics.rotation_J1 (Rzyx, CasADi)."""
     q = fx.quaternion_from_euler(phi, theta, psi)
     assert math.isclose(sum(v * v for v in q.values()), 1.0, rel_tol=1e-12)
     assert_allclose(quat_matrix(q), np.array(ca.DM(rotation_J1(phi, theta, psi))), atol=1e-12)

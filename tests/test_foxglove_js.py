@@ -14,10 +14,10 @@ import subprocess
 import pytest
 import zenoh
 
-from common.foxglove import FoxgloveTopics
-from common.keys import Keys
-from common.mcap_io import McapRecorderWriter
-from common.recorder import Recorder
+from common.recording.foxglove import FoxgloveTopics
+from common.bus.keys import Keys
+from common.recording.mcap_io import McapRecorderWriter
+from recorder.core import Recorder
 from helpers_recorder import ROOT, WAIT_S, event_payload, path_payload, plan_payload, recording_session, state_payload, thrust_payload
 
 JS_DIR = ROOT / "tests" / "js"

@@ -23,15 +23,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents.__main__ import AgentIO
-from common import messages as M
-from common.keys import CONTROLLERS, Keys
-from common.mcap_io import McapRecorderWriter, read_recording
-from common.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
-from common.params import DT, RobotParams
-from common.recorder import RECORD_HEAD_BYTES, Recorder
-from common.rejections import RejectionReporter
-from common.summary import format_table, rejected_messages, summarise
-from common.transport import Inbox
+from common.bus import messages as M
+from common.bus.keys import CONTROLLERS, Keys
+from common.recording.mcap_io import McapRecorderWriter, read_recording
+from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
+from common.model.params import DT, RobotParams
+from recorder.core import RECORD_HEAD_BYTES, Recorder
+from common.bus.rejections import RejectionReporter
+from analysis.summary import format_table, rejected_messages, summarise
+from common.bus.transport import Inbox
 from plant.__main__ import PlanBook
 
 from background import scenario
@@ -477,7 +477,7 @@ def test_recorder_keeps_invalid_payloads_cuts_oversized_ones_and_counts_them(tmp
 
 
 def test_recorder_memory_is_bounded_when_the_disk_is_slower_than_the_bus(tmp_path, monkeypatch):
-    import common.recorder as R
+    import recorder.core as R
 
     monkeypatch.setattr(R, "MAX_QUEUED_BYTES", 100_000)
     rec = Recorder(KEYS, McapRecorderWriter(str(tmp_path / "r.mcap")))  # no writer thread: nothing leaves the queue
@@ -494,7 +494,7 @@ def test_recorder_memory_is_bounded_when_the_disk_is_slower_than_the_bus(tmp_pat
 
 
 def test_a_recording_with_deeply_nested_garbage_reads_back(tmp_path):
-    from common.mcap_io import read_messages
+    from common.recording.mcap_io import read_messages
 
     out = tmp_path / "r.mcap"
     with McapRecorderWriter(str(out)) as w:
@@ -538,7 +538,7 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
     our own), bench.fuzz with ``fuzz_args`` through the run's --listen endpoint."""
     import zenoh
 
-    from common.transport import make_config
+    from common.bus.transport import make_config
 
     run.data["t0"] = time.monotonic()
     started = []
@@ -576,7 +576,7 @@ scenario("fuzzed", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz
 @pytest.mark.realtime
 def test_fuzzer_on_every_key_of_a_realtime_run(background):
     """launch.py --clock realtime --duration 30; 20 s of bench.fuzz through --listen."""
-    from common.mcap_io import read_run
+    from common.recording.mcap_io import read_run
 
     run = background["fuzzed"].result()
     out = run.out
@@ -650,7 +650,7 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     recorder, which keeps what it can, parses no more of them than the publisher's byte
     budget and keeps the head of the rest. Each is counted exactly once by every receiver,
     and none of the run's own is; the loop keeps its deadlines and its tracking."""
-    from common.admission import BYTES_PER_S
+    from common.bus.admission import BYTES_PER_S
 
     run = background["flooded"].result()
     assert run.left == [], run.left

@@ -7,8 +7,8 @@ the speed targets live in bench/."""
 import numpy as np
 import pytest
 
-from common.mcap_io import read_recording
-from common.summary import hop_latencies
+from common.recording.mcap_io import read_recording
+from analysis.summary import hop_latencies
 
 from e2e import load_summary, run_launch, wait_no_processes
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from agents.core import SUBSYSTEM_NAMES
-from common.mcap_io import read_recording
-from common.params import RobotParams
-from common.reference import CsvPath, HelixPath
+from common.recording.mcap_io import read_recording
+from common.model.params import RobotParams
+from common.reference.path import CsvPath, HelixPath
 
 from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, run_launch, wait_for, wait_no_processes
 from paths import PATHS, write_csv

@@ -12,8 +12,8 @@ import textwrap
 
 import pytest
 
-from common.mcap_io import McapRecorderWriter, read_messages, read_recording, schema_data
-from common.messages import STATE, TYPES
+from common.recording.mcap_io import McapRecorderWriter, read_messages, read_recording, schema_data
+from common.bus.messages import STATE, TYPES
 from helpers_recorder import ROOT, WAIT_S, event_payload, plan_payload, state_payload
 
 STATE_KEY, PLAN_KEY, EVENT_KEY = "dmpc/rov0/state", "dmpc/rov0/plan/surge", "dmpc/rov0/event"
@@ -121,7 +121,7 @@ def read_recording_bytes(tmp_path, data: bytes):
 WRITER_SCRIPT = textwrap.dedent(
     """
     import sys, time
-    from common.mcap_io import McapRecorderWriter
+    from common.recording.mcap_io import McapRecorderWriter
     from helpers_recorder import state_payload
     w = McapRecorderWriter(sys.argv[1])
     for k in range(50):

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.allocation import ThrustAllocator
-from common.model import discrete_dynamics, dynamics_function, inverse_dynamics, plant_step_function
-from common.params import INITIAL_STATE, RobotParams, ThrusterGeometry
-from common.reference import HelixPath, kinematic_reference
+from common.model.allocation import ThrustAllocator
+from common.model.dynamics import discrete_dynamics, dynamics_function, inverse_dynamics, plant_step_function
+from common.model.params import INITIAL_STATE, RobotParams, ThrusterGeometry
+from common.reference.path import HelixPath, kinematic_reference
 
 P = RobotParams()
 
 
-# -- an independent NumPy oracle, written from the paper's equations (signs restored), not from common/model.py ----------
+# -- an independent NumPy oracle, written from the paper's equations (signs restored), not from common/model/dynamics.py ----------
 def numpy_xdot(p: RobotParams, x, tau):
     x = np.asarray(x, float)
     ph, th, ps = x[3:6]
@@ -179,7 +179,7 @@ def test_feasible_reference_obeys_the_model_and_the_limits(tmp_path):
     """The trajectory optimisation's states follow the controllers' RK4 model from sample
     to sample (collocation is 4th order too), within the input and attitude bounds, and
     stay on the helix once the start-up transient is over."""
-    from common.feasible import FeasibleSettings, solve_feasible_reference
+    from common.reference.feasible import FeasibleSettings, solve_feasible_reference
 
     fs = FeasibleSettings()
     fr = solve_feasible_reference(P, HelixPath(), INITIAL_STATE, 0.1, 200, fs, cache_dir=tmp_path)

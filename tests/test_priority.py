@@ -1,4 +1,4 @@
-"""Scheduling tiers (common.priority): the plan launch.py makes, with and without the
+"""Scheduling tiers (common.process.priority): the plan launch.py makes, with and without the
 privilege to raise priorities, and what real processes of a run are given (read back from
 /proc). A restarted controller's warm-up tier is checked in test_faults.py (the killed run)."""
 from __future__ import annotations
@@ -11,9 +11,9 @@ import time
 import pytest
 from e2e import launch_cmd, load_summary, processes_of_run, wait_for, wait_no_processes
 
-from common import priority
-from common.priority import Tier
-from common.transport import free_port
+from common.process import priority
+from common.process.priority import Tier
+from common.bus.transport import free_port
 
 ROOT_USER = hasattr(os, "geteuid") and os.geteuid() == 0
 
@@ -121,7 +121,7 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
 def test_the_background_tier_only_ever_lowers_a_process():
     """launch.py report puts itself in the background tier (nice 10); a process that was
     already lower stays where it was."""
-    code = "import os; from common import priority; priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
+    code = "import os; from common.process import priority; priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
     base = os.getpriority(os.PRIO_PROCESS, 0)
     for start in (0, 15):  # nice -n is relative to ours
         out = subprocess.run(["nice", "-n", str(start), sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -13,10 +13,10 @@ import time
 import pytest
 import zenoh
 
-from common.foxglove import FoxgloveTopics
-from common.keys import Keys
-from common.mcap_io import read_recording
-from common.messages import TYPES
+from common.recording.foxglove import FoxgloveTopics
+from common.bus.keys import Keys
+from common.recording.mcap_io import read_recording
+from common.bus.messages import TYPES
 from helpers_recorder import (
     ROOT, WAIT_S, event_payload, path_payload, plan_payload, recording_session, state_payload, thrust_payload, wait_until,
 )
@@ -161,7 +161,7 @@ def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
     (["recorder"], "--out"),
 ])
 def test_bad_command_line_is_one_line_and_exit_2(tmp_path, args, message):
-    proc = subprocess.run([sys.executable, "-m", "common.recorder", *args], cwd=tmp_path, capture_output=True, text=True, timeout=WAIT_S, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    proc = subprocess.run([sys.executable, "-m", "recorder", *args], cwd=tmp_path, capture_output=True, text=True, timeout=WAIT_S, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.model import dynamics_function
-from common.params import INITIAL_STATE, RobotParams
-from common.reference import CsvPath, HelixPath, PathError, check_path, kinematic_reference
+from common.model.dynamics import dynamics_function
+from common.model.params import INITIAL_STATE, RobotParams
+from common.reference.path import CsvPath, HelixPath, PathError, check_path, kinematic_reference
 
 from paths import circle, weave, write_csv
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from common.mcap_io import read_messages
+from common.recording.mcap_io import read_messages
 
 from e2e import ROOT, run_launch
 
@@ -64,7 +64,7 @@ def test_report_rejects_a_missing_recording(tmp_path):
 
 def test_summary_takes_the_first_copy_of_a_step():
     """A re-sent, duplicated or replayed state/plan/thrust counts once: the first copy."""
-    from common.summary import summarise
+    from analysis.summary import summarise
 
     def st(k, x):
         return {"seq": k, "t": k * 0.1, "eta": [x, 0, 0, 0, 0, 0], "nu": [0] * 6, "eta_ref": [0] * 6, "nu_ref": [0] * 6, "final": False}

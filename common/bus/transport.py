@@ -33,13 +33,13 @@ def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client"
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --listen/--connect are applied on top")
     g.add_argument("--mode", choices=("peer", "client", "router"), default=mode_default, help=f"Zenoh mode (default {mode_default})")
     f = parser.add_argument_group("Fault injection (testing aid)")
-    f.add_argument("--faults", metavar="SPEC", default=None, help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/faults.py)")
+    f.add_argument("--faults", metavar="SPEC", default=None, help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/bus/faults.py)")
     f.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injector (default 0)")
 
 
 def faults_from_args(args, role: str):
     """The FaultInjector of ``--faults`` (None without); a bad spec is a one-line ValueError."""
-    from .faults import FaultInjector, parse_faults
+    from common.bus.faults import FaultInjector, parse_faults
 
     rules = parse_faults(getattr(args, "faults", None))
     return FaultInjector(rules, getattr(args, "fault_seed", 0), role) if rules else None
@@ -110,7 +110,7 @@ class Inbox:
     MAX_REJECT_KEYS = 64
 
     def reject(self, reason: str, key: str | None = None) -> None:
-        """Count one rejected message: by reason (``common.messages.REASONS``) and by the
+        """Count one rejected message: by reason (``common.bus.messages.REASONS``) and by the
         key it came on (at most ``MAX_REJECT_KEYS`` keys by name: a flood on ever new keys
         cannot grow the counts)."""
         with self._cv:

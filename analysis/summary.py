@@ -154,7 +154,7 @@ def _counts(d) -> dict:
 
 def rejected_messages(events) -> dict:
     """``rejected_messages`` of summary.json: every process's rejected messages, from the
-    last of its ``rejected`` events (``common.rejections``: cumulative counts, by reason and
+    last of its ``rejected`` events (``common.bus.rejections``: cumulative counts, by reason and
     by key; the recorder's are the invalid payloads it kept), or from a larger total in its
     ``finished`` event's ``data.rejected_messages`` (by reason; the plant's). Returns
     ``{"total", "by_reason", "by_process": {source: {"total", "by_reason", "by_key"}}}``."""

@@ -13,7 +13,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .params import ACTUATED_INDEX, RobotParams
+from common.model.params import ACTUATED_INDEX, RobotParams
 
 NX = 12  #: state dimension
 NTAU = 6  #: generalised-force dimension

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 
-from .params import DT
+from common.model.params import DT
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .mcap_io import read_run
-from .params import RobotParams
-from .summary import SETTLE_TIME_S, summarise
+from common.recording.mcap_io import read_run
+from common.model.params import RobotParams
+from analysis.summary import SETTLE_TIME_S, summarise
 
 #: the paper's Table 2 (MATLAB fmincon, i7-10700), s per update
 PAPER_TABLE2 = {"cmpc": 0.3729, "dmpc": 0.0348}

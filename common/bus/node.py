@@ -11,10 +11,10 @@ import time
 
 import zenoh
 
-from .faults import FaultInjector
-from .keys import Keys
-from .messages import EVENT, MessageError, MessageType
-from .priority import become_ready
+from common.bus.faults import FaultInjector
+from common.bus.keys import Keys
+from common.bus.messages import EVENT, MessageError, MessageType
+from common.process.priority import become_ready
 
 
 class Node:
@@ -58,7 +58,7 @@ class Node:
     def declare_ready(self) -> None:
         """Declare this process's liveliness token: it is ready to take part in the run.
         First it takes the control tier that launch.py gave it for then (it warmed up at a
-        lower priority: ``common.priority``)."""
+        lower priority: ``common.process.priority``)."""
         said = become_ready()
         if said:
             log(self.role, said)

@@ -23,9 +23,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .model import NU, NX, dynamics_function
-from .params import RobotParams
-from .reference import Path3D, kinematic_reference
+from common.model import dynamics
+from common.model.dynamics import NU, NX, dynamics_function
+from common.model.params import RobotParams
+from common.reference.path import Path3D, kinematic_reference
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def solve_feasible_reference(
     key = None
     if cache_dir is not None:
         # the key covers the inputs and the code that computes the answer (model, this file)
-        code = b"".join(Path(__file__).with_name(n).read_bytes() for n in ("model.py", "feasible.py"))
+        code = b"".join(Path(f).read_bytes() for f in (dynamics.__file__, __file__))
         blob = json.dumps(
             [repr(params), asdict(settings), np.round(pos_ref, 12).tolist(), list(map(float, x0)), dt],
         ).encode() + hashlib.sha256(code).digest()

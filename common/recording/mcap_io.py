@@ -3,12 +3,12 @@
 Layout of a recording:
 
 - one JSON Schema per message type, schema encoding ``jsonschema``: ``dmpc.<type>`` (from
-  ``common.messages``) and the Foxglove ``foxglove.*`` schemas (``common.foxglove``);
+  ``common.bus.messages``) and the Foxglove ``foxglove.*`` schemas (``common.recording.foxglove``);
 - one channel per topic, message encoding ``json``; topics are the run's key expressions;
 - ``log_time`` is the recorder's receive time and ``publish_time`` the sender's
   ``stamp_ns``, both ns since the Unix epoch;
 - chunks compressed with zstd, flushed by the recorder at least every
-  ``common.recorder.FLUSH_INTERVAL_S`` (0.5 s) and after each of the plant's events, so a
+  ``recorder.core.FLUSH_INTERVAL_S`` (0.5 s) and after each of the plant's events, so a
   file whose writer died before ``finish()`` still gives back every flushed chunk
   (``read_recording`` falls back to a stream reader for such files);
 - a run's recording is one or more segments in its run directory: ``run.mcap``, then
@@ -36,8 +36,8 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from . import foxglove
-from .messages import TYPES, MessageError
+from common.recording import foxglove
+from common.bus.messages import TYPES, MessageError
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"

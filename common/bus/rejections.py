@@ -1,6 +1,6 @@
 """Rejected messages, announced: each receiving process publishes its cumulative counts.
 
-A process that rejects messages (``Inbox.reject``, reasons from ``common.messages.REASONS``)
+A process that rejects messages (``Inbox.reject``, reasons from ``common.bus.messages.REASONS``)
 publishes an ``event`` of kind ``rejected``, level ``warning``, whose ``data`` is its
 CUMULATIVE count so far::
 
@@ -9,7 +9,7 @@ CUMULATIVE count so far::
 at most once per ``interval_s`` (1 s) and only when the counts changed, from a small timer
 thread (never from a Zenoh callback: a publication may block under congestion), and once
 more on ``publish`` / ``close`` at the end of the run. A reader takes the last such event of
-each source (``common.summary``). Nothing is published while nothing was rejected.
+each source (``analysis.summary``). Nothing is published while nothing was rejected.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The recorder process: every message of a run, and the Foxglove view of it, into one MCAP.
 
-    python -m common.recorder recorder --robot rov0 --out run.mcap --connect tcp/127.0.0.1:7447
+    python -m recorder recorder --robot rov0 --out run.mcap --connect tcp/127.0.0.1:7447
 
 It subscribes to ``dmpc/<robot>/**``. The Zenoh callback only enqueues (key, payload bytes,
 receive time); one writer thread writes each message with ``log_time`` = receive time and
@@ -15,8 +15,8 @@ it: same route, FIFO), on SIGINT and on SIGTERM.
 
 Invalid and oversized payloads (hostile input): a payload that is not a valid message of
 its key's type is written as it came, on its topic (so a recording shows what was on the
-bus), and counted by reason (``common.messages.REASONS``) and key. A payload larger than
-its type's cap (``common.messages.max_bytes_for_key``: 256 KiB, 2 MiB for ``path``) is
+bus), and counted by reason (``common.bus.messages.REASONS``) and key. A payload larger than
+its type's cap (``common.bus.messages.max_bytes_for_key``: 256 KiB, 2 MiB for ``path``) is
 not kept whole: its size is checked in the Zenoh callback, before it is copied into the
 queue, and only its first ``RECORD_HEAD_BYTES`` go in, as one JSON record on
 ``dmpc/<robot>/recorder/truncated`` (``{"key", "size", "reason": "oversize", "head"}``),
@@ -25,10 +25,10 @@ backstop, while more than ``MAX_QUEUED_BYTES`` wait in the queue (the disk is sl
 the bus), any payload larger than ``RECORD_HEAD_BYTES`` is recorded the same way with
 reason ``backlog`` (counted apart, in ``backlog``: it may have been valid): memory stays
 bounded and nothing is dropped silently. A publisher beyond its budget
-(``common.admission``: a flood) has the rest of its payloads recorded the same way, reason
+(``common.bus.admission``: a flood) has the rest of its payloads recorded the same way, reason
 ``rate_limited``, counted like a rejection. The recorder rejects nothing, so it publishes
 nothing; it writes its counts into the recording itself, as ``event`` messages of source
-``recorder``, kind ``rejected`` (``common.rejections``: cumulative, at most one a second
+``recorder``, kind ``rejected`` (``common.bus.rejections``: cumulative, at most one a second
 while they change, and a last one when it stops), which summary.json reads with the
 others'.
 """
@@ -45,13 +45,13 @@ from dataclasses import dataclass
 
 import orjson
 
-from .admission import Gate
-from .foxglove import FoxgloveDeriver
-from .keys import Keys, check_robot
-from .mcap_io import McapRecorderWriter, dmpc_schema_name
-from .messages import EVENT, OVERSIZE, PATH, RATE_LIMITED, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
-from .rejections import EVENT_KIND as REJECTED_KIND
-from .rejections import INTERVAL_S as REJECTED_INTERVAL_S
+from common.bus.admission import Gate
+from common.recording.foxglove import FoxgloveDeriver
+from common.bus.keys import Keys, check_robot
+from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
+from common.bus.messages import EVENT, OVERSIZE, PATH, RATE_LIMITED, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
+from common.bus.rejections import EVENT_KIND as REJECTED_KIND
+from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
 
 ROLE = "recorder"
 #: seconds recorded after the plant's finished event (the other processes' last events)
@@ -75,7 +75,7 @@ class RecorderConfig:
 
     robot: str
     out: str
-    zenoh_config: object  #: a zenoh.Config (see common.transport.make_config)
+    zenoh_config: object  #: a zenoh.Config (see common.bus.transport.make_config)
     flush_interval_s: float = FLUSH_INTERVAL_S
 
 
@@ -314,10 +314,10 @@ def main(config: RecorderConfig) -> int:
 
     Raises ``ValueError`` (one line) if the output file or the Zenoh session cannot be
     opened."""
-    from .node import die_with_parent
-    from .transport import open_session  # zenoh is imported only by the process
+    from common.bus.node import die_with_parent
+    from common.bus.transport import open_session  # zenoh is imported only by the process
 
-    die_with_parent()  # its scheduling tier is launch.py's to set (common.priority)
+    die_with_parent()  # its scheduling tier is launch.py's to set (common.process.priority)
 
     keys = Keys(config.robot)
     try:
@@ -375,8 +375,8 @@ def _run_metadata(config: RecorderConfig) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .cli import Parser
-    from .transport import add_zenoh_args
+    from common.process.cli import Parser
+    from common.bus.transport import add_zenoh_args
 
     p = Parser(prog=ROLE, description="Record every message of a run to MCAP (with Foxglove topics).")
     p.add_argument("role", choices=[ROLE], help="the role name (so ps shows it): recorder")
@@ -389,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_argv(argv=None) -> RecorderConfig:
     """Parse the command line; bad input exits 2 with a one-line message."""
-    from .transport import config_from_args
+    from common.bus.transport import config_from_args
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -406,12 +406,3 @@ def config_from_argv(argv=None) -> RecorderConfig:
     except ValueError as exc:
         parser.error(str(exc))
     return RecorderConfig(args.robot, args.out, conf, args.flush_interval)
-
-
-if __name__ == "__main__":
-    _config = config_from_argv()
-    try:
-        sys.exit(main(_config))
-    except ValueError as _exc:
-        log(f"error: {_exc}")
-        sys.exit(2)

@@ -24,7 +24,7 @@ so each Zenoh callback first asks a ``Gate``, cheapest check first:
   ~80 us to deliver but only ~6 us to reject, so little is saved below it anyway.
 
 Then, in the caller, by its key where the key alone says no (a plan on the key of a
-controller that is not a peer; ``common.messages.decode_on_key`` for keys of no message).
+controller that is not a peer; ``common.bus.messages.decode_on_key`` for keys of no message).
 
 What Zenoh itself spends delivering a message to the callback (~80 us of CPU per message
 and subscriber on these machines) is spent before any of this; only the router could drop
@@ -37,7 +37,7 @@ import os
 import threading
 import time
 
-from .messages import OVERSIZE, PLAN, RATE_LIMITED, REFERENCE, horizon_max_bytes, max_bytes_for_key, type_for_key
+from common.bus.messages import OVERSIZE, PLAN, RATE_LIMITED, REFERENCE, horizon_max_bytes, max_bytes_for_key, type_for_key
 
 #: a publisher's sustained budget at one receiving process, messages a second
 MSGS_PER_S = 5000.0

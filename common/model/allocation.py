@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import ThrusterGeometry
+from common.model.params import ThrusterGeometry
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import orjson
 
-from .keys import CONTROLLERS
-from .params import DT, RobotParams
+from common.bus.keys import CONTROLLERS
+from common.model.params import DT, RobotParams
 
 # -- reasons a message is rejected (contract: the keys of summary.json rejected_messages) ---
 OVERSIZE = "oversize"  #: payload larger than its type's max_bytes (not parsed)
@@ -45,7 +45,7 @@ KEY_MISMATCH = "key_mismatch"  #: published on another key than its content says
 STALE_SEQ = "stale_seq"  #: seq older than what the receiver has moved past (a replay)
 FUTURE_SEQ = "future_seq"  #: seq further ahead than any legitimate sender can be
 DUPLICATE = "duplicate"  #: a second message for a slot already filled (the first one wins)
-RATE_LIMITED = "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.admission)
+RATE_LIMITED = "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.bus.admission)
 REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE, RATE_LIMITED)
 
 #: largest payload of a plan or a reference, bytes: the largest legitimate ones, at the
@@ -74,9 +74,9 @@ STATE_BOUND = (1e4, 1e4, 1e4, 1.5, 1.5, 1e4) + (100.0,) * 6
 #: bound of forces and moments that are not limited by the actuators (reference feed-forward
 #: of the kinematic target, disturbance, tau), N or N m
 FORCE_BOUND = 1e4
-#: limits of the actuated generalised forces [X, Z, K, M, N] (common.params), N and N m
+#: limits of the actuated generalised forces [X, Z, K, M, N] (common.model.params), N and N m
 TAU_MAX = tuple(float(v) for v in _P.tau_max)
-#: limits of the thrusts T1..T5 (common.params), N
+#: limits of the thrusts T1..T5 (common.model.params), N
 THRUST_MAX = tuple(float(v) for v in _P.geometry.thrust_max)
 _REL = 1 + 1e-9  #: a limit is met up to rounding
 

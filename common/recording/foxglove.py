@@ -23,7 +23,7 @@ import math
 from functools import lru_cache
 from pathlib import Path
 
-from .keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
+from common.bus.keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
 
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 FRAME_TRANSFORM = "foxglove.FrameTransform"
@@ -65,7 +65,7 @@ def timestamp(stamp_ns: int) -> dict:
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> dict:
     """Unit quaternion {x, y, z, w} of the ZYX Euler angles (rad): roll ``phi`` about x,
     pitch ``theta`` about y, yaw ``psi`` about z, composed Rz(psi) Ry(theta) Rx(phi) — the
-    body-to-NED rotation Rzyx of Fossen (``common.model.rotation_J1``)."""
+    body-to-NED rotation Rzyx of Fossen (``common.model.dynamics.rotation_J1``)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
     cp, sp = math.cos(theta / 2), math.sin(theta / 2)
     cy, sy = math.cos(psi / 2), math.sin(psi / 2)

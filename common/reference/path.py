@@ -5,7 +5,7 @@ kinematic reference of the paper's Section 3 is derived, in its consistent "leve
 phi_R = theta_R = 0, psi_R = atan2(y_dot, x_dot) unwrapped in time,
 u_R = |horizontal velocity|, v_R = 0, w_R = z_dot, p_R = q_R = 0, r_R = psi_R_dot. That
 reference satisfies eta_dot = J(eta) nu exactly but is not dynamically feasible (the robot
-has no sway thruster); see ``common.feasible`` for a feasible one.
+has no sway thruster); see ``common.reference.feasible`` for a feasible one.
 """
 from __future__ import annotations
 

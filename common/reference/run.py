@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .feasible import FeasibleSettings, solve_feasible_reference
-from .model import actuated, inverse_dynamics
-from .params import RobotParams
-from .reference import Path3D, check_path, kinematic_reference
+from common.reference.feasible import FeasibleSettings, solve_feasible_reference
+from common.model.dynamics import actuated, inverse_dynamics
+from common.model.params import RobotParams
+from common.reference.path import Path3D, check_path, kinematic_reference
 
 
 def default_cache_dir() -> Path:

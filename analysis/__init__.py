@@ -1,0 +1,1 @@
+"""Analysis of recordings: the run summary, the paper's figures and report."""

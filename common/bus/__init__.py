@@ -1,0 +1,1 @@
+"""The bus: key expressions, message types and their codec, Zenoh sessions, nodes, admission, faults, rejections."""

@@ -1,0 +1,1 @@
+"""What every controller shares: MPC settings and weights, and the controller registry."""

@@ -1,0 +1,1 @@
+"""Process plumbing: the command line, scheduling tiers."""
