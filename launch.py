@@ -10,6 +10,7 @@ token, shows progress while the plant steps the clock, stops everything (SIGINT 
 SIGTERM -> SIGKILL) and writes ``summary.json`` beside the MCAP recording, computed from
 the recording alone.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,18 +26,25 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.process import priority
 from common.bus.admission import Gate
-from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
+from common.bus.faults import parse_faults
 from common.bus.keys import check_robot
 from common.bus.messages import EVENT, STATE, MessageError, decode_on_key
-from common.bus.rejections import RejectionReporter
 from common.bus.node import Node
-from common.model.params import DT, INITIAL_STATE
-from common.reference.path import check_path, load_path
+from common.bus.rejections import RejectionReporter
+from common.bus.transport import (
+    Inbox,
+    add_zenoh_args,
+    check_endpoint,
+    free_port,
+    make_config,
+    open_session,
+)
 from common.control.settings import WEIGHT_SETS, default_mixing
-from common.bus.faults import parse_faults
-from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, free_port, make_config, open_session
+from common.model.params import DT, INITIAL_STATE
+from common.process import priority
+from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
+from common.reference.path import check_path, load_path
 
 HERE = Path(__file__).resolve().parent
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
@@ -50,28 +58,105 @@ def build_parser() -> Parser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         epilog="Also: 'python launch.py study --out DIR' runs the paper's experiments and writes the report; 'python launch.py report RUN.mcap ... --out DIR' draws the paper's figures from recordings.",
     )
-    ap.add_argument("--controller", choices=["dmpc", "cmpc", "bsc"], default="dmpc", help="control scheme: distributed MPC (five agents), or a baseline in one process: centralised MPC, backstepping")
-    ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds")
-    ap.add_argument("--rounds", type=int_in(1, 50), default=None, help="plan exchange rounds per step (default: 3 for coop, 1 for paper)")
-    ap.add_argument("--mixing", type=fraction, default=None, help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: min(0.5, 3/N) coop, 1 paper)")
-    ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned", help="MPC weight set")
-    ap.add_argument("--target", choices=["feasible", "kinematic"], default="feasible", help="what the controllers track: a feasible trajectory optimisation of the path, or the paper's kinematic reference")
+    ap.add_argument(
+        "--controller",
+        choices=["dmpc", "cmpc", "bsc"],
+        default="dmpc",
+        help="control scheme: distributed MPC (five agents), or a baseline in one process: centralised MPC, backstepping",
+    )
+    ap.add_argument(
+        "--dmpc",
+        choices=["paper", "coop"],
+        default="coop",
+        help="DMPC formulation: the paper's Section 4, or cooperative with several exchange rounds",
+    )
+    ap.add_argument(
+        "--rounds",
+        type=int_in(1, 50),
+        default=None,
+        help="plan exchange rounds per step (default: 3 for coop, 1 for paper)",
+    )
+    ap.add_argument(
+        "--mixing",
+        type=fraction,
+        default=None,
+        help="alpha: new plan = alpha*solution + (1-alpha)*previous (default: min(0.5, 3/N) coop, 1 paper)",
+    )
+    ap.add_argument(
+        "--weights", choices=sorted(WEIGHT_SETS), default="tuned", help="MPC weight set"
+    )
+    ap.add_argument(
+        "--target",
+        choices=["feasible", "kinematic"],
+        default="feasible",
+        help="what the controllers track: a feasible trajectory optimisation of the path, or the paper's kinematic reference",
+    )
     ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp", help="subproblem solver")
-    ap.add_argument("--reference", default="helix", help="'helix' or a CSV file with header t,x,y,z (s, m, NED)")
+    ap.add_argument(
+        "--reference", default="helix", help="'helix' or a CSV file with header t,x,y,z (s, m, NED)"
+    )
     ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time, s")
-    ap.add_argument("--horizon", type=int_in(1, 100), default=6, help="prediction horizon N, samples of 0.1 s")
-    ap.add_argument("--disturbance", choices=["none", "paper"], default="none", help="the paper's periodic disturbance (body-frame forces)")
-    ap.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="lockstep: the plant waits for every plan (deterministic); realtime: the plant ticks every 0.1 s of wall time and covers a late plan with the previous one, shifted")
-    ap.add_argument("--deadline", type=fraction, default=0.8, help="realtime: fraction of the period after the state by which plans must be in")
+    ap.add_argument(
+        "--horizon", type=int_in(1, 100), default=6, help="prediction horizon N, samples of 0.1 s"
+    )
+    ap.add_argument(
+        "--disturbance",
+        choices=["none", "paper"],
+        default="none",
+        help="the paper's periodic disturbance (body-frame forces)",
+    )
+    ap.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        default="lockstep",
+        help="lockstep: the plant waits for every plan (deterministic); realtime: the plant ticks every 0.1 s of wall time and covers a late plan with the previous one, shifted",
+    )
+    ap.add_argument(
+        "--deadline",
+        type=fraction,
+        default=0.8,
+        help="realtime: fraction of the period after the state by which plans must be in",
+    )
     ap.add_argument("--robot", default="rov0", help="robot name: keys are dmpc/<robot>/...")
     ap.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
-    ap.add_argument("--plan-timeout", type=positive_float, default=10.0, help="seconds the plant waits for a plan before failing the run")
-    ap.add_argument("--startup-timeout", type=positive_float, default=180.0, help="seconds to wait for every process to be ready")
+    ap.add_argument(
+        "--plan-timeout",
+        type=positive_float,
+        default=10.0,
+        help="seconds the plant waits for a plan before failing the run",
+    )
+    ap.add_argument(
+        "--startup-timeout",
+        type=positive_float,
+        default=180.0,
+        help="seconds to wait for every process to be ready",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    ap.add_argument("--restarts", type=int_in(0, 100), default=3, help="times a controller or the recorder that dies or hangs during the run is restarted before the run fails")
-    ap.add_argument("--priorities", choices=["on", "off"], default="on", help="scheduling tiers: the plant, controllers and router first, the recorder next, a (re)started process warming up last (docs/realtime.md); off: all at launch.py's")
-    ap.add_argument("--rt-priority", type=int_in(1, 99), default=None, metavar="P", help="run the control tier under SCHED_FIFO priority P (needs root or CAP_SYS_NICE; off by default)")
-    ap.add_argument("--slow", metavar="CONTROLLER:MS:EVERY", default=None, help="testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step")
+    ap.add_argument(
+        "--restarts",
+        type=int_in(0, 100),
+        default=3,
+        help="times a controller or the recorder that dies or hangs during the run is restarted before the run fails",
+    )
+    ap.add_argument(
+        "--priorities",
+        choices=["on", "off"],
+        default="on",
+        help="scheduling tiers: the plant, controllers and router first, the recorder next, a (re)started process warming up last (docs/realtime.md); off: all at launch.py's",
+    )
+    ap.add_argument(
+        "--rt-priority",
+        type=int_in(1, 99),
+        default=None,
+        metavar="P",
+        help="run the control tier under SCHED_FIFO priority P (needs root or CAP_SYS_NICE; off by default)",
+    )
+    ap.add_argument(
+        "--slow",
+        metavar="CONTROLLER:MS:EVERY",
+        default=None,
+        help="testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step",
+    )
     add_zenoh_args(ap, mode_default="router")
     return ap
 
@@ -82,7 +167,9 @@ class ProcSpec:
     argv: list
     critical: bool = True  #: its failure ends the run (unless it can be restarted)
     restartable: bool = False  #: launch.py restarts it when it dies or hangs (bounded)
-    tier: str = "control"  #: its scheduling tier once ready (common.process.priority); it warms up below
+    tier: str = (
+        "control"  #: its scheduling tier once ready (common.process.priority); it warms up below
+    )
 
 
 @dataclass
@@ -111,7 +198,9 @@ def parse_slow(text: str | None):
     except (IndexError, ValueError):
         raise ValueError(f"--slow expects CONTROLLER:MS:EVERY, got {text!r}") from None
     if name not in SUBSYSTEMS or not (ms > 0) or every < 1 or len(parts) != 3:
-        raise ValueError(f"--slow expects CONTROLLER:MS:EVERY with a subsystem, MS > 0, EVERY >= 1, got {text!r}")
+        raise ValueError(
+            f"--slow expects CONTROLLER:MS:EVERY with a subsystem, MS > 0, EVERY >= 1, got {text!r}"
+        )
     return name, ms, every
 
 
@@ -121,13 +210,86 @@ def process_specs(cfg, connect: str, mcap: Path) -> list[ProcSpec]:
     common = ["--robot", cfg.robot]
     rounds = cfg.rounds or (1 if cfg.dmpc == "paper" else 3)
     mixing = cfg.mixing or default_mixing(cfg.dmpc, cfg.horizon)
-    specs = [ProcSpec("recorder", [PYTHON, "-m", "recorder", "recorder", *common, "--out", str(mcap), *zen], restartable=True, tier="record")]
+    specs = [
+        ProcSpec(
+            "recorder",
+            [PYTHON, "-m", "recorder", "recorder", *common, "--out", str(mcap), *zen],
+            restartable=True,
+            tier="record",
+        )
+    ]
     slow = parse_slow(cfg.slow)
     controllers = list(SUBSYSTEMS) if cfg.controller == "dmpc" else [cfg.controller]
     for name in controllers:
-        extra = ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])] if slow and slow[0] == name else []
-        specs.append(ProcSpec(name, [PYTHON, "-m", "agents", name, *common, *extra, "--dmpc", cfg.dmpc, "--rounds", str(rounds), "--mixing", str(mixing), "--horizon", str(cfg.horizon), "--weights", cfg.weights, "--solver", cfg.solver, "--clock", cfg.clock, *faults, *zen], restartable=True))
-    specs.append(ProcSpec("plant", [PYTHON, "-m", "plant", "plant", *common, "--reference", cfg.reference, "--duration", str(cfg.duration), "--horizon", str(cfg.horizon), "--target", cfg.target, "--disturbance", cfg.disturbance, "--controllers", ",".join(controllers), "--clock", cfg.clock, "--deadline", str(cfg.deadline), "--plan-timeout", str(cfg.plan_timeout), "--startup-timeout", str(cfg.startup_timeout), *faults, *zen]))
+        extra = (
+            ["--delay-ms", str(slow[1]), "--delay-every", str(slow[2])]
+            if slow and slow[0] == name
+            else []
+        )
+        specs.append(
+            ProcSpec(
+                name,
+                [
+                    PYTHON,
+                    "-m",
+                    "agents",
+                    name,
+                    *common,
+                    *extra,
+                    "--dmpc",
+                    cfg.dmpc,
+                    "--rounds",
+                    str(rounds),
+                    "--mixing",
+                    str(mixing),
+                    "--horizon",
+                    str(cfg.horizon),
+                    "--weights",
+                    cfg.weights,
+                    "--solver",
+                    cfg.solver,
+                    "--clock",
+                    cfg.clock,
+                    *faults,
+                    *zen,
+                ],
+                restartable=True,
+            )
+        )
+    specs.append(
+        ProcSpec(
+            "plant",
+            [
+                PYTHON,
+                "-m",
+                "plant",
+                "plant",
+                *common,
+                "--reference",
+                cfg.reference,
+                "--duration",
+                str(cfg.duration),
+                "--horizon",
+                str(cfg.horizon),
+                "--target",
+                cfg.target,
+                "--disturbance",
+                cfg.disturbance,
+                "--controllers",
+                ",".join(controllers),
+                "--clock",
+                cfg.clock,
+                "--deadline",
+                str(cfg.deadline),
+                "--plan-timeout",
+                str(cfg.plan_timeout),
+                "--startup-timeout",
+                str(cfg.startup_timeout),
+                *faults,
+                *zen,
+            ],
+        )
+    )
     return specs
 
 
@@ -154,7 +316,17 @@ class Supervisor:
         log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
         if attempt:
             log.write(f"--- launch.py: restart {attempt} ---\n")
-        p = subprocess.Popen(spec.argv, cwd=HERE, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, text=True, bufsize=1)
+        p = subprocess.Popen(
+            spec.argv,
+            cwd=HERE,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            text=True,
+            bufsize=1,
+        )
         if tiers.enabled:  # before it has started a thread of its own: they inherit it
             priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
             tiers.roles[spec.role] = "warmup, then control" if warm else spec.tier
@@ -172,11 +344,19 @@ class Supervisor:
                 del proc.lines[:-50]
                 text = line if line.startswith("[") else f"[{proc.spec.role}] {line}"
                 with self.lock:
-                    print("\r\033[K" + text if sys.stderr.isatty() else text, file=sys.stderr, flush=True)
+                    print(
+                        "\r\033[K" + text if sys.stderr.isatty() else text,
+                        file=sys.stderr,
+                        flush=True,
+                    )
 
     def failed(self) -> list[tuple[str, int]]:
         """Critical processes that have exited (role, code)."""
-        return [(r, p.popen.returncode) for r, p in self.procs.items() if p.popen.poll() is not None and p.spec.critical]
+        return [
+            (r, p.popen.returncode)
+            for r, p in self.procs.items()
+            if p.popen.poll() is not None and p.spec.critical
+        ]
 
     def wait(self, role: str, timeout: float) -> int | None:
         try:
@@ -262,13 +442,21 @@ class Restarter:
             gone = code is None and role in self.ready and role not in alive
             if not gone:
                 self.missing_since.pop(role, None)
-            if gone and time.monotonic() - self.missing_since.setdefault(role, time.monotonic()) > HANG_GRACE_S:
+            if (
+                gone
+                and time.monotonic() - self.missing_since.setdefault(role, time.monotonic())
+                > HANG_GRACE_S
+            ):
                 reason = "hung (its liveliness token expired)"
                 self.sup.kill(role)
             elif code == 0:  # a clean exit: it saw the run's end (or was told to stop)
                 continue
             elif code is not None:
-                reason = f"killed by {signal.Signals(-code).name}" if code < 0 and -code in signal.valid_signals() else f"exited with code {code}"
+                reason = (
+                    f"killed by {signal.Signals(-code).name}"
+                    if code < 0 and -code in signal.valid_signals()
+                    else f"exited with code {code}"
+                )
             else:
                 continue
             n = self.count.get(role, 0) + 1
@@ -285,11 +473,30 @@ class Restarter:
             self.missing_since.pop(role, None)
             self.sup.start(spec, attempt=n)
             with self.sup.lock:
-                print(f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})", file=sys.stderr, flush=True)
-            self.pending[role] = {"role": role, "attempt": n, "limit": self.limit, "reason": reason, "step": self.seq, "wall_ns": time.time_ns()}
+                print(
+                    f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            self.pending[role] = {
+                "role": role,
+                "attempt": n,
+                "limit": self.limit,
+                "reason": reason,
+                "step": self.seq,
+                "wall_ns": time.time_ns(),
+            }
         for role in [r for r in self.pending if r in self.ready and "recorder" in self.ready]:
             d = self.pending.pop(role)
-            self.node.event("restart", f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s", "warning", self.seq, self.seq * DT, data=d, stderr=False)
+            self.node.event(
+                "restart",
+                f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of {d['limit']}), back after {(time.time_ns() - d['wall_ns']) / 1e9:.1f} s",
+                "warning",
+                self.seq,
+                self.seq * DT,
+                data=d,
+                stderr=False,
+            )
         return None
 
     def flush_events(self, timeout: float = 5.0) -> None:
@@ -373,7 +580,9 @@ def main(cfg) -> int:
         # what launch.py (the router's process) decodes is gated and counted like the others
         counts = Inbox()
         gate = Gate(counts.reject)
-        reporter = RejectionReporter(node, counts.rejections, lambda: (restarter.seq, restarter.seq * DT))
+        reporter = RejectionReporter(
+            node, counts.rejections, lambda: (restarter.seq, restarter.seq * DT)
+        )
 
         def decoded(sample, mtype):
             key = str(sample.key_expr)
@@ -405,30 +614,53 @@ def main(cfg) -> int:
         try:
             node.subscribe(node.keys.state, on_state)
             node.subscribe(node.keys.event, on_event)
-            print(f"[launch] run directory {out}; Zenoh router on {', '.join(listen)}", file=sys.stderr, flush=True)
+            print(
+                f"[launch] run directory {out}; Zenoh router on {', '.join(listen)}",
+                file=sys.stderr,
+                flush=True,
+            )
             print(f"[launch] priorities: {tiers.describe()}", file=sys.stderr, flush=True)
             for spec in process_specs(cfg, connect_endpoint(listen[0]), mcap):
                 sup.start(spec)
             roles = set(sup.procs)
-            missing = node.wait_alive(roles, cfg.startup_timeout, lambda: interrupted["flag"] or bool(sup.failed()))
+            missing = node.wait_alive(
+                roles, cfg.startup_timeout, lambda: interrupted["flag"] or bool(sup.failed())
+            )
             if not interrupted["flag"] and not sup.failed():
                 if missing:
-                    outcome["error"] = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
+                    outcome["error"] = (
+                        f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
+                    )
                 else:
-                    print(f"[launch] all {len(roles)} processes ready after {time.monotonic() - t_start:.1f} s", file=sys.stderr, flush=True)
+                    print(
+                        f"[launch] all {len(roles)} processes ready after {time.monotonic() - t_start:.1f} s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
             # the run: until the plant exits, something fails, or Ctrl-C
             while outcome["error"] is None and not interrupted["flag"]:
                 code = sup.wait("plant", 0.2)
                 if code is not None:
                     if code != 0:
-                        outcome["error"] = outcome["error"] or f"plant exited with code {code}: {sup.tail('plant')}"
+                        outcome["error"] = (
+                            outcome["error"]
+                            or f"plant exited with code {code}: {sup.tail('plant')}"
+                        )
                     break
                 # after the plant's finished event the others end on their own (code 0);
                 # before it, a controller or the recorder that dies or hangs is restarted
                 if not outcome["finished"]:
                     outcome["error"] = outcome["error"] or restarter.check()
-                bad = [(r, c) for r, c in sup.failed() if r != "plant" and not sup.procs[r].spec.restartable]
-                bad += [(r, c) for r, c in sup.failed() if outcome["finished"] and c != 0 and r != "plant"]
+                bad = [
+                    (r, c)
+                    for r, c in sup.failed()
+                    if r != "plant" and not sup.procs[r].spec.restartable
+                ]
+                bad += [
+                    (r, c)
+                    for r, c in sup.failed()
+                    if outcome["finished"] and c != 0 and r != "plant"
+                ]
                 if bad:
                     r, c = bad[0]
                     outcome["error"] = f"{r} exited with code {c}: {sup.tail(r)}"
@@ -446,26 +678,61 @@ def main(cfg) -> int:
             reporter.close()
             node.close()
     rec_code = sup.procs["recorder"].popen.returncode if "recorder" in sup.procs else None
-    return finish(cfg, out, mcap, sup, outcome, interrupted["flag"], rec_code, time.monotonic() - t_start)
+    return finish(
+        cfg, out, mcap, sup, outcome, interrupted["flag"], rec_code, time.monotonic() - t_start
+    )
 
 
-def finish(cfg, out: Path, mcap: Path, sup: Supervisor, outcome: dict, interrupted: bool, rec_code, wall_s: float) -> int:
+def finish(
+    cfg,
+    out: Path,
+    mcap: Path,
+    sup: Supervisor,
+    outcome: dict,
+    interrupted: bool,
+    rec_code,
+    wall_s: float,
+) -> int:
     """Summarise the run from its recording (every segment in ``out``: run.mcap, then the
     run-<n>.mcap of each restarted recorder, each finished or recovered up to its last
     flush), write summary.json, print the table, and return the exit code."""
-    from common.recording.mcap_io import read_run, run_segments
     from analysis.summary import format_table, summarise
+    from common.recording.mcap_io import read_run, run_segments
 
     summary = None
     if run_segments(out):
         try:
             run = read_run(out)
             records = run.messages(valid_only=True)
-            summary = summarise(records, cfg.controller, str(mcap), extra={"dmpc": cfg.dmpc if cfg.controller == "dmpc" else None, "clock": cfg.clock, "reference": cfg.reference, "duration_s": cfg.duration, "horizon": cfg.horizon, "disturbance": cfg.disturbance, "wall_time_s": wall_s, "interrupted": interrupted, "priorities": sup.tiers.summary(), "error": outcome["error"], **recording_fields(run, records)})
+            summary = summarise(
+                records,
+                cfg.controller,
+                str(mcap),
+                extra={
+                    "dmpc": cfg.dmpc if cfg.controller == "dmpc" else None,
+                    "clock": cfg.clock,
+                    "reference": cfg.reference,
+                    "duration_s": cfg.duration,
+                    "horizon": cfg.horizon,
+                    "disturbance": cfg.disturbance,
+                    "wall_time_s": wall_s,
+                    "interrupted": interrupted,
+                    "priorities": sup.tiers.summary(),
+                    "error": outcome["error"],
+                    **recording_fields(run, records),
+                },
+            )
             (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             print(format_table(summary), file=sys.stdout, flush=True)
             if len(run.segments) > 1 or not run.finished:
-                print("recording segments  " + "; ".join(f"{Path(s.path).name}: {'finished' if s.finished else 'unfinished (recovered)'}, {s.messages} messages" for s in run.segments), flush=True)
+                print(
+                    "recording segments  "
+                    + "; ".join(
+                        f"{Path(s.path).name}: {'finished' if s.finished else 'unfinished (recovered)'}, {s.messages} messages"
+                        for s in run.segments
+                    ),
+                    flush=True,
+                )
             print(f"summary: {out / 'summary.json'}", flush=True)
         except Exception as exc:  # a broken recording must not hide the run's outcome
             print(f"launch.py: could not summarise {mcap}: {exc}", file=sys.stderr)
@@ -492,26 +759,45 @@ def recording_fields(run, records) -> dict:
     valid messages."""
     seqs = sorted({m.data["seq"] for m in records if m.topic.endswith("/state")})
     gaps = [[a + 1, b - 1] for a, b in zip(seqs, seqs[1:]) if b > a + 1]
-    return {"recording_segments": [s.as_dict() for s in run.segments], "recording_finished": run.finished, "recording_gaps": gaps}
+    return {
+        "recording_segments": [s.as_dict() for s in run.segments],
+        "recording_finished": run.finished,
+        "recording_gaps": gaps,
+    }
 
 
 STUDY = [  # the paper's experiments: (controller, disturbance, horizon)
-    ("dmpc", "none", 6), ("cmpc", "none", 6), ("bsc", "none", 6),
-    ("dmpc", "paper", 6), ("cmpc", "paper", 6), ("bsc", "paper", 6),
-    ("dmpc", "none", 1), ("dmpc", "none", 3), ("dmpc", "none", 10),
+    ("dmpc", "none", 6),
+    ("cmpc", "none", 6),
+    ("bsc", "none", 6),
+    ("dmpc", "paper", 6),
+    ("cmpc", "paper", 6),
+    ("bsc", "paper", 6),
+    ("dmpc", "none", 1),
+    ("dmpc", "none", 3),
+    ("dmpc", "none", 10),
 ]
 
 
 def build_study_parser() -> Parser:
-    ap = Parser(prog="launch.py study", description="Run the paper's experiments ({DMPC, CMPC, BSC} x {no disturbance, the paper's}, DMPC with N in {1, 3, 6, 10}), each a recorded run, then write the report from the recordings.")
+    ap = Parser(
+        prog="launch.py study",
+        description="Run the paper's experiments ({DMPC, CMPC, BSC} x {no disturbance, the paper's}, DMPC with N in {1, 3, 6, 10}), each a recorded run, then write the report from the recordings.",
+    )
     ap.add_argument("study", choices=["study"])
     ap.add_argument("--out", default=None, help="study directory (default runs/study-<timestamp>)")
-    ap.add_argument("--duration", type=positive_float, default=40.0, help="simulated time of each run, s")
+    ap.add_argument(
+        "--duration", type=positive_float, default=40.0, help="simulated time of each run, s"
+    )
     return ap
 
 
 def study(cfg) -> int:
-    out = Path(cfg.out) if cfg.out else HERE / "runs" / ("study-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S"))
+    out = (
+        Path(cfg.out)
+        if cfg.out
+        else HERE / "runs" / ("study-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S"))
+    )
     out.mkdir(parents=True, exist_ok=True)
     mcaps, t0 = [], time.monotonic()
     for i, (ctrl, dist, N) in enumerate(STUDY, 1):
@@ -521,10 +807,35 @@ def study(cfg) -> int:
         if (run_dir / "run.mcap").exists():
             print("recorded already, kept", file=sys.stderr, flush=True)
         else:
-            cmd = [PYTHON, str(HERE / "launch.py"), "--controller", ctrl, "--disturbance", dist, "--horizon", str(N), "--duration", str(cfg.duration), "--out", str(run_dir), "--quiet"]
-            proc = subprocess.run(cmd, cwd=HERE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            cmd = [
+                PYTHON,
+                str(HERE / "launch.py"),
+                "--controller",
+                ctrl,
+                "--disturbance",
+                dist,
+                "--horizon",
+                str(N),
+                "--duration",
+                str(cfg.duration),
+                "--out",
+                str(run_dir),
+                "--quiet",
+            ]
+            proc = subprocess.run(
+                cmd, cwd=HERE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+            )
             last = [l for l in proc.stderr.splitlines() if l.startswith("launch.py:")]
-            print(("ok" if proc.returncode == 0 else f"exit {proc.returncode}: {last[-1] if last else ''}") + f"  ({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
+            print(
+                (
+                    "ok"
+                    if proc.returncode == 0
+                    else f"exit {proc.returncode}: {last[-1] if last else ''}"
+                )
+                + f"  ({time.monotonic() - t0:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
             if proc.returncode == 2:  # bad input: nothing ran
                 return 2
         if (run_dir / "run.mcap").exists():
@@ -537,9 +848,14 @@ def study(cfg) -> int:
 
 
 def build_report_parser() -> Parser:
-    ap = Parser(prog="launch.py report", description="Draw the paper's figures (3-8) and Table 2 from MCAP recordings alone, with report.md. Each RUN is one run: a run directory (all its segments: run.mcap, run-2.mcap, ...) or an MCAP file X.mcap (read with the X-<n>.mcap beside it); a segment whose recorder was killed is read up to its last flushed chunk.")
+    ap = Parser(
+        prog="launch.py report",
+        description="Draw the paper's figures (3-8) and Table 2 from MCAP recordings alone, with report.md. Each RUN is one run: a run directory (all its segments: run.mcap, run-2.mcap, ...) or an MCAP file X.mcap (read with the X-<n>.mcap beside it); a segment whose recorder was killed is read up to its last flushed chunk.",
+    )
     ap.add_argument("report", choices=["report"])
-    ap.add_argument("mcaps", nargs="+", metavar="RUN", help="run directory or MCAP file (finished or not)")
+    ap.add_argument(
+        "mcaps", nargs="+", metavar="RUN", help="run directory or MCAP file (finished or not)"
+    )
     ap.add_argument("--out", required=True, help="directory for the figures and report.md")
     return ap
 

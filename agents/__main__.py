@@ -4,6 +4,7 @@ The wrapper only moves messages around the controller core (``agents.core``): it
 ``state`` and ``reference`` of step k, for the peers' plans it needs (bounded waits), calls
 ``SubsystemAgent.plan`` once per exchange round and publishes each plan.
 """
+
 from __future__ import annotations
 
 import signal
@@ -12,35 +13,77 @@ import time
 
 import numpy as np
 
-from common.bus.admission import Gate, receiver_max_bytes
-from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
-from common.bus.keys import check_robot
 from common.bus import messages as M
-from common.bus.messages import EVENT, PLAN, REFERENCE, STATE, MessageError, decode_on_key, number_array
+from common.bus.admission import Gate, receiver_max_bytes
+from common.bus.keys import check_robot
+from common.bus.messages import (
+    EVENT,
+    PLAN,
+    REFERENCE,
+    STATE,
+    MessageError,
+    decode_on_key,
+    number_array,
+)
 from common.bus.node import Node, die_with_parent, log
-from common.model.params import DT, RobotParams
 from common.bus.rejections import RejectionReporter
+from common.bus.transport import (
+    Inbox,
+    add_zenoh_args,
+    config_from_args,
+    faults_from_args,
+    open_session,
+)
 from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing
-from common.bus.transport import Inbox, add_zenoh_args, config_from_args, faults_from_args, open_session
+from common.model.params import DT, RobotParams
+from common.process.cli import Parser, fraction, int_in, positive_float, run_entry_point
 
 from .backstepping import BacksteppingAgent
 from .core import SUBSYSTEM_NAMES, CentralisedMPC, PeerPlan, RefWindow, SubsystemAgent
 
 
 def build_parser() -> Parser:
-    ap = Parser(prog="agents", description="One single-input subsystem NMPC of the distributed MPC.")
-    ap.add_argument("role", choices=SUBSYSTEM_NAMES + ("cmpc", "bsc"), help="which subsystem (its input and velocity); cmpc: the centralised MPC of all five inputs; bsc: the backstepping baseline")
+    ap = Parser(
+        prog="agents", description="One single-input subsystem NMPC of the distributed MPC."
+    )
+    ap.add_argument(
+        "role",
+        choices=SUBSYSTEM_NAMES + ("cmpc", "bsc"),
+        help="which subsystem (its input and velocity); cmpc: the centralised MPC of all five inputs; bsc: the backstepping baseline",
+    )
     ap.add_argument("--robot", default="rov0", help="robot name, key prefix dmpc/<robot>/")
     ap.add_argument("--dmpc", choices=["paper", "coop"], default="coop", help="formulation")
     ap.add_argument("--rounds", type=int_in(1, 50), default=3, help="exchange rounds per step")
-    ap.add_argument("--mixing", type=fraction, default=None, help="alpha in (0, 1] (default: min(0.5, 3/N) coop, 1 paper)")
+    ap.add_argument(
+        "--mixing",
+        type=fraction,
+        default=None,
+        help="alpha in (0, 1] (default: min(0.5, 3/N) coop, 1 paper)",
+    )
     ap.add_argument("--horizon", type=int_in(1, 100), default=6)
     ap.add_argument("--weights", choices=sorted(WEIGHT_SETS), default="tuned")
     ap.add_argument("--solver", choices=["sqp", "ipopt"], default="sqp")
-    ap.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep", help="the plant's clock (sets the default peer timeout)")
-    ap.add_argument("--peer-timeout", type=positive_float, default=None, help="seconds to wait for a peer's plan before using its newest, marked stale (default 5 lockstep, 0.02 realtime)")
-    ap.add_argument("--delay-ms", type=positive_float, default=None, help="testing aid: hold back the final plan of every --delay-every-th step by this long")
-    ap.add_argument("--delay-every", type=int_in(1, 10**9), default=10, help="testing aid: see --delay-ms")
+    ap.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        default="lockstep",
+        help="the plant's clock (sets the default peer timeout)",
+    )
+    ap.add_argument(
+        "--peer-timeout",
+        type=positive_float,
+        default=None,
+        help="seconds to wait for a peer's plan before using its newest, marked stale (default 5 lockstep, 0.02 realtime)",
+    )
+    ap.add_argument(
+        "--delay-ms",
+        type=positive_float,
+        default=None,
+        help="testing aid: hold back the final plan of every --delay-every-th step by this long",
+    )
+    ap.add_argument(
+        "--delay-every", type=int_in(1, 10**9), default=10, help="testing aid: see --delay-ms"
+    )
     add_zenoh_args(ap)
     return ap
 
@@ -77,15 +120,27 @@ class AgentIO:
         self.N = horizon
         self.newest = -1  #: the newest state seq filed (-1: none yet)
         self._lock = threading.Lock()  # check-then-file of one message at a time
-        self.gate = Gate(inbox.reject, max_bytes=receiver_max_bytes(horizon))  # size, then each publisher's budget
-        self.reporter = RejectionReporter(node, inbox.rejections, lambda: (max(self.newest, 0), max(self.newest, 0) * DT)) if node is not None else None
+        self.gate = Gate(
+            inbox.reject, max_bytes=receiver_max_bytes(horizon)
+        )  # size, then each publisher's budget
+        self.reporter = (
+            RejectionReporter(
+                node, inbox.rejections, lambda: (max(self.newest, 0), max(self.newest, 0) * DT)
+            )
+            if node is not None
+            else None
+        )
 
     def _check_seq(self, what: str, seq: int, ahead: int | None = None) -> None:
         """Stale (older than the step before the newest state) or too far ahead."""
         if self.newest >= 0 and seq < self.newest - 1:
-            raise MessageError(f"{what}: seq {seq} is older than step {self.newest - 1}", M.STALE_SEQ)
+            raise MessageError(
+                f"{what}: seq {seq} is older than step {self.newest - 1}", M.STALE_SEQ
+            )
         if ahead is not None and self.newest >= 0 and seq > self.newest + ahead:
-            raise MessageError(f"{what}: seq {seq} is ahead of step {self.newest + ahead}", M.FUTURE_SEQ)
+            raise MessageError(
+                f"{what}: seq {seq} is ahead of step {self.newest + ahead}", M.FUTURE_SEQ
+            )
 
     def _first_copy(self, slot: tuple, msg: dict, what: str) -> bool:
         """Whether msg is the first for its inbox slot (the caller files it); False for the
@@ -149,14 +204,19 @@ class AgentIO:
         try:
             on_key = key.rsplit("/", 1)[-1]  # the key alone rules out a non-peer, undecoded
             if on_key not in SUBSYSTEM_NAMES or on_key == self.name:
-                raise MessageError(f"plan: on the key of {on_key[:64]!r}, not a peer of {self.name}", M.UNKNOWN_CONTROLLER)
+                raise MessageError(
+                    f"plan: on the key of {on_key[:64]!r}, not a peer of {self.name}",
+                    M.UNKNOWN_CONTROLLER,
+                )
             msg = decode_on_key(key, sample.payload, PLAN)  # its controller is the key's
             peer = msg["controller"]
             u = number_array("plan.u", msg["u"], (self.N,), M.TAU_MAX[SUBSYSTEM_NAMES.index(peer)])
             seq, rnd = msg["seq"], msg["round"]
             with self._lock:
                 self._check_seq("plan", seq, ahead=2)
-                if not self._first_copy(("plan", seq, rnd, peer), msg, f"plan of {peer} round {rnd}"):
+                if not self._first_copy(
+                    ("plan", seq, rnd, peer), msg, f"plan of {peer} round {rnd}"
+                ):
                     return
                 self.inbox.put(("plan", seq, rnd, peer), PeerPlan(seq, rnd, u), latest_key=peer)
         except MessageError as exc:
@@ -200,7 +260,9 @@ def stop_on_signals(inbox: Inbox) -> dict:
     return stop
 
 
-def controller_node(session, robot: str, name: str, inbox: Inbox, horizon: int, with_peers: bool, faults=None) -> Node:
+def controller_node(
+    session, robot: str, name: str, inbox: Inbox, horizon: int, with_peers: bool, faults=None
+) -> Node:
     """A controller's Node: state, reference, events (and its peers' plans) filed in the
     inbox, its plan publisher declared, then its liveliness token: ready."""
     node = Node(session, robot, name, faults)
@@ -227,7 +289,13 @@ def steps(inbox: Inbox, stop: dict, node: Node, on_resend=None):
         if newest > k:
             node.event("skipped", f"skipped steps {k}..{newest - 1}", "warning", k)
             k = newest
-        got = inbox.wait_for(lambda: _step_inputs(inbox, k) or (on_resend is not None and inbox.get(("resent", k - 1)) is not None), 1.0)  # noqa: B023 (called here)
+        got = inbox.wait_for(
+            lambda: (
+                _step_inputs(inbox, k)
+                or (on_resend is not None and inbox.get(("resent", k - 1)) is not None)
+            ),
+            1.0,
+        )  # noqa: B023 (called here)
         if got is True:
             inbox.pop(("resent", k - 1))
             on_resend(k - 1)
@@ -247,11 +315,20 @@ def steps(inbox: Inbox, stop: dict, node: Node, on_resend=None):
 def plan_message(plan, state: dict, ready_ns: int, final: bool, stale: bool) -> dict:
     """The ``plan`` message (contract) of a core's Plan for the state it answers."""
     return {
-        "seq": plan.seq, "t": state["t"], "controller": plan.controller, "round": plan.round, "final": final,
-        "u": plan.u.tolist(), "x_pred": plan.x_pred.tolist(), "solve_ms": plan.solve_ms,
-        "status": plan.status, "iterations": plan.iterations,
-        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()}, "stale": bool(stale),
-        "state_recv_ns": state["_recv_ns"], "ready_ns": ready_ns,
+        "seq": plan.seq,
+        "t": state["t"],
+        "controller": plan.controller,
+        "round": plan.round,
+        "final": final,
+        "u": plan.u.tolist(),
+        "x_pred": plan.x_pred.tolist(),
+        "solve_ms": plan.solve_ms,
+        "status": plan.status,
+        "iterations": plan.iterations,
+        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()},
+        "stale": bool(stale),
+        "state_recv_ns": state["_recv_ns"],
+        "ready_ns": ready_ns,
     }
 
 
@@ -265,18 +342,25 @@ def main(cfg) -> int:
     peers = [n for n in SUBSYSTEM_NAMES if n != name]
     t0 = time.perf_counter()
     agent = SubsystemAgent(name, RobotParams(), settings)
-    log(name, f"{settings.formulation} NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+    log(
+        name,
+        f"{settings.formulation} NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s",
+    )
     faults = faults_from_args(cfg, name)
     inbox = Inbox(latest_order=lambda p: (p.seq, p.round))
     stop = stop_on_signals(inbox)
     R = settings.rounds
     peer_timeout = cfg.peer_timeout or (0.02 if cfg.clock == "realtime" else 5.0)
     with open_session(config_from_args(cfg)) as session:
-        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=True, faults=faults)
+        node = controller_node(
+            session, robot, name, inbox, settings.horizon, with_peers=True, faults=faults
+        )
         keys = node.keys
         try:
             was_late = False
-            absent: dict[str, int] = {}  # peer -> the step it was late at a wait, not delivered since
+            absent: dict[
+                str, int
+            ] = {}  # peer -> the step it was late at a wait, not delivered since
             answered: dict = {}  # the final plan message of the last step answered
 
             def resend(seq: int) -> None:
@@ -296,9 +380,14 @@ def main(cfg) -> int:
                     # is due (readmission_due): a slow peer is back a step later, a hung or
                     # dead one costs a timeout every few seconds, not one a step (which, on a
                     # busy machine, carried all the others past the realtime deadline)
-                    wait_on = [w for w in want if w[2] not in absent or (r == 0 and w[2] in readmit)]
+                    wait_on = [
+                        w for w in want if w[2] not in absent or (r == 0 and w[2] in readmit)
+                    ]
                     if wait_on:
-                        inbox.wait_for(lambda: all(inbox.get(("plan",) + w) is not None for w in wait_on), peer_timeout)  # noqa: B023 (called here)
+                        inbox.wait_for(
+                            lambda: all(inbox.get(("plan",) + w) is not None for w in wait_on),
+                            peer_timeout,
+                        )  # noqa: B023 (called here)
                     if stop["flag"]:
                         break
                     peer_plans, came = {}, set()
@@ -315,13 +404,25 @@ def main(cfg) -> int:
                     for p in came:
                         absent.pop(p, None)
                     if late:  # on stderr once per run of late rounds
-                        node.event("stale", f"step {k} round {r}: {', '.join(late)} late, using their newest plans", "warning", k, state["t"], data={"late": late}, stderr=not was_late)
+                        node.event(
+                            "stale",
+                            f"step {k} round {r}: {', '.join(late)} late, using their newest plans",
+                            "warning",
+                            k,
+                            state["t"],
+                            data={"late": late},
+                            stderr=not was_late,
+                        )
                     was_late = bool(late)
                     ready_ns = time.time_ns()
                     plan = agent.plan(k, r, x0, window, peer_plans)
                     if cfg.delay_ms and r == R - 1 and k % cfg.delay_every == 0:
                         time.sleep(cfg.delay_ms / 1e3)  # testing aid: a deliberately late plan
-                    sent = node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(late)))
+                    sent = node.publish(
+                        keys.plan(name),
+                        PLAN,
+                        plan_message(plan, state, ready_ns, r == R - 1, plan.stale or bool(late)),
+                    )
                     if r == R - 1:
                         answered = sent
             return 130 if stop["flag"] else 0  # stopped by a signal, not by the run's end
@@ -340,7 +441,10 @@ def run_centralised(cfg) -> int:
     t0 = time.perf_counter()
     if name == "cmpc":
         ctrl = CentralisedMPC(RobotParams(), settings, compiled=True)
-        log(name, f"centralised NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s")
+        log(
+            name,
+            f"centralised NMPC, N={settings.horizon}, solver {settings.solver}, built in {time.perf_counter() - t0:.1f} s",
+        )
     else:
         ctrl = BacksteppingAgent(RobotParams(), settings.dt)
         log(name, "backstepping controller (LOS-style heading correction, docs/backstepping.md)")
@@ -348,13 +452,17 @@ def run_centralised(cfg) -> int:
     inbox = Inbox()
     stop = stop_on_signals(inbox)
     with open_session(config_from_args(cfg)) as session:
-        node = controller_node(session, robot, name, inbox, settings.horizon, with_peers=False, faults=faults)
+        node = controller_node(
+            session, robot, name, inbox, settings.horizon, with_peers=False, faults=faults
+        )
         keys = node.keys
         try:
             for k, state, window in steps(inbox, stop, node):
                 ready_ns = time.time_ns()
                 plan = ctrl.plan(k, state["eta"] + state["nu"], window)
-                node.publish(keys.plan(name), PLAN, plan_message(plan, state, ready_ns, True, False))
+                node.publish(
+                    keys.plan(name), PLAN, plan_message(plan, state, ready_ns, True, False)
+                )
             return 0
         finally:
             inbox.close()

@@ -9,6 +9,7 @@ are held level. Each loop is a Lyapunov design on the model of common/model/dyna
 taken by finite differences over the control period (command-filtered backstepping).
 No networking here: ``BacksteppingController.control(seq, x, path sample) -> tau``.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,7 +46,9 @@ def wrap(a: float) -> float:
 class BacksteppingController:
     """LOS guidance + backstepping heading, surge and depth loops, level roll and pitch."""
 
-    def __init__(self, params: RobotParams, dt: float, gains: BacksteppingGains = BacksteppingGains()):
+    def __init__(
+        self, params: RobotParams, dt: float, gains: BacksteppingGains = BacksteppingGains()
+    ):
         self.p = params
         self.dt = dt
         self.g = gains
@@ -53,7 +56,9 @@ class BacksteppingController:
         self.umax = np.asarray(params.tau_max, dtype=float)
         x = ca.SX.sym("x", 12)
         # n(x) = C(nu) nu + D(nu) nu + g(eta): tau_j = m_jj nu_dot_j + n_j
-        self._n = ca.Function("n", [x], [coriolis(params, x[6:]) + damping(params, x[6:]) + restoring(params, x[:6])])
+        self._n = ca.Function(
+            "n", [x], [coriolis(params, x[6:]) + damping(params, x[6:]) + restoring(params, x[:6])]
+        )
         self._prev: dict[str, float] = {}
 
     def _rate(self, name: str, value: float) -> float:
@@ -102,7 +107,9 @@ class BacksteppingAgent:
     """The BSC as a controller with the same ``plan`` interface as the centralised MPC:
     it tracks the first sample of the reference window (the target at time t)."""
 
-    def __init__(self, params: RobotParams, dt: float, gains: BacksteppingGains = BacksteppingGains()):
+    def __init__(
+        self, params: RobotParams, dt: float, gains: BacksteppingGains = BacksteppingGains()
+    ):
         self.ctrl = BacksteppingController(params, dt, gains)
 
     def plan(self, seq: int, x0, window):

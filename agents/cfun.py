@@ -4,6 +4,7 @@
 compiled MPC rollout itself; this wrapper copies the inputs into fixed buffers and calls
 the C entry point directly (a few microseconds). Inputs and outputs must be dense.
 """
+
 from __future__ import annotations
 
 import ctypes

@@ -17,6 +17,7 @@ Two formulations (``MPCSettings.formulation``):
 At t = 0 every agent solves the centralised problem (Algorithm 1, line 2) from the same data,
 so all agents start from the same first plans without an extra process.
 """
+
 from __future__ import annotations
 
 import os
@@ -26,10 +27,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from common.control.settings import MPCSettings
 from common.model.dynamics import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
 from common.model.params import RobotParams
 from common.reference.run import default_cache_dir
-from common.control.settings import MPCSettings
 
 from .solver import SOLVERS, GaussNewtonSQP, SolveResult, compile_functions
 
@@ -205,7 +206,11 @@ class ProblemBuilder:
         z = self.sym("z", self.N)
         U = self.with_own(i, z)
         xs = self._rollout(U)
-        r = ca.vertcat(self._state_residual(xs, list(range(NX))), self._input_residual(U, [i]), self._attitude_residual(xs))
+        r = ca.vertcat(
+            self._state_residual(xs, list(range(NX))),
+            self._input_residual(U, [i]),
+            self._attitude_residual(xs),
+        )
         return ca.Function(f"r_coop_{i}", [z, self.p], [r])
 
     def paper_residual(self, sub: Subsystem) -> ca.Function:
@@ -246,7 +251,11 @@ class ProblemBuilder:
         z = self.sym("z", NU * self.N)
         U = ca.reshape(z, NU, self.N)
         xs = self._rollout(U)
-        r = ca.vertcat(self._state_residual(xs, list(range(NX))), self._input_residual(U, list(range(NU))), self._attitude_residual(xs))
+        r = ca.vertcat(
+            self._state_residual(xs, list(range(NX))),
+            self._input_residual(U, list(range(NU))),
+            self._attitude_residual(xs),
+        )
         return ca.Function("r_central", [z, self.p], [r])
 
     def rollout_function(self) -> ca.Function:
@@ -273,7 +282,13 @@ class CentralisedMPC:
     """The centralised NMPC over all five inputs (the paper's CMPC, and Algorithm 1's
     initialisation)."""
 
-    def __init__(self, params: RobotParams, settings: MPCSettings, builder: ProblemBuilder | None = None, compiled: bool = False):
+    def __init__(
+        self,
+        params: RobotParams,
+        settings: MPCSettings,
+        builder: ProblemBuilder | None = None,
+        compiled: bool = False,
+    ):
         self.b = builder or ProblemBuilder(params, settings)
         N = self.b.N
         lb = np.tile(-self.b.umax, N)
@@ -328,7 +343,9 @@ class SubsystemAgent:
             residual = self.b.paper_residual(self.sub)
         else:
             residual = self.b.coop_residual(i)
-        self.solver = _make_solver(settings, residual, np.full(self.N, -umax), np.full(self.N, umax), compiled=True)
+        self.solver = _make_solver(
+            settings, residual, np.full(self.N, -umax), np.full(self.N, umax), compiled=True
+        )
         rollout = self.b.rollout_function()
         cache = jit_cache_dir() if (settings.jit and settings.solver == "sqp") else None
         self._rollout = compile_functions(f"rollout_N{self.N}", [rollout], cache)[0]
@@ -344,7 +361,9 @@ class SubsystemAgent:
         U, _ = self._central.solve(x0, window)
         self.peers_initial = {n: U[:, s.input_index].copy() for n, s in SUBSYSTEMS.items()}
 
-    def assumed_controls(self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray, u_target=None) -> tuple[np.ndarray, dict, bool]:
+    def assumed_controls(
+        self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray, u_target=None
+    ) -> tuple[np.ndarray, dict, bool]:
         """The (N, 5) assumed inputs: each peer's newest plan shifted to step ``seq``; a
         peer with no plan yet is assumed to apply the target's inputs (``u_target``, N x 5)
         after step 0, Algorithm 1's initial plan at step 0."""
@@ -369,7 +388,9 @@ class SubsystemAgent:
             used[n] = pp.seq
         return U, used, stale
 
-    def plan(self, seq: int, round_: int, x0, window: RefWindow, peers: dict[str, PeerPlan]) -> Plan:
+    def plan(
+        self, seq: int, round_: int, x0, window: RefWindow, peers: dict[str, PeerPlan]
+    ) -> Plan:
         """This subsystem's plan for step ``seq``, round ``round_``."""
         x0 = np.asarray(x0, dtype=float)
         window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
@@ -381,7 +402,11 @@ class SubsystemAgent:
             # the first plan: Algorithm 1's initialisation at step 0; a controller started
             # (or restarted) mid-run rejoins from the target's inputs, its peers' newest
             # plans assumed
-            own_prev = self.peers_initial[self.name] if self.peers_initial else np.array(window.u_ref[:, i], dtype=float)
+            own_prev = (
+                self.peers_initial[self.name]
+                if self.peers_initial
+                else np.array(window.u_ref[:, i], dtype=float)
+            )
         elif self.own.seq == seq:
             own_prev = self.own.u
         else:
@@ -400,7 +425,9 @@ class SubsystemAgent:
         U[:, i] = u_new
         x_pred, status = finite_prediction(np.array(self._rollout(p, U.T)).T, x0, status)
         self.own = PeerPlan(seq, round_, u_new)
-        return Plan(self.name, seq, round_, u_new, x_pred, res.solve_ms, status, res.iterations, used, stale)
+        return Plan(
+            self.name, seq, round_, u_new, x_pred, res.solve_ms, status, res.iterations, used, stale
+        )
 
 
 def finite_prediction(x_pred: np.ndarray, x0: np.ndarray, status: str) -> tuple[np.ndarray, str]:
@@ -408,4 +435,6 @@ def finite_prediction(x_pred: np.ndarray, x0: np.ndarray, status: str) -> tuple[
     domain) is replaced by x0 held over the horizon, and the status says so."""
     if np.all(np.isfinite(x_pred)):
         return x_pred, status
-    return np.tile(np.asarray(x0, dtype=float), (x_pred.shape[0], 1)), f"{status}; prediction not finite, x0 held"
+    return np.tile(
+        np.asarray(x0, dtype=float), (x_pred.shape[0], 1)
+    ), f"{status}; prediction not finite, x0 held"

@@ -1,14 +1,15 @@
 """The whole DMPC loop in one process: the plant core and the five agent cores exchanging
 plans by function call, round for round as they do over Zenoh. For tests and benchmarks."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
+from common.control.settings import MPCSettings
 from common.model.params import INITIAL_STATE, RobotParams
 from common.reference.run import RunReference
-from common.control.settings import MPCSettings
 from plant.core import Coverage, PlantSimulator
 
 from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent
@@ -24,7 +25,16 @@ class LoopResult:
     held_steps: int = 0  #: steps on which the safe hold gave some input (outage)
 
 
-def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, disturbance: str = "none", x0=INITIAL_STATE, plant_substeps: int = 10, restart: dict | None = None, outage: tuple[int, int] | None = None) -> LoopResult:
+def run_dmpc(
+    params: RobotParams,
+    settings: MPCSettings,
+    ref: RunReference,
+    disturbance: str = "none",
+    x0=INITIAL_STATE,
+    plant_substeps: int = 10,
+    restart: dict | None = None,
+    outage: tuple[int, int] | None = None,
+) -> LoopResult:
     """``restart``: {subsystem: step}: that agent is replaced by a fresh one (no memory of
     its plans) at that step, as a restarted process rejoins. ``outage`` (start, steps): no
     agent plans in those steps (all stopped, or starved); the plant covers them as the
@@ -55,7 +65,10 @@ def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, dist
             us.append(u5)
             continue
         for r in range(settings.rounds):
-            plans = {n: a.plan(k, r, x, window, {m: p for m, p in latest.items() if m != n}) for n, a in agents.items()}
+            plans = {
+                n: a.plan(k, r, x, window, {m: p for m, p in latest.items() if m != n})
+                for n, a in agents.items()
+            }
             latest = {n: PeerPlan(p.seq, p.round, p.u) for n, p in plans.items()}
             for n, p in plans.items():
                 solve_ms[n].append(p.solve_ms)
@@ -65,4 +78,6 @@ def run_dmpc(params: RobotParams, settings: MPCSettings, ref: RunReference, dist
         plant.step(u5, k * settings.dt)
         xs.append(plant.x.copy())
         us.append(u5)
-    return LoopResult(np.arange(K + 1) * settings.dt, np.array(xs), np.array(us), solve_ms, statuses, held)
+    return LoopResult(
+        np.arange(K + 1) * settings.dt, np.array(xs), np.array(us), solve_ms, statuses, held
+    )

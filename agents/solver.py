@@ -9,6 +9,7 @@ residual ``r`` built in CasADi. Two solvers share that interface:
   not a QP solution and made one-shot DMPC oscillate in a prototype; this is.
 * ``IpoptSolver`` (``--solver ipopt``): CasADi's IPOPT with default options, the reference.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,7 +33,16 @@ CFLAGS = ("-O1", "-shared", "-fPIC")
 
 
 #: solver statuses whose solution is applied (ours, then IPOPT's return_status names)
-USABLE_STATUSES = frozenset({"ok", "max_iter", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded"})
+USABLE_STATUSES = frozenset(
+    {
+        "ok",
+        "max_iter",
+        "Solved_To_Acceptable_Level",
+        "Maximum_Iterations_Exceeded",
+        "Maximum_CpuTime_Exceeded",
+        "Maximum_WallTime_Exceeded",
+    }
+)
 
 
 @dataclass
@@ -48,7 +58,11 @@ class SolveResult:
         """A solution to apply: finite, and the solver converged or stopped at its
         iteration/time cap (the SQP's real-time iteration budget). A failed QP, NaN or an
         infeasible/errored IPOPT solve is not: the controller then falls back."""
-        return bool(np.all(np.isfinite(self.z))) and math.isfinite(self.cost) and self.status in USABLE_STATUSES
+        return (
+            bool(np.all(np.isfinite(self.z)))
+            and math.isfinite(self.cost)
+            and self.status in USABLE_STATUSES
+        )
 
 
 def compile_functions(name: str, functions, cache_dir: str | Path | None):
@@ -66,13 +80,20 @@ def compile_functions(name: str, functions, cache_dir: str | Path | None):
         cg.generate(tmp + os.sep)
         src = Path(tmp) / f"{name}.c"
         code = src.read_bytes()
-        key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+        key = hashlib.sha256(
+            code + " ".join(CFLAGS).encode() + ca.__version__.encode()
+        ).hexdigest()[:20]
         so = cache / f"{name}-{key}.so"
         if not so.is_file():
             cache.mkdir(parents=True, exist_ok=True)
             part = cache / f".{so.name}.{os.getpid()}.part"
             try:
-                subprocess.run([os.environ.get("CC", "cc"), *CFLAGS, str(src), "-o", str(part), "-lm"], check=True, capture_output=True, timeout=600)
+                subprocess.run(
+                    [os.environ.get("CC", "cc"), *CFLAGS, str(src), "-o", str(part), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    timeout=600,
+                )
             except (OSError, subprocess.SubprocessError):
                 return [f.expand() for f in functions]
             os.replace(part, so)  # atomic: concurrent processes may compile the same code
@@ -80,7 +101,9 @@ def compile_functions(name: str, functions, cache_dir: str | Path | None):
     for f in functions:
         shapes = [f.size_out(i) for i in range(f.n_out())]
         # outputs stay 2-D (a one-column Jacobian, N = 1, is still a matrix)
-        out.append(CompiledFunction(str(so), f.name(), [f.numel_in(i) for i in range(f.n_in())], shapes))
+        out.append(
+            CompiledFunction(str(so), f.name(), [f.numel_in(i) for i in range(f.n_in())], shapes)
+        )
     return out
 
 
@@ -89,7 +112,9 @@ class GaussNewtonSQP:
 
     name = "sqp"
 
-    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 8, tol: float = 1e-9, cache_dir=None):
+    def __init__(
+        self, residual: ca.Function, lb, ub, max_iter: int = 8, tol: float = 1e-9, cache_dir=None
+    ):
         z = residual.mx_in(0)
         p = residual.mx_in(1)
         r = residual(z, p)
@@ -138,7 +163,13 @@ class GaussNewtonSQP:
                 status = "ok"
                 break
         if cost is None or not (np.all(np.isfinite(z)) and np.isfinite(cost)):
-            return SolveResult(np.clip(np.nan_to_num(np.asarray(z0, dtype=float)), lb, ub), np.inf, it, "nan", _ms(t0))
+            return SolveResult(
+                np.clip(np.nan_to_num(np.asarray(z0, dtype=float)), lb, ub),
+                np.inf,
+                it,
+                "nan",
+                _ms(t0),
+            )
         return SolveResult(z, cost, it, status, _ms(t0))
 
 
@@ -147,7 +178,9 @@ class IpoptSolver:
 
     name = "ipopt"
 
-    def __init__(self, residual: ca.Function, lb, ub, max_iter: int = 3000, tol: float = 1e-8, cache_dir=None):
+    def __init__(
+        self, residual: ca.Function, lb, ub, max_iter: int = 3000, tol: float = 1e-8, cache_dir=None
+    ):
         z = residual.mx_in(0)
         p = residual.mx_in(1)
         r = residual(z, p)

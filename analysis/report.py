@@ -14,6 +14,7 @@ latency from the stamps. Figures (PNG, matplotlib):
 * Fig. 6: the controls against their limits;
 * Table 2: computation time per update; and the tracking errors of every run.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.recording.mcap_io import read_run
-from common.model.params import RobotParams
 from analysis.summary import SETTLE_TIME_S, summarise
+from common.model.params import RobotParams
+from common.recording.mcap_io import read_run
 
 #: the paper's Table 2 (MATLAB fmincon, i7-10700), s per update
 PAPER_TABLE2 = {"cmpc": 0.3729, "dmpc": 0.0348}
@@ -74,8 +75,18 @@ def load_run(path: str) -> Run:
         raise ValueError(f"{path}: no state messages: not a recording of a run")
     plans = [m.data for m in msgs if "/plan/" in m.topic]
     controllers = sorted({p["controller"] for p in plans})
-    controller = "dmpc" if any(c in ("surge", "heave", "roll", "pitch", "yaw") for c in controllers) else (controllers[0] if controllers else "unknown")
-    started = [m.data for m in msgs if m.topic.endswith("/event") and m.data.get("kind") == "started" and m.data.get("source") == "plant"]
+    controller = (
+        "dmpc"
+        if any(c in ("surge", "heave", "roll", "pitch", "yaw") for c in controllers)
+        else (controllers[0] if controllers else "unknown")
+    )
+    started = [
+        m.data
+        for m in msgs
+        if m.topic.endswith("/event")
+        and m.data.get("kind") == "started"
+        and m.data.get("source") == "plant"
+    ]
     data = (started[0].get("data") or {}) if started else {}
     disturbance = str(data.get("disturbance", meta.get("disturbance", "none")))
     horizon = data.get("horizon")
@@ -91,7 +102,9 @@ def load_run(path: str) -> Run:
     by_seq = {}
     for (seq, _), v in per_update.items():
         by_seq[seq] = by_seq.get(seq, 0.0) + v
-    summary = summarise([(m.topic, m.log_time, m.publish_time, m.data) for m in msgs], controller, str(path))
+    summary = summarise(
+        [(m.topic, m.log_time, m.publish_time, m.data) for m in msgs], controller, str(path)
+    )
     return Run(
         path=str(path),
         controller=controller,
@@ -133,7 +146,14 @@ def fig_3d(runs: list[Run], path: Path, title: str) -> None:
         r0 = runs[0]
         ax.plot(r0.ref[:, 0], r0.ref[:, 1], -r0.ref[:, 2], "k--", lw=1.5, label="reference")
     for r in runs:
-        ax.plot(r.pos[:, 0], r.pos[:, 1], -r.pos[:, 2], color=COLOURS.get(r.controller), lw=1.2, label=_label(r))
+        ax.plot(
+            r.pos[:, 0],
+            r.pos[:, 1],
+            -r.pos[:, 2],
+            color=COLOURS.get(r.controller),
+            lw=1.2,
+            label=_label(r),
+        )
     ax.set_xlabel("x north (m)")
     ax.set_ylabel("y east (m)")
     ax.set_zlabel("height −z (m)")
@@ -169,7 +189,12 @@ def fig_horizon(runs: list[Run], path: Path) -> None:
     if runs:
         ax.plot(runs[0].t, runs[0].ref[:, 0], "k--", lw=1.5, label="reference")
     for r in sorted(runs, key=lambda r: r.horizon or 0):
-        ax.plot(r.t, r.pos[:, 0], lw=1.1, label=f"N = {r.horizon}" + (" (diverged)" if r.diverged else ""))
+        ax.plot(
+            r.t,
+            r.pos[:, 0],
+            lw=1.1,
+            label=f"N = {r.horizon}" + (" (diverged)" if r.diverged else ""),
+        )
     ax.set_xlabel("t (s)")
     ax.set_ylabel("x (m)")
     ax.set_title("Fig. 5: DMPC with different horizons (x axis)")
@@ -207,13 +232,19 @@ def _recording_name(run: Run) -> str:
         return f"`{Path(run.path).parent.name}/{Path(run.path).name}`"
     first = Path(run.segments[0].path)
     later = [Path(seg.path).name for seg in run.segments[1:]]
-    return f"`{first.parent.name}/{first.name}`" + (f" + {', '.join(f'`{n}`' for n in later)}" if later else "")
+    return f"`{first.parent.name}/{first.name}`" + (
+        f" + {', '.join(f'`{n}`' for n in later)}" if later else ""
+    )
 
 
 def _recording_note(run: Run) -> str:
     """'' when every segment was finished, else which were recovered from a killed recorder."""
     killed = [Path(seg.path).name for seg in run.segments if not seg.finished]
-    return f"; recording unfinished (recorder killed, read up to its last flush): {', '.join(killed)}" if killed else ""
+    return (
+        f"; recording unfinished (recorder killed, read up to its last flush): {', '.join(killed)}"
+        if killed
+        else ""
+    )
 
 
 def _cm(v) -> str:
@@ -226,8 +257,16 @@ def write_report(paths: list[str], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     runs = [load_run(p) for p in paths]
     params = RobotParams()
-    base = [r for r in runs if r.disturbance == "none" and (r.controller != "dmpc" or r.horizon in (None, 6))]
-    dist = [r for r in runs if r.disturbance != "none" and (r.controller != "dmpc" or r.horizon in (None, 6))]
+    base = [
+        r
+        for r in runs
+        if r.disturbance == "none" and (r.controller != "dmpc" or r.horizon in (None, 6))
+    ]
+    dist = [
+        r
+        for r in runs
+        if r.disturbance != "none" and (r.controller != "dmpc" or r.horizon in (None, 6))
+    ]
     horizons = [r for r in runs if r.controller == "dmpc" and r.disturbance == "none"]
     figures = []
 
@@ -241,7 +280,9 @@ def write_report(paths: list[str], out: str | Path) -> Path:
 
     if base:
         fig_3d(pick(base), out / "fig3_trajectories.png", "Fig. 3: trajectories, no disturbance")
-        fig_axes(pick(base), out / "fig4_axes.png", "Fig. 4: each axis against time, no disturbance")
+        fig_axes(
+            pick(base), out / "fig4_axes.png", "Fig. 4: each axis against time, no disturbance"
+        )
         figures += ["fig3_trajectories.png", "fig4_axes.png"]
     if len({r.horizon for r in horizons}) > 1:
         fig_horizon(horizons, out / "fig5_horizons.png")
@@ -250,33 +291,68 @@ def write_report(paths: list[str], out: str | Path) -> Path:
     fig_controls(ctrl_run, out / "fig6_controls.png", params)
     figures.append("fig6_controls.png")
     if dist:
-        fig_3d(pick(dist), out / "fig7_trajectories_disturbance.png", "Fig. 7: trajectories with the paper's disturbance")
-        fig_axes(pick(dist), out / "fig8_axes_disturbance.png", "Fig. 8: each axis against time, with disturbance")
+        fig_3d(
+            pick(dist),
+            out / "fig7_trajectories_disturbance.png",
+            "Fig. 7: trajectories with the paper's disturbance",
+        )
+        fig_axes(
+            pick(dist),
+            out / "fig8_axes_disturbance.png",
+            "Fig. 8: each axis against time, with disturbance",
+        )
         figures += ["fig7_trajectories_disturbance.png", "fig8_axes_disturbance.png"]
 
-    lines = ["# Report", "", f"Built from {len(runs)} recording(s) alone; every number below is recomputed from them.", ""]
-    lines += ["## Tracking errors (RMS and max position error over t ≥ %g s, against the reference path)" % SETTLE_TIME_S, ""]
-    lines += ["| recording | controller | N | disturbance | RMS | max | steps | outcome |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Report",
+        "",
+        f"Built from {len(runs)} recording(s) alone; every number below is recomputed from them.",
+        "",
+    ]
+    lines += [
+        "## Tracking errors (RMS and max position error over t ≥ %g s, against the reference path)"
+        % SETTLE_TIME_S,
+        "",
+    ]
+    lines += [
+        "| recording | controller | N | disturbance | RMS | max | steps | outcome |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in runs:
         s = r.summary
         outcome = ("diverged / stopped" if r.diverged else "completed") + _recording_note(r)
-        lines.append(f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} | {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} | {s['steps']} | {outcome} |")
+        lines.append(
+            f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} | {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} | {s['steps']} | {outcome} |"
+        )
     lines += ["", "## Table 2: computation time per update", ""]
-    lines += ["| controller | this project, mean (ms) | p50 (ms) | paper (ms, MATLAB fmincon, i7-10700) |", "|---|---|---|---|"]
+    lines += [
+        "| controller | this project, mean (ms) | p50 (ms) | paper (ms, MATLAB fmincon, i7-10700) |",
+        "|---|---|---|---|",
+    ]
     t2 = {}
     for c in ("cmpc", "dmpc"):
         rs = [r for r in base if r.controller == c and r.per_update_ms]
         if rs:
             v = np.asarray(rs[0].per_update_ms)
             t2[c] = float(v.mean())
-            lines.append(f"| {c.upper()} | {v.mean():.3f} | {np.median(v):.3f} | {PAPER_TABLE2[c] * 1e3:.1f} |")
-    lines += ["", "A DMPC update is the five subsystems solving in parallel: per step, the slowest subsystem's solve of each exchange round, summed over the rounds (the initial step, Algorithm 1's centralised solve, is excluded)."]
+            lines.append(
+                f"| {c.upper()} | {v.mean():.3f} | {np.median(v):.3f} | {PAPER_TABLE2[c] * 1e3:.1f} |"
+            )
+    lines += [
+        "",
+        "A DMPC update is the five subsystems solving in parallel: per step, the slowest subsystem's solve of each exchange round, summed over the rounds (the initial step, Algorithm 1's centralised solve, is excluded).",
+    ]
     if "cmpc" in t2 and "dmpc" in t2:
         ratio = t2["dmpc"] / t2["cmpc"]
         paper = PAPER_TABLE2["dmpc"] / PAPER_TABLE2["cmpc"]
-        lines += ["", f"Ratio DMPC / CMPC: **{ratio:.3f}** here against **{paper:.3f}** in the paper."]
+        lines += [
+            "",
+            f"Ratio DMPC / CMPC: **{ratio:.3f}** here against **{paper:.3f}** in the paper.",
+        ]
         if ratio > 1.5 * paper:
-            lines.append("This does not reproduce the paper: with a structure-exploiting solver the centralised problem (30 inputs) is cheap, and the cooperative DMPC solves three rounds per step.")
+            lines.append(
+                "This does not reproduce the paper: with a structure-exploiting solver the centralised problem (30 inputs) is cheap, and the cooperative DMPC solves three rounds per step."
+            )
     lines += ["", "## Where this project differs from the paper", ""]
     diffs = []
     for n in PAPER_DIVERGING_HORIZONS:
@@ -287,20 +363,55 @@ def write_report(paths: list[str], out: str | Path) -> Path:
         if rs[0].diverged:
             diffs.append(f"- As in the paper (its Fig. 5), DMPC with N = {n} diverges or stops.")
         elif rms is not None and rms <= GOOD_RMS_M:
-            diffs.append(f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it tracks, RMS {_cm(rms)}: the controllers track a dynamically feasible target, so a short horizon suffices.")
+            diffs.append(
+                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it tracks, RMS {_cm(rms)}: the controllers track a dynamically feasible target, so a short horizon suffices."
+            )
         else:
-            diffs.append(f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays bounded but tracks poorly, RMS {_cm(rms)}.")
+            diffs.append(
+                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays bounded but tracks poorly, RMS {_cm(rms)}."
+            )
     bsc = [r for r in base if r.controller == "bsc"]
     mpc = [r for r in base if r.controller in ("dmpc", "cmpc")]
     if bsc and mpc:
-        worse = all(bsc[0].summary["rms_position_error_m"] > r.summary["rms_position_error_m"] for r in mpc)
-        diffs.append(f"- BSC is {'worse than' if worse else 'not worse than'} both MPCs without disturbance ({_cm(bsc[0].summary['rms_position_error_m'])}), {'as' if worse else 'unlike'} in the paper.")
+        worse = all(
+            bsc[0].summary["rms_position_error_m"] > r.summary["rms_position_error_m"] for r in mpc
+        )
+        diffs.append(
+            f"- BSC is {'worse than' if worse else 'not worse than'} both MPCs without disturbance ({_cm(bsc[0].summary['rms_position_error_m'])}), {'as' if worse else 'unlike'} in the paper."
+        )
     for r in dist:
         if r.controller in ("dmpc", "cmpc"):
-            diffs.append(f"- With the paper's disturbance {r.controller.upper()} stays at {_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator).")
+            diffs.append(
+                f"- With the paper's disturbance {r.controller.upper()} stays at {_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator)."
+            )
     lines += diffs or ["- (no comparison runs given)"]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps({"runs": [{"path": r.path, "controller": r.controller, "horizon": r.horizon, "disturbance": r.disturbance, "rms_position_error_m": r.summary["rms_position_error_m"], "max_position_error_m": r.summary["max_position_error_m"], "per_update_ms_mean": float(np.mean(r.per_update_ms)) if r.per_update_ms else None, "diverged": r.diverged, "segments": [seg.as_dict() for seg in r.segments]} for r in runs], "table2_ms": t2, "figures": figures}, indent=2) + "\n")
+    (out / "report.json").write_text(
+        json.dumps(
+            {
+                "runs": [
+                    {
+                        "path": r.path,
+                        "controller": r.controller,
+                        "horizon": r.horizon,
+                        "disturbance": r.disturbance,
+                        "rms_position_error_m": r.summary["rms_position_error_m"],
+                        "max_position_error_m": r.summary["max_position_error_m"],
+                        "per_update_ms_mean": float(np.mean(r.per_update_ms))
+                        if r.per_update_ms
+                        else None,
+                        "diverged": r.diverged,
+                        "segments": [seg.as_dict() for seg in r.segments],
+                    }
+                    for r in runs
+                ],
+                "table2_ms": t2,
+                "figures": figures,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return report

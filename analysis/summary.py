@@ -1,4 +1,5 @@
 """The run summary, computed from the recording alone (contract: summary.json fields)."""
+
 from __future__ import annotations
 
 import math
@@ -14,7 +15,12 @@ def percentiles(values) -> dict:
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     if v.size == 0:
         return {"p50": None, "p99": None, "max": None, "n": 0}
-    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(v.max()), "n": int(v.size)}
+    return {
+        "p50": float(np.percentile(v, 50)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+        "n": int(v.size),
+    }
 
 
 def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
@@ -28,7 +34,10 @@ def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
     if not err:
         return {"rms_position_error_m": None, "max_position_error_m": None}
     e = np.asarray(err)
-    return {"rms_position_error_m": float(np.sqrt(np.mean(e**2))), "max_position_error_m": float(e.max())}
+    return {
+        "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
+        "max_position_error_m": float(e.max()),
+    }
 
 
 def hop_latencies(states, plans, thrusts) -> dict:
@@ -43,7 +52,18 @@ def hop_latencies(states, plans, thrusts) -> dict:
     """
     st = {s["seq"]: s for s in states}
     by = {(p["seq"], p["round"], p["controller"]): p for p in plans if "ready_ns" in p}
-    out = {k: [] for k in ("state_hop", "compute", "round_wait", "plan_hop", "critical_state_hop", "critical_agent", "critical_plan_hop")}
+    out = {
+        k: []
+        for k in (
+            "state_hop",
+            "compute",
+            "round_wait",
+            "plan_hop",
+            "critical_state_hop",
+            "critical_agent",
+            "critical_plan_hop",
+        )
+    }
     for (seq, r, c), p in by.items():
         out["compute"].append((p["stamp_ns"] - p["ready_ns"]) / 1e6)
         if r == 0 and seq in st:
@@ -149,7 +169,9 @@ def _counts(d) -> dict:
     recording trusts nothing)."""
     if not isinstance(d, dict):
         return {}
-    return {str(k): v for k, v in d.items() if isinstance(v, int) and not isinstance(v, bool) and v >= 0}
+    return {
+        str(k): v for k, v in d.items() if isinstance(v, int) and not isinstance(v, bool) and v >= 0
+    }
 
 
 def rejected_messages(events) -> dict:
@@ -173,12 +195,20 @@ def rejected_messages(events) -> dict:
         total = sum(by_reason.values())
         if old is not None and total < old["total"]:
             continue  # counts are cumulative: an older report
-        procs[src] = {"total": total, "by_reason": by_reason, "by_key": by_key if by_key is not None else (old or {}).get("by_key", {})}
+        procs[src] = {
+            "total": total,
+            "by_reason": by_reason,
+            "by_key": by_key if by_key is not None else (old or {}).get("by_key", {}),
+        }
     by_reason: dict[str, int] = defaultdict(int)
     for p in procs.values():
         for r, n in p["by_reason"].items():
             by_reason[r] += n
-    return {"total": sum(p["total"] for p in procs.values()), "by_reason": dict(sorted(by_reason.items())), "by_process": dict(sorted(procs.items()))}
+    return {
+        "total": sum(p["total"] for p in procs.values()),
+        "by_reason": dict(sorted(by_reason.items())),
+        "by_process": dict(sorted(procs.items())),
+    }
 
 
 def format_table(summary: dict) -> str:
@@ -194,11 +224,40 @@ def format_table(summary: dict) -> str:
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
-        *([f"rejected msgs     {rej['total']}: " + ", ".join(f"{r} {n}" for r, n in rej["by_reason"].items()) + " (by process: " + ", ".join(f"{s} {p['total']}" for s, p in rej["by_process"].items()) + ")"] if (rej := summary.get("rejected_messages") or {}).get("total") else []),
-        *(["restarts          " + "; ".join(f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"])] if summary.get("restarts") else []),
-        *(["safe hold steps   " + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())] if summary.get("safe_hold_steps") else []),
+        *(
+            [
+                f"rejected msgs     {rej['total']}: "
+                + ", ".join(f"{r} {n}" for r, n in rej["by_reason"].items())
+                + " (by process: "
+                + ", ".join(f"{s} {p['total']}" for s, p in rej["by_process"].items())
+                + ")"
+            ]
+            if (rej := summary.get("rejected_messages") or {}).get("total")
+            else []
+        ),
+        *(
+            [
+                "restarts          "
+                + "; ".join(
+                    f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"]
+                )
+            ]
+            if summary.get("restarts")
+            else []
+        ),
+        *(
+            [
+                "safe hold steps   "
+                + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())
+            ]
+            if summary.get("safe_hold_steps")
+            else []
+        ),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]
-    lines += [f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  max {f(s['max'], 1, ' ms')}" for n, s in summary["solve_ms"].items()]
+    lines += [
+        f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  max {f(s['max'], 1, ' ms')}"
+        for n, s in summary["solve_ms"].items()
+    ]
     lines.append(f"recording         {summary['mcap']}")
     return "\n".join(lines)

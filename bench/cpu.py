@@ -7,6 +7,7 @@ separate Python process on loopback (as in a run: clients of a router). ``bench.
 uses ``CpuSampler`` and ``cpu_per_step`` on its launch run (part 7) to say how much CPU a
 DMPC step costs each process and what that implies for the step latency on this machine.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,8 @@ def speed_reference(repeats: int = 300) -> dict:
     import numpy as np
 
     from agents.core import RefWindow, SubsystemAgent
-    from common.model.params import INITIAL_STATE, RobotParams
     from common.control.settings import MPCSettings
+    from common.model.params import INITIAL_STATE, RobotParams
 
     settings = MPCSettings()
     agent = SubsystemAgent("heave", RobotParams(), settings)
@@ -67,13 +68,19 @@ def speed_reference(repeats: int = 300) -> dict:
         load = round(os.getloadavg()[0], 2)
     except OSError:
         load = None
-    return {"solve_ms": float(np.median(times)), "python_ms": float(np.median(loops)), "load_1min": load}
+    return {
+        "solve_ms": float(np.median(times)),
+        "python_ms": float(np.median(loops)),
+        "load_1min": load,
+    }
 
 
 def describe_reference(ref: dict) -> str:
     """One line for the top of a benchmark's output."""
-    return (f"**CPU-speed reference** (to scale these figures to another machine or day): a fixed compiled heave solve "
-            f"{ref['solve_ms']:.3f} ms, a fixed Python loop {ref['python_ms']:.2f} ms (medians; 1-min load {ref['load_1min']})")
+    return (
+        f"**CPU-speed reference** (to scale these figures to another machine or day): a fixed compiled heave solve "
+        f"{ref['solve_ms']:.3f} ms, a fixed Python loop {ref['python_ms']:.2f} ms (medians; 1-min load {ref['load_1min']})"
+    )
 
 
 # -- per-process CPU of a run ---------------------------------------------------------------
@@ -143,7 +150,9 @@ class CpuSampler(threading.Thread):
         self.join(timeout=5)
 
 
-def cpu_per_step(samples: list[tuple[int, dict]], state_stamps_ns: list[int], skip: float = 0.2) -> dict | None:
+def cpu_per_step(
+    samples: list[tuple[int, dict]], state_stamps_ns: list[int], skip: float = 0.2
+) -> dict | None:
     """CPU milliseconds per step of each role over the middle of the stepping phase (the
     first and last ``skip`` of it left out: start-up and the final flush), from the
     sampler's samples and the ``stamp_ns`` of the recorded states."""
@@ -180,7 +189,9 @@ def _cpu_s() -> float:
 def _session(mode: str, endpoint: str, listen: bool):
     from common.bus.transport import make_config, open_session
 
-    conf = make_config(listen=[endpoint] if listen else (), connect=() if listen else [endpoint], mode=mode)
+    conf = make_config(
+        listen=[endpoint] if listen else (), connect=() if listen else [endpoint], mode=mode
+    )
     return open_session(conf)
 
 
@@ -217,7 +228,10 @@ def _serve_subscriber(endpoint: str, n: int) -> None:
         try:
             print("ready", flush=True)
             ok = done.wait(120)
-            print(json.dumps({"cpu_s": _cpu_s() - first[0], "received": count[0], "complete": ok}), flush=True)
+            print(
+                json.dumps({"cpu_s": _cpu_s() - first[0], "received": count[0], "complete": ok}),
+                flush=True,
+            )
         finally:
             sub.undeclare()
     del zenoh
@@ -239,7 +253,9 @@ def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
         return _cpu_s() - c0
 
     with _session("client", endpoint, listen=False) as session:
-        pub = session.declare_publisher("bench/cpu", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        pub = session.declare_publisher(
+            "bench/cpu", congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
         try:
             idle = paced(lambda: None)
             print("ready", flush=True)
@@ -251,7 +267,9 @@ def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
             pub.undeclare()
 
 
-def message_cost(n: int = 2000, rate: float = 1000.0, size: int = 2000, timeout: float = 120.0) -> dict:
+def message_cost(
+    n: int = 2000, rate: float = 1000.0, size: int = 2000, timeout: float = 120.0
+) -> dict:
     """CPU microseconds per message of a publisher, the router and a subscriber, three
     processes on loopback, n messages of ``size`` bytes at ``rate`` Hz."""
     from common.bus.transport import free_port
@@ -288,8 +306,13 @@ def message_cost(n: int = 2000, rate: float = 1000.0, size: int = 2000, timeout:
             p.wait()
     us = lambda s: s * 1e6 / n  # noqa: E731
     return {
-        "messages": n, "rate_hz": rate, "size_bytes": size, "received": got_sub["received"],
-        "publisher_us": us(got_pub["cpu_s"]), "router_us": us(got_router["cpu_s"]), "subscriber_us": us(got_sub["cpu_s"]),
+        "messages": n,
+        "rate_hz": rate,
+        "size_bytes": size,
+        "received": got_sub["received"],
+        "publisher_us": us(got_pub["cpu_s"]),
+        "router_us": us(got_router["cpu_s"]),
+        "subscriber_us": us(got_sub["cpu_s"]),
     }
 
 
@@ -319,15 +342,22 @@ def main(argv=None) -> int:
     if argv and argv[0] == "_pub":
         _serve_publisher(argv[1], int(argv[2]), float(argv[3]), int(argv[4]))
         return 0
-    ap = argparse.ArgumentParser(prog="python -m bench.cpu", description="Zenoh's CPU per message: publisher, router and subscriber, three processes on loopback.")
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.cpu",
+        description="Zenoh's CPU per message: publisher, router and subscriber, three processes on loopback.",
+    )
     ap.add_argument("--messages", type=int, default=2000, help="messages to send (default 2000)")
     ap.add_argument("--rate", type=float, default=1000.0, help="messages per second (default 1000)")
-    ap.add_argument("--size", type=int, default=2000, help="payload bytes (default 2000, about a plan message)")
+    ap.add_argument(
+        "--size", type=int, default=2000, help="payload bytes (default 2000, about a plan message)"
+    )
     a = ap.parse_args(argv)
     if a.messages < 10 or a.rate <= 0 or a.size < 1:
         ap.error("--messages must be >= 10, --rate > 0 and --size >= 1")
     r = message_cost(a.messages, a.rate, a.size)
-    print(f"{r['messages']} messages of {r['size_bytes']} B at {r['rate_hz']:g} Hz ({r['received']} received)")
+    print(
+        f"{r['messages']} messages of {r['size_bytes']} B at {r['rate_hz']:g} Hz ({r['received']} received)"
+    )
     for k in ("publisher", "router", "subscriber"):
         print(f"  {k:<10} {r[k + '_us']:6.1f} us of CPU per message")
     return 0

@@ -5,6 +5,7 @@ and side-slipping as it likes (|phi|, |theta| <= 1.2 rad). s <= 1: feasible.
 
     python -m bench.envelope
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,22 +18,39 @@ from common.model.dynamics import coriolis, damping, restoring, rotation_J1
 from common.model.params import RobotParams
 
 
-def min_force_fraction(p: RobotParams, V: float, R: float, Vz: float = 0.0, attitude_max: float = 1.2):
+def min_force_fraction(
+    p: RobotParams, V: float, R: float, Vz: float = 0.0, attitude_max: float = 1.2
+):
     """(s, phi, theta, beta) of the trim needing the least fraction s of the limits."""
     x = ca.MX.sym("x", 4)  # phi, theta, beta (heading minus course), s
     phi, th, beta, s = x[0], x[1], x[2], x[3]
     psi_dot = V / R
     nu1 = rotation_J1(phi, th, beta).T @ ca.vertcat(V, 0, Vz)
-    nu2 = ca.vertcat(-ca.sin(th) * psi_dot, ca.cos(th) * ca.sin(phi) * psi_dot, ca.cos(th) * ca.cos(phi) * psi_dot)
+    nu2 = ca.vertcat(
+        -ca.sin(th) * psi_dot,
+        ca.cos(th) * ca.sin(phi) * psi_dot,
+        ca.cos(th) * ca.cos(phi) * psi_dot,
+    )
     nu = ca.vertcat(nu1, nu2)
     tau = coriolis(p, nu) + damping(p, nu) + restoring(p, ca.vertcat(0, 0, 0, phi, th, beta))
     act = ca.vertcat(tau[0], tau[2], tau[3], tau[4], tau[5]) / np.asarray(p.tau_max)
     g = ca.vertcat(tau[1], act - s, -act - s)
-    solver = ca.nlpsol("trim", "ipopt", {"x": x, "f": s, "g": g}, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+    solver = ca.nlpsol(
+        "trim",
+        "ipopt",
+        {"x": x, "f": s, "g": g},
+        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
+    )
     best = None
     for b0 in np.linspace(-3.0, 3.0, 9):
         for p0 in (-0.5, 0.0, 0.5):
-            r = solver(x0=[p0, 0, b0, 1], lbx=[-attitude_max, -attitude_max, -np.pi, 0], ubx=[attitude_max, attitude_max, np.pi, 10], lbg=np.r_[0, [-np.inf] * 10], ubg=np.r_[0, [0] * 10])
+            r = solver(
+                x0=[p0, 0, b0, 1],
+                lbx=[-attitude_max, -attitude_max, -np.pi, 0],
+                ubx=[attitude_max, attitude_max, np.pi, 10],
+                lbg=np.r_[0, [-np.inf] * 10],
+                ubg=np.r_[0, [0] * 10],
+            )
             if solver.stats()["success"] and (best is None or float(r["f"]) < best[0]):
                 best = (float(r["f"]), *np.asarray(r["x"]).ravel()[:3])
     return best
@@ -44,12 +62,25 @@ def main() -> int:
     args = ap.parse_args()
     p = RobotParams()
     rows = []
-    print("| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s | roll (rad) | pitch (rad) | side-slip (rad) | feasible |")
+    print(
+        "| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s | roll (rad) | pitch (rad) | side-slip (rad) | feasible |"
+    )
     print("|---|---|---|---|---|---|---|---|")
-    for V, R, Vz in [(0.25, 0.5, 0.1), (0.2, 0.3, 0.0), (0.25, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.4, 0.0), (0.3, 0.5, 0.0), (0.3, 0.5, 0.1), (0.3, 1.0, 0.0)]:
+    for V, R, Vz in [
+        (0.25, 0.5, 0.1),
+        (0.2, 0.3, 0.0),
+        (0.25, 0.3, 0.0),
+        (0.3, 0.3, 0.0),
+        (0.3, 0.4, 0.0),
+        (0.3, 0.5, 0.0),
+        (0.3, 0.5, 0.1),
+        (0.3, 1.0, 0.0),
+    ]:
         s, phi, th, beta = min_force_fraction(p, V, R, Vz)
         rows.append({"V": V, "R": R, "Vz": Vz, "s": s, "phi": phi, "theta": th, "beta": beta})
-        print(f"| {V} | {R} | {Vz} | {s:.2f} | {phi:.2f} | {th:.2f} | {beta:.2f} | {'yes' if s <= 1 else 'no'} |")
+        print(
+            f"| {V} | {R} | {Vz} | {s:.2f} | {phi:.2f} | {th:.2f} | {beta:.2f} | {'yes' if s <= 1 else 'no'} |"
+        )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

@@ -6,6 +6,7 @@ from the recording).
 
 Prints a Markdown table and writes it as JSON beside the runs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -18,10 +19,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CONFIGS = [
     ("default: coop, 3 rounds, alpha 0.5, tuned weights, feasible target", []),
-    ("paper's scheme exactly: paper formulation, paper weights, kinematic reference", ["--dmpc", "paper", "--weights", "paper", "--target", "kinematic"]),
-    ("paper formulation, paper weights, feasible target", ["--dmpc", "paper", "--weights", "paper"]),
+    (
+        "paper's scheme exactly: paper formulation, paper weights, kinematic reference",
+        ["--dmpc", "paper", "--weights", "paper", "--target", "kinematic"],
+    ),
+    (
+        "paper formulation, paper weights, feasible target",
+        ["--dmpc", "paper", "--weights", "paper"],
+    ),
     ("paper formulation, tuned weights, feasible target", ["--dmpc", "paper"]),
-    ("coop, 3 rounds, paper weights, kinematic reference", ["--weights", "paper", "--target", "kinematic"]),
+    (
+        "coop, 3 rounds, paper weights, kinematic reference",
+        ["--weights", "paper", "--target", "kinematic"],
+    ),
     ("coop, 1 round, alpha 1, tuned weights, feasible target", ["--rounds", "1", "--mixing", "1"]),
 ]
 
@@ -39,16 +49,53 @@ def main() -> int:
         name, flags = CONFIGS[i]
         run_dir = out / f"config{i}"
         print(f"[{n}/{len(picks)}] {name}", file=sys.stderr, flush=True)
-        cmd = [sys.executable, str(ROOT / "launch.py"), "--duration", str(args.duration), "--out", str(run_dir), "--quiet", *flags]
+        cmd = [
+            sys.executable,
+            str(ROOT / "launch.py"),
+            "--duration",
+            str(args.duration),
+            "--out",
+            str(run_dir),
+            "--quiet",
+            *flags,
+        ]
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+        summary = (
+            json.loads((run_dir / "summary.json").read_text())
+            if (run_dir / "summary.json").exists()
+            else {}
+        )
         err = proc.stderr.strip().splitlines()[-1] if proc.returncode else ""
-        rows.append({"config": name, "flags": " ".join(flags) or "(defaults)", "exit": proc.returncode, "error": err, **{k: summary.get(k) for k in ("rms_position_error_m", "max_position_error_m", "steps", "step_latency_ms")}})
+        rows.append(
+            {
+                "config": name,
+                "flags": " ".join(flags) or "(defaults)",
+                "exit": proc.returncode,
+                "error": err,
+                **{
+                    k: summary.get(k)
+                    for k in (
+                        "rms_position_error_m",
+                        "max_position_error_m",
+                        "steps",
+                        "step_latency_ms",
+                    )
+                },
+            }
+        )
     print("| configuration | flags | RMS error (t >= 10 s) | max error | steps | outcome |")
     print("|---|---|---|---|---|---|")
     for r in rows:
-        rms = "-" if r["rms_position_error_m"] is None else f"{r['rms_position_error_m'] * 100:.2f} cm"
-        mx = "-" if r["max_position_error_m"] is None else f"{r['max_position_error_m'] * 100:.2f} cm"
+        rms = (
+            "-"
+            if r["rms_position_error_m"] is None
+            else f"{r['rms_position_error_m'] * 100:.2f} cm"
+        )
+        mx = (
+            "-"
+            if r["max_position_error_m"] is None
+            else f"{r['max_position_error_m'] * 100:.2f} cm"
+        )
         outcome = "completed" if r["exit"] == 0 else f"failed: {r['error']}"
         print(f"| {r['config']} | `{r['flags']}` | {rms} | {mx} | {r['steps']} | {outcome} |")
     out.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ one from the real thing without authentication). At the end it prints how many i
 per key and category (``--json FILE`` also writes them, with the SHA-256 of every payload
 sent per key). Publications use congestion control BLOCK: none is dropped.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,14 +44,24 @@ import threading
 import time
 from collections import defaultdict, deque
 
-from common.process.cli import Parser, positive_float
 from common.bus.keys import CONTROLLERS, Keys, check_robot
 from common.bus.messages import MessageError, decode_on_key
-from common.model.params import DT
 from common.bus.transport import make_config, open_session
+from common.model.params import DT
+from common.process.cli import Parser, positive_float
 
 #: categories of garbage: every message of these is invalid for decode_on_key
-INVALID = ("broken_json", "wrong_types", "wrong_lengths", "non_finite", "beyond_limits", "bad_time", "unknown_controller", "large", "heavy")
+INVALID = (
+    "broken_json",
+    "wrong_types",
+    "wrong_lengths",
+    "non_finite",
+    "beyond_limits",
+    "bad_time",
+    "unknown_controller",
+    "large",
+    "heavy",
+)
 #: copies of real messages: valid, rejected by their receivers as stale_seq or duplicate
 COPIES = ("replay", "duplicate")
 CATEGORIES = INVALID + COPIES
@@ -74,17 +85,51 @@ def build_parser() -> Parser:
         description="Publish seeded garbage on every key of a running run (broken JSON, wrong types and lengths, NaN and infinity, values beyond limits, unknown controllers, replays, duplicates, large messages) and print how many of each were sent.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="the run's Zenoh endpoint (launch.py --listen), e.g. tcp/127.0.0.1:7447 (required, repeatable)")
+    ap.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="the run's Zenoh endpoint (launch.py --listen), e.g. tcp/127.0.0.1:7447 (required, repeatable)",
+    )
     ap.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/...")
     ap.add_argument("--duration", type=positive_float, default=20.0, help="seconds of fuzzing")
     ap.add_argument("--seed", type=int, default=1, help="seed of the garbage (random.Random)")
-    ap.add_argument("--rate", type=float, default=50.0, help="small messages per second, all keys together (0: none)")
-    ap.add_argument("--large-rate", type=float, default=3.0, help="large messages per second (0: none)")
-    ap.add_argument("--large-bytes", type=int, default=1 << 20, help="size of a large message, bytes")
-    ap.add_argument("--heavy-rate", type=float, default=0.0, help="heavy messages per second: valid JSON, under the size cap, that must be parsed whole to be rejected (0: none)")
-    ap.add_argument("--heavy-bytes", type=int, default=200_000, help="size of a heavy message, bytes (under the 256 KiB cap)")
-    ap.add_argument("--json", metavar="FILE", default=None, help="also write the counts (and payload digests) to FILE as JSON")
-    ap.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --connect is applied on top")
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=50.0,
+        help="small messages per second, all keys together (0: none)",
+    )
+    ap.add_argument(
+        "--large-rate", type=float, default=3.0, help="large messages per second (0: none)"
+    )
+    ap.add_argument(
+        "--large-bytes", type=int, default=1 << 20, help="size of a large message, bytes"
+    )
+    ap.add_argument(
+        "--heavy-rate",
+        type=float,
+        default=0.0,
+        help="heavy messages per second: valid JSON, under the size cap, that must be parsed whole to be rejected (0: none)",
+    )
+    ap.add_argument(
+        "--heavy-bytes",
+        type=int,
+        default=200_000,
+        help="size of a heavy message, bytes (under the 256 KiB cap)",
+    )
+    ap.add_argument(
+        "--json",
+        metavar="FILE",
+        default=None,
+        help="also write the counts (and payload digests) to FILE as JSON",
+    )
+    ap.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a Zenoh JSON5 configuration file; --connect is applied on top",
+    )
     ap.add_argument("--mode", choices=("peer", "client"), default="client", help="Zenoh mode")
     return ap
 
@@ -103,7 +148,9 @@ def check_args(ap: Parser, cfg) -> None:
     if not (0 <= cfg.heavy_rate <= 1000):
         ap.error(f"--heavy-rate: expected a number in 0..1000, got {cfg.heavy_rate:g}")
     if not (1024 <= cfg.heavy_bytes <= 250_000):
-        ap.error(f"--heavy-bytes: expected 1024..250000 (under the size cap), got {cfg.heavy_bytes}")
+        ap.error(
+            f"--heavy-bytes: expected 1024..250000 (under the size cap), got {cfg.heavy_bytes}"
+        )
     if not (0 <= cfg.rate <= 10_000):
         ap.error(f"--rate: expected a number in 0..10000 messages a second, got {cfg.rate:g}")
 
@@ -113,36 +160,132 @@ def _template(kind: str, seq: int, controller: str = "surge") -> dict:
     """A valid message of ``kind`` at step seq (the starting point of a mutation)."""
     t = seq * DT
     if kind == "state":
-        return {"seq": seq, "t": t, "eta": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2], "nu": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0], "eta_ref": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2], "nu_ref": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0], "final": False}
+        return {
+            "seq": seq,
+            "t": t,
+            "eta": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
+            "nu": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "eta_ref": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
+            "nu_ref": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+            "final": False,
+        }
     if kind == "reference":
-        return {"seq": seq, "t": t, "target": "feasible", "x_ref": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7, "u_ref": [[1.0, 0.0, 0.0, 0.0, 0.0]] * 6}
+        return {
+            "seq": seq,
+            "t": t,
+            "target": "feasible",
+            "x_ref": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
+            "u_ref": [[1.0, 0.0, 0.0, 0.0, 0.0]] * 6,
+        }
     if kind == "plan":
-        u = [[0.5] * 5] * 6 if controller == "cmpc" else [0.5] * 5 if controller == "bsc" else [0.5] * 6
-        return {"seq": seq, "t": t, "controller": controller, "round": 0, "final": True, "u": u, "x_pred": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7, "solve_ms": 0.2, "status": "ok", "iterations": 2, "peer_seq": {"heave": seq - 1}, "stale": False}
+        u = (
+            [[0.5] * 5] * 6
+            if controller == "cmpc"
+            else [0.5] * 5
+            if controller == "bsc"
+            else [0.5] * 6
+        )
+        return {
+            "seq": seq,
+            "t": t,
+            "controller": controller,
+            "round": 0,
+            "final": True,
+            "u": u,
+            "x_pred": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
+            "solve_ms": 0.2,
+            "status": "ok",
+            "iterations": 2,
+            "peer_seq": {"heave": seq - 1},
+            "stale": False,
+        }
     if kind == "thrust":
-        return {"seq": seq, "t": t, "u_cmd": [1.0, 0.0, 0.0, 0.0, 0.0], "thrusts": [0.5, 0.5, 0.0, 0.0, 0.0], "tau": [1.0, 0, 0, 0, 0, 0], "disturbance": [0.0] * 6, "saturated": False, "state_stamp_ns": time.time_ns(), "plans_in_ns": time.time_ns(), "deadline_miss": {}}
+        return {
+            "seq": seq,
+            "t": t,
+            "u_cmd": [1.0, 0.0, 0.0, 0.0, 0.0],
+            "thrusts": [0.5, 0.5, 0.0, 0.0, 0.0],
+            "tau": [1.0, 0, 0, 0, 0, 0],
+            "disturbance": [0.0] * 6,
+            "saturated": False,
+            "state_stamp_ns": time.time_ns(),
+            "plans_in_ns": time.time_ns(),
+            "deadline_miss": {},
+        }
     if kind == "event":
-        return {"seq": seq, "t": t, "source": "fuzz", "level": "info", "kind": "fuzz", "text": "a fuzzed event"}
+        return {
+            "seq": seq,
+            "t": t,
+            "source": "fuzz",
+            "level": "info",
+            "kind": "fuzz",
+            "text": "a fuzzed event",
+        }
     if kind == "path":
-        return {"seq": 0, "t": 0.0, "points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]], "target_points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]], "dt": DT}
+        return {
+            "seq": 0,
+            "t": 0.0,
+            "points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
+            "target_points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
+            "dt": DT,
+        }
     raise KeyError(kind)
 
 
 #: numeric fields of each kind: (field, "vector" | "matrix" | "number" | "int")
 _NUMERIC = {
-    "state": [("eta", "vector"), ("nu", "vector"), ("eta_ref", "vector"), ("nu_ref", "vector"), ("t", "number"), ("seq", "int")],
+    "state": [
+        ("eta", "vector"),
+        ("nu", "vector"),
+        ("eta_ref", "vector"),
+        ("nu_ref", "vector"),
+        ("t", "number"),
+        ("seq", "int"),
+    ],
     "reference": [("x_ref", "matrix"), ("u_ref", "matrix"), ("t", "number"), ("seq", "int")],
-    "plan": [("u", "vector"), ("x_pred", "matrix"), ("solve_ms", "number"), ("round", "int"), ("iterations", "int"), ("seq", "int")],
-    "thrust": [("u_cmd", "vector"), ("thrusts", "vector"), ("tau", "vector"), ("disturbance", "vector"), ("seq", "int")],
+    "plan": [
+        ("u", "vector"),
+        ("x_pred", "matrix"),
+        ("solve_ms", "number"),
+        ("round", "int"),
+        ("iterations", "int"),
+        ("seq", "int"),
+    ],
+    "thrust": [
+        ("u_cmd", "vector"),
+        ("thrusts", "vector"),
+        ("tau", "vector"),
+        ("disturbance", "vector"),
+        ("seq", "int"),
+    ],
     "event": [("t", "number"), ("seq", "int"), ("stamp_ns", "int")],
     "path": [("points", "matrix"), ("target_points", "matrix"), ("dt", "number")],
 }
 #: a value beyond its limit, per (kind, field)
 _BEYOND = {
-    "state": [("eta", 3, 2.0), ("eta", 4, -1.6), ("eta", 0, 5e4), ("nu", 5, 500.0), ("seq", None, -1), ("seq", None, 10**12)],
+    "state": [
+        ("eta", 3, 2.0),
+        ("eta", 4, -1.6),
+        ("eta", 0, 5e4),
+        ("nu", 5, 500.0),
+        ("seq", None, -1),
+        ("seq", None, 10**12),
+    ],
     "reference": [("x_ref", 3, 3.0), ("u_ref", 0, 5e4), ("seq", None, -5)],
-    "plan": [("u", 0, 50.0), ("u", 2, -8.5), ("round", None, 5000), ("iterations", None, -1), ("seq", None, -1)],
-    "thrust": [("thrusts", 0, 60.0), ("thrusts", 4, -200.0), ("u_cmd", 0, 9.0), ("u_cmd", 1, -10.5), ("tau", 0, 1e5)],
+    "plan": [
+        ("u", 0, 50.0),
+        ("u", 2, -8.5),
+        ("round", None, 5000),
+        ("iterations", None, -1),
+        ("seq", None, -1),
+    ],
+    "thrust": [
+        ("thrusts", 0, 60.0),
+        ("thrusts", 4, -200.0),
+        ("u_cmd", 0, 9.0),
+        ("u_cmd", 1, -10.5),
+        ("tau", 0, 1e5),
+    ],
     "event": [("seq", None, -1), ("stamp_ns", None, -1), ("seq", None, 10**10)],
     "path": [("points", 0, 2e4), ("dt", None, 1e5)],
 }
@@ -157,12 +300,23 @@ class Fuzzer:
         self.large_bytes = large_bytes
         self.heavy_bytes = heavy_bytes
         self._heavy: dict[str, bytes] = {}  # key -> its heavy payload
-        self.plan_keys = [self.keys.plan(c) for c in CONTROLLERS] + [self.keys.plan(n) for n in UNKNOWN_NAMES[:3]]
+        self.plan_keys = [self.keys.plan(c) for c in CONTROLLERS] + [
+            self.keys.plan(n) for n in UNKNOWN_NAMES[:3]
+        ]
         k = self.keys
-        self.kind_of = {k.state: "state", k.reference: "reference", k.thrust: "thrust", k.event: "event", k.path: "path", **{p: "plan" for p in self.plan_keys}}
+        self.kind_of = {
+            k.state: "state",
+            k.reference: "reference",
+            k.thrust: "thrust",
+            k.event: "event",
+            k.path: "path",
+            **{p: "plan" for p in self.plan_keys},
+        }
         #: where heavy messages go: keys every control process decodes
         self.heavy_keys = [k.state, k.reference] + [k.plan(c) for c in CONTROLLERS[:5]]
-        self.captured: dict[str, deque] = defaultdict(lambda: deque(maxlen=400))  # key -> (seq, payload)
+        self.captured: dict[str, deque] = defaultdict(
+            lambda: deque(maxlen=400)
+        )  # key -> (seq, payload)
         self.newest_seq = 0
         self._lock = threading.Lock()
         self.sent: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
@@ -257,9 +411,21 @@ class Fuzzer:
                 return key, text.replace(b'"', b"'")
             return key, text + b"}garbage"
         if cat == "wrong_types":
-            field, shape = rng.choice(_NUMERIC[kind] + [(f, "other") for f in ("final", "controller", "source", "status", "target") if f in msg])
+            field, shape = rng.choice(
+                _NUMERIC[kind]
+                + [
+                    (f, "other")
+                    for f in ("final", "controller", "source", "status", "target")
+                    if f in msg
+                ]
+            )
             bad = rng.choice([True, False, None, "1.0", {"a": 1}, [1, 2], "x"])
-            if shape == "vector" and isinstance(msg.get(field), list) and msg[field] and not isinstance(msg[field][0], list):
+            if (
+                shape == "vector"
+                and isinstance(msg.get(field), list)
+                and msg[field]
+                and not isinstance(msg[field][0], list)
+            ):
                 v = list(msg[field])
                 v[rng.randrange(len(v))] = rng.choice([True, False, None, "1.0", [1.0]])
                 msg[field] = v
@@ -288,7 +454,9 @@ class Fuzzer:
             elif isinstance(v[0], list):
                 msg[field] = [] if field == "u" else [[0.0] * rng.choice((1, 11, 13))] * len(v)
             else:
-                msg[field] = [] if rng.random() < 0.3 else (v[:-1] if rng.random() < 0.5 else v + [0.0])
+                msg[field] = (
+                    [] if rng.random() < 0.3 else (v[:-1] if rng.random() < 0.5 else v + [0.0])
+                )
             if rng.random() < 0.1:  # a field missing
                 msg.pop(rng.choice([f for f in msg if f not in ("stamp_ns",)]))
             return key, json.dumps(msg).encode()
@@ -296,7 +464,11 @@ class Fuzzer:
             token = rng.choice(["NaN", "Infinity", "-Infinity", "1e400", "-1e999"])
             field, shape = rng.choice(_NUMERIC[kind])
             marker = "__NONFINITE__"
-            if shape == "vector" and isinstance(msg[field], list) and not isinstance(msg[field][0], list):
+            if (
+                shape == "vector"
+                and isinstance(msg[field], list)
+                and not isinstance(msg[field][0], list)
+            ):
                 v = list(msg[field])
                 v[rng.randrange(len(v))] = marker
                 msg[field] = v
@@ -367,8 +539,12 @@ class Fuzzer:
             "sent": sent,
             "by_category": dict(sorted(by_cat.items())),
             "total": sum(by_cat.values()),
-            "invalid_by_key": {k: sum(n for c, n in v.items() if c in INVALID) for k, v in sent.items()},
-            "copies_by_key": {k: sum(n for c, n in v.items() if c in COPIES) for k, v in sent.items()},
+            "invalid_by_key": {
+                k: sum(n for c, n in v.items() if c in INVALID) for k, v in sent.items()
+            },
+            "copies_by_key": {
+                k: sum(n for c, n in v.items() if c in COPIES) for k, v in sent.items()
+            },
             "gave_up": self.gave_up,
             "digests": {k: v for k, v in sorted(self.digests.items())},
         }
@@ -392,11 +568,17 @@ def run(cfg) -> dict:
         subs, pubs = [], {}
         try:
             for key in (fz.keys.state, fz.keys.reference, fz.keys.plan_any):
-                subs.append(session.declare_subscriber(key, fz.on_sample, allowed_origin=zenoh.Locality.REMOTE))
+                subs.append(
+                    session.declare_subscriber(
+                        key, fz.on_sample, allowed_origin=zenoh.Locality.REMOTE
+                    )
+                )
 
             def publisher(key):
                 if key not in pubs:
-                    pubs[key] = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                    pubs[key] = session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK
+                    )
                 return pubs[key]
 
             t0 = time.monotonic()
@@ -412,7 +594,10 @@ def run(cfg) -> dict:
                     sent[due[0]] += 1
                     got = fz.draw(large=due[0] == "large", heavy=due[0] == "heavy")
                 else:
-                    nxt = min([t0 + n / rates[kind] for kind, n in sent.items() if rates[kind] > 0] + [end])
+                    nxt = min(
+                        [t0 + n / rates[kind] for kind, n in sent.items() if rates[kind] > 0]
+                        + [end]
+                    )
                     time.sleep(max(0.0, nxt - time.monotonic()))
                     continue
                 if got is None:
@@ -427,7 +612,16 @@ def run(cfg) -> dict:
             for p in pubs.values():
                 p.undeclare()
     out = fz.report()
-    out.update(robot=cfg.robot, seed=cfg.seed, duration_s=cfg.duration, rate=cfg.rate, large_rate=cfg.large_rate, large_bytes=cfg.large_bytes, heavy_rate=cfg.heavy_rate, heavy_bytes=cfg.heavy_bytes)
+    out.update(
+        robot=cfg.robot,
+        seed=cfg.seed,
+        duration_s=cfg.duration,
+        rate=cfg.rate,
+        large_rate=cfg.large_rate,
+        large_bytes=cfg.large_bytes,
+        heavy_rate=cfg.heavy_rate,
+        heavy_bytes=cfg.heavy_bytes,
+    )
     return out
 
 
@@ -436,9 +630,19 @@ def format_report(rep: dict) -> str:
     width = max([len(k) for k in rep["sent"]] + [3])
     lines = [f"{'key':<{width}}  " + "  ".join(f"{c:>{max(len(c), 4)}}" for c in cats) + "   total"]
     for key, v in rep["sent"].items():
-        lines.append(f"{key:<{width}}  " + "  ".join(f"{v.get(c, 0):>{max(len(c), 4)}}" for c in cats) + f"  {sum(v.values()):>6}")
-    lines.append(f"{'all':<{width}}  " + "  ".join(f"{rep['by_category'][c]:>{max(len(c), 4)}}" for c in cats) + f"  {rep['total']:>6}")
-    lines.append(f"sent {rep['total']} messages in {rep['duration_s']:g} s (seed {rep['seed']}); every one but the {sum(rep['copies_by_key'].values())} replays and duplicates is invalid for its key")
+        lines.append(
+            f"{key:<{width}}  "
+            + "  ".join(f"{v.get(c, 0):>{max(len(c), 4)}}" for c in cats)
+            + f"  {sum(v.values()):>6}"
+        )
+    lines.append(
+        f"{'all':<{width}}  "
+        + "  ".join(f"{rep['by_category'][c]:>{max(len(c), 4)}}" for c in cats)
+        + f"  {rep['total']:>6}"
+    )
+    lines.append(
+        f"sent {rep['total']} messages in {rep['duration_s']:g} s (seed {rep['seed']}); every one but the {sum(rep['copies_by_key'].values())} replays and duplicates is invalid for its key"
+    )
     return "\n".join(lines)
 
 

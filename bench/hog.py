@@ -5,6 +5,7 @@ priority of whoever starts it (other work on a shared computer: nice 0), burns o
 and exits by itself once its parent is gone, so that not even a killed test run leaves one
 behind.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -18,7 +19,9 @@ def start_hogs(n: int) -> list[subprocess.Popen]:
     """Start ``n`` hogs (``n`` >= 0)."""
     if n < 0:
         raise ValueError(f"the number of CPU hogs must be 0 or more, got {n}")
-    return [subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)]
+    return [
+        subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)
+    ]
 
 
 def stop_hogs(hogs: list[subprocess.Popen]) -> None:

@@ -21,6 +21,7 @@ safe hold, RMS position error over t >= 10 s, step latency, clock slips, and the
 misses to the case it is compared with. The CPU-speed reference (``bench.cpu``) is printed
 on top. Writes ``DIR/load.json``; about 40 s a case.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,11 +36,24 @@ from pathlib import Path
 
 from bench.cpu import describe_reference, speed_reference
 from bench.hog import start_hogs, stop_hogs
-from common.process.cli import Parser, int_in, positive_float
 from common.bus.transport import free_port
+from common.process.cli import Parser, int_in, positive_float
 
 ROOT = Path(__file__).resolve().parents[1]
-FLOOD = ["--duration", "12", "--seed", "2", "--rate", "0", "--large-rate", "0", "--heavy-rate", "120", "--heavy-bytes", "200000"]
+FLOOD = [
+    "--duration",
+    "12",
+    "--seed",
+    "2",
+    "--rate",
+    "0",
+    "--large-rate",
+    "0",
+    "--heavy-rate",
+    "120",
+    "--heavy-bytes",
+    "200000",
+]
 #: name -> (hogs used, launch.py flags, extra environment, action once ready, compared with)
 CASES = {
     "idle": (False, [], {}, None, None),
@@ -53,12 +67,36 @@ CASES = {
 
 
 def build_parser() -> Parser:
-    ap = Parser(prog="bench.load", description="Realtime runs beside CPU hogs, with and without the scheduling tiers and the publishers' budgets, side by side.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--hogs", type=int_in(0, 16), default=1, help="busy-loop processes beside the loaded cases")
-    ap.add_argument("--duration", type=positive_float, default=30.0, help="simulated (= wall) time of each run, s")
-    ap.add_argument("--out", default=str(ROOT / "runs" / "load"), help="directory of the runs and load.json")
-    ap.add_argument("--cores", type=int_in(1, 1024), default=None, help="pin this benchmark, its runs and its hogs to the first CORES CPUs (a smaller machine); default: all")
-    ap.add_argument("--only", nargs="+", choices=sorted(CASES), metavar="CASE", help=f"run only these cases: {', '.join(CASES)}")
+    ap = Parser(
+        prog="bench.load",
+        description="Realtime runs beside CPU hogs, with and without the scheduling tiers and the publishers' budgets, side by side.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument(
+        "--hogs", type=int_in(0, 16), default=1, help="busy-loop processes beside the loaded cases"
+    )
+    ap.add_argument(
+        "--duration",
+        type=positive_float,
+        default=30.0,
+        help="simulated (= wall) time of each run, s",
+    )
+    ap.add_argument(
+        "--out", default=str(ROOT / "runs" / "load"), help="directory of the runs and load.json"
+    )
+    ap.add_argument(
+        "--cores",
+        type=int_in(1, 1024),
+        default=None,
+        help="pin this benchmark, its runs and its hogs to the first CORES CPUs (a smaller machine); default: all",
+    )
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=sorted(CASES),
+        metavar="CASE",
+        help=f"run only these cases: {', '.join(CASES)}",
+    )
     return ap
 
 
@@ -87,15 +125,39 @@ def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
         shutil.rmtree(run_dir)
     port = free_port()
     env = dict(os.environ, **env_extra)
-    cmd = [sys.executable, str(ROOT / "launch.py"), "--clock", "realtime", "--duration", str(duration), "--out", str(run_dir), "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *flags]
+    cmd = [
+        sys.executable,
+        str(ROOT / "launch.py"),
+        "--clock",
+        "realtime",
+        "--duration",
+        str(duration),
+        "--out",
+        str(run_dir),
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--quiet",
+        *flags,
+    ]
     hog_procs = start_hogs(hogs if use_hogs else 0)
     err_path = out / f"{run_dir.name}.err"
     t0 = time.monotonic()
     try:
         with open(err_path, "w") as err:
-            p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+            p = subprocess.Popen(
+                cmd,
+                cwd=ROOT,
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                start_new_session=True,
+            )
             try:
-                while "processes ready" not in err_path.read_text() and p.poll() is None and time.monotonic() - t0 < 300:
+                while (
+                    "processes ready" not in err_path.read_text()
+                    and p.poll() is None
+                    and time.monotonic() - t0 < 300
+                ):
                     time.sleep(0.1)
                 if action == "kill":
                     time.sleep(10.0)
@@ -104,7 +166,21 @@ def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
                         os.kill(pid, signal.SIGKILL)
                 elif action == "flood":
                     time.sleep(2.0)
-                    subprocess.run([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{port}", *FLOOD], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=120)
+                    subprocess.run(
+                        [
+                            sys.executable,
+                            "-m",
+                            "bench.fuzz",
+                            "--connect",
+                            f"tcp/127.0.0.1:{port}",
+                            *FLOOD,
+                        ],
+                        cwd=ROOT,
+                        env=env,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                        timeout=120,
+                    )
                 p.wait(duration + 300)
             finally:
                 if p.poll() is None:
@@ -133,12 +209,23 @@ def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
     events = [m.data for m in msgs if m.topic.endswith("/event")]
     back = [e["text"].rsplit("back after ", 1)[-1] for e in events if e["kind"] == "restart"]
     row.update(
-        completed=s["completed"], steps=s["steps"], rms_cm=None if s["rms_position_error_m"] is None else s["rms_position_error_m"] * 100,
-        misses=s["deadline_misses"], worst=max(per.items(), key=lambda kv: kv[1]) if per else None,
-        safe_hold=s.get("safe_hold_steps", {}), latency_p50=s["step_latency_ms"]["p50"], latency_p99=s["step_latency_ms"]["p99"],
-        clock_slips=sum(1 for e in events if e["kind"] == "clock_slip"), restart_back=back,
-        rate_limited=sum(p["by_reason"].get("rate_limited", 0) for p in s["rejected_messages"].get("by_process", {}).values()),
-        priorities=s.get("priorities", {}).get("tiers", {}).get("control") if s.get("priorities", {}).get("enabled") else "off",
+        completed=s["completed"],
+        steps=s["steps"],
+        rms_cm=None if s["rms_position_error_m"] is None else s["rms_position_error_m"] * 100,
+        misses=s["deadline_misses"],
+        worst=max(per.items(), key=lambda kv: kv[1]) if per else None,
+        safe_hold=s.get("safe_hold_steps", {}),
+        latency_p50=s["step_latency_ms"]["p50"],
+        latency_p99=s["step_latency_ms"]["p99"],
+        clock_slips=sum(1 for e in events if e["kind"] == "clock_slip"),
+        restart_back=back,
+        rate_limited=sum(
+            p["by_reason"].get("rate_limited", 0)
+            for p in s["rejected_messages"].get("by_process", {}).values()
+        ),
+        priorities=s.get("priorities", {}).get("tiers", {}).get("control")
+        if s.get("priorities", {}).get("enabled")
+        else "off",
         error=s.get("error"),
     )
     return row
@@ -146,13 +233,20 @@ def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
 
 def table(rows: list[dict], hogs: int) -> str:
     by = {r["case"]: r for r in rows}
-    lines = ["| case | misses | worst controller | ratio | safe hold | RMS (t >= 10 s) | step latency p50 / p99 | clock slips | notes |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | misses | worst controller | ratio | safe hold | RMS (t >= 10 s) | step latency p50 / p99 | clock slips | notes |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         if "misses" not in r:
             lines.append(f"| {r['case']} | - | - | - | - | - | - | - | failed: {r.get('error')} |")
             continue
         base = by.get(CASES[r["case"]][4] or "")
-        ratio = f"{(r['misses'] + 1) / (base['misses'] + 1):.1f}x {base['case']}" if base and "misses" in base else ""
+        ratio = (
+            f"{(r['misses'] + 1) / (base['misses'] + 1):.1f}x {base['case']}"
+            if base and "misses" in base
+            else ""
+        )
         worst = f"{r['worst'][0]} {r['worst'][1]}" if r["worst"] else "-"
         hold = ", ".join(f"{c} {n}" for c, n in r["safe_hold"].items()) or "none"
         notes = []
@@ -163,9 +257,13 @@ def table(rows: list[dict], hogs: int) -> str:
         if not r["completed"]:
             notes.append(f"failed: {r.get('error')}")
         rms = "-" if r["rms_cm"] is None else f"{r['rms_cm']:.2f} cm"
-        lines.append(f"| {r['case']} | {r['misses']} | {worst} | {ratio} | {hold} | {rms} | {r['latency_p50']:.1f} / {r['latency_p99']:.1f} ms | {r['clock_slips']} | {'; '.join(notes)} |")
+        lines.append(
+            f"| {r['case']} | {r['misses']} | {worst} | {ratio} | {hold} | {rms} | {r['latency_p50']:.1f} / {r['latency_p99']:.1f} ms | {r['clock_slips']} | {'; '.join(notes)} |"
+        )
     lines.append("")
-    lines.append(f"ratio: (misses + 1) against the case named; loaded cases beside {hogs} CPU hog(s) at nice 0; DMPC, helix, ideal model and perfect state, no disturbance, --clock realtime")
+    lines.append(
+        f"ratio: (misses + 1) against the case named; loaded cases beside {hogs} CPU hog(s) at nice 0; DMPC, helix, ideal model and perfect state, no disturbance, --clock realtime"
+    )
     return "\n".join(lines)
 
 
@@ -186,9 +284,24 @@ def main(argv=None) -> int:
             rows.append(run_case(name, cfg.hogs, cfg.duration, out))
     except KeyboardInterrupt:
         return 130
-    text = f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, {len(os.sched_getaffinity(0))} of {os.cpu_count()} cores\n{describe_reference(ref)}\n\n" + table(rows, cfg.hogs)
+    text = (
+        f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, {len(os.sched_getaffinity(0))} of {os.cpu_count()} cores\n{describe_reference(ref)}\n\n"
+        + table(rows, cfg.hogs)
+    )
     print(text, flush=True)
-    (out / "load.json").write_text(json.dumps({"reference": ref, "hogs": cfg.hogs, "duration_s": cfg.duration, "rows": rows, "table": text}, indent=2) + "\n")
+    (out / "load.json").write_text(
+        json.dumps(
+            {
+                "reference": ref,
+                "hogs": cfg.hogs,
+                "duration_s": cfg.duration,
+                "rows": rows,
+                "table": text,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return 0 if all(r.get("exit") == 0 for r in rows) else 1
 
 

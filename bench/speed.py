@@ -21,6 +21,7 @@ Progress goes to stderr, one line per phase. On this 2-core machine the full run
 about a minute and ``--quick`` (shorter phases) about 30 s, once the compiled code is cached
 (~1 min more the first time: five subsystems and the centralised problem).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,13 +51,13 @@ from agents.core import (
     shift_plan,
     wrap_heading_reference,
 )
+from analysis.summary import SETTLE_TIME_S, percentiles
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
-from common.recording.mcap_io import read_messages
+from common.control.settings import MPCSettings
 from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.recording.mcap_io import read_messages
 from common.reference.path import HelixPath
 from common.reference.run import RunReference, build_run_reference, default_cache_dir
-from common.control.settings import MPCSettings
-from analysis.summary import SETTLE_TIME_S, percentiles
 from plant.core import PlantError, PlantSimulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +72,9 @@ DEFAULT_HORIZON = MPCSettings().horizon
 class BenchConfig:
     """How much of each phase to run."""
 
-    collect_s: float = 15.0  #: simulated s of the in-process DMPC run that supplies problems and states
+    collect_s: float = (
+        15.0  #: simulated s of the in-process DMPC run that supplies problems and states
+    )
     problems: int = 100  #: problems per subsystem timed with each solver
     launch_s: float = 20.0  #: simulated s of the launch.py run (parts 2 and 4)
     horizons: tuple = (1, 2, 3, 6, 10, 15, 20, 30)  #: N of the horizon sweep
@@ -84,7 +87,16 @@ class BenchConfig:
 
 
 FULL = BenchConfig()
-QUICK = BenchConfig(collect_s=5.0, problems=20, launch_s=12.0, horizons=(1, 3, 6, 10), horizon_s=2.0, rounds=(1, 3), rounds_s=12.0, messages=500)
+QUICK = BenchConfig(
+    collect_s=5.0,
+    problems=20,
+    launch_s=12.0,
+    horizons=(1, 3, 6, 10),
+    horizon_s=2.0,
+    rounds=(1, 3),
+    rounds_s=12.0,
+    messages=500,
+)
 
 
 def progress(text: str) -> None:
@@ -120,7 +132,9 @@ def machine_info() -> dict:
     return {
         "cpu": cpu_model(),
         "cores": os.cpu_count(),
-        "cores_usable": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "cores_usable": len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else os.cpu_count(),
         "python": platform.python_version(),
         "casadi": ca.__version__,
         "numpy": np.__version__,
@@ -159,7 +173,9 @@ class Trace:
     """What an instrumented ``run_dmpc`` saw."""
 
     plant_calls: list = field(default_factory=list)  #: (start, end) perf_counter of each plant step
-    states: list = field(default_factory=list)  #: x_k, the state the controllers solved from at step k
+    states: list = field(
+        default_factory=list
+    )  #: x_k, the state the controllers solved from at step k
     solves: dict = field(default_factory=lambda: {n: [] for n in SUBSYSTEM_NAMES})
     agents: dict = field(default_factory=dict)
     error: str | None = None  #: the PlantError that ended the run early, if any
@@ -183,7 +199,16 @@ class RecordingSolver:
 
     def solve(self, z0, p):
         res = self.inner.solve(z0, p)
-        self.trace.solves[self.name].append(Solve(self.trace.steps, np.array(z0, dtype=float), np.array(p, dtype=float), res.solve_ms, res.status, res.iterations))
+        self.trace.solves[self.name].append(
+            Solve(
+                self.trace.steps,
+                np.array(z0, dtype=float),
+                np.array(p, dtype=float),
+                res.solve_ms,
+                res.status,
+                res.iterations,
+            )
+        )
         return res
 
 
@@ -219,7 +244,10 @@ def instrumented_run(params: RobotParams, settings: MPCSettings, ref: RunReferen
     def make_plant(*args, **kw):
         return StampedPlant(trace, *args, **kw)
 
-    with mock.patch.object(loop, "SubsystemAgent", make_agent), mock.patch.object(loop, "PlantSimulator", make_plant):
+    with (
+        mock.patch.object(loop, "SubsystemAgent", make_agent),
+        mock.patch.object(loop, "PlantSimulator", make_plant),
+    ):
         try:
             loop.run_dmpc(params, settings, ref)
         except PlantError as e:
@@ -249,7 +277,9 @@ def step_times(trace: Trace) -> dict:
 
 def helix_reference(params: RobotParams, duration: float, horizon: int) -> RunReference:
     """The helix run reference (feasible target) as the plant builds it, cached likewise."""
-    return build_run_reference(params, HelixPath(), INITIAL_STATE, DT, duration, horizon, "feasible", default_cache_dir())
+    return build_run_reference(
+        params, HelixPath(), INITIAL_STATE, DT, duration, horizon, "feasible", default_cache_dir()
+    )
 
 
 def status_counts(statuses) -> dict:
@@ -330,7 +360,10 @@ def cmpc_variants(params: RobotParams, settings: MPCSettings) -> dict:
     the SQP in interpreted CasADi SX as Algorithm 1's initialisation builds it, IPOPT."""
     out = {}
     if settings.jit:
-        out["sqp_compiled"] = ("CMPC, sqp, compiled C", CentralisedMPC(params, settings, compiled=True))
+        out["sqp_compiled"] = (
+            "CMPC, sqp, compiled C",
+            CentralisedMPC(params, settings, compiled=True),
+        )
     out["sqp_sx"] = ("CMPC, sqp, SX (not compiled)", CentralisedMPC(params, settings))
     out["ipopt"] = ("CMPC, IPOPT", CentralisedMPC(params, settings.with_(solver="ipopt")))
     return out
@@ -354,10 +387,18 @@ def time_cmpc_chain(cm: CentralisedMPC, states: list, ref: RunReference) -> tupl
     return times, sols, st
 
 
-def dmpc_vs_cmpc(params: RobotParams, settings: MPCSettings, trace: Trace, ref: RunReference) -> dict:
+def dmpc_vs_cmpc(
+    params: RobotParams, settings: MPCSettings, trace: Trace, ref: RunReference
+) -> dict:
     """Part 3: CMPC steps (sqp, ipopt) on the DMPC run's states against the DMPC steps."""
     dm = step_times(trace)
-    out = {"horizon": settings.horizon, "rounds": settings.rounds, "dmpc_solve_sum_ms": percentiles(dm["solve_sum"]), "dmpc_controllers_ms": percentiles(dm["controllers"]), "cmpc": {}}
+    out = {
+        "horizon": settings.horizon,
+        "rounds": settings.rounds,
+        "dmpc_solve_sum_ms": percentiles(dm["solve_sum"]),
+        "dmpc_controllers_ms": percentiles(dm["controllers"]),
+        "cmpc": {},
+    }
     sols = {}
     for key, (label, cm) in cmpc_variants(params, settings).items():
         times, sols[key], st = time_cmpc_chain(cm, trace.states, ref)
@@ -370,8 +411,14 @@ def dmpc_vs_cmpc(params: RobotParams, settings: MPCSettings, trace: Trace, ref: 
             "ratio_controllers": out["dmpc_controllers_ms"]["p50"] / s["p50"],
         }
     ref_key = "sqp_compiled" if "sqp_compiled" in sols else "sqp_sx"
-    out["max_abs_du_sqp_vs_ipopt"] = float(max(np.max(np.abs(a - b)) for a, b in zip(sols[ref_key], sols["ipopt"], strict=True)))
-    out["paper"] = {"dmpc_ms": PAPER_DMPC_MS, "cmpc_ms": PAPER_CMPC_MS, "ratio": PAPER_DMPC_MS / PAPER_CMPC_MS}
+    out["max_abs_du_sqp_vs_ipopt"] = float(
+        max(np.max(np.abs(a - b)) for a, b in zip(sols[ref_key], sols["ipopt"], strict=True))
+    )
+    out["paper"] = {
+        "dmpc_ms": PAPER_DMPC_MS,
+        "cmpc_ms": PAPER_CMPC_MS,
+        "ratio": PAPER_DMPC_MS / PAPER_CMPC_MS,
+    }
     return out
 
 
@@ -383,9 +430,20 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
     earlier run of this bench). Returns the exit code, the last error line, the summary."""
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    cmd = [sys.executable, str(ROOT / "launch.py"), "--duration", f"{duration:g}", "--quiet", "--out", str(run_dir), *flags]
+    cmd = [
+        sys.executable,
+        str(ROOT / "launch.py"),
+        "--duration",
+        f"{duration:g}",
+        "--quiet",
+        "--out",
+        str(run_dir),
+        *flags,
+    ]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     sampler = CpuSampler(proc.pid)
     sampler.start()
     try:
@@ -406,9 +464,20 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     cpu = None
     if (run_dir / "run.mcap").is_file() and code == 0:
-        stamps = [m.data["stamp_ns"] for m in read_messages(str(run_dir / "run.mcap"), valid_only=True) if m.topic.endswith("/state")]
+        stamps = [
+            m.data["stamp_ns"]
+            for m in read_messages(str(run_dir / "run.mcap"), valid_only=True)
+            if m.topic.endswith("/state")
+        ]
         cpu = cpu_per_step(sampler.samples, stamps)
-    return {"cmd": " ".join(["launch.py", *cmd[2:]]), "exit": code, "error": err, "wall_s": time.perf_counter() - t0, "summary": summary, "cpu": cpu}
+    return {
+        "cmd": " ".join(["launch.py", *cmd[2:]]),
+        "exit": code,
+        "error": err,
+        "wall_s": time.perf_counter() - t0,
+        "summary": summary,
+        "cpu": cpu,
+    }
 
 
 def launch_figures(run: dict) -> dict:
@@ -437,7 +506,12 @@ def in_process_vs_zenoh(trace: Trace, launch: dict) -> dict:
     ctrl, wall = percentiles(st["controllers"]), percentiles(st["wall"])
     zen = launch["step_latency_ms"] or {}
     ratio = zen["p50"] / ctrl["p50"] if zen.get("p50") else None
-    return {"in_process_controllers_ms": ctrl, "in_process_wall_ms": wall, "zenoh_step_latency_ms": zen, "ratio_p50": ratio}
+    return {
+        "in_process_controllers_ms": ctrl,
+        "in_process_wall_ms": wall,
+        "zenoh_step_latency_ms": zen,
+        "ratio_p50": ratio,
+    }
 
 
 def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
@@ -449,7 +523,11 @@ def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
             res[K] = dict(default_run, reused="part 2's run")
             continue
         progress(f"  rounds K = {K}: launch.py --rounds {K} --duration {cfg.rounds_s:g}")
-        res[K] = launch_figures(run_launch(out / f"rounds-{K}", cfg.rounds_s, ["--rounds", str(K)], cfg.launch_timeout_s))
+        res[K] = launch_figures(
+            run_launch(
+                out / f"rounds-{K}", cfg.rounds_s, ["--rounds", str(K)], cfg.launch_timeout_s
+            )
+        )
     return res
 
 
@@ -519,8 +597,28 @@ def rows_solvers(r: dict, jit: bool) -> list:
     out = []
     for name, c in r.items():
         notes = f"n = {c['n']}; max abs du = {c['max_abs_du']:.2g} ({c['max_abs_du_of_bound'] * 100:.2g} % of the bound); max cost gap J_fast - J_IPOPT = {c['max_cost_gap']:.2g} (median J {c['median_cost']:.2g})"
-        out.append(row(1, "solver, same problems", f"{name}: fast ({fast})", ms(c["fast_ms"]["p50"]), ms(c["fast_ms"]["p99"]), "", f"status {statuses(c['fast_status'])}; IPOPT status {statuses(c['ipopt_status'])}"))
-        out.append(row(1, "solver, same problems", f"{name}: IPOPT", ms(c["ipopt_ms"]["p50"]), ms(c["ipopt_ms"]["p99"]), f"IPOPT/fast {num(c['ratio_p50'])} (p99 {num(c['ratio_p99'])})", notes))
+        out.append(
+            row(
+                1,
+                "solver, same problems",
+                f"{name}: fast ({fast})",
+                ms(c["fast_ms"]["p50"]),
+                ms(c["fast_ms"]["p99"]),
+                "",
+                f"status {statuses(c['fast_status'])}; IPOPT status {statuses(c['ipopt_status'])}",
+            )
+        )
+        out.append(
+            row(
+                1,
+                "solver, same problems",
+                f"{name}: IPOPT",
+                ms(c["ipopt_ms"]["p50"]),
+                ms(c["ipopt_ms"]["p99"]),
+                f"IPOPT/fast {num(c['ratio_p50'])} (p99 {num(c['ratio_p99'])})",
+                notes,
+            )
+        )
     return out
 
 
@@ -528,9 +626,33 @@ def rows_transport(r: dict, launch_s: float, cores: int) -> list:
     """Part 2: in process (with and without the plant) and across processes."""
     z = r["zenoh_step_latency_ms"]
     return [
-        row(2, "DMPC step", "one process (run_dmpc), controllers only", ms(r["in_process_controllers_ms"]["p50"]), ms(r["in_process_controllers_ms"]["p99"]), "", f"plant step k-1 done -> plant step k starts; n = {r['in_process_controllers_ms']['n']}; the 5 agents one after the other"),
-        row(2, "DMPC step", "one process (run_dmpc), with plant", ms(r["in_process_wall_ms"]["p50"]), ms(r["in_process_wall_ms"]["p99"]), "", "adds the plant's RK4 (10 sub-steps) and allocation"),
-        row(2, "DMPC step", f"across processes over Zenoh (launch.py, {launch_s:g} s)", ms(z.get("p50")), ms(z.get("p99")), f"Zenoh/one process {num(r['ratio_p50'])}", f"summary step_latency_ms: state sent -> last final plan in, n = {z.get('n')}; 5 agent processes on {cores} cores"),
+        row(
+            2,
+            "DMPC step",
+            "one process (run_dmpc), controllers only",
+            ms(r["in_process_controllers_ms"]["p50"]),
+            ms(r["in_process_controllers_ms"]["p99"]),
+            "",
+            f"plant step k-1 done -> plant step k starts; n = {r['in_process_controllers_ms']['n']}; the 5 agents one after the other",
+        ),
+        row(
+            2,
+            "DMPC step",
+            "one process (run_dmpc), with plant",
+            ms(r["in_process_wall_ms"]["p50"]),
+            ms(r["in_process_wall_ms"]["p99"]),
+            "",
+            "adds the plant's RK4 (10 sub-steps) and allocation",
+        ),
+        row(
+            2,
+            "DMPC step",
+            f"across processes over Zenoh (launch.py, {launch_s:g} s)",
+            ms(z.get("p50")),
+            ms(z.get("p99")),
+            f"Zenoh/one process {num(r['ratio_p50'])}",
+            f"summary step_latency_ms: state sent -> last final plan in, n = {z.get('n')}; 5 agent processes on {cores} cores",
+        ),
     ]
 
 
@@ -539,22 +661,71 @@ def rows_cmpc(r: dict) -> list:
     ss, cc = r["dmpc_solve_sum_ms"], r["dmpc_controllers_ms"]
     N, K = r["horizon"], r["rounds"]
     out = [
-        row(3, "DMPC vs CMPC", f"DMPC step: sum of 5 x {K} solve times", ms(ss["p50"]), ms(ss["p99"]), "", f"same states as the CMPC rows, n = {ss['n']}"),
-        row(3, "DMPC vs CMPC", "DMPC step: wall, one process", ms(cc["p50"]), ms(cc["p99"]), "", "as part 2"),
+        row(
+            3,
+            "DMPC vs CMPC",
+            f"DMPC step: sum of 5 x {K} solve times",
+            ms(ss["p50"]),
+            ms(ss["p99"]),
+            "",
+            f"same states as the CMPC rows, n = {ss['n']}",
+        ),
+        row(
+            3,
+            "DMPC vs CMPC",
+            "DMPC step: wall, one process",
+            ms(cc["p50"]),
+            ms(cc["p99"]),
+            "",
+            "as part 2",
+        ),
     ]
     for c in r["cmpc"].values():
-        out.append(row(3, "DMPC vs CMPC", f"{c['label']}, N = {N}, {5 * N} decision variables", ms(c["ms"]["p50"]), ms(c["ms"]["p99"]), f"DMPC/CMPC {num(c['ratio_solve_sum'], 2)} (solves), {num(c['ratio_controllers'], 2)} (wall)", f"warm start: previous solution shifted; status {statuses(c['status'])}"))
+        out.append(
+            row(
+                3,
+                "DMPC vs CMPC",
+                f"{c['label']}, N = {N}, {5 * N} decision variables",
+                ms(c["ms"]["p50"]),
+                ms(c["ms"]["p99"]),
+                f"DMPC/CMPC {num(c['ratio_solve_sum'], 2)} (solves), {num(c['ratio_controllers'], 2)} (wall)",
+                f"warm start: previous solution shifted; status {statuses(c['status'])}",
+            )
+        )
     p = r["paper"]
-    out.append(row(3, "DMPC vs CMPC", "paper, Table 2 (DMPC vs CMPC)", f"{p['dmpc_ms']:g} ms vs {p['cmpc_ms']:g} ms", "", f"DMPC/CMPC {p['ratio']:.3f}", f"max abs du CMPC sqp vs IPOPT here: {r['max_abs_du_sqp_vs_ipopt']:.2g}"))
+    out.append(
+        row(
+            3,
+            "DMPC vs CMPC",
+            "paper, Table 2 (DMPC vs CMPC)",
+            f"{p['dmpc_ms']:g} ms vs {p['cmpc_ms']:g} ms",
+            "",
+            f"DMPC/CMPC {p['ratio']:.3f}",
+            f"max abs du CMPC sqp vs IPOPT here: {r['max_abs_du_sqp_vs_ipopt']:.2g}",
+        )
+    )
     return out
 
 
 def rows_hops(launch: dict) -> list:
     """Part 4: the plan and state hops of the launch run."""
     out = []
-    for key, label, what in (("plan_hop_ms", "plan", "agent sends final plan -> plant receives it"), ("state_hop_ms", "state", "plant sends state -> agent receives it")):
+    for key, label, what in (
+        ("plan_hop_ms", "plan", "agent sends final plan -> plant receives it"),
+        ("state_hop_ms", "state", "plant sends state -> agent receives it"),
+    ):
         h = launch.get(key) or {}
-        out.append(row(4, "Zenoh hop", f"{label} message", ms(h.get("p50")), ms(h.get("p99")), "", f"{what}; n = {h.get('n')}, max {ms(h.get('max'))}"))
+        out.append(
+            row(
+                4,
+                "Zenoh hop",
+                f"{label} message",
+                ms(h.get("p50")),
+                ms(h.get("p99")),
+                "",
+                f"{what}; n = {h.get('n')}, max {ms(h.get('max'))}",
+            )
+        )
     return out
 
 
@@ -570,9 +741,23 @@ def rows_horizon(r: dict, horizon_s: float) -> list:
     out = []
     for N, h in r.items():
         c = h["controllers_ms"]
-        ratio = f"x{num(c['p50'] / base['controllers_ms']['p50'])} vs N = {base_n}" if c["p50"] and base["controllers_ms"]["p50"] else ""
+        ratio = (
+            f"x{num(c['p50'] / base['controllers_ms']['p50'])} vs N = {base_n}"
+            if c["p50"] and base["controllers_ms"]["p50"]
+            else ""
+        )
         notes = f"solves {ms(h['solve_sum_ms']['p50'])}, {num(h['mean_iterations'], 2)} SQP iterations per solve; {outcome(h['steps'], h['planned_steps'], h['error'])}"
-        out.append(row(5, f"step vs N (one process, jit=False, {horizon_s:g} s, reference built per N)", f"N = {N}", ms(c["p50"]), ms(c["p99"]), ratio, notes))
+        out.append(
+            row(
+                5,
+                f"step vs N (one process, jit=False, {horizon_s:g} s, reference built per N)",
+                f"N = {N}",
+                ms(c["p50"]),
+                ms(c["p99"]),
+                ratio,
+                notes,
+            )
+        )
     return out
 
 
@@ -582,10 +767,27 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
     out = []
     for K, x in r.items():
         lat = x["step_latency_ms"] or {}
-        ratio = f"x{num(lat['p50'] / first['p50'])} vs K = {next(iter(r))}" if lat.get("p50") and first.get("p50") else ""
+        ratio = (
+            f"x{num(lat['p50'] / first['p50'])} vs K = {next(iter(r))}"
+            if lat.get("p50") and first.get("p50")
+            else ""
+        )
         ok = "completed" if x["exit"] == 0 else f"failed ({x['exit']}): {x['error']}"
-        notes = f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}" + (f"; {x['reused']}" if x.get("reused") else "")
-        out.append(row(6, f"rounds (launch.py, lockstep, {rounds_s:g} s)", f"K = {K}", ms(lat.get("p50")), ms(lat.get("p99")), ratio, notes))
+        notes = (
+            f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}"
+            + (f"; {x['reused']}" if x.get("reused") else "")
+        )
+        out.append(
+            row(
+                6,
+                f"rounds (launch.py, lockstep, {rounds_s:g} s)",
+                f"K = {K}",
+                ms(lat.get("p50")),
+                ms(lat.get("p99")),
+                ratio,
+                notes,
+            )
+        )
     return out
 
 
@@ -598,15 +800,45 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
     if c:
         for role, v in c["ms_per_step"].items():
             what = "also the Zenoh router of the run" if role == "launch" else ""
-            out.append(row(7, f"CPU per step (launch.py, K = {MPCSettings().rounds}, {cfg.launch_s:g} s)", role, ms(v), "", f"{100 * v / c['total_ms_per_step']:.0f} % of all", what))
+            out.append(
+                row(
+                    7,
+                    f"CPU per step (launch.py, K = {MPCSettings().rounds}, {cfg.launch_s:g} s)",
+                    role,
+                    ms(v),
+                    "",
+                    f"{100 * v / c['total_ms_per_step']:.0f} % of all",
+                    what,
+                )
+            )
     for K, x in results["rounds"].items():
         ck, lat = x.get("cpu"), x.get("step_latency_ms") or {}
         if ck:
             floor = ck["total_ms_per_step"] / cores
-            out.append(row(7, "CPU per step, all processes", f"K = {K}", ms(ck["total_ms_per_step"]), "", f"/ {cores} cores = {ms(floor)} floor", f"step latency p50 {ms(lat.get('p50'))}; wall {ms(ck['wall_ms_per_step'])} per step; {ck['steps']} steps in {ck['window_s']:.1f} s sampled"))
+            out.append(
+                row(
+                    7,
+                    "CPU per step, all processes",
+                    f"K = {K}",
+                    ms(ck["total_ms_per_step"]),
+                    "",
+                    f"/ {cores} cores = {ms(floor)} floor",
+                    f"step latency p50 {ms(lat.get('p50'))}; wall {ms(ck['wall_ms_per_step'])} per step; {ck['steps']} steps in {ck['window_s']:.1f} s sampled",
+                )
+            )
     m = results["cpu"]["message_cost"]
     for who in ("publisher", "router", "subscriber"):
-        out.append(row(7, "Zenoh CPU per message", who, f"{m[who + '_us']:.0f} us", "", "", f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, three processes on loopback (python -m bench.cpu)"))
+        out.append(
+            row(
+                7,
+                "Zenoh CPU per message",
+                who,
+                f"{m[who + '_us']:.0f} us",
+                "",
+                "",
+                f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, three processes on loopback (python -m bench.cpu)",
+            )
+        )
     return out
 
 
@@ -633,7 +865,11 @@ def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) 
         + rows_rounds(results["rounds"], cfg.rounds_s)
         + rows_cpu(results, cfg)
     )
-    lines = header_lines(machine, cfg, quick, results["reference"]) + ["", "| # | benchmark | case | p50 | p99 | ratio | notes |", "|---|---|---|---|---|---|---|"]
+    lines = header_lines(machine, cfg, quick, results["reference"]) + [
+        "",
+        "| # | benchmark | case | p50 | p99 | ratio | notes |",
+        "|---|---|---|---|---|---|---|",
+    ]
     lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
     return "\n".join(lines)
 
@@ -687,10 +923,25 @@ def plot_horizon(plt, r: dict, horizon_s: float, path: Path) -> None:
     solves = np.array([r[n]["solve_sum_ms"]["p50"] or np.nan for n in Ns])
     failed = np.array([r[n]["error"] is not None for n in Ns])
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.errorbar(Ns, p50, yerr=[np.zeros_like(p50), p99 - p50], fmt="-o", capsize=3, label="DMPC step, one process (p50, to p99)")
+    ax.errorbar(
+        Ns,
+        p50,
+        yerr=[np.zeros_like(p50), p99 - p50],
+        fmt="-o",
+        capsize=3,
+        label="DMPC step, one process (p50, to p99)",
+    )
     ax.plot(Ns, solves, "--s", label="sum of the 15 solve times (p50)")
     if failed.any():
-        ax.plot(Ns[failed], p50[failed], "o", ms=12, mfc="none", mec="red", label="run left the model's domain early")
+        ax.plot(
+            Ns[failed],
+            p50[failed],
+            "o",
+            ms=12,
+            mfc="none",
+            mec="red",
+            label="run left the model's domain early",
+        )
     _scale_y(ax, np.r_[p50, p99, solves])
     ax.set_xlabel("horizon N (samples of 0.1 s)")
     ax.set_ylabel("time per step (ms)")
@@ -705,7 +956,10 @@ def plot_horizon(plt, r: dict, horizon_s: float, path: Path) -> None:
 def plot_rounds(plt, r: dict, rounds_s: float, path: Path) -> None:
     """Two panels against K: RMS position error (t >= 10 s) and step latency p50/p99."""
     Ks = list(r)
-    rms = [np.nan if r[k]["rms_position_error_m"] is None else r[k]["rms_position_error_m"] * 100 for k in Ks]
+    rms = [
+        np.nan if r[k]["rms_position_error_m"] is None else r[k]["rms_position_error_m"] * 100
+        for k in Ks
+    ]
     lat = [r[k]["step_latency_ms"] or {} for k in Ks]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
     a1.plot(Ks, rms, "-o")
@@ -735,7 +989,11 @@ def write_plots(results: dict, cfg: BenchConfig, out: Path) -> list[str]:
     if plt is None:
         progress("matplotlib is not installed: no plots written")
         return []
-    paths = {"solvers": out / "solvers.png", "horizon": out / "horizon.png", "rounds": out / "rounds.png"}
+    paths = {
+        "solvers": out / "solvers.png",
+        "horizon": out / "horizon.png",
+        "rounds": out / "rounds.png",
+    }
     plot_solvers(plt, results["solvers"], paths["solvers"])
     plot_horizon(plt, results["horizon"], cfg.horizon_s, paths["horizon"])
     plot_rounds(plt, results["rounds"], cfg.rounds_s, paths["rounds"])
@@ -766,13 +1024,17 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(f"part 3/7: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
     results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref)
     progress(f"part 2/7 + 4/7: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
-    results["launch"] = launch_figures(run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s))
+    results["launch"] = launch_figures(
+        run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s)
+    )
     results["transport"] = in_process_vs_zenoh(trace, results["launch"])
     progress(f"part 5/7: step cost vs horizon N in {list(cfg.horizons)}")
     results["horizon"] = horizon_sweep(params, cfg)
     progress(f"part 6/7: tracking error and latency vs rounds K in {list(cfg.rounds)}")
     results["rounds"] = rounds_sweep(cfg, out, results["launch"])
-    progress(f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)")
+    progress(
+        f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
+    )
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
 
     table = markdown_table(machine, cfg, quick, results)
@@ -802,13 +1064,22 @@ def _json_default(o):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.speed", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "runs" / "bench"), help="output directory (speed.json, PNGs, launch runs)")
-    ap.add_argument("--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K")
+    ap.add_argument(
+        "--out",
+        default=str(ROOT / "runs" / "bench"),
+        help="output directory (speed.json, PNGs, launch runs)",
+    )
+    ap.add_argument(
+        "--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K"
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     report = run_benchmark(QUICK if args.quick else FULL, out, args.quick)
     print(report["table"])
-    print(f"\nwall time {report['wall_time_s']:.0f} s; {out / 'speed.json'}" + "".join(f"; {p}" for p in report["plots"]))
+    print(
+        f"\nwall time {report['wall_time_s']:.0f} s; {out / 'speed.json'}"
+        + "".join(f"; {p}" for p in report["plots"])
+    )
     return 0
 
 

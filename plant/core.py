@@ -5,6 +5,7 @@ sub-steps of the control period (finer than the controllers' prediction), the th
 allocation and per-thruster saturation in the loop, and the disturbance re-evaluated at
 every sub-step.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,7 +38,15 @@ def paper_disturbance(t: float) -> np.ndarray:
 DISTURBANCES = {"none": no_disturbance, "paper": paper_disturbance}
 
 
-def step(params: RobotParams, x, tau_thrusters, t0: float, dt: float, substeps: int, disturbance=no_disturbance) -> np.ndarray:
+def step(
+    params: RobotParams,
+    x,
+    tau_thrusters,
+    t0: float,
+    dt: float,
+    substeps: int,
+    disturbance=no_disturbance,
+) -> np.ndarray:
     """Integrate x over [t0, t0 + dt] with the thrusters' generalised force (6, held) plus
     the disturbance (re-evaluated at each sub-step's midpoint). Pure: returns x_next."""
     h = dt / substeps
@@ -60,7 +69,9 @@ class StepResult:
 class PlantSimulator:
     """The robot in oil: allocation, saturation, disturbance and RK4 integration."""
 
-    def __init__(self, params: RobotParams, x0, dt: float, substeps: int = 10, disturbance: str = "none"):
+    def __init__(
+        self, params: RobotParams, x0, dt: float, substeps: int = 10, disturbance: str = "none"
+    ):
         if disturbance not in DISTURBANCES:
             raise ValueError(f"unknown disturbance {disturbance!r}; expected none or paper")
         self.params = params
@@ -148,7 +159,9 @@ class Coverage:
         # one hold per controller: each holds the pose of the moment its own plans ran out
         self.holds = {c: SafeHold(params) for c in inputs_of}
         self._spare = SafeHold(params)  # for a non-finite sample (never expected)
-        self.last: dict[str, tuple[int, list]] = {}  #: controller -> (seq, samples) of its last plan
+        self.last: dict[
+            str, tuple[int, list]
+        ] = {}  #: controller -> (seq, samples) of its last plan
 
     def command(self, k: int, x, plans: dict) -> tuple[np.ndarray, list]:
         """plans: controller -> its step-k samples (a list over the horizon, each a number or

@@ -32,6 +32,7 @@ nothing; it writes its counts into the recording itself, as ``event`` messages o
 while they change, and a last one when it stops), which summary.json reads with the
 others'.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,17 +47,29 @@ from dataclasses import dataclass
 import orjson
 
 from common.bus.admission import Gate
-from common.recording.foxglove import FoxgloveDeriver
 from common.bus.keys import Keys, check_robot
-from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
-from common.bus.messages import EVENT, OVERSIZE, PATH, RATE_LIMITED, STATE, MessageError, decode_on_key, max_bytes_for_key, type_for_key
+from common.bus.messages import (
+    EVENT,
+    OVERSIZE,
+    PATH,
+    RATE_LIMITED,
+    STATE,
+    MessageError,
+    decode_on_key,
+    max_bytes_for_key,
+    type_for_key,
+)
 from common.bus.rejections import EVENT_KIND as REJECTED_KIND
 from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
+from common.recording.foxglove import FoxgloveDeriver
+from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
 
 ROLE = "recorder"
 #: seconds recorded after the plant's finished event (the other processes' last events)
 LINGER_S = 1.0
-FLUSH_INTERVAL_S = 0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
+FLUSH_INTERVAL_S = (
+    0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
+)
 #: bytes kept of a payload over its type's cap (and of a large one while the queue is full)
 RECORD_HEAD_BYTES = 1024
 #: bytes of payloads waiting in the queue past which large payloads are truncated too
@@ -88,16 +101,25 @@ class Recorder:
 
     _STOP = object()
 
-    def __init__(self, keys: Keys, writer: McapRecorderWriter, flush_interval_s: float = FLUSH_INTERVAL_S):
+    def __init__(
+        self, keys: Keys, writer: McapRecorderWriter, flush_interval_s: float = FLUSH_INTERVAL_S
+    ):
         self.keys = keys
         self.writer = writer
         self.flush_interval_s = flush_interval_s
         self.deriver = FoxgloveDeriver(keys.root)
-        self.finished = threading.Event()  #: set once the plant's "finished" event is written (or writing failed)
+        self.finished = (
+            threading.Event()
+        )  #: set once the plant's "finished" event is written (or writing failed)
         self.received = 0  #: samples from the bus written
         self.invalid = 0  #: ... of which not valid for their type (kept as they came)
         self.truncated = 0  #: ... of which over the cap or in a backlog: only the head kept
-        self.rejected: dict = {"total": 0, "by_reason": {}, "by_key": {}, "backlog": 0}  #: invalid ones counted
+        self.rejected: dict = {
+            "total": 0,
+            "by_reason": {},
+            "by_key": {},
+            "backlog": 0,
+        }  #: invalid ones counted
         self._rejected_written = (0, 0)  # (total, backlog) of the last counts written
         self._rejected_at = 0.0  # monotonic time they were written
         self._queued_bytes = 0  # payload bytes in the queue
@@ -105,7 +127,9 @@ class Recorder:
         self.derived = 0  #: Foxglove messages written
         self.plant_events = 0  #: events from the plant written (each is flushed at once)
         self.flushes = 0  #: flushes done by the writer thread
-        self.max_flush_lag_s = 0.0  #: longest receive -> flushed of any message (what a SIGKILL would have lost)
+        self.max_flush_lag_s = (
+            0.0  #: longest receive -> flushed of any message (what a SIGKILL would have lost)
+        )
         self._oldest_unflushed_ns = 0  #: receive time of the oldest unflushed message
         self.error: BaseException | None = None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
@@ -113,7 +137,14 @@ class Recorder:
         self.gate = Gate(lambda reason, key: None)  # counted by the writer thread (handle)
 
     # -- the Zenoh side -------------------------------------------------------------------
-    def enqueue(self, key: str, payload: bytes, receive_ns: int, size: int | None = None, reason: str | None = None) -> None:
+    def enqueue(
+        self,
+        key: str,
+        payload: bytes,
+        receive_ns: int,
+        size: int | None = None,
+        reason: str | None = None,
+    ) -> None:
         """Queue one sample for the writer thread (cheap: called in the Zenoh callback).
 
         ``size`` (the payload's real size) marks ``payload`` as its head only, cut for
@@ -141,7 +172,9 @@ class Recorder:
         if size > max_bytes_for_key(key):  # over its type's cap: the head only, no budget spent
             self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size)
         elif not self.gate.admit(sample, key):  # beyond its publisher's budget: the head only
-            self.enqueue(key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size, RATE_LIMITED)
+            self.enqueue(
+                key, sample.payload.to_bytes()[:RECORD_HEAD_BYTES], receive_ns, size, RATE_LIMITED
+            )
         else:
             self.enqueue(key, sample.payload.to_bytes(), receive_ns)
 
@@ -175,7 +208,11 @@ class Recorder:
         first_unflushed = None  # monotonic time the oldest unflushed message was written
         try:
             while True:
-                wait = None if first_unflushed is None else max(0.0, first_unflushed + self.flush_interval_s - time.monotonic())
+                wait = (
+                    None
+                    if first_unflushed is None
+                    else max(0.0, first_unflushed + self.flush_interval_s - time.monotonic())
+                )
                 try:
                     item = self._queue.get(timeout=wait)
                 except queue.Empty:
@@ -190,10 +227,15 @@ class Recorder:
                     if self.plant_events != plant_events:
                         self._flush()
                         first_unflushed = None
-                if first_unflushed is not None and time.monotonic() - first_unflushed >= self.flush_interval_s:
+                if (
+                    first_unflushed is not None
+                    and time.monotonic() - first_unflushed >= self.flush_interval_s
+                ):
                     self._flush()
                     first_unflushed = None
-            self.write_derived(self.deriver.on_finish(), time.time_ns(), None)  # the rest is written by finish()
+            self.write_derived(
+                self.deriver.on_finish(), time.time_ns(), None
+            )  # the rest is written by finish()
         except BaseException as exc:  # noqa: BLE001 - reported by main, the file is finished there
             self.error = exc
             self.finished.set()
@@ -202,9 +244,18 @@ class Recorder:
         """Flush the chunk in progress to the file (and count how late that was)."""
         self.writer.flush()
         self.flushes += 1
-        self.max_flush_lag_s = max(self.max_flush_lag_s, (time.time_ns() - self._oldest_unflushed_ns) / 1e9)
+        self.max_flush_lag_s = max(
+            self.max_flush_lag_s, (time.time_ns() - self._oldest_unflushed_ns) / 1e9
+        )
 
-    def handle(self, key: str, payload: bytes, receive_ns: int, size: int | None = None, reason: str | None = None) -> None:
+    def handle(
+        self,
+        key: str,
+        payload: bytes,
+        receive_ns: int,
+        size: int | None = None,
+        reason: str | None = None,
+    ) -> None:
         """Write one sample and what derives from it.
 
         ``receive_ns``: recorder's wall clock at reception, ns since the Unix epoch;
@@ -223,7 +274,9 @@ class Recorder:
                 self._count(exc.reason, key)
         self.write_rejections()
         publish_ns = _stamp_of(msg if msg is not None else _loose_json(payload), receive_ns)
-        self.writer.write(key, payload, receive_ns, publish_ns, dmpc_schema_name(mtype.name) if mtype else None)
+        self.writer.write(
+            key, payload, receive_ns, publish_ns, dmpc_schema_name(mtype.name) if mtype else None
+        )
         self.received += 1
         if msg is None:
             return
@@ -236,13 +289,22 @@ class Recorder:
             if msg["kind"] == "finished":
                 self.finished.set()
 
-    def _handle_truncated(self, key: str, head: bytes, receive_ns: int, size: int, reason: str | None = None) -> None:
+    def _handle_truncated(
+        self, key: str, head: bytes, receive_ns: int, size: int, reason: str | None = None
+    ) -> None:
         """Record the head of a payload that was not kept whole, clearly marked: over its
         cap (oversize), in a backlog, or beyond its publisher's budget (rate_limited,
         counted like a rejection, as the control processes count it)."""
         reason = reason or (OVERSIZE if size > max_bytes_for_key(key) else BACKLOG)
-        record = {"key": key, "size": size, "reason": reason, "head": bytes(head[:RECORD_HEAD_BYTES]).decode("utf-8", "backslashreplace")}
-        self.writer.write_json(f"{self.keys.root}/recorder/truncated", record, receive_ns, receive_ns, None)
+        record = {
+            "key": key,
+            "size": size,
+            "reason": reason,
+            "head": bytes(head[:RECORD_HEAD_BYTES]).decode("utf-8", "backslashreplace"),
+        }
+        self.writer.write_json(
+            f"{self.keys.root}/recorder/truncated", record, receive_ns, receive_ns, None
+        )
         self.received += 1
         self.truncated += 1
         if reason == BACKLOG:
@@ -265,19 +327,36 @@ class Recorder:
         source recorder, kind rejected: when they changed, at most once a second (``force``:
         now, at the end)."""
         state = (self.rejected["total"], self.rejected["backlog"])
-        if state == self._rejected_written or (not force and time.monotonic() - self._rejected_at < REJECTED_INTERVAL_S):
+        if state == self._rejected_written or (
+            not force and time.monotonic() - self._rejected_at < REJECTED_INTERVAL_S
+        ):
             return
         self._rejected_written, self._rejected_at = state, time.monotonic()
         now = time.time_ns()
         data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.rejected.items()}
-        text = f"{state[0]} invalid messages recorded as they came" + (f", {state[1]} large ones cut in a backlog" if state[1] else "")
-        msg = {"seq": 0, "t": 0.0, "stamp_ns": now, "source": ROLE, "level": "warning", "kind": REJECTED_KIND, "text": text, "data": data}
-        self.writer.write(self.keys.event, EVENT.encode(msg), now, now, dmpc_schema_name(EVENT.name))
+        text = f"{state[0]} invalid messages recorded as they came" + (
+            f", {state[1]} large ones cut in a backlog" if state[1] else ""
+        )
+        msg = {
+            "seq": 0,
+            "t": 0.0,
+            "stamp_ns": now,
+            "source": ROLE,
+            "level": "warning",
+            "kind": REJECTED_KIND,
+            "text": text,
+            "data": data,
+        }
+        self.writer.write(
+            self.keys.event, EVENT.encode(msg), now, now, dmpc_schema_name(EVENT.name)
+        )
 
     def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
         for topic, schema_name, fox in derived:
-            self.writer.write_json(topic, fox, log_ns, log_ns if publish_ns is None else publish_ns, schema_name)
+            self.writer.write_json(
+                topic, fox, log_ns, log_ns if publish_ns is None else publish_ns, schema_name
+            )
             self.derived += 1
 
 
@@ -351,7 +430,9 @@ def main(config: RecorderConfig) -> int:
             signal.signal(s, h)
     why = f"on {stop.signal_name}" if stop.signal_name else "on the plant's finished event"
     if recorder.error is not None or finish_error is not None:
-        log(f"error writing {config.out}: {recorder.error or finish_error!r} ({writer.message_count} messages written)")
+        log(
+            f"error writing {config.out}: {recorder.error or finish_error!r} ({writer.message_count} messages written)"
+        )
         return 1
     log(
         f"finished {config.out} {why} after {time.monotonic() - started:.1f} s: {writer.message_count} messages written "
@@ -371,18 +452,34 @@ def _finish(writer: McapRecorderWriter):
 
 
 def _run_metadata(config: RecorderConfig) -> dict:
-    return {"robot": config.robot, "keys": Keys(config.robot).all, "recorder_start_ns": time.time_ns()}
+    return {
+        "robot": config.robot,
+        "keys": Keys(config.robot).all,
+        "recorder_start_ns": time.time_ns(),
+    }
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from common.process.cli import Parser
     from common.bus.transport import add_zenoh_args
+    from common.process.cli import Parser
 
-    p = Parser(prog=ROLE, description="Record every message of a run to MCAP (with Foxglove topics).")
+    p = Parser(
+        prog=ROLE, description="Record every message of a run to MCAP (with Foxglove topics)."
+    )
     p.add_argument("role", choices=[ROLE], help="the role name (so ps shows it): recorder")
-    p.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/** (default rov0)")
-    p.add_argument("--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)")
-    p.add_argument("--flush-interval", type=float, default=FLUSH_INTERVAL_S, metavar="S", help=f"flush the MCAP at least this often, s (default {FLUSH_INTERVAL_S})")
+    p.add_argument(
+        "--robot", default="rov0", help="robot name: keys dmpc/<robot>/** (default rov0)"
+    )
+    p.add_argument(
+        "--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)"
+    )
+    p.add_argument(
+        "--flush-interval",
+        type=float,
+        default=FLUSH_INTERVAL_S,
+        metavar="S",
+        help=f"flush the MCAP at least this often, s (default {FLUSH_INTERVAL_S})",
+    )
     add_zenoh_args(p)
     return p
 

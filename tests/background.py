@@ -7,6 +7,7 @@ selected test uses, all at once. A test then ``background[name].result()``: it w
 that run and gets it back (its exit code, directories, what ``drive`` stored), or the
 driver's exception. Every process a run started is stopped by its thread, also on failure.
 """
+
 from __future__ import annotations
 
 import os
@@ -30,7 +31,12 @@ def scenario(name: str, args: list, drive=None, users: tuple = (), exclusive: bo
     goes (the run is started and ready); ``users``: the test functions that check it;
     ``exclusive``: it loads the machine by design (a flood, a fuzzer), so it runs with no
     other background run beside it, whose deadlines it would take."""
-    REGISTRY[name] = {"args": list(args), "drive": drive, "users": tuple(users), "exclusive": exclusive}
+    REGISTRY[name] = {
+        "args": list(args),
+        "drive": drive,
+        "users": tuple(users),
+        "exclusive": exclusive,
+    }
 
 
 class BackgroundRun(threading.Thread):
@@ -51,7 +57,10 @@ class BackgroundRun(threading.Thread):
 
     def ready(self, timeout: float = 240.0) -> bool:
         """Wait until launch.py says every process is ready (for drivers)."""
-        ok = wait_for(lambda: "processes ready" in self.err_path.read_text() or self.popen.poll() is not None, timeout)
+        ok = wait_for(
+            lambda: "processes ready" in self.err_path.read_text() or self.popen.poll() is not None,
+            timeout,
+        )
         ok = ok and self.popen.poll() is None
         if ok and self.t_ready is None:
             self.t_ready = time.monotonic()
@@ -60,7 +69,14 @@ class BackgroundRun(threading.Thread):
     def run(self) -> None:
         with open(self.err_path, "w") as err:
             try:
-                self.popen = subprocess.Popen(launch_cmd(self.out, self.port, *self.args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, text=True, start_new_session=True)
+                self.popen = subprocess.Popen(
+                    launch_cmd(self.out, self.port, *self.args),
+                    cwd=ROOT,
+                    stdout=subprocess.DEVNULL,
+                    stderr=err,
+                    text=True,
+                    start_new_session=True,
+                )
                 if self.drive is not None:
                     self.drive(self)
                 self.popen.wait(self.timeout)

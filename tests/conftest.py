@@ -39,7 +39,10 @@ def background(request, tmp_path_factory):
 
     wanted = {item.name.split("[")[0] for item in request.session.items}
     picked = {name: sc for name, sc in REGISTRY.items() if wanted & set(sc["users"])}
-    runs = {name: BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"]) for name, sc in picked.items()}
+    runs = {
+        name: BackgroundRun(name, tmp_path_factory.mktemp(name), sc["args"], sc["drive"])
+        for name, sc in picked.items()
+    }
     slots = threading.Semaphore(PARALLEL_RUNS)
 
     def release(n):
@@ -48,7 +51,9 @@ def background(request, tmp_path_factory):
 
     def schedule():
         for name, r in runs.items():
-            n = PARALLEL_RUNS if picked[name]["exclusive"] else 1  # an exclusive run takes every slot
+            n = (
+                PARALLEL_RUNS if picked[name]["exclusive"] else 1
+            )  # an exclusive run takes every slot
             for _ in range(n):
                 slots.acquire()
             r.on_end = lambda n=n: release(n)
@@ -67,7 +72,10 @@ def background(request, tmp_path_factory):
 
 def pytest_addoption(parser):
     parser.addoption(
-        "--cpu-hog", type=int, default=0, metavar="N",
+        "--cpu-hog",
+        type=int,
+        default=0,
+        metavar="N",
         help="keep N busy-loop processes (at the tests' own priority) running beside the tests for "
         "the whole session: a machine that is slower and busier than an idle one (bench/hog.py)",
     )
@@ -90,4 +98,6 @@ def pytest_unconfigure(config):
 
 def pytest_report_header(config):
     n = len(getattr(config, "_cpu_hogs", []))
-    return f"cpu hogs: {n} busy-loop process{'es' if n != 1 else ''} beside the tests" if n else None
+    return (
+        f"cpu hogs: {n} busy-loop process{'es' if n != 1 else ''} beside the tests" if n else None
+    )

@@ -1,5 +1,6 @@
 """Helpers of the end-to-end tests: run launch.py as a real process, find its children,
 read its recording back. Not a test module."""
+
 from __future__ import annotations
 
 import json
@@ -26,12 +27,23 @@ def wait_for(pred, timeout: float, every: float = 0.05):
 
 
 def launch_cmd(out: Path, port: int, *args) -> list:
-    return [sys.executable, str(ROOT / "launch.py"), "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}", "--quiet", *args]
+    return [
+        sys.executable,
+        str(ROOT / "launch.py"),
+        "--out",
+        str(out),
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--quiet",
+        *args,
+    ]
 
 
 def run_launch(out: Path, *args, timeout: float = 400) -> tuple[subprocess.CompletedProcess, int]:
     port = free_port()
-    proc = subprocess.run(launch_cmd(out, port, *args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        launch_cmd(out, port, *args), cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
     return proc, port
 
 

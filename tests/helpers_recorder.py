@@ -3,6 +3,7 @@ recorder as a real subprocess, valid messages of every type, bounded waits.
 
 Not a test module (pytest collects ``test_*.py`` only); imported by the recorder tests.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -55,8 +56,27 @@ class AliveWatch:
 @contextlib.contextmanager
 def recorder_process(port: int, out: Path, robot: str = "rov0", extra=()):
     """``python -m recorder recorder ...`` connected to the router; killed on exit."""
-    cmd = [sys.executable, "-m", "recorder", "recorder", "--robot", robot, "--out", str(out), "--connect", f"tcp/127.0.0.1:{port}", *extra]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "recorder",
+        "recorder",
+        "--robot",
+        robot,
+        "--out",
+        str(out),
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        *extra,
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     try:
         yield proc
     finally:
@@ -76,7 +96,9 @@ def recording_session(tmp_path: Path, robot: str = "rov0", extra=()):
             if not watch.wait_alive(WAIT_S):
                 proc.kill()
                 _, err = proc.communicate(timeout=WAIT_S)
-                raise AssertionError(f"recorder not alive within {WAIT_S} s (exit {proc.returncode}): {err[-2000:]}")
+                raise AssertionError(
+                    f"recorder not alive within {WAIT_S} s (exit {proc.returncode}): {err[-2000:]}"
+                )
             try:
                 yield session, proc, out
             finally:
@@ -97,22 +119,53 @@ def wait_until(predicate, timeout: float = WAIT_S, poll_s: float = 0.05):
 def state_payload(k: int, dt: float = 0.1) -> bytes:
     """A valid state at step k: moving north, diving, turning (NED, m, rad)."""
     eta = [0.1 * k, 0.05 * k, 1.0 + 0.02 * k, 0.0, 0.0, 0.05 * k]
-    return STATE.encode({"seq": k, "t": k * dt, "eta": eta, "nu": [0.1] * 6, "eta_ref": eta, "nu_ref": [0.1] * 6, "final": False})
+    return STATE.encode(
+        {
+            "seq": k,
+            "t": k * dt,
+            "eta": eta,
+            "nu": [0.1] * 6,
+            "eta_ref": eta,
+            "nu_ref": [0.1] * 6,
+            "final": False,
+        }
+    )
 
 
 def plan_payload(k: int, controller: str = "surge", horizon: int = 3) -> bytes:
-    return PLAN.encode({
-        "seq": k, "t": 0.1 * k, "controller": controller, "round": 0, "final": True, "u": [1.0] * horizon,
-        "x_pred": [[0.0] * 12 for _ in range(horizon + 1)], "solve_ms": 1.5, "status": "ok", "iterations": 3,
-        "peer_seq": {"heave": k - 1}, "stale": False,
-    })
+    return PLAN.encode(
+        {
+            "seq": k,
+            "t": 0.1 * k,
+            "controller": controller,
+            "round": 0,
+            "final": True,
+            "u": [1.0] * horizon,
+            "x_pred": [[0.0] * 12 for _ in range(horizon + 1)],
+            "solve_ms": 1.5,
+            "status": "ok",
+            "iterations": 3,
+            "peer_seq": {"heave": k - 1},
+            "stale": False,
+        }
+    )
 
 
 def thrust_payload(k: int) -> bytes:
-    return THRUST.encode({
-        "seq": k, "t": 0.1 * k, "u_cmd": [0.0] * 5, "thrusts": [0.0] * 5, "tau": [0.0] * 6, "disturbance": [0.0] * 6,
-        "saturated": False, "state_stamp_ns": time.time_ns(), "plans_in_ns": time.time_ns(), "deadline_miss": {},
-    })
+    return THRUST.encode(
+        {
+            "seq": k,
+            "t": 0.1 * k,
+            "u_cmd": [0.0] * 5,
+            "thrusts": [0.0] * 5,
+            "tau": [0.0] * 6,
+            "disturbance": [0.0] * 6,
+            "saturated": False,
+            "state_stamp_ns": time.time_ns(),
+            "plans_in_ns": time.time_ns(),
+            "deadline_miss": {},
+        }
+    )
 
 
 def path_payload(n: int = 20) -> bytes:
@@ -121,4 +174,13 @@ def path_payload(n: int = 20) -> bytes:
 
 
 def event_payload(kind: str, source: str = "plant", seq: int = 0) -> bytes:
-    return EVENT.encode({"seq": seq, "t": 0.0, "source": source, "level": "info", "kind": kind, "text": f"{source} {kind}"})
+    return EVENT.encode(
+        {
+            "seq": seq,
+            "t": 0.0,
+            "source": source,
+            "level": "info",
+            "kind": kind,
+            "text": f"{source} {kind}",
+        }
+    )

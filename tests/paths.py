@@ -1,5 +1,6 @@
 """Smooth test paths written as CSV files (t,x,y,z; s, m, NED), all starting at the
 robot's initial position (0.5, 0, 0), at most 0.3 m/s, turning on radii >= 0.3 m."""
+
 import numpy as np
 
 

@@ -1,6 +1,7 @@
 """bench.speed end to end (``python -m bench.speed --quick``, ~40 s with a warm JIT cache):
 the table, the JSON and the plots are written, and the figures are sane. Structure and
 sanity only, never speed."""
+
 import importlib.util
 import json
 import subprocess
@@ -17,7 +18,14 @@ def positive(stats: dict) -> bool:
 
 def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     out = tmp_path / "bench"
-    proc = subprocess.run([sys.executable, "-m", "bench.speed", "--quick", "--out", str(out)], check=False, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.speed", "--quick", "--out", str(out)],
+        check=False,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads((out / "speed.json").read_text())
 
@@ -46,7 +54,11 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         assert abs(c["max_cost_gap"]) < 1e-3 * (1 + c["median_cost"])
     # 2 and 4: in process vs across processes, the hops
     t = res["transport"]
-    assert positive(t["in_process_controllers_ms"]) and positive(t["zenoh_step_latency_ms"]) and t["ratio_p50"] > 0
+    assert (
+        positive(t["in_process_controllers_ms"])
+        and positive(t["zenoh_step_latency_ms"])
+        and t["ratio_p50"] > 0
+    )
     assert t["in_process_controllers_ms"]["p50"] <= t["in_process_wall_ms"]["p50"]
     assert res["launch"]["exit"] == 0 and res["launch"]["completed"]
     assert positive(res["launch"]["plan_hop_ms"]) and positive(res["launch"]["state_hop_ms"])
@@ -81,7 +93,11 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     if importlib.util.find_spec("matplotlib") is None:  # the bench then writes no plots
         assert report["plots"] == []
         return
-    assert {p.rsplit("/", 1)[-1] for p in report["plots"]} == {"solvers.png", "horizon.png", "rounds.png"}
+    assert {p.rsplit("/", 1)[-1] for p in report["plots"]} == {
+        "solvers.png",
+        "horizon.png",
+        "rounds.png",
+    }
     for p in report["plots"]:
         with open(p, "rb") as fh:
             data = fh.read()

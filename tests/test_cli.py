@@ -1,5 +1,6 @@
 """Bad input on the command line: one line on stderr, exit code 2, no traceback, and
 nothing started (the checks run before any process is spawned)."""
+
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(args, timeout=60):
-    return subprocess.run([sys.executable, str(ROOT / "launch.py"), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, str(ROOT / "launch.py"), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def assert_one_line_error(proc, needle):
@@ -22,7 +29,9 @@ def assert_one_line_error(proc, needle):
 
 
 def test_missing_reference_file(tmp_path):
-    assert_one_line_error(run(["--reference", str(tmp_path / "none.csv"), "--out", str(tmp_path / "r")]), "not found")
+    assert_one_line_error(
+        run(["--reference", str(tmp_path / "none.csv"), "--out", str(tmp_path / "r")]), "not found"
+    )
 
 
 def test_malformed_csv(tmp_path):
@@ -34,13 +43,18 @@ def test_malformed_csv(tmp_path):
 def test_non_monotonic_csv(tmp_path):
     f = tmp_path / "nm.csv"
     f.write_text("t,x,y,z\n0,0.5,0,0\n0.1,0.5,0,0\n0.05,0.5,0,0\n0.2,0.5,0,0\n")
-    assert_one_line_error(run(["--reference", str(f), "--out", str(tmp_path / "r")]), "strictly increasing")
+    assert_one_line_error(
+        run(["--reference", str(f), "--out", str(tmp_path / "r")]), "strictly increasing"
+    )
 
 
 def test_csv_that_ends_before_the_duration(tmp_path):
     f = tmp_path / "short.csv"
     f.write_text("t,x,y,z\n" + "".join(f"{k / 10:.1f},0.5,0,{k / 1000:.3f}\n" for k in range(51)))
-    assert_one_line_error(run(["--reference", str(f), "--duration", "20", "--out", str(tmp_path / "r")]), "ends at 5 s")
+    assert_one_line_error(
+        run(["--reference", str(f), "--duration", "20", "--out", str(tmp_path / "r")]),
+        "ends at 5 s",
+    )
 
 
 @pytest.mark.parametrize("value", ["-5", "0", "nan", "abc"])
@@ -49,10 +63,25 @@ def test_bad_duration(value, tmp_path):
 
 
 def test_unknown_controller(tmp_path):
-    assert_one_line_error(run(["--controller", "pid", "--out", str(tmp_path / "r")]), "--controller")
+    assert_one_line_error(
+        run(["--controller", "pid", "--out", str(tmp_path / "r")]), "--controller"
+    )
 
 
-@pytest.mark.parametrize("flag, value", [("--rounds", "0"), ("--mixing", "1.5"), ("--horizon", "-1"), ("--dmpc", "x"), ("--robot", "a/b"), ("--listen", "nonsense"), ("--rt-priority", "0"), ("--rt-priority", "100"), ("--priorities", "max")])
+@pytest.mark.parametrize(
+    "flag, value",
+    [
+        ("--rounds", "0"),
+        ("--mixing", "1.5"),
+        ("--horizon", "-1"),
+        ("--dmpc", "x"),
+        ("--robot", "a/b"),
+        ("--listen", "nonsense"),
+        ("--rt-priority", "0"),
+        ("--rt-priority", "100"),
+        ("--priorities", "max"),
+    ],
+)
 def test_other_bad_flags(flag, value, tmp_path):
     proc = run([flag, value, "--out", str(tmp_path / "r")])
     assert_one_line_error(proc, "error")
@@ -67,12 +96,31 @@ def test_rt_priority_without_the_tiers_is_refused_before_anything_starts(tmp_pat
 def test_help_explains_the_flags():
     proc = run(["--help"])
     assert proc.returncode == 0
-    for flag in ("--controller", "--dmpc", "--rounds", "--mixing", "--reference", "--duration", "--horizon", "--disturbance", "--clock", "--out", "--robot", "--listen", "--connect", "--zenoh-config", "--priorities", "--rt-priority"):
+    for flag in (
+        "--controller",
+        "--dmpc",
+        "--rounds",
+        "--mixing",
+        "--reference",
+        "--duration",
+        "--horizon",
+        "--disturbance",
+        "--clock",
+        "--out",
+        "--robot",
+        "--listen",
+        "--connect",
+        "--zenoh-config",
+        "--priorities",
+        "--rt-priority",
+    ):
         assert flag in proc.stdout
 
 
 @pytest.mark.parametrize("module, role", [("agents", "sway"), ("plant", "boat")])
 def test_process_entry_points_reject_bad_roles(module, role):
-    proc = subprocess.run([sys.executable, "-m", module, role], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", module, role], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len([l for l in proc.stderr.splitlines() if l.strip()]) == 1

@@ -1,16 +1,25 @@
 """Controller cores in one process: formulations, solvers and the closed DMPC loop."""
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from agents.core import SUBSYSTEMS, CentralisedMPC, ProblemBuilder, RefWindow, SubsystemAgent, shift_plan, wrap_heading_reference
+from agents.core import (
+    SUBSYSTEMS,
+    CentralisedMPC,
+    ProblemBuilder,
+    RefWindow,
+    SubsystemAgent,
+    shift_plan,
+    wrap_heading_reference,
+)
 from agents.loop import run_dmpc
 from agents.solver import GaussNewtonSQP, IpoptSolver
+from common.control.settings import MPCSettings, paper_settings
 from common.model.dynamics import discrete_dynamics
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.reference.path import HelixPath
 from common.reference.run import build_run_reference
-from common.control.settings import MPCSettings, paper_settings
 
 P = RobotParams()
 
@@ -34,7 +43,11 @@ def test_heading_reference_is_moved_by_whole_turns_only():
     xr[:, 5] = 7.0 + np.arange(7) * 0.05
     out = wrap_heading_reference(xr, 0.2)
     assert abs(out[0, 5] - 0.2) <= np.pi
-    assert_allclose((out[:, 5] - xr[:, 5]) / (2 * np.pi), np.round((out[:, 5] - xr[:, 5]) / (2 * np.pi)), atol=1e-12)
+    assert_allclose(
+        (out[:, 5] - xr[:, 5]) / (2 * np.pi),
+        np.round((out[:, 5] - xr[:, 5]) / (2 * np.pi)),
+        atol=1e-12,
+    )
     assert_allclose(np.diff(out[:, 5]), np.diff(xr[:, 5]))
 
 
@@ -153,7 +166,10 @@ def test_a_failed_solve_falls_back_to_the_previous_plan_never_nan(helix20):
     first = agent.plan(0, 0, x0, RefWindow(xr, ur), {})
     assert first.status in ("ok", "max_iter")
     # the second failure falls back to the first fallback, which is the same plan
-    for bad in (SolveResult(np.full(6, np.nan), np.nan, 3, "nan", 0.1), SolveResult(np.zeros(6), 1.0, 2, "qp_failed(-1)", 0.1)):
+    for bad in (
+        SolveResult(np.full(6, np.nan), np.nan, 3, "nan", 0.1),
+        SolveResult(np.zeros(6), 1.0, 2, "qp_failed(-1)", 0.1),
+    ):
         agent.solver.solve = lambda z0, p, bad=bad: bad
         xr, ur = helix20.window(1)
         plan = agent.plan(1, 0, x0, RefWindow(xr, ur), {})
@@ -232,7 +248,9 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
     """The compiled solver handles N = 1 (a one-column Jacobian) and N = 3."""
     s = MPCSettings(horizon=horizon)
     agent = SubsystemAgent("yaw", P, s)
-    ref = build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 2.0, horizon, "feasible", tmp_path_factory.mktemp("c"))
+    ref = build_run_reference(
+        P, HelixPath(), INITIAL_STATE, DT, 2.0, horizon, "feasible", tmp_path_factory.mktemp("c")
+    )
     xr, ur = ref.window(0)
     plan = agent.plan(0, 0, np.asarray(INITIAL_STATE, float), RefWindow(xr, ur), {})
     assert plan.u.shape == (horizon,) and np.all(np.isfinite(plan.u))
@@ -242,7 +260,9 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
 def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     """alpha = 0.5 fails at N = 20 (the Jacobi iteration of five agents loses stability on
     long horizons); the default, min(0.5, 3/N), tracks."""
-    ref = build_run_reference(P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c"))
+    ref = build_run_reference(
+        P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c")
+    )
     s = MPCSettings(horizon=20, jit=False)
     assert s.mixing == pytest.approx(0.15)
     res = run_dmpc(P, s, ref)

@@ -1,6 +1,7 @@
 """The documentation lives in the repository: every relative link in README.md and docs/
 leads to a file that exists, the README stays short and opens with its two commands, and
 no page names files outside the repository."""
+
 from __future__ import annotations
 
 import re
@@ -13,7 +14,11 @@ LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 
 def relative_links(page: Path) -> list[str]:
-    return [t for t in LINK.findall(page.read_text()) if not re.match(r"[a-z]+:", t) and not t.startswith("#")]
+    return [
+        t
+        for t in LINK.findall(page.read_text())
+        if not re.match(r"[a-z]+:", t) and not t.startswith("#")
+    ]
 
 
 def test_every_relative_link_leads_to_a_file():

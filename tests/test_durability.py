@@ -11,6 +11,7 @@
 
 Plus the pieces without processes: ``run_segments``/``read_run`` and the recorder's flush
 rule. Every test stops everything it started, also when it fails."""
+
 from __future__ import annotations
 
 import json
@@ -24,13 +25,12 @@ import time
 from pathlib import Path
 
 import pytest
+from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run, wait_for
+from helpers_recorder import event_payload, state_payload
 
 from common.bus.keys import Keys
 from common.recording.mcap_io import McapRecorderWriter, read_recording, read_run, run_segments
 from recorder.core import FLUSH_INTERVAL_S, Recorder
-
-from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run, wait_for
-from helpers_recorder import event_payload, state_payload
 
 STATE_KEY = "dmpc/rov0/state"
 STOP_WITHIN_S = 5.0  #: the issue's bound on Ctrl-C -> every process gone
@@ -57,7 +57,17 @@ def write_segment(path: Path, seqs, finish: bool, robot: str = "rov0") -> None:
 
 
 def test_run_segments_in_numeric_order(tmp_path):
-    for name in ("run-10.mcap", "run.mcap", "run-3.mcap", "run-2.mcap", "run-x.mcap", "run-0.mcap", "run-02.mcap", "other.mcap", "run-2.mcap.tmp"):
+    for name in (
+        "run-10.mcap",
+        "run.mcap",
+        "run-3.mcap",
+        "run-2.mcap",
+        "run-x.mcap",
+        "run-0.mcap",
+        "run-02.mcap",
+        "other.mcap",
+        "run-2.mcap.tmp",
+    ):
         (tmp_path / name).write_bytes(b"")
     (tmp_path / "run-4.mcap").mkdir()
     want = [tmp_path / n for n in ("run.mcap", "run-2.mcap", "run-3.mcap", "run-10.mcap")]
@@ -75,11 +85,17 @@ def test_read_run_reads_killed_and_finished_segments_in_order(tmp_path):
     write_segment(tmp_path / "run-2.mcap", range(45, 60), finish=False)
     write_segment(tmp_path / "run-3.mcap", range(63, 80), finish=True)
     run = read_run(tmp_path)
-    assert [(Path(s.path).name, s.finished, s.messages) for s in run.segments] == [("run.mcap", False, 40), ("run-2.mcap", False, 15), ("run-3.mcap", True, 17)]
+    assert [(Path(s.path).name, s.finished, s.messages) for s in run.segments] == [
+        ("run.mcap", False, 40),
+        ("run-2.mcap", False, 15),
+        ("run-3.mcap", True, 17),
+    ]
     assert [e.data["seq"] for e in run.entries] == [*range(0, 40), *range(45, 60), *range(63, 80)]
     assert not run.finished
     assert run.metadata["dmpc.run"]["segment"] == "run.mcap"  # the first segment's wins
-    assert [m.data["seq"] for m in run.messages(valid_only=True)] == [e.data["seq"] for e in run.entries]
+    assert [m.data["seq"] for m in run.messages(valid_only=True)] == [
+        e.data["seq"] for e in run.entries
+    ]
     assert len(run.by_topic()[STATE_KEY]) == 72
     assert [s.messages for s in read_run(tmp_path / "run-2.mcap").segments] == [15]  # a file alone
     with pytest.raises(FileNotFoundError):
@@ -93,10 +109,18 @@ def test_report_reads_a_run_directory_of_segments(tmp_path):
     write_segment(run_dir / "run.mcap", range(0, 50), finish=False)
     write_segment(run_dir / "run-2.mcap", range(60, 120), finish=True)
     out = tmp_path / "report"
-    proc = subprocess.run([sys.executable, str(ROOT / "launch.py"), "report", str(run_dir), "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "launch.py"), "report", str(run_dir), "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((out / "report.json").read_text())
-    assert [(Path(s["path"]).name, s["finished"], s["messages"]) for s in data["runs"][0]["segments"]] == [("run.mcap", False, 50), ("run-2.mcap", True, 60)]
+    assert [
+        (Path(s["path"]).name, s["finished"], s["messages"]) for s in data["runs"][0]["segments"]
+    ] == [("run.mcap", False, 50), ("run-2.mcap", True, 60)]
     md = (out / "report.md").read_text()
     assert "`run/run.mcap` + `run-2.mcap`" in md and "recording unfinished" in md
 
@@ -123,7 +147,9 @@ def test_recorder_flushes_after_its_interval_and_after_each_plant_event(tmp_path
         rec.flush_interval_s = 60.0
         rec.enqueue(STATE_KEY, state_payload(1), time.time_ns())
         rec.enqueue("dmpc/rov0/event", event_payload("started"), time.time_ns())
-        assert wait_for(lambda: [d.get("kind", d.get("seq")) for d in _on_disk(path)] == [0, 1, "started"], 5.0)
+        assert wait_for(
+            lambda: [d.get("kind", d.get("seq")) for d in _on_disk(path)] == [0, 1, "started"], 5.0
+        )
         # another source's event waits for the interval like any message
         rec.enqueue("dmpc/rov0/event", event_payload("stale", source="surge"), time.time_ns())
         time.sleep(0.5)
@@ -173,7 +199,15 @@ class LaunchRun:
         self.err_path = tmp_path / "launch.err"
         self._err = open(self.err_path, "w+")
         self._out = open(tmp_path / "launch.out", "w+")
-        self.popen = subprocess.Popen(launch_cmd(self.out, self.port, *args), cwd=ROOT, stdin=subprocess.DEVNULL, stdout=self._out, stderr=self._err, text=True, start_new_session=True)
+        self.popen = subprocess.Popen(
+            launch_cmd(self.out, self.port, *args),
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=self._out,
+            stderr=self._err,
+            text=True,
+            start_new_session=True,
+        )
         self.states: list[tuple[int, float]] = []  #: (seq, monotonic time the client got it)
         self.sessions = {self.popen.pid}
         self._session = None
@@ -184,8 +218,13 @@ class LaunchRun:
 
         from common.bus.transport import make_config
 
-        assert wait_for(lambda: _port_open(self.port) or self.popen.poll() is not None, timeout, 0.05) and self.popen.poll() is None, self.stderr()[-2000:]
-        self._session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{self.port}"], mode="client"))
+        assert (
+            wait_for(lambda: _port_open(self.port) or self.popen.poll() is not None, timeout, 0.05)
+            and self.popen.poll() is None
+        ), self.stderr()[-2000:]
+        self._session = zenoh.open(
+            make_config(connect=[f"tcp/127.0.0.1:{self.port}"], mode="client")
+        )
         self._sub = self._session.declare_subscriber(STATE_KEY, self._on_state)
 
     def _on_state(self, sample) -> None:
@@ -196,7 +235,12 @@ class LaunchRun:
         self.states.append((seq, time.monotonic()))
 
     def wait_states(self, n: int, timeout: float = 180.0) -> None:
-        assert wait_for(lambda: len(self.states) >= n or self.popen.poll() is not None, timeout, 0.01) and len(self.states) >= n, f"{len(self.states)} states seen; launch exit {self.popen.poll()}: {self.stderr()[-2000:]}"
+        assert (
+            wait_for(lambda: len(self.states) >= n or self.popen.poll() is not None, timeout, 0.01)
+            and len(self.states) >= n
+        ), (
+            f"{len(self.states)} states seen; launch exit {self.popen.poll()}: {self.stderr()[-2000:]}"
+        )
         self.note_sessions()
 
     def note_sessions(self) -> None:
@@ -242,7 +286,11 @@ class LaunchRun:
 
 
 def _seqs(entries) -> list[int]:
-    return [e.data["seq"] for e in entries if e.topic == STATE_KEY and isinstance(e.data, dict) and "seq" in e.data]
+    return [
+        e.data["seq"]
+        for e in entries
+        if e.topic == STATE_KEY and isinstance(e.data, dict) and "seq" in e.data
+    ]
 
 
 # -- SIGKILL of the recorder mid-run ---------------------------------------------------------
@@ -265,38 +313,78 @@ def killed_recorder_run(tmp_path_factory):
         killed = tmp / "killed" / "run.mcap"  # the killed file alone, for the report
         killed.parent.mkdir()
         shutil.copyfile(run.out / "run.mcap", killed)
-        yield {"run": run, "t_kill": t_kill, "seen_at_kill": seen_at_kill, "seen": list(run.states), "code": run.popen.returncode, "stderr": run.stderr(), "killed_copy": killed, "tmp": tmp}
+        yield {
+            "run": run,
+            "t_kill": t_kill,
+            "seen_at_kill": seen_at_kill,
+            "seen": list(run.states),
+            "code": run.popen.returncode,
+            "stderr": run.stderr(),
+            "killed_copy": killed,
+            "tmp": tmp,
+        }
     finally:
         run.close()
 
 
-def test_sigkill_of_the_recorder_keeps_every_flushed_message_and_report_reads_it(killed_recorder_run):
+def test_sigkill_of_the_recorder_keeps_every_flushed_message_and_report_reads_it(
+    killed_recorder_run,
+):
     r = killed_recorder_run
     run = r["run"]
     assert run.left() == [], "processes left behind"
     rec = read_recording(str(run.out / "run.mcap"))
     assert not rec.finished  # killed: recovered by the stream reader
     seqs = _seqs(rec.entries)
-    assert seqs and seqs == list(range(len(seqs))), "the recovered states are not a contiguous prefix from step 0"
+    assert seqs and seqs == list(range(len(seqs))), (
+        "the recovered states are not a contiguous prefix from step 0"
+    )
     # every state the recorder had for longer than its flush interval (plus its lag
     # allowance) before the kill is in the file
-    old_enough = [s for s, t in r["seen_at_kill"] if t <= r["t_kill"] - FLUSH_INTERVAL_S - RECORDER_LAG_ALLOWANCE_S]
-    assert old_enough and seqs[-1] >= max(old_enough), f"last recovered step {seqs[-1]}, but step {max(old_enough)} was seen more than {FLUSH_INTERVAL_S + RECORDER_LAG_ALLOWANCE_S:g} s before the kill"
+    old_enough = [
+        s
+        for s, t in r["seen_at_kill"]
+        if t <= r["t_kill"] - FLUSH_INTERVAL_S - RECORDER_LAG_ALLOWANCE_S
+    ]
+    assert old_enough and seqs[-1] >= max(old_enough), (
+        f"last recovered step {seqs[-1]}, but step {max(old_enough)} was seen more than {FLUSH_INTERVAL_S + RECORDER_LAG_ALLOWANCE_S:g} s before the kill"
+    )
     # what the kill lost, measured: states seen before the kill that are not in the file
     last_seen, _ = max(r["seen_at_kill"])
     first_lost_t = min((t for s, t in r["seen_at_kill"] if s > seqs[-1]), default=r["t_kill"])
-    print(f"\nSIGKILL of the recorder at step {last_seen}: {len(seqs)} states recovered (0..{seqs[-1]}), {last_seen - seqs[-1]} lost; "
-          f"the oldest lost state was seen {r['t_kill'] - first_lost_t:.2f} s before the kill; {len(rec.entries)} messages recovered in all")
+    print(
+        f"\nSIGKILL of the recorder at step {last_seen}: {len(seqs)} states recovered (0..{seqs[-1]}), {last_seen - seqs[-1]} lost; "
+        f"the oldest lost state was seen {r['t_kill'] - first_lost_t:.2f} s before the kill; {len(rec.entries)} messages recovered in all"
+    )
     # the summary (whatever the run's outcome) lists the killed segment as it was read
     s = load_summary(run.out)
-    assert s["recording_segments"][0] == {"path": str(run.out / "run.mcap"), "finished": False, "messages": len(rec.entries)}
+    assert s["recording_segments"][0] == {
+        "path": str(run.out / "run.mcap"),
+        "finished": False,
+        "messages": len(rec.entries),
+    }
     assert s["recording_finished"] is False
     # the project's report tool reads the killed file alone and draws its figures
     out = r["tmp"] / "report-killed"
-    proc = subprocess.run([sys.executable, str(ROOT / "launch.py"), "report", str(r["killed_copy"]), "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "launch.py"),
+            "report",
+            str(r["killed_copy"]),
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((out / "report.json").read_text())
-    assert data["runs"][0]["segments"] == [{"path": str(r["killed_copy"]), "finished": False, "messages": len(rec.entries)}]
+    assert data["runs"][0]["segments"] == [
+        {"path": str(r["killed_copy"]), "finished": False, "messages": len(rec.entries)}
+    ]
     for fig in ("fig3_trajectories.png", "fig4_axes.png", "fig6_controls.png"):
         assert fig in data["figures"] and (out / fig).stat().st_size > 10_000
     assert "recording unfinished" in (out / "report.md").read_text()
@@ -314,7 +402,9 @@ def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_ru
     rec1, rec2 = read_recording(str(first)), read_recording(str(second))
     assert not rec1.finished and rec2.finished
     s1, s2 = _seqs(rec1.entries), _seqs(rec2.entries)
-    assert s2 and s2[0] > s1[-1] and s2 == list(range(s2[0], s2[0] + len(s2))), "the new segment does not carry on after the killed one"
+    assert s2 and s2[0] > s1[-1] and s2 == list(range(s2[0], s2[0] + len(s2))), (
+        "the new segment does not carry on after the killed one"
+    )
     assert s2[-1] == 300 and rec2.by_topic()[STATE_KEY][-1].data["final"]
     s = load_summary(run.out)
     assert s["recording_segments"] == [
@@ -323,17 +413,27 @@ def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_ru
     ]
     assert s["recording_gaps"] == ([[s1[-1] + 1, s2[0] - 1]] if s2[0] > s1[-1] + 1 else [])
     assert s["completed"] is True and s["interrupted"] is False
-    assert [(x["role"], x["attempt"]) for x in s["restarts"]] == [("recorder", 1)] and "SIGKILL" in s["restarts"][0]["reason"]
+    assert [(x["role"], x["attempt"]) for x in s["restarts"]] == [
+        ("recorder", 1)
+    ] and "SIGKILL" in s["restarts"][0]["reason"]
     # the report of the run directory reads both segments
     out = r["tmp"] / "report-run"
-    proc = subprocess.run([sys.executable, str(ROOT / "launch.py"), "report", str(run.out), "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "launch.py"), "report", str(run.out), "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((out / "report.json").read_text())
     assert [seg["finished"] for seg in data["runs"][0]["segments"]] == [False, True]
 
 
 # -- Ctrl-C ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.realtime)])
+@pytest.mark.parametrize(
+    "clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.realtime)]
+)
 @pytest.mark.parametrize("target", ["process", "group"])
 def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, target):
     """SIGINT to launch.py mid-run (to the process alone, or to its process group as a
@@ -354,7 +454,9 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
         t_exit = time.monotonic() - t0
         assert wait_for(lambda: not run.left(), STOP_WITHIN_S + 5, 0.05), run.left()
         t_gone = time.monotonic() - t0
-        print(f"\nCtrl-C ({target}, {clock}): launch.py exited after {t_exit:.2f} s, every process gone after {t_gone:.2f} s")
+        print(
+            f"\nCtrl-C ({target}, {clock}): launch.py exited after {t_exit:.2f} s, every process gone after {t_gone:.2f} s"
+        )
         assert code == 130, run.stderr()[-2000:]
         assert t_gone <= STOP_WITHIN_S, f"processes gone {t_gone:.2f} s after SIGINT"
         seen = max(s for s, _ in run.states)
@@ -365,10 +467,20 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
     assert rec.finished  # the indexed reader read it: no recovery needed
     states = _seqs(rec.entries)
     assert states == list(range(len(states))) and len(states) >= 25 and states[-1] >= seen
-    plant_events = [e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("source") == "plant"]
-    assert any(e["kind"] == "stopped" for e in plant_events), "the plant's end is not in the recording"
+    plant_events = [
+        e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("source") == "plant"
+    ]
+    assert any(e["kind"] == "stopped" for e in plant_events), (
+        "the plant's end is not in the recording"
+    )
     s = load_summary(run.out)
     assert s["interrupted"] is True and s["completed"] is False and s["clock"] == clock
-    assert s["steps"] == len(rec.by_topic()["dmpc/rov0/thrust"]) and len(states) - 1 <= s["steps"] <= len(states) and s["steps"] < 1200
-    assert s["recording_segments"] == [{"path": str(run.out / "run.mcap"), "finished": True, "messages": len(rec.entries)}]
+    assert (
+        s["steps"] == len(rec.by_topic()["dmpc/rov0/thrust"])
+        and len(states) - 1 <= s["steps"] <= len(states)
+        and s["steps"] < 1200
+    )
+    assert s["recording_segments"] == [
+        {"path": str(run.out / "run.mcap"), "finished": True, "messages": len(rec.entries)}
+    ]
     assert s["recording_finished"] is True and s["recording_gaps"] == []

@@ -1,5 +1,6 @@
 """Faults: the plant's safe hold, supervision and restarts, message faults on the bus.
 In-process checks of the cores first, then real processes over Zenoh."""
+
 from __future__ import annotations
 
 import os
@@ -11,9 +12,9 @@ import pytest
 from background import scenario
 from e2e import agent_pid, load_summary, wait_for
 
+from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process import priority
 from common.recording.mcap_io import read_run
-from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.reference.path import HelixPath
 from plant.core import PlantSimulator, SafeHold
 
@@ -81,18 +82,31 @@ def kill_heave_after_10s(run) -> None:
     assert old
     run.data["kill_ns"] = time.time_ns()
     os.kill(old, signal.SIGKILL)
-    new = wait_for(lambda: agent_pid(run.port, "heave") not in (None, old) and agent_pid(run.port, "heave"), 30)
+    new = wait_for(
+        lambda: agent_pid(run.port, "heave") not in (None, old) and agent_pid(run.port, "heave"), 30
+    )
     assert new
     # seen in its warm-up tier (launch.py sets it just after the start: poll a moment)
-    warm = wait_for(lambda: set(priority.nice_of_threads(new)) == {priority.WARMUP_NICE}, 5, every=0.01)
-    run.data["warming_nice"] = {priority.WARMUP_NICE} if warm else set(priority.nice_of_threads(new))
-    run.data["others_nice_while_warming"] = {n: set(priority.nice_of_threads(pid)) for n, pid in others.items()}
+    warm = wait_for(
+        lambda: set(priority.nice_of_threads(new)) == {priority.WARMUP_NICE}, 5, every=0.01
+    )
+    run.data["warming_nice"] = (
+        {priority.WARMUP_NICE} if warm else set(priority.nice_of_threads(new))
+    )
+    run.data["others_nice_while_warming"] = {
+        n: set(priority.nice_of_threads(pid)) for n, pid in others.items()
+    }
     # promoted as it declares itself ready (within its warm-up, bounded)
     wait_for(lambda: set(priority.nice_of_threads(new)) == {priority.CONTROL_NICE}, 60)
     run.data["ready_nice"] = set(priority.nice_of_threads(new))
 
 
-scenario("killed", ["--duration", "40", "--clock", "realtime"], kill_heave_after_10s, users=("test_a_killed_agent_is_restarted_and_tracking_recovers",))
+scenario(
+    "killed",
+    ["--duration", "40", "--clock", "realtime"],
+    kill_heave_after_10s,
+    users=("test_a_killed_agent_is_restarted_and_tracking_recovers",),
+)
 
 
 def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
@@ -106,7 +120,9 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     assert run.left == []
     s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 400
-    assert [(r["role"], r["attempt"], r["reason"]) for r in s["restarts"]] == [("heave", 1, "killed by SIGKILL")]
+    assert [(r["role"], r["attempt"], r["reason"]) for r in s["restarts"]] == [
+        ("heave", 1, "killed by SIGKILL")
+    ]
     msgs = read_run(run.out).messages(valid_only=True)
     events = [m.data for m in msgs if m.topic.endswith("/event")]
     assert any(e["kind"] == "restart" and e["source"] == "launch" for e in events)
@@ -121,21 +137,31 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     assert any(m.data["seq"] > k_restart + 20 for m in msgs if m.topic.endswith("/plan/heave"))
     # the gap was longer than a plan's horizon: the safe hold covered it, then let go
     assert s["safe_hold_steps"].get("heave", 0) > 0 and set(s["safe_hold_steps"]) == {"heave"}
-    kinds = [e["kind"] for e in events if e["source"] == "plant" and e["kind"] in ("fallback", "recovered")]
+    kinds = [
+        e["kind"]
+        for e in events
+        if e["source"] == "plant" and e["kind"] in ("fallback", "recovered")
+    ]
     assert kinds == ["fallback", "recovered"]
     # the successor warmed up below the running controllers, then took their tier
     tiers = s["priorities"]
     if tiers["permitted"]:
         assert run.data["warming_nice"] == {priority.WARMUP_NICE}
         assert run.data["ready_nice"] == {priority.CONTROL_NICE}
-        assert all(n == {priority.CONTROL_NICE} for n in run.data["others_nice_while_warming"].values()), run.data
+        assert all(
+            n == {priority.CONTROL_NICE} for n in run.data["others_nice_while_warming"].values()
+        ), run.data
     else:  # documented fallback: one tier for all controllers
         assert run.data["warming_nice"] == run.data["ready_nice"]
     t, e = position_errors(states)
     last10 = e[t >= 30.0 - 1e-9]
     assert np.sqrt(np.mean(last10**2)) <= 0.03
     thrusts = [m.data for m in msgs if m.topic.endswith("/thrust")]
-    assert all(np.all(np.isfinite(th["u_cmd"])) and np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
+    assert all(
+        np.all(np.isfinite(th["u_cmd"]))
+        and np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9)
+        for th in thrusts
+    )
     # the others kept their deadlines through the kill and the restart: a few misses each
     misses = misses_by_controller(thrusts)
     print(f"\ndeadline misses {misses}; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
@@ -150,7 +176,12 @@ def stop_pitch_after_3s(run) -> None:
     os.kill(old, signal.SIGSTOP)
 
 
-scenario("hung", ["--duration", "40", "--clock", "realtime"], stop_pitch_after_3s, users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",))
+scenario(
+    "hung",
+    ["--duration", "40", "--clock", "realtime"],
+    stop_pitch_after_3s,
+    users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",),
+)
 
 
 def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(background):
@@ -162,20 +193,32 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(backgr
     assert run.left == []
     s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 400
-    assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("pitch", "hung (its liveliness token expired)")]
+    assert [(r["role"], r["reason"]) for r in s["restarts"]] == [
+        ("pitch", "hung (its liveliness token expired)")
+    ]
     restart = s["restarts"][0]["step"]
     msgs = read_run(run.out).messages(valid_only=True)
-    thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
+    thrusts = sorted(
+        (m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"]
+    )
     held = [th["seq"] for th in thrusts if "pitch" in th.get("fallback", {})]
-    assert held and set(s["safe_hold_steps"]) == {"pitch"} and s["safe_hold_steps"]["pitch"] == len(held)
+    assert (
+        held
+        and set(s["safe_hold_steps"]) == {"pitch"}
+        and s["safe_hold_steps"]["pitch"] == len(held)
+    )
     # one hold, from the step its last plan ran out to the step it planned again
     assert held == list(range(held[0], held[-1] + 1))
-    applied = [th["seq"] for th in thrusts if th["seq"] < held[0] and "pitch" not in th["deadline_miss"]]
+    applied = [
+        th["seq"] for th in thrusts if th["seq"] < held[0] and "pitch" not in th["deadline_miss"]
+    ]
     assert held[0] == applied[-1] + s["horizon"]  # its last plan applied, shifted, covered the rest
     # released only by its successor, after its restart (the lease, ~10 s, then
     # HANG_GRACE_S), within a warm-up's time of it: 10 s, on a slow machine too
     assert restart < held[-1] < restart + 100, (restart, held[-1])
-    assert not [th for th in thrusts if th["seq"] > held[-1] and "pitch" in th["deadline_miss"]][5:]  # it keeps up
+    assert not [th for th in thrusts if th["seq"] > held[-1] and "pitch" in th["deadline_miss"]][
+        5:
+    ]  # it keeps up
     assert all(np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
     # the others do not wait for the hung one past what their deadline leaves: a few misses each
     misses = misses_by_controller(thrusts)
@@ -187,7 +230,20 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(backgr
     assert np.sqrt(np.mean(e[t >= 30.0 - 1e-9] ** 2)) <= 0.03  # its last 10 s
 
 
-scenario("faults", ["--duration", "30", "--clock", "realtime", "--faults", "plan/*:drop=0.1,delay=0.05@1", "--fault-seed", "11"], users=("test_dropped_and_delayed_plans_in_realtime",))
+scenario(
+    "faults",
+    [
+        "--duration",
+        "30",
+        "--clock",
+        "realtime",
+        "--faults",
+        "plan/*:drop=0.1,delay=0.05@1",
+        "--fault-seed",
+        "11",
+    ],
+    users=("test_dropped_and_delayed_plans_in_realtime",),
+)
 
 
 def test_dropped_and_delayed_plans_in_realtime(background):
@@ -209,9 +265,18 @@ def test_dropped_and_delayed_plans_in_realtime(background):
     sent = {c: sum(1 for m in msgs if m.topic.endswith(f"/plan/{c}")) for c in SUBSYSTEMS}
     for c, kinds in injected.items():
         total = sent[c] + kinds.get("drop", 0)  # the recorder saw every plan not dropped
-        assert 0.05 < kinds.get("drop", 0) / total < 0.15 and 0.01 < kinds.get("delay", 0) / total < 0.10, (c, kinds, total)
-    finals = {(m.data["seq"], m.data["controller"]): m.data for m in msgs if "/plan/" in m.topic and m.data["final"]}
-    thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"])
+        assert (
+            0.05 < kinds.get("drop", 0) / total < 0.15
+            and 0.01 < kinds.get("delay", 0) / total < 0.10
+        ), (c, kinds, total)
+    finals = {
+        (m.data["seq"], m.data["controller"]): m.data
+        for m in msgs
+        if "/plan/" in m.topic and m.data["final"]
+    }
+    thrusts = sorted(
+        (m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda th: th["seq"]
+    )
     misses = sum(len(th["deadline_miss"]) for th in thrusts)
     assert misses == s["deadline_misses"] > 0
     late_arrivals = 0
@@ -237,9 +302,20 @@ def test_fault_spec_parsing_and_seeded_injection():
     from common.bus.faults import FaultInjector, parse_faults
 
     rules = parse_faults("plan/*:drop=0.1,delay=0.05@2; state:reorder=0.5")
-    assert rules[0].matches("plan/surge") and not rules[0].matches("plan") and not rules[0].matches("state")
+    assert (
+        rules[0].matches("plan/surge")
+        and not rules[0].matches("plan")
+        and not rules[0].matches("state")
+    )
     assert rules[0].delay_steps == 2 and rules[1].matches("state")
-    for bad, why in [("plan", "expected KEYS:FAULT"), ("plan/*:foo=1", "unknown fault"), ("x:drop=2", r"in \[0, 1\]"), ("x:delay=0.1@0", "at least 1"), ("x:drop=0.6,delay=0.6", "more than 1"), ("x:drop=a", "must be a number")]:
+    for bad, why in [
+        ("plan", "expected KEYS:FAULT"),
+        ("plan/*:foo=1", "unknown fault"),
+        ("x:drop=2", r"in \[0, 1\]"),
+        ("x:delay=0.1@0", "at least 1"),
+        ("x:drop=0.6,delay=0.6", "more than 1"),
+        ("x:drop=a", "must be a number"),
+    ]:
         with pytest.raises(ValueError, match=why):
             parse_faults(bad)
 
@@ -252,7 +328,11 @@ def test_fault_spec_parsing_and_seeded_injection():
     assert run(5) == (out, kinds)  # seeded: reproducible
     assert run(6)[0] != out
     # every message sent once, but the dropped ones and those still held (delayed past the end)
-    assert 400 - kinds["drop"] - 2 <= len(out) <= 400 - kinds["drop"] and kinds["drop"] > 0 and kinds["delay"] > 0
+    assert (
+        400 - kinds["drop"] - 2 <= len(out) <= 400 - kinds["drop"]
+        and kinds["drop"] > 0
+        and kinds["delay"] > 0
+    )
     assert len(set(out)) == len(out)  # no duplicates asked for
     # a delayed message goes out at step seq + 2, behind newer ones, never later
     late = [(i, v) for i, v in enumerate(out) if i and v < out[i - 1]]
@@ -260,7 +340,9 @@ def test_fault_spec_parsing_and_seeded_injection():
     # the other key: every message or its successor, each exactly once
     fi = FaultInjector(rules, 1, "plant")
     got = [int(p) for k in range(100) for p in fi.outgoing("state", k, str(k).encode())]
-    assert sorted(got) == list(range(100)) or sorted(got) == list(range(99))  # a reorder may hold the last one
+    assert sorted(got) == list(range(100)) or sorted(got) == list(
+        range(99)
+    )  # a reorder may hold the last one
     assert got != sorted(got)
 
 
@@ -291,12 +373,13 @@ def test_each_held_controller_keeps_the_pose_of_its_own_hold():
     assert abs(u5[4]) < 1e-9  # at the heading it holds: no yaw moment
 
 
-
 def test_a_late_peer_is_waited_for_again_soon_then_every_few_seconds():
     """A peer late at a wait is waited for again 1, 2, 4, ..., 32 steps later, then every
     32: a slow peer is back the step after; a hung one costs 14 waits in 300 steps, not 300."""
     from agents.__main__ import READMIT_EVERY, readmission_due
 
     due = [d for d in range(0, 301) if readmission_due(d)]
-    assert due[:6] == [1, 2, 4, 8, 16, 32] and all(b - a <= READMIT_EVERY for a, b in zip(due, due[1:]))
+    assert due[:6] == [1, 2, 4, 8, 16, 32] and all(
+        b - a <= READMIT_EVERY for a, b in zip(due, due[1:])
+    )
     assert len(due) == 14 and not readmission_due(0) and not readmission_due(3)

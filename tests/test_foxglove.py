@@ -1,5 +1,6 @@
 """Foxglove messages: valid against the vendored official schemas, frames and quaternions
 right (checked against the model's own rotation matrix), travelled path bounded."""
+
 from __future__ import annotations
 
 import math
@@ -10,8 +11,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.recording import foxglove as fx
 from common.model.dynamics import rotation_J1
+from common.recording import foxglove as fx
 
 STAMP = 1_700_000_123_456_789_012  # ns since the Unix epoch
 
@@ -66,13 +67,17 @@ def test_vendored_schemas_are_the_official_ones():
         fx.load_schema("foxglove.Nothing")
 
 
-@pytest.mark.parametrize("build", [
-    lambda: (fx.FRAME_TRANSFORM, fx.ned_in_world_transform(STAMP)),
-    lambda: (fx.FRAME_TRANSFORM, fx.base_link_transform(state(3))),
-    lambda: (fx.POSE_IN_FRAME, fx.pose_in_frame(state(3))),
-    lambda: (fx.POSES_IN_FRAME, fx.points_path(STAMP, path_msg()["points"])),
-    lambda: (fx.SCENE_UPDATE, fx.body_scene(STAMP)),
-], ids=["world_ned", "ned_base_link", "pose", "path", "scene"])
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: (fx.FRAME_TRANSFORM, fx.ned_in_world_transform(STAMP)),
+        lambda: (fx.FRAME_TRANSFORM, fx.base_link_transform(state(3))),
+        lambda: (fx.POSE_IN_FRAME, fx.pose_in_frame(state(3))),
+        lambda: (fx.POSES_IN_FRAME, fx.points_path(STAMP, path_msg()["points"])),
+        lambda: (fx.SCENE_UPDATE, fx.body_scene(STAMP)),
+    ],
+    ids=["world_ned", "ned_base_link", "pose", "path", "scene"],
+)
 def test_messages_validate_against_official_schemas(build):
     assert_valid(*build())
 
@@ -80,7 +85,14 @@ def test_messages_validate_against_official_schemas(build):
 def test_everything_the_deriver_emits_validates():
     out = everything_derived()
     topics = fx.FoxgloveTopics("dmpc/rov0")
-    assert {t for t, _, _ in out} == {topics.tf, topics.pose, topics.path, topics.reference_path, topics.target_path, topics.scene}
+    assert {t for t, _, _ in out} == {
+        topics.tf,
+        topics.pose,
+        topics.path,
+        topics.reference_path,
+        topics.target_path,
+        topics.scene,
+    }
     assert all(t.startswith("dmpc/rov0/foxglove/") for t, _, _ in out)
     for _, schema_name, msg in out:
         assert_valid(schema_name, msg)
@@ -94,11 +106,13 @@ def test_timestamp_from_stamp_ns():
 
 def quat_matrix(q: dict) -> np.ndarray:
     x, y, z, w = q["x"], q["y"], q["z"], q["w"]
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_identity_pose_is_no_rotation():
@@ -111,12 +125,16 @@ def test_identity_pose_is_no_rotation():
 
 def test_known_yaw():
     q = fx.quaternion_from_euler(0.0, 0.0, math.pi / 2)
-    assert_allclose([q["x"], q["y"], q["z"], q["w"]], [0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)], atol=1e-12)
+    assert_allclose(
+        [q["x"], q["y"], q["z"], q["w"]], [0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)], atol=1e-12
+    )
     # heading east: the body x axis points along NED +y
     assert_allclose(quat_matrix(q) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
 
 
-@pytest.mark.parametrize("phi,theta,psi", [(0.3, 0.0, 0.0), (0.0, -0.4, 0.0), (0.2, -0.3, 2.5), (-1.0, 1.2, -3.0)])
+@pytest.mark.parametrize(
+    "phi,theta,psi", [(0.3, 0.0, 0.0), (0.0, -0.4, 0.0), (0.2, -0.3, 2.5), (-1.0, 1.2, -3.0)]
+)
 def test_quaternion_is_the_models_body_to_ned_rotation(phi, theta, psi):
     """Against an independent formulation: common.model.dynamics.rotation_J1 (Rzyx, CasADi)."""
     q = fx.quaternion_from_euler(phi, theta, psi)
@@ -157,8 +175,12 @@ def test_static_transform_and_scene_once_before_the_rest():
 def test_reference_and_target_paths_from_path_message():
     msg = path_msg(30)
     out = {t.rsplit("/", 1)[-1]: m for t, _, m in fx.FoxgloveDeriver("dmpc/rov0").on_path(msg)}
-    assert [[p["position"][a] for a in "xyz"] for p in out["reference_path"]["poses"]] == msg["points"]
-    assert [[p["position"][a] for a in "xyz"] for p in out["target_path"]["poses"]] == msg["target_points"]
+    assert [[p["position"][a] for a in "xyz"] for p in out["reference_path"]["poses"]] == msg[
+        "points"
+    ]
+    assert [[p["position"][a] for a in "xyz"] for p in out["target_path"]["poses"]] == msg[
+        "target_points"
+    ]
     assert out["reference_path"]["frame_id"] == "ned"
 
 

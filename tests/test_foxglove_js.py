@@ -4,6 +4,7 @@ message validated against @foxglove/schemas (tests/js/check_mcap.mjs).
 Needs node and ``npm ci --prefix tests/js``; skipped without them locally, failed in CI
 (CI=true), where .ci/run installs them.
 """
+
 from __future__ import annotations
 
 import json
@@ -13,12 +14,21 @@ import subprocess
 
 import pytest
 import zenoh
+from helpers_recorder import (
+    ROOT,
+    WAIT_S,
+    event_payload,
+    path_payload,
+    plan_payload,
+    recording_session,
+    state_payload,
+    thrust_payload,
+)
 
-from common.recording.foxglove import FoxgloveTopics
 from common.bus.keys import Keys
+from common.recording.foxglove import FoxgloveTopics
 from common.recording.mcap_io import McapRecorderWriter
 from recorder.core import Recorder
-from helpers_recorder import ROOT, WAIT_S, event_payload, path_payload, plan_payload, recording_session, state_payload, thrust_payload
 
 JS_DIR = ROOT / "tests" / "js"
 KEYS = Keys("rov0")
@@ -41,7 +51,12 @@ def node_or_skip() -> str:
 
 def run_check(path) -> tuple[int, dict | None, str]:
     node = node_or_skip()
-    proc = subprocess.run([node, str(JS_DIR / "check_mcap.mjs"), str(path)], capture_output=True, text=True, timeout=WAIT_S)
+    proc = subprocess.run(
+        [node, str(JS_DIR / "check_mcap.mjs"), str(path)],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+    )
     summary = json.loads(proc.stdout) if proc.stdout.strip() else None
     return proc.returncode, summary, proc.stderr
 
@@ -53,8 +68,16 @@ def record_offline(path, steps: int = 30) -> None:
     t = 1_700_000_000_000_000_000
     samples = [(KEYS.path, path_payload())]
     for k in range(steps):
-        samples += [(KEYS.state, state_payload(k)), (KEYS.plan("surge"), plan_payload(k)), (KEYS.thrust, thrust_payload(k))]
-    samples += [(KEYS.state, b"not json"), (KEYS.thrust, b'{"seq": -1}'), (KEYS.event, event_payload("finished"))]
+        samples += [
+            (KEYS.state, state_payload(k)),
+            (KEYS.plan("surge"), plan_payload(k)),
+            (KEYS.thrust, thrust_payload(k)),
+        ]
+    samples += [
+        (KEYS.state, b"not json"),
+        (KEYS.thrust, b'{"seq": -1}'),
+        (KEYS.event, event_payload("finished")),
+    ]
     for i, (key, payload) in enumerate(samples):
         rec.handle(key, payload, t + i * 1_000_000)
     rec.write_derived(rec.deriver.on_finish(), t + len(samples) * 1_000_000, None)
@@ -68,12 +91,23 @@ def test_offline_recording_reads_and_validates_in_node(tmp_path):
     assert code == 0, (summary, err)
     assert summary["ok"] and summary["errors"] == []
     assert summary["messages"] == summary["statistics_messages"]
-    assert {"foxglove.FrameTransform", "foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.SceneUpdate"} <= set(summary["schemas"])
+    assert {
+        "foxglove.FrameTransform",
+        "foxglove.PoseInFrame",
+        "foxglove.PosesInFrame",
+        "foxglove.SceneUpdate",
+    } <= set(summary["schemas"])
     topics = summary["topics"]
-    assert topics[FOX.pose] == {"messages": 30, "schema": "foxglove.PoseInFrame", "message_encoding": "json"}
+    assert topics[FOX.pose] == {
+        "messages": 30,
+        "schema": "foxglove.PoseInFrame",
+        "message_encoding": "json",
+    }
     assert topics[FOX.tf]["messages"] == 31 and topics[FOX.scene]["messages"] == 1
     assert topics[KEYS.state]["messages"] == 31 and topics[KEYS.state]["schema"] == "dmpc.state"
-    fox_total = sum(t["messages"] for name, t in topics.items() if name.startswith(f"{KEYS.root}/foxglove/"))
+    fox_total = sum(
+        t["messages"] for name, t in topics.items() if name.startswith(f"{KEYS.root}/foxglove/")
+    )
     assert summary["foxglove_validated"] == fox_total
     # the kept malformed payloads are reported, not fatal
     assert summary["not_json"] == {KEYS.state: 1}
@@ -99,7 +133,13 @@ def test_recorder_process_output_reads_and_validates_in_node(tmp_path):
 def test_invalid_foxglove_message_fails_the_check(tmp_path):
     path = tmp_path / "bad.mcap"
     with McapRecorderWriter(str(path)) as w:
-        w.write_json(FOX.tf, {"parent_frame_id": "ned", "child_frame_id": "base_link"}, 1, 1, "foxglove.FrameTransform")
+        w.write_json(
+            FOX.tf,
+            {"parent_frame_id": "ned", "child_frame_id": "base_link"},
+            1,
+            1,
+            "foxglove.FrameTransform",
+        )
     code, summary, _ = run_check(path)
     assert code == 1 and not summary["ok"]
     assert any("foxglove.FrameTransform" in e and "timestamp" in e for e in summary["errors"])

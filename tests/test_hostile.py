@@ -6,6 +6,7 @@ callbacks never raise, and each message is either filed or counted once as rejec
 Unit tests of the replay rules, the counting events, the recorder's oversize handling and
 the summary. One end-to-end test: bench.fuzz publishes garbage on every key of a real
 realtime run for 20 s through the run's --listen endpoint."""
+
 from __future__ import annotations
 
 import hashlib
@@ -19,23 +20,22 @@ import time
 import numpy as np
 import orjson
 import pytest
+from background import scenario
+from e2e import ROOT, load_summary
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agents.__main__ import AgentIO
+from analysis.summary import format_table, rejected_messages, summarise
 from common.bus import messages as M
 from common.bus.keys import CONTROLLERS, Keys
-from common.recording.mcap_io import McapRecorderWriter, read_recording
 from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
-from common.model.params import DT, RobotParams
-from recorder.core import RECORD_HEAD_BYTES, Recorder
 from common.bus.rejections import RejectionReporter
-from analysis.summary import format_table, rejected_messages, summarise
 from common.bus.transport import Inbox
+from common.model.params import DT, RobotParams
+from common.recording.mcap_io import McapRecorderWriter, read_recording
 from plant.__main__ import PlanBook
-
-from background import scenario
-from e2e import ROOT, load_summary
+from recorder.core import RECORD_HEAD_BYTES, Recorder
 
 KEYS = Keys("rov0")
 N = 6
@@ -64,43 +64,129 @@ STAMP = 1_700_000_000_000_000_000
 
 def state(k: int, final: bool = False, **kw) -> dict:
     eta = [0.5, 0.01 * k, 0.1, 0.0, 0.0, 0.02 * k]
-    return {"seq": k, "t": k * DT, "stamp_ns": STAMP, "eta": eta, "nu": [0.1, 0, 0, 0, 0, 0.01], "eta_ref": eta, "nu_ref": [0.1, 0, 0, 0, 0, 0], "final": final, **kw}
+    return {
+        "seq": k,
+        "t": k * DT,
+        "stamp_ns": STAMP,
+        "eta": eta,
+        "nu": [0.1, 0, 0, 0, 0, 0.01],
+        "eta_ref": eta,
+        "nu_ref": [0.1, 0, 0, 0, 0, 0],
+        "final": final,
+        **kw,
+    }
 
 
 def reference(k: int) -> dict:
-    return {"seq": k, "t": k * DT, "stamp_ns": STAMP, "target": "feasible", "x_ref": [[0.5, 0, 0.1, 0, 0, 0, 0.1, 0, 0, 0, 0, 0]] * (N + 1), "u_ref": [[1.0, 0, 0, 0, 0]] * N}
+    return {
+        "seq": k,
+        "t": k * DT,
+        "stamp_ns": STAMP,
+        "target": "feasible",
+        "x_ref": [[0.5, 0, 0.1, 0, 0, 0, 0.1, 0, 0, 0, 0, 0]] * (N + 1),
+        "u_ref": [[1.0, 0, 0, 0, 0]] * N,
+    }
 
 
 def plan(k: int, controller: str = "heave", rnd: int = 2, final: bool = True, u=None) -> dict:
     if u is None:
-        u = [[0.5] * 5] * N if controller == "cmpc" else [0.5] * 5 if controller == "bsc" else [0.5] * N
-    return {"seq": k, "t": k * DT, "stamp_ns": STAMP, "controller": controller, "round": rnd, "final": final, "u": u, "x_pred": [[0.0] * 12] * (N + 1), "solve_ms": 0.2, "status": "ok", "iterations": 2, "peer_seq": {"surge": k - 1}, "stale": False}
+        u = (
+            [[0.5] * 5] * N
+            if controller == "cmpc"
+            else [0.5] * 5
+            if controller == "bsc"
+            else [0.5] * N
+        )
+    return {
+        "seq": k,
+        "t": k * DT,
+        "stamp_ns": STAMP,
+        "controller": controller,
+        "round": rnd,
+        "final": final,
+        "u": u,
+        "x_pred": [[0.0] * 12] * (N + 1),
+        "solve_ms": 0.2,
+        "status": "ok",
+        "iterations": 2,
+        "peer_seq": {"surge": k - 1},
+        "stale": False,
+    }
 
 
 def thrust(k: int) -> dict:
-    return {"seq": k, "t": k * DT, "stamp_ns": STAMP, "u_cmd": [1.0, 0, 0, 0, 0], "thrusts": [0.5, 0.5, 0, 0, 0], "tau": [1.0, 0, 0, 0, 0, 0], "disturbance": [0.0] * 6, "saturated": False, "state_stamp_ns": 1, "plans_in_ns": 2, "deadline_miss": {}}
+    return {
+        "seq": k,
+        "t": k * DT,
+        "stamp_ns": STAMP,
+        "u_cmd": [1.0, 0, 0, 0, 0],
+        "thrusts": [0.5, 0.5, 0, 0, 0],
+        "tau": [1.0, 0, 0, 0, 0, 0],
+        "disturbance": [0.0] * 6,
+        "saturated": False,
+        "state_stamp_ns": 1,
+        "plans_in_ns": 2,
+        "deadline_miss": {},
+    }
 
 
 def event(kind: str = "started", source: str = "plant") -> dict:
-    return {"seq": 0, "t": 0.0, "stamp_ns": STAMP, "source": source, "level": "info", "kind": kind, "text": "x"}
+    return {
+        "seq": 0,
+        "t": 0.0,
+        "stamp_ns": STAMP,
+        "source": source,
+        "level": "info",
+        "kind": kind,
+        "text": "x",
+    }
 
 
 def path() -> dict:
-    return {"seq": 0, "t": 0.0, "stamp_ns": STAMP, "points": [[0.5, 0, 0], [0.5, 0.1, 0]], "target_points": [[0.5, 0, 0], [0.5, 0.1, 0]], "dt": DT}
+    return {
+        "seq": 0,
+        "t": 0.0,
+        "stamp_ns": STAMP,
+        "points": [[0.5, 0, 0], [0.5, 0.1, 0]],
+        "target_points": [[0.5, 0, 0], [0.5, 0.1, 0]],
+        "dt": DT,
+    }
 
 
-VALID = {"state": state(3), "reference": reference(3), "plan": plan(3), "thrust": thrust(3), "event": event(), "path": path()}
-KEY_OF = {"state": KEYS.state, "reference": KEYS.reference, "plan": KEYS.plan("heave"), "thrust": KEYS.thrust, "event": KEYS.event, "path": KEYS.path}
+VALID = {
+    "state": state(3),
+    "reference": reference(3),
+    "plan": plan(3),
+    "thrust": thrust(3),
+    "event": event(),
+    "path": path(),
+}
+KEY_OF = {
+    "state": KEYS.state,
+    "reference": KEYS.reference,
+    "plan": KEYS.plan("heave"),
+    "thrust": KEYS.thrust,
+    "event": KEYS.event,
+    "path": KEYS.path,
+}
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=20),
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=20),
     lambda c: st.lists(c, max_size=8) | st.dictionaries(st.text(max_size=10), c, max_size=6),
     max_leaves=30,
 )
 #: what a valid message's free-form field (event data) may hold: JSON that encodes (finite,
 #: integers within 64 bits: an encoder refuses more, MessageError then)
 encodable_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=20),
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**63 - 1)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=20),
     lambda c: st.lists(c, max_size=8) | st.dictionaries(st.text(max_size=10), c, max_size=6),
     max_leaves=30,
 )
@@ -176,21 +262,81 @@ def valid_messages(draw):
     stamp = draw(st.integers(0, 2**64 - 1))
     vec = lambda n, b: draw(st.lists(st.floats(-b, b, allow_nan=False), min_size=n, max_size=n))  # noqa: E731
     if name == "state":
-        msg = {"seq": k, "t": k * DT, "eta": vec(3, 1e3) + vec(2, 1.4) + vec(1, 1e3), "nu": vec(6, 50), "eta_ref": vec(6, 1.4), "nu_ref": vec(6, 50), "final": draw(st.booleans())}
+        msg = {
+            "seq": k,
+            "t": k * DT,
+            "eta": vec(3, 1e3) + vec(2, 1.4) + vec(1, 1e3),
+            "nu": vec(6, 50),
+            "eta_ref": vec(6, 1.4),
+            "nu_ref": vec(6, 50),
+            "final": draw(st.booleans()),
+        }
     elif name == "reference":
-        msg = {"seq": k, "t": k * DT, "target": draw(st.text(max_size=20)), "x_ref": [vec(12, 1.4) for _ in range(N + 1)], "u_ref": [vec(5, 100) for _ in range(N)]}
+        msg = {
+            "seq": k,
+            "t": k * DT,
+            "target": draw(st.text(max_size=20)),
+            "x_ref": [vec(12, 1.4) for _ in range(N + 1)],
+            "u_ref": [vec(5, 100) for _ in range(N)],
+        }
     elif name == "plan":
         c = draw(st.sampled_from(CONTROLLERS))
         i = M._SUBSYSTEM_INPUT.get(c)
-        u = [vec(5, 5) for _ in range(N)] if c == "cmpc" else vec(5, 5) if c == "bsc" else vec(N, M.TAU_MAX[i])
-        msg = {"seq": k, "t": k * DT, "controller": c, "round": draw(st.integers(0, 999)), "final": draw(st.booleans()), "u": u, "x_pred": [vec(12, 1e6) for _ in range(N + 1)], "solve_ms": draw(finite), "status": draw(st.text(max_size=30)), "iterations": draw(st.integers(0, 100)), "peer_seq": draw(st.dictionaries(st.sampled_from(CONTROLLERS), st.integers(-1, 10**6), max_size=4)), "stale": draw(st.booleans())}
+        u = (
+            [vec(5, 5) for _ in range(N)]
+            if c == "cmpc"
+            else vec(5, 5)
+            if c == "bsc"
+            else vec(N, M.TAU_MAX[i])
+        )
+        msg = {
+            "seq": k,
+            "t": k * DT,
+            "controller": c,
+            "round": draw(st.integers(0, 999)),
+            "final": draw(st.booleans()),
+            "u": u,
+            "x_pred": [vec(12, 1e6) for _ in range(N + 1)],
+            "solve_ms": draw(finite),
+            "status": draw(st.text(max_size=30)),
+            "iterations": draw(st.integers(0, 100)),
+            "peer_seq": draw(
+                st.dictionaries(st.sampled_from(CONTROLLERS), st.integers(-1, 10**6), max_size=4)
+            ),
+            "stale": draw(st.booleans()),
+        }
     elif name == "thrust":
-        msg = {"seq": k, "t": k * DT, "u_cmd": [draw(st.floats(-m, m)) for m in M.TAU_MAX], "thrusts": [draw(st.floats(-m, m)) for m in M.THRUST_MAX], "tau": vec(6, 1e3), "disturbance": vec(6, 10), "saturated": draw(st.booleans()), "state_stamp_ns": draw(st.integers(-(2**63), 2**63)), "plans_in_ns": draw(st.integers(0, 2**63)), "deadline_miss": draw(st.dictionaries(st.sampled_from(CONTROLLERS), st.just(1)))}
+        msg = {
+            "seq": k,
+            "t": k * DT,
+            "u_cmd": [draw(st.floats(-m, m)) for m in M.TAU_MAX],
+            "thrusts": [draw(st.floats(-m, m)) for m in M.THRUST_MAX],
+            "tau": vec(6, 1e3),
+            "disturbance": vec(6, 10),
+            "saturated": draw(st.booleans()),
+            "state_stamp_ns": draw(st.integers(-(2**63), 2**63)),
+            "plans_in_ns": draw(st.integers(0, 2**63)),
+            "deadline_miss": draw(st.dictionaries(st.sampled_from(CONTROLLERS), st.just(1))),
+        }
     elif name == "event":
-        msg = {"seq": k, "t": draw(finite), "source": draw(st.text(max_size=20)), "level": draw(st.sampled_from(["info", "warning", "error"])), "kind": draw(st.text(max_size=20)), "text": draw(st.text(max_size=200)), "data": draw(encodable_values)}
+        msg = {
+            "seq": k,
+            "t": draw(finite),
+            "source": draw(st.text(max_size=20)),
+            "level": draw(st.sampled_from(["info", "warning", "error"])),
+            "kind": draw(st.text(max_size=20)),
+            "text": draw(st.text(max_size=200)),
+            "data": draw(encodable_values),
+        }
     else:
         pts = draw(st.lists(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3), max_size=50))
-        msg = {"seq": k, "t": draw(finite), "points": pts, "target_points": pts[::-1], "dt": draw(st.floats(1e-3, 10))}
+        msg = {
+            "seq": k,
+            "t": draw(finite),
+            "points": pts,
+            "target_points": pts[::-1],
+            "dt": draw(st.floats(1e-3, 10)),
+        }
     msg["stamp_ns"] = stamp
     return name, msg
 
@@ -217,7 +363,17 @@ def test_an_unencodable_message_is_a_message_error():
     """An integer beyond 64 bits in a free-form field: refused with MessageError (a
     process's event then is not sent), never a TypeError."""
     with pytest.raises(MessageError) as info:
-        EVENT.encode({"seq": 0, "t": 0.0, "source": "x", "level": "info", "kind": "k", "text": "", "data": 2**64})
+        EVENT.encode(
+            {
+                "seq": 0,
+                "t": 0.0,
+                "source": "x",
+                "level": "info",
+                "kind": "k",
+                "text": "",
+                "data": 2**64,
+            }
+        )
     assert info.value.reason == M.TYPE
 
 
@@ -237,21 +393,31 @@ def test_each_kind_of_garbage_has_its_reason():
     assert reason_of(KEYS.state, dumps(s).replace(b"0.5", b"1e400", 1)) == M.NON_FINITE
     assert reason_of(KEYS.state, b" " * (M.MAX_PAYLOAD_BYTES + 1)) == M.OVERSIZE
     assert reason_of(KEYS.state, dumps({**s, "eta": [True, 0, 0.1, 0, 0, 0]})) == M.TYPE  # not 1.0
-    assert reason_of(KEYS.reference, dumps({**reference(3), "x_ref": [[0.0] * 11 + [False]] * 7})) == M.TYPE
+    assert (
+        reason_of(KEYS.reference, dumps({**reference(3), "x_ref": [[0.0] * 11 + [False]] * 7}))
+        == M.TYPE
+    )
     assert reason_of(KEYS.state, dumps({**s, "eta": [0.5] * 5})) == M.SHAPE
-    assert reason_of(KEYS.state, dumps({**s, "eta": [0.5, 0, 0, 2.0, 0, 0]})) == M.LIMIT  # roll beyond the domain
+    assert (
+        reason_of(KEYS.state, dumps({**s, "eta": [0.5, 0, 0, 2.0, 0, 0]})) == M.LIMIT
+    )  # roll beyond the domain
     assert reason_of(KEYS.state, dumps({**s, "seq": -1, "t": -0.1})) == M.LIMIT
     assert reason_of(KEYS.state, dumps({**s, "t": 0.35})) == M.TIME
     assert reason_of(KEYS.state, dumps([s])) == M.SCHEMA
     assert reason_of(KEYS.thrust, dumps({**thrust(3), "thrusts": [46.0, 0, 0, 0, 0]})) == M.LIMIT
     assert reason_of(KEYS.thrust, dumps({**thrust(3), "u_cmd": [8.5, 0, 0, 0, 0]})) == M.LIMIT
     assert reason_of(KEYS.plan("surge"), dumps(plan(3, "surge", u=[8.1] * N))) == M.LIMIT
-    assert reason_of(KEYS.plan("heave"), dumps(plan(3, "heave", u=[9.9, True, 0, 0, 0, 0]))) == M.TYPE
+    assert (
+        reason_of(KEYS.plan("heave"), dumps(plan(3, "heave", u=[9.9, True, 0, 0, 0, 0]))) == M.TYPE
+    )
     assert reason_of(KEYS.plan("fuzz"), dumps(plan(3, "heave"))) == M.UNKNOWN_CONTROLLER
     assert reason_of(KEYS.plan("heave"), dumps(plan(3, "fuzz"))) == M.UNKNOWN_CONTROLLER
     assert reason_of(KEYS.plan("roll"), dumps(plan(3, "heave"))) == M.KEY_MISMATCH
     # the path of a long run is within its own cap; a 120 s path is well inside it
-    long_path = {**path(), "points": [[0.123456789012345, -1.23456789012345, 12.3456789012345]] * 1201}
+    long_path = {
+        **path(),
+        "points": [[0.123456789012345, -1.23456789012345, 12.3456789012345]] * 1201,
+    }
     long_path["target_points"] = long_path["points"]
     assert len(PATH.encode(long_path)) < M.MAX_PATH_PAYLOAD_BYTES // 8
     assert decode_on_key(KEYS.path, PATH.encode(long_path))["seq"] == 0
@@ -267,7 +433,10 @@ def total(inbox: Inbox) -> int:
 
 
 @FAST
-@given(st.one_of(st.binary(max_size=300), mutated().map(lambda c: dumps(c[1]))), st.sampled_from(["heave", "surge", "cmpc", "fuzz"]))
+@given(
+    st.one_of(st.binary(max_size=300), mutated().map(lambda c: dumps(c[1]))),
+    st.sampled_from(["heave", "surge", "cmpc", "fuzz"]),
+)
 def test_plan_book_never_raises_and_files_or_counts_once(payload, name):
     b = book()
     before = total(b.inbox)
@@ -279,7 +448,9 @@ def test_plan_book_never_raises_and_files_or_counts_once(payload, name):
 
 def test_plan_book_replays_duplicates_and_the_future():
     b = book()
-    send = lambda m, name=None: b.on_plan(Sample(KEYS.plan(name or m["controller"]), PLAN.encode(m)))  # noqa: E731
+    send = lambda m, name=None: b.on_plan(
+        Sample(KEYS.plan(name or m["controller"]), PLAN.encode(m))
+    )  # noqa: E731
     b.complete(5)  # the plant is at step 5
     send(plan(5, "heave"))
     assert b.inbox.get(("plan", 5, "heave")) is not None
@@ -292,8 +463,18 @@ def test_plan_book_replays_duplicates_and_the_future():
     send(plan(5, "cmpc"))  # not in this run
     send(plan(5, "surge", u=[0.5] * (N + 1)))  # another horizon
     r = b.inbox.rejections()
-    assert r["by_reason"] == {M.DUPLICATE: 2, M.STALE_SEQ: 1, M.FUTURE_SEQ: 1, M.UNKNOWN_CONTROLLER: 1, M.SHAPE: 1}
-    assert r["total"] == 6 and r["by_key"] == {KEYS.plan("heave"): 3, KEYS.plan("surge"): 2, KEYS.plan("cmpc"): 1}
+    assert r["by_reason"] == {
+        M.DUPLICATE: 2,
+        M.STALE_SEQ: 1,
+        M.FUTURE_SEQ: 1,
+        M.UNKNOWN_CONTROLLER: 1,
+        M.SHAPE: 1,
+    }
+    assert r["total"] == 6 and r["by_key"] == {
+        KEYS.plan("heave"): 3,
+        KEYS.plan("surge"): 2,
+        KEYS.plan("cmpc"): 1,
+    }
     assert b.inbox.get(("plan", 5, "heave"))["round"] == 2  # the first one won
     assert b.inbox.get(("plan", 4, "surge")) and b.inbox.get(("plan", 6, "surge"))
     send({**plan(5, "yaw"), "resent": True})
@@ -323,8 +504,12 @@ def test_a_copy_that_comes_between_two_steps_is_counted():
 def test_plan_book_checks_the_horizon_and_limits_of_each_controller():
     b = PlanBook(Inbox(), ["cmpc"], N, P.tau_max)
     b.on_plan(Sample(KEYS.plan("cmpc"), PLAN.encode(plan(0, "cmpc"))))
-    b.on_plan(Sample(KEYS.plan("cmpc"), PLAN.encode(plan(0, "cmpc", rnd=1, u=[[0.5] * 5] * (N - 1)))))
-    assert b.inbox.get(("plan", 0, "cmpc")) is not None and b.inbox.rejections()["by_reason"] == {M.SHAPE: 1}
+    b.on_plan(
+        Sample(KEYS.plan("cmpc"), PLAN.encode(plan(0, "cmpc", rnd=1, u=[[0.5] * 5] * (N - 1))))
+    )
+    assert b.inbox.get(("plan", 0, "cmpc")) is not None and b.inbox.rejections()["by_reason"] == {
+        M.SHAPE: 1
+    }
 
 
 # -- the agents' AgentIO -------------------------------------------------------------------------
@@ -332,11 +517,23 @@ def agent(name: str = "surge") -> AgentIO:
     return AgentIO(name, Inbox(latest_order=lambda p: (p.seq, p.round)), N)
 
 
-CALLBACKS = {"state": (KEYS.state, "on_state"), "reference": (KEYS.reference, "on_reference"), "plan": (KEYS.plan("heave"), "on_plan"), "event": (KEYS.event, "on_event")}
+CALLBACKS = {
+    "state": (KEYS.state, "on_state"),
+    "reference": (KEYS.reference, "on_reference"),
+    "plan": (KEYS.plan("heave"), "on_plan"),
+    "event": (KEYS.event, "on_event"),
+}
 
 
 @FAST
-@given(st.sampled_from(sorted(CALLBACKS)), st.one_of(st.binary(max_size=300), mutated().map(lambda c: dumps(c[1])), valid_messages().map(lambda c: dumps(c[1]))))
+@given(
+    st.sampled_from(sorted(CALLBACKS)),
+    st.one_of(
+        st.binary(max_size=300),
+        mutated().map(lambda c: dumps(c[1])),
+        valid_messages().map(lambda c: dumps(c[1])),
+    ),
+)
 def test_agent_callbacks_never_raise_and_file_or_count_once(which, payload):
     io = agent()
     key, cb = CALLBACKS[which]
@@ -356,7 +553,11 @@ def test_agent_callbacks_never_raise_and_file_or_count_once(which, payload):
 
 def test_agent_replays_duplicates_restart_and_resends():
     io = agent("surge")
-    put = lambda key, m: getattr(io, CALLBACKS[key][1])(Sample(KEYS.plan(m["controller"]) if key == "plan" else CALLBACKS[key][0], TYPES[key].encode(m)))  # noqa: E731
+    put = lambda key, m: getattr(io, CALLBACKS[key][1])(
+        Sample(
+            KEYS.plan(m["controller"]) if key == "plan" else CALLBACKS[key][0], TYPES[key].encode(m)
+        )
+    )  # noqa: E731
     for k in range(6):
         put("reference", reference(k))
         put("state", state(k))
@@ -365,7 +566,9 @@ def test_agent_replays_duplicates_restart_and_resends():
     put("state", state(2))  # replay of an old one
     put("state", state(4))  # the step before: held already, a duplicate
     put("reference", reference(1))  # stale
-    put("state", {**state(5), "resent": True})  # the plant's own re-send: filed as a re-send, not counted
+    put(
+        "state", {**state(5), "resent": True}
+    )  # the plant's own re-send: filed as a re-send, not counted
     assert io.inbox.get(("resent", 5)) is not None
     put("plan", plan(5, "heave"))
     put("plan", plan(5, "heave"))  # duplicate
@@ -375,12 +578,22 @@ def test_agent_replays_duplicates_restart_and_resends():
     put("plan", plan(5, "cmpc"))  # not a peer
     put("plan", plan(5, "roll", u=[0.5] * (N - 1)))  # another horizon
     r = io.inbox.rejections()
-    assert r["by_reason"] == {M.DUPLICATE: 3, M.STALE_SEQ: 3, M.FUTURE_SEQ: 1, M.UNKNOWN_CONTROLLER: 2, M.SHAPE: 1}
+    assert r["by_reason"] == {
+        M.DUPLICATE: 3,
+        M.STALE_SEQ: 3,
+        M.FUTURE_SEQ: 1,
+        M.UNKNOWN_CONTROLLER: 2,
+        M.SHAPE: 1,
+    }
     # a restarted agent starts from scratch: it takes the current state, whatever its seq
     fresh = agent("surge")
     fresh.on_state(Sample(KEYS.state, STATE.encode(state(250))))
     fresh.on_plan(Sample(KEYS.plan("heave"), PLAN.encode(plan(249, "heave"))))
-    assert fresh.inbox.get(("state", 250)) and fresh.inbox.get(("plan", 249, 2, "heave")) and total(fresh.inbox) == 0
+    assert (
+        fresh.inbox.get(("state", 250))
+        and fresh.inbox.get(("plan", 249, 2, "heave"))
+        and total(fresh.inbox) == 0
+    )
 
 
 def test_a_realtime_agent_that_skips_steps_keeps_taking_new_states():
@@ -400,7 +613,15 @@ class FakeNode:
         return None
 
     def event(self, kind, text, level="info", seq=0, t=0.0, data=None, stderr=True):
-        self.events.append({"kind": kind, "text": text, "level": level, "seq": seq, "data": json.loads(json.dumps(data))})
+        self.events.append(
+            {
+                "kind": kind,
+                "text": text,
+                "level": level,
+                "seq": seq,
+                "data": json.loads(json.dumps(data)),
+            }
+        )
 
 
 def test_rejection_events_are_cumulative_rate_limited_and_final():
@@ -413,7 +634,11 @@ def test_rejection_events_are_cumulative_rate_limited_and_final():
             inbox.reject(M.JSON, KEYS.state)
         time.sleep(0.5)
         n = len(node.events)
-        assert 1 <= n <= 3 and node.events[-1]["data"] == {"total": 50, "by_reason": {"json": 50}, "by_key": {KEYS.state: 50}}
+        assert 1 <= n <= 3 and node.events[-1]["data"] == {
+            "total": 50,
+            "by_reason": {"json": 50},
+            "by_key": {KEYS.state: 50},
+        }
         inbox.reject(M.LIMIT, KEYS.plan("surge"))
     finally:
         rep.close()
@@ -429,25 +654,50 @@ def test_rejected_keys_are_bounded():
     for i in range(500):
         inbox.reject(M.UNKNOWN_CONTROLLER, KEYS.plan(f"fuzz{i}"))
     r = inbox.rejections()
-    assert r["total"] == 500 and len(r["by_key"]) == Inbox.MAX_REJECT_KEYS + 1 and r["by_key"]["other"] == 500 - Inbox.MAX_REJECT_KEYS
+    assert (
+        r["total"] == 500
+        and len(r["by_key"]) == Inbox.MAX_REJECT_KEYS + 1
+        and r["by_key"]["other"] == 500 - Inbox.MAX_REJECT_KEYS
+    )
 
 
 def test_summary_takes_the_last_counts_of_each_process():
-    ev = lambda src, data, kind="rejected": {"seq": 0, "t": 0.0, "source": src, "level": "warning", "kind": kind, "text": "", "data": data}  # noqa: E731
+    ev = lambda src, data, kind="rejected": {
+        "seq": 0,
+        "t": 0.0,
+        "source": src,
+        "level": "warning",
+        "kind": kind,
+        "text": "",
+        "data": data,
+    }  # noqa: E731
     events = [
         ev("plant", {"total": 2, "by_reason": {"json": 2}, "by_key": {"k/plan/a": 2}}),
         ev("surge", {"total": 1, "by_reason": {"limit": 1}, "by_key": {"k/state": 1}}),
-        ev("plant", {"total": 5, "by_reason": {"json": 4, "stale_seq": 1}, "by_key": {"k/plan/a": 5}}),
-        ev("plant", {"steps": 9, "rejected_messages": {"json": 4, "stale_seq": 2}}, "finished"),  # final, by reason
-        ev("surge", {"total": True, "by_reason": {"limit": "x"}}),  # garbage: nothing counted from it
+        ev(
+            "plant",
+            {"total": 5, "by_reason": {"json": 4, "stale_seq": 1}, "by_key": {"k/plan/a": 5}},
+        ),
+        ev(
+            "plant", {"steps": 9, "rejected_messages": {"json": 4, "stale_seq": 2}}, "finished"
+        ),  # final, by reason
+        ev(
+            "surge", {"total": True, "by_reason": {"limit": "x"}}
+        ),  # garbage: nothing counted from it
         ev("fake", {"by_reason": [1]}),
     ]
     r = rejected_messages(events)
     assert r["total"] == 7 and r["by_reason"] == {"json": 4, "limit": 1, "stale_seq": 2}
-    assert r["by_process"]["plant"] == {"total": 6, "by_reason": {"json": 4, "stale_seq": 2}, "by_key": {"k/plan/a": 5}}
+    assert r["by_process"]["plant"] == {
+        "total": 6,
+        "by_reason": {"json": 4, "stale_seq": 2},
+        "by_key": {"k/plan/a": 5},
+    }
     assert r["by_process"]["surge"]["total"] == 1
     s = summarise([("dmpc/rov0/event", 0, 0, e) for e in events], "dmpc", "x.mcap")
-    assert s["rejected_messages"] == r and "rejected msgs     7: json 4, limit 1, stale_seq 2" in format_table(s)
+    assert s[
+        "rejected_messages"
+    ] == r and "rejected msgs     7: json 4, limit 1, stale_seq 2" in format_table(s)
     assert "rejected msgs" not in format_table(summarise([], "dmpc", "x.mcap"))
 
 
@@ -467,7 +717,12 @@ def test_recorder_keeps_invalid_payloads_cuts_oversized_ones_and_counts_them(tmp
     rec.writer.finish()
     entries = read_recording(str(out)).entries
     truncated = [e for e in entries if e.topic == f"{KEYS.root}/recorder/truncated"]
-    assert len(truncated) == 21 and all(e.data["size"] == len(big) and e.data["reason"] == "oversize" and len(e.raw) < 2 * RECORD_HEAD_BYTES for e in truncated)
+    assert len(truncated) == 21 and all(
+        e.data["size"] == len(big)
+        and e.data["reason"] == "oversize"
+        and len(e.raw) < 2 * RECORD_HEAD_BYTES
+        for e in truncated
+    )
     assert [e.raw for e in entries if e.topic == KEYS.state][1] == b"{broken"  # kept as it came
     counts = [e.data for e in entries if e.topic == KEYS.event and e.data["source"] == "recorder"]
     assert counts[-1]["kind"] == "rejected" and counts[-1]["data"]["total"] == 22
@@ -480,8 +735,16 @@ def test_recorder_memory_is_bounded_when_the_disk_is_slower_than_the_bus(tmp_pat
     import recorder.core as R
 
     monkeypatch.setattr(R, "MAX_QUEUED_BYTES", 100_000)
-    rec = Recorder(KEYS, McapRecorderWriter(str(tmp_path / "r.mcap")))  # no writer thread: nothing leaves the queue
-    valid = PATH.encode({**path(), "points": [[0.5, 0.25, 0.125]] * 200, "target_points": [[0.5, 0.25, 0.125]] * 200})
+    rec = Recorder(
+        KEYS, McapRecorderWriter(str(tmp_path / "r.mcap"))
+    )  # no writer thread: nothing leaves the queue
+    valid = PATH.encode(
+        {
+            **path(),
+            "points": [[0.5, 0.25, 0.125]] * 200,
+            "target_points": [[0.5, 0.25, 0.125]] * 200,
+        }
+    )
     assert len(valid) > RECORD_HEAD_BYTES
     for _ in range(200):
         rec.enqueue(KEYS.path, valid, time.time_ns())
@@ -489,7 +752,9 @@ def test_recorder_memory_is_bounded_when_the_disk_is_slower_than_the_bus(tmp_pat
     items = []
     while not rec._queue.empty():
         items.append(rec._queue.get())
-    assert len(items) == 200 and any(len(i) == 4 for i in items)  # none dropped: the late ones as heads, marked
+    assert len(items) == 200 and any(
+        len(i) == 4 for i in items
+    )  # none dropped: the late ones as heads, marked
     rec.writer.finish()
 
 
@@ -504,11 +769,29 @@ def test_a_recording_with_deeply_nested_garbage_reads_back(tmp_path):
 
 # -- bench.fuzz ------------------------------------------------------------------------------------
 def test_fuzz_command_line():
-    help_ = subprocess.run([sys.executable, "-m", "bench.fuzz", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    help_ = subprocess.run(
+        [sys.executable, "-m", "bench.fuzz", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert help_.returncode == 0 and "--connect" in help_.stdout and "--seed" in help_.stdout
-    for args, needle in ((["--duration", "5"], "--connect"), (["--connect", "tcp/127.0.0.1:1", "--rate", "x"], "--rate"), (["--connect", "nonsense"], "invalid Zenoh endpoint")):
-        p = subprocess.run([sys.executable, "-m", "bench.fuzz", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    for args, needle in (
+        (["--duration", "5"], "--connect"),
+        (["--connect", "tcp/127.0.0.1:1", "--rate", "x"], "--rate"),
+        (["--connect", "nonsense"], "invalid Zenoh endpoint"),
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "bench.fuzz", *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert (
+            p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
+        ), p.stderr
 
 
 def test_fuzz_garbage_is_invalid_for_every_decoder():
@@ -551,7 +834,15 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
             time.sleep(0.5)
     assert session is not None, "could not join the run"
     with session:
-        sub = session.declare_subscriber(KEYS.event, lambda s: started.append(1) if b'"kind":"started"' in s.payload.to_bytes() and b'"source":"plant"' in s.payload.to_bytes() else None)
+        sub = session.declare_subscriber(
+            KEYS.event,
+            lambda s: (
+                started.append(1)
+                if b'"kind":"started"' in s.payload.to_bytes()
+                and b'"source":"plant"' in s.payload.to_bytes()
+                else None
+            ),
+        )
         try:
             while not started and time.monotonic() < deadline and run.popen.poll() is None:
                 time.sleep(0.1)
@@ -559,7 +850,22 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
             sub.undeclare()
     assert started, f"the run did not start: {run.popen.poll()}"
     fuzz_json = run.tmp / "fuzz.json"
-    fuzz = subprocess.Popen([sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{run.port}", *fuzz_args, "--json", str(fuzz_json)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fuzz = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bench.fuzz",
+            "--connect",
+            f"tcp/127.0.0.1:{run.port}",
+            *fuzz_args,
+            "--json",
+            str(fuzz_json),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _, f_err = fuzz.communicate(timeout=120)
     finally:
@@ -570,7 +876,13 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
     run.data["fuzz_json"] = fuzz_json
 
 
-scenario("fuzzed", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, "--duration", "20", "--seed", "1"), users=("test_fuzzer_on_every_key_of_a_realtime_run",), exclusive=True)
+scenario(
+    "fuzzed",
+    ["--clock", "realtime", "--duration", "30"],
+    lambda run: fuzz_the_run(run, "--duration", "20", "--seed", "1"),
+    users=("test_fuzzer_on_every_key_of_a_realtime_run",),
+    exclusive=True,
+)
 
 
 @pytest.mark.realtime
@@ -585,7 +897,9 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     assert run.returncode == 0, run.stderr()[-4000:]
     fz = json.loads(run.data["fuzz_json"].read_text())
     s = load_summary(out)
-    print(f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
+    print(
+        f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms"
+    )
     print(json.dumps({src: p["total"] for src, p in s["rejected_messages"]["by_process"].items()}))
 
     # no process crashed: no error, none restarted, the plant finished
@@ -597,14 +911,28 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     # told apart by their digests: it sends no copy of a thrust)
     rec = read_run(out)
     fuzz_digests = set(fz["digests"].get(KEYS.thrust, []))
-    mine = [e for e in rec.entries if e.topic == KEYS.thrust and hashlib.sha256(e.raw).hexdigest() not in fuzz_digests]
-    theirs = [e for e in rec.entries if e.topic == KEYS.thrust and hashlib.sha256(e.raw).hexdigest() in fuzz_digests]
-    cut = [e for e in rec.entries if e.topic == f"{KEYS.root}/recorder/truncated" and e.data["key"] == KEYS.thrust]  # its large ones
+    mine = [
+        e
+        for e in rec.entries
+        if e.topic == KEYS.thrust and hashlib.sha256(e.raw).hexdigest() not in fuzz_digests
+    ]
+    theirs = [
+        e
+        for e in rec.entries
+        if e.topic == KEYS.thrust and hashlib.sha256(e.raw).hexdigest() in fuzz_digests
+    ]
+    cut = [
+        e
+        for e in rec.entries
+        if e.topic == f"{KEYS.root}/recorder/truncated" and e.data["key"] == KEYS.thrust
+    ]  # its large ones
     assert len(theirs) + len(cut) == fz["invalid_by_key"].get(KEYS.thrust, 0) > 0
     assert [THRUST.decode(e.raw)["seq"] for e in mine] == list(range(300))
     for e in mine:
         th = e.data
-        assert np.all(np.isfinite(th["thrusts"])) and np.all(np.abs(th["thrusts"]) <= np.asarray(P.geometry.thrust_max) + 1e-9)
+        assert np.all(np.isfinite(th["thrusts"])) and np.all(
+            np.abs(th["thrusts"]) <= np.asarray(P.geometry.thrust_max) + 1e-9
+        )
         assert np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9)
 
     # every rejection counted. Exact: every garbage message (invalid for decode_on_key; the
@@ -619,27 +947,63 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     # plans, since a legitimate plan that comes more than a step late is stale too.
     rej = s["rejected_messages"]
     procs = rej["by_process"]
-    assert rej["total"] > 0 and set(procs) >= {"plant", "recorder", "surge", "heave", "roll", "pitch", "yaw"}
+    assert rej["total"] > 0 and set(procs) >= {
+        "plant",
+        "recorder",
+        "surge",
+        "heave",
+        "roll",
+        "pitch",
+        "yaw",
+    }
     invalid, copies = fz["invalid_by_key"], fz["copies_by_key"]
-    assert {k: n for k, n in procs["recorder"]["by_key"].items()} == {k: n for k, n in invalid.items() if n}
+    assert {k: n for k, n in procs["recorder"]["by_key"].items()} == {
+        k: n for k, n in invalid.items() if n
+    }
     context = {M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE}
     content = lambda p: sum(n for r, n in p["by_reason"].items() if r not in context)  # noqa: E731
     plan_keys = [k for k in invalid if k.startswith(KEYS.root + "/plan/")]
     assert content(procs["plant"]) == sum(invalid[k] for k in plan_keys)
-    assert procs["plant"]["total"] - content(procs["plant"]) >= sum(copies.get(k, 0) for k in plan_keys)
+    assert procs["plant"]["total"] - content(procs["plant"]) >= sum(
+        copies.get(k, 0) for k in plan_keys
+    )
     for name in ("surge", "heave", "roll", "pitch", "yaw"):
         p = procs[name]
         # ... and the copies of its own plans: from someone else under its name (not a peer)
-        assert content(p) == sum(invalid[k] for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event] if k in invalid) + copies.get(KEYS.plan(name), 0), name
+        assert content(p) == sum(
+            invalid[k] for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event] if k in invalid
+        ) + copies.get(KEYS.plan(name), 0), name
         for k in (KEYS.state, KEYS.reference):
             assert p["by_key"].get(k, 0) == invalid.get(k, 0) + copies.get(k, 0), (name, k)
-        assert p["total"] >= sum(invalid.get(k, 0) + copies.get(k, 0) for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event])
+        assert p["total"] >= sum(
+            invalid.get(k, 0) + copies.get(k, 0)
+            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event]
+        )
 
 
 #: the flood: heavy messages only (200 KB of valid JSON each, under the types' 256 KiB
 #: cap, which a receiver would have to parse whole to reject) at 120 a second, 24 MB/s
-FLOOD = ("--duration", "12", "--seed", "2", "--rate", "0", "--large-rate", "0", "--heavy-rate", "120", "--heavy-bytes", "200000")
-scenario("flooded", ["--clock", "realtime", "--duration", "30"], lambda run: fuzz_the_run(run, *FLOOD), users=("test_a_flood_costs_the_flooder_not_the_controllers",), exclusive=True)
+FLOOD = (
+    "--duration",
+    "12",
+    "--seed",
+    "2",
+    "--rate",
+    "0",
+    "--large-rate",
+    "0",
+    "--heavy-rate",
+    "120",
+    "--heavy-bytes",
+    "200000",
+)
+scenario(
+    "flooded",
+    ["--clock", "realtime", "--duration", "30"],
+    lambda run: fuzz_the_run(run, *FLOOD),
+    users=("test_a_flood_costs_the_flooder_not_the_controllers",),
+    exclusive=True,
+)
 
 
 @pytest.mark.realtime
@@ -658,7 +1022,9 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     fz = json.loads(run.data["fuzz_json"].read_text())
     s = load_summary(run.out)
     rej = s["rejected_messages"]["by_process"]
-    print(f"\nflood of {fz['total']} heavy messages; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms p99 {s['step_latency_ms']['p99']:.1f} ms")
+    print(
+        f"\nflood of {fz['total']} heavy messages; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms p99 {s['step_latency_ms']['p99']:.1f} ms"
+    )
     print(json.dumps({src: p["by_reason"] for src, p in rej.items()}))
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
     sent = fz["invalid_by_key"]

@@ -4,13 +4,13 @@ Checks that every hop's stamps are consistent and ordered, that each step's late
 exactly the sum of its parts along the critical path, and that deadline misses are
 counted exactly when a controller is made slow on purpose. Figures get loose bounds only;
 the speed targets live in bench/."""
+
 import numpy as np
 import pytest
-
-from common.recording.mcap_io import read_recording
-from analysis.summary import hop_latencies
-
 from e2e import load_summary, run_launch, wait_no_processes
+
+from analysis.summary import hop_latencies
+from common.recording.mcap_io import read_recording
 
 pytestmark = pytest.mark.latency
 
@@ -47,12 +47,16 @@ def test_stamps_are_ordered_and_step_latency_is_the_sum_of_its_parts(tmp_path):
         for c, t_in in th["plan_recv_ns"].items():
             assert t_in >= finals[(th["seq"], c)]["stamp_ns"]
     hops = hop_latencies([s.data for s in states.values()], [p.data for p in plans], thrusts)
-    total = np.add(np.add(hops["critical_state_hop"], hops["critical_agent"]), hops["critical_plan_hop"])
+    total = np.add(
+        np.add(hops["critical_state_hop"], hops["critical_agent"]), hops["critical_plan_hop"]
+    )
     step = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
     assert len(total) == len(step) == 80
     np.testing.assert_allclose(total, step, atol=1e-9)  # exact, in ns
     s = load_summary(out)
-    assert s["latency_ms"]["state_hop"]["n"] == 5 * 80 and s["latency_ms"]["plan_hop"]["n"] == 5 * 80
+    assert (
+        s["latency_ms"]["state_hop"]["n"] == 5 * 80 and s["latency_ms"]["plan_hop"]["n"] == 5 * 80
+    )
     assert 0 < s["step_latency_ms"]["p50"] < 1000  # loose sanity bound
     assert wait_no_processes(port) == []
 
@@ -75,7 +79,9 @@ def test_realtime_run_holds_the_clock(tmp_path):
     assert abs(np.median(np.diff(stamps)) - 0.1) < 0.002
     s = load_summary(out)
     misses = sum(len(th["deadline_miss"]) for th in thrusts)
-    assert s["deadline_misses"] == misses == len([e for e in events if e["kind"] == "deadline_miss"])
+    assert (
+        s["deadline_misses"] == misses == len([e for e in events if e["kind"] == "deadline_miss"])
+    )
     assert s["clock"] == "realtime"
     assert wait_no_processes(port) == []
 
@@ -86,12 +92,16 @@ def test_deadline_misses_are_counted_exactly_for_a_slowed_controller(tmp_path):
     the state): exactly those steps miss, for yaw only, each covered by yaw's previous
     plan shifted, each in the recording and the summary."""
     out = tmp_path / "run"
-    proc, port = run_launch(out, "--duration", "6", "--clock", "realtime", "--dmpc", "paper", "--slow", "yaw:90:10")
+    proc, port = run_launch(
+        out, "--duration", "6", "--clock", "realtime", "--dmpc", "paper", "--slow", "yaw:90:10"
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rec = read_recording(str(out / "run.mcap"))
     _, thrusts, _, events = topics(rec)
     missed = {th["seq"]: th["deadline_miss"] for th in thrusts if th["deadline_miss"]}
-    assert missed == {k: {"yaw": 1} for k in range(10, 60, 10)}  # step 0 is the untimed initialisation
+    assert missed == {
+        k: {"yaw": 1} for k in range(10, 60, 10)
+    }  # step 0 is the untimed initialisation
     miss_events = [e for e in events if e["kind"] == "deadline_miss"]
     assert sorted(e["seq"] for e in miss_events) == list(range(10, 60, 10))
     assert all(e["data"]["controller"] == "yaw" and "shifted" in e["text"] for e in miss_events)

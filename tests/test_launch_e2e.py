@@ -2,6 +2,7 @@
 
 Tracking is measured here from the recorded states against the path itself (the helix
 formula or the CSV samples), independently of the summary's own computation."""
+
 import os
 import signal
 import subprocess
@@ -9,18 +10,35 @@ import time
 
 import numpy as np
 import pytest
-
-from agents.core import SUBSYSTEM_NAMES
-from common.recording.mcap_io import read_recording
-from common.model.params import RobotParams
-from common.reference.path import CsvPath, HelixPath
-
-from e2e import ROOT, agent_pid, free_port, launch_cmd, load_summary, run_launch, wait_for, wait_no_processes
+from e2e import (
+    ROOT,
+    agent_pid,
+    free_port,
+    launch_cmd,
+    load_summary,
+    run_launch,
+    wait_for,
+    wait_no_processes,
+)
 from paths import PATHS, write_csv
 
+from agents.core import SUBSYSTEM_NAMES
+from common.model.params import RobotParams
+from common.recording.mcap_io import read_recording
+from common.reference.path import CsvPath, HelixPath
+
 P = RobotParams()
-RUN_TOPICS = ["state", "reference", "thrust", "event", "path"] + [f"plan/{n}" for n in SUBSYSTEM_NAMES]
-FOXGLOVE_TOPICS = ["foxglove/tf", "foxglove/pose", "foxglove/path", "foxglove/reference_path", "foxglove/target_path", "foxglove/scene"]
+RUN_TOPICS = ["state", "reference", "thrust", "event", "path"] + [
+    f"plan/{n}" for n in SUBSYSTEM_NAMES
+]
+FOXGLOVE_TOPICS = [
+    "foxglove/tf",
+    "foxglove/pose",
+    "foxglove/path",
+    "foxglove/reference_path",
+    "foxglove/target_path",
+    "foxglove/scene",
+]
 
 
 def rms_against_path(states, path, settle=10.0):
@@ -65,7 +83,9 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     thrusts = [e.data for e in by_topic[root + "thrust"]]
     assert [th["seq"] for th in thrusts] == list(range(steps))
     for th in thrusts:
-        assert np.all(np.isfinite(th["thrusts"])) and np.all(np.abs(th["thrusts"]) <= np.asarray(P.geometry.thrust_max) + 1e-9)
+        assert np.all(np.isfinite(th["thrusts"])) and np.all(
+            np.abs(th["thrusts"]) <= np.asarray(P.geometry.thrust_max) + 1e-9
+        )
         assert th["plans_in_ns"] >= th["state_stamp_ns"]
     return rec, states, thrusts
 
@@ -80,7 +100,16 @@ def test_default_run_tracks_the_helix_within_2cm(tmp_path):
     rms, mx = rms_against_path(states, HelixPath())
     assert rms <= 0.02, f"RMS {rms * 100:.2f} cm"
     s = load_summary(out)
-    for key in ("controller", "steps", "rms_position_error_m", "max_position_error_m", "solve_ms", "step_latency_ms", "deadline_misses", "mcap"):
+    for key in (
+        "controller",
+        "steps",
+        "rms_position_error_m",
+        "max_position_error_m",
+        "solve_ms",
+        "step_latency_ms",
+        "deadline_misses",
+        "mcap",
+    ):
         assert key in s
     assert s["controller"] == "dmpc" and s["steps"] == 400 and s["deadline_misses"] == 0
     assert s["completed"] and s["errors"] == []
@@ -131,12 +160,20 @@ def test_a_dying_agent_beyond_its_restarts_ends_the_run_with_a_clear_error(tmp_p
     out = tmp_path / "run"
     port = free_port()
     err_file = open(tmp_path / "launch.err", "w+")  # a file, not a pipe nobody reads
-    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120", "--restarts", "0"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    p = subprocess.Popen(
+        launch_cmd(out, port, "--duration", "120", "--restarts", "0"),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=err_file,
+        text=True,
+    )
     try:
         assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text(), 120)
         pid = agent_pid(port, "yaw")
         assert pid
-        time.sleep(1.0)  # let a few steps run (not synchronisation: the outcome is the same either way)
+        time.sleep(
+            1.0
+        )  # let a few steps run (not synchronisation: the outcome is the same either way)
         os.kill(pid, signal.SIGKILL)
         p.wait(60)
         err_file.seek(0)
@@ -159,7 +196,13 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     out = tmp_path / "run"
     port = free_port()
     err_file = open(tmp_path / "launch.err", "w+")
-    p = subprocess.Popen(launch_cmd(out, port, "--duration", "120", "--plan-timeout", "2"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
+    p = subprocess.Popen(
+        launch_cmd(out, port, "--duration", "120", "--plan-timeout", "2"),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=err_file,
+        text=True,
+    )
     try:
         assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text(), 120)
         pid = agent_pid(port, "pitch")
@@ -194,7 +237,9 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
     assert proc.returncode == 0, proc.stderr[-3000:]
     by = read_recording(str(out / "run.mcap")).by_topic()
     plans = [e.data for e in by[f"dmpc/rov0/plan/{controller}"]]
-    assert [p["seq"] for p in plans] == list(range(200)) and not any(t.startswith("dmpc/rov0/plan/surge") for t in by)
+    assert [p["seq"] for p in plans] == list(range(200)) and not any(
+        t.startswith("dmpc/rov0/plan/surge") for t in by
+    )
     umax = np.asarray(P.tau_max)
     for p in plans:
         u = np.asarray(p["u"], float)
@@ -209,7 +254,9 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
 @pytest.mark.parametrize("controller", ["dmpc", "cmpc"])
 def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller):
     out = tmp_path / "run"
-    proc, port = run_launch(out, "--controller", controller, "--disturbance", "paper", "--duration", "40")
+    proc, port = run_launch(
+        out, "--controller", controller, "--disturbance", "paper", "--duration", "40"
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rec = read_recording(str(out / "run.mcap"))
     by = rec.by_topic()

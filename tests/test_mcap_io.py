@@ -1,5 +1,6 @@
 """MCAP writing and reading: schemas, channels, times, invalid payloads, recovery of a file
 whose writer died (cut short, or a real process killed with SIGKILL)."""
+
 from __future__ import annotations
 
 import json
@@ -11,10 +12,10 @@ import sys
 import textwrap
 
 import pytest
-
-from common.recording.mcap_io import McapRecorderWriter, read_messages, read_recording, schema_data
-from common.bus.messages import STATE, TYPES
 from helpers_recorder import ROOT, WAIT_S, event_payload, plan_payload, state_payload
+
+from common.bus.messages import STATE, TYPES
+from common.recording.mcap_io import McapRecorderWriter, read_messages, read_recording, schema_data
 
 STATE_KEY, PLAN_KEY, EVENT_KEY = "dmpc/rov0/state", "dmpc/rov0/plan/surge", "dmpc/rov0/event"
 T0 = 1_700_000_000_000_000_000  # ns since the Unix epoch
@@ -26,13 +27,20 @@ def write_sample_file(path, flush_after=None):
     written = []
     w = McapRecorderWriter(str(path), metadata={"robot": "rov0"})
     for k in range(6):
-        for topic, payload, schema in ((STATE_KEY, state_payload(k), "dmpc.state"), (PLAN_KEY, plan_payload(k), "dmpc.plan")):
+        for topic, payload, schema in (
+            (STATE_KEY, state_payload(k), "dmpc.state"),
+            (PLAN_KEY, plan_payload(k), "dmpc.plan"),
+        ):
             log_ns, pub_ns = T0 + 1000 * len(written), T0 + 1000 * len(written) - 250
             w.write(topic, payload, log_ns, pub_ns, schema)
             written.append((topic, log_ns, pub_ns, payload))
         if flush_after is not None and k == flush_after:
             w.flush()
-    for topic, payload, schema in ((STATE_KEY, b"\x00not json", "dmpc.state"), ("dmpc/rov0/debug", b'{"x": 1}', None), (EVENT_KEY, event_payload("finished"), "dmpc.event")):
+    for topic, payload, schema in (
+        (STATE_KEY, b"\x00not json", "dmpc.state"),
+        ("dmpc/rov0/debug", b'{"x": 1}', None),
+        (EVENT_KEY, event_payload("finished"), "dmpc.event"),
+    ):
         log_ns = T0 + 1000 * len(written)
         w.write(topic, payload, log_ns, log_ns, schema)
         written.append((topic, log_ns, log_ns, payload))
@@ -84,7 +92,10 @@ def test_out_of_range_times_fall_back(tmp_path):
     with McapRecorderWriter(str(path)) as w:
         w.write(STATE_KEY, state_payload(0), T0, -5, "dmpc.state")
         w.write(STATE_KEY, state_payload(1), T0 + 1, 2**64, "dmpc.state")
-    assert [(m.log_time, m.publish_time) for m in read_messages(str(path))] == [(T0, T0), (T0 + 1, T0 + 1)]
+    assert [(m.log_time, m.publish_time) for m in read_messages(str(path))] == [
+        (T0, T0),
+        (T0 + 1, T0 + 1),
+    ]
 
 
 def test_unknown_schema_name_is_rejected():
@@ -107,7 +118,9 @@ def test_file_cut_short_recovers_flushed_chunks(tmp_path):
     counts = set()
     for cut in range(0, len(full) + 1, 7):
         rec = read_recording_bytes(tmp_path, full[:cut])
-        assert [(e.topic, e.log_time, e.publish_time, e.raw) for e in rec.entries] == written[: len(rec.entries)]
+        assert [(e.topic, e.log_time, e.publish_time, e.raw) for e in rec.entries] == written[
+            : len(rec.entries)
+        ]
         counts.add(len(rec.entries))
     assert counts == {0, 6, len(written)}
 
@@ -140,7 +153,13 @@ def test_writer_killed_before_finish(tmp_path):
     read the file, the stream fallback returns every flushed message."""
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]))
-    proc = subprocess.Popen([sys.executable, "-c", WRITER_SCRIPT, str(path)], cwd=ROOT, stdout=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER_SCRIPT, str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         ready, _, _ = select.select([proc.stdout], [], [], WAIT_S)
         assert ready, f"writer printed nothing within {WAIT_S} s"

@@ -1,5 +1,6 @@
 """Invariants of the model, the allocation and the references, each against an independent
 formulation (python-control style: one formulation checked against another)."""
+
 import math
 from dataclasses import replace
 
@@ -8,7 +9,12 @@ import pytest
 from numpy.testing import assert_allclose
 
 from common.model.allocation import ThrustAllocator
-from common.model.dynamics import discrete_dynamics, dynamics_function, inverse_dynamics, plant_step_function
+from common.model.dynamics import (
+    discrete_dynamics,
+    dynamics_function,
+    inverse_dynamics,
+    plant_step_function,
+)
 from common.model.params import INITIAL_STATE, RobotParams, ThrusterGeometry
 from common.reference.path import HelixPath, kinematic_reference
 
@@ -25,15 +31,28 @@ def numpy_xdot(p: RobotParams, x, tau):
     Ry = np.array([[c(th), 0, s(th)], [0, 1, 0], [-s(th), 0, c(th)]])
     Rx = np.array([[1, 0, 0], [0, c(ph), -s(ph)], [0, s(ph), c(ph)]])
     J1 = Rz @ Ry @ Rx
-    J2 = np.array([[1, s(ph) * t(th), c(ph) * t(th)], [0, c(ph), -s(ph)], [0, s(ph) / c(th), c(ph) / c(th)]])
+    J2 = np.array(
+        [[1, s(ph) * t(th), c(ph) * t(th)], [0, c(ph), -s(ph)], [0, s(ph) / c(th), c(ph) / c(th)]]
+    )
     Mdiag = np.array([p.m, p.m, p.m, p.Ix, p.Iy, p.Iz]) + np.array(p.added_mass)
     M1, M2 = np.diag(Mdiag[:3]), np.diag(Mdiag[3:])
     nu1, nu2 = np.array([u, v, w]), np.array([pp, q, r])
-    Cnu = np.concatenate([np.cross(nu2, M1 @ nu1), np.cross(nu1, M1 @ nu1) + np.cross(nu2, M2 @ nu2)])
+    Cnu = np.concatenate(
+        [np.cross(nu2, M1 @ nu1), np.cross(nu1, M1 @ nu1) + np.cross(nu2, M2 @ nu2)]
+    )
     nu = x[6:]
     Dnu = (np.array(p.linear_damping) + np.array(p.quadratic_damping) * np.abs(nu)) * nu
     W, B = p.m * p.g0, p.b * p.g0
-    g = np.array([(W - B) * s(th), -(W - B) * c(th) * s(ph), -(W - B) * c(th) * c(ph), -p.z_B * B * c(th) * s(ph), -p.z_B * B * s(th), 0.0])
+    g = np.array(
+        [
+            (W - B) * s(th),
+            -(W - B) * c(th) * s(ph),
+            -(W - B) * c(th) * c(ph),
+            -p.z_B * B * c(th) * s(ph),
+            -p.z_B * B * s(th),
+            0.0,
+        ]
+    )
     nu_dot = (np.asarray(tau, float) - Cnu - Dnu - g) / Mdiag
     return np.concatenate([J1 @ nu1, J2 @ nu2, nu_dot])
 
@@ -51,7 +70,9 @@ def test_casadi_dynamics_match_independent_numpy_oracle():
     rng = np.random.default_rng(1)
     for x in random_states(50):
         tau = rng.uniform(-8, 8, 6)
-        assert_allclose(np.asarray(f(x, tau)).ravel(), numpy_xdot(P, x, tau), rtol=1e-12, atol=1e-12)
+        assert_allclose(
+            np.asarray(f(x, tau)).ravel(), numpy_xdot(P, x, tau), rtol=1e-12, atol=1e-12
+        )
 
 
 def test_kinetic_energy_constant_without_forces_damping_or_net_buoyancy():
@@ -78,19 +99,23 @@ def test_input_matrix_follows_from_thruster_positions():
     """B_T derived from r x F equals the paper's Table 1 for the default geometry."""
     g = ThrusterGeometry()
     L1, L2, L3, L4 = g.L1, g.L2, g.L3, g.L4
-    table = np.array([
-        [1, 1, 0, 0, 0],
-        [0, 0, 0, 0, 0],
-        [0, 0, 1, 1, 1],
-        [0, 0, -L4, L4, 0],
-        [0, 0, -L2, -L2, L1],
-        [L3, -L3, 0, 0, 0],
-    ])
+    table = np.array(
+        [
+            [1, 1, 0, 0, 0],
+            [0, 0, 0, 0, 0],
+            [0, 0, 1, 1, 1],
+            [0, 0, -L4, L4, 0],
+            [0, 0, -L2, -L2, L1],
+            [L3, -L3, 0, 0, 0],
+        ]
+    )
     assert_allclose(g.input_matrix(), table, atol=1e-15)
     assert_allclose([L1, L2, L4], [0.2 / math.sqrt(3), 0.2 / (2 * math.sqrt(3)), 0.1])
 
 
-@pytest.mark.parametrize("geometry", [ThrusterGeometry(), ThrusterGeometry(L1=0.15, L2=0.05, L3=0.12, L4=0.09)])
+@pytest.mark.parametrize(
+    "geometry", [ThrusterGeometry(), ThrusterGeometry(L1=0.15, L2=0.05, L3=0.12, L4=0.09)]
+)
 def test_allocation_reproduces_table1_ratios(geometry):
     """Pure surge, heave, roll, pitch and yaw give the thrust ratios of the paper's Table 1,
     also for a non-equilateral layout where 2 L2 / L1 != 1."""
@@ -150,7 +175,12 @@ def test_helix_kinematic_reference_satisfies_the_kinematics():
     eta, nu = kinematic_reference(path, t)
     f = dynamics_function(P)
     pos, vel, acc = path.derivatives(t)
-    kin = np.array([np.asarray(f(np.concatenate([e, n]), np.zeros(6))).ravel()[:6] for e, n in zip(eta[::50], nu[::50])])
+    kin = np.array(
+        [
+            np.asarray(f(np.concatenate([e, n]), np.zeros(6))).ravel()[:6]
+            for e, n in zip(eta[::50], nu[::50])
+        ]
+    )
     assert_allclose(kin[:, :3], vel[::50], atol=1e-12)
     # heading rate: analytic psi_dot = 0.5 rad/s, and psi continuous (no wrap)
     assert_allclose(kin[:, 5], 0.5, atol=1e-12)
@@ -184,13 +214,17 @@ def test_feasible_reference_obeys_the_model_and_the_limits(tmp_path):
     fs = FeasibleSettings()
     fr = solve_feasible_reference(P, HelixPath(), INITIAL_STATE, 0.1, 200, fs, cache_dir=tmp_path)
     F = discrete_dynamics(P, 0.1, 2)
-    defects = [np.abs(np.asarray(F(fr.x[k], fr.u[k])).ravel() - fr.x[k + 1]).max() for k in range(200)]
+    defects = [
+        np.abs(np.asarray(F(fr.x[k], fr.u[k])).ravel() - fr.x[k + 1]).max() for k in range(200)
+    ]
     # the first samples (bang-bang start from rest) carry the collocation's largest error
     assert max(defects[10:]) < 5e-4 and max(defects) < 1e-2
     assert np.all(np.abs(fr.u) <= fs.margin * np.asarray(P.tau_max) + 1e-6)
     assert np.all(np.abs(fr.x[:, 3:5]) <= fs.attitude_max + 1e-6)
     err = np.linalg.norm(fr.x[:, :3] - HelixPath().position(fr.t), axis=1)
     assert err[fr.t >= 10].max() < 0.01
-    again = solve_feasible_reference(P, HelixPath(), INITIAL_STATE, 0.1, 200, fs, cache_dir=tmp_path)
+    again = solve_feasible_reference(
+        P, HelixPath(), INITIAL_STATE, 0.1, 200, fs, cache_dir=tmp_path
+    )
     assert again.status == "cached"
     assert_allclose(again.x, fr.x)

@@ -1,6 +1,7 @@
 """Scheduling tiers (common.process.priority): the plan launch.py makes, with and without the
 privilege to raise priorities, and what real processes of a run are given (read back from
 /proc). A restarted controller's warm-up tier is checked in test_faults.py (the killed run)."""
+
 from __future__ import annotations
 
 import os
@@ -11,9 +12,9 @@ import time
 import pytest
 from e2e import launch_cmd, load_summary, processes_of_run, wait_for, wait_no_processes
 
+from common.bus.transport import free_port
 from common.process import priority
 from common.process.priority import Tier
-from common.bus.transport import free_port
 
 ROOT_USER = hasattr(os, "geteuid") and os.geteuid() == 0
 
@@ -60,7 +61,9 @@ def test_a_started_process_takes_its_ready_tier_from_the_environment(monkeypatch
 
 
 def test_thread_nice_values_are_read_from_proc():
-    assert priority.nice_of_threads(os.getpid()) and set(priority.nice_of_threads(os.getpid())) <= {os.getpriority(os.PRIO_PROCESS, 0)} | set(range(-20, 20))
+    assert priority.nice_of_threads(os.getpid()) and set(priority.nice_of_threads(os.getpid())) <= {
+        os.getpriority(os.PRIO_PROCESS, 0)
+    } | set(range(-20, 20))
     assert priority.nice_of_threads(2**22 + 12345) == []
 
 
@@ -79,7 +82,9 @@ def roles_of_run(port: int) -> dict[str, int]:
 
 
 @pytest.mark.realtime
-@pytest.mark.skipif(not ROOT_USER, reason="the tiers above the launcher's need root or CAP_SYS_NICE")
+@pytest.mark.skipif(
+    not ROOT_USER, reason="the tiers above the launcher's need root or CAP_SYS_NICE"
+)
 @pytest.mark.parametrize("rt", [None, 5], ids=["nice", "sched_fifo"])
 def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
     """Read back from /proc in a running realtime run: every thread of the plant, the
@@ -88,23 +93,53 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
     out, port = tmp_path / "run", free_port()
     args = ["--duration", "8", "--clock", "realtime"] + (["--rt-priority", str(rt)] if rt else [])
     err = open(tmp_path / "launch.err", "w")
-    p = subprocess.Popen(launch_cmd(out, port, *args), stdout=subprocess.DEVNULL, stderr=err, text=True, start_new_session=True)
+    p = subprocess.Popen(
+        launch_cmd(out, port, *args),
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+        text=True,
+        start_new_session=True,
+    )
     try:
-        assert wait_for(lambda: "processes ready" in (tmp_path / "launch.err").read_text() or p.poll() is not None, 240)
+        assert wait_for(
+            lambda: (
+                "processes ready" in (tmp_path / "launch.err").read_text() or p.poll() is not None
+            ),
+            240,
+        )
         assert p.poll() is None, (tmp_path / "launch.err").read_text()[-2000:]
         time.sleep(1.0)
         roles = roles_of_run(port)
-        assert set(roles) == {"launch", "recorder", "plant", "surge", "heave", "roll", "pitch", "yaw"}, roles
+        assert set(roles) == {
+            "launch",
+            "recorder",
+            "plant",
+            "surge",
+            "heave",
+            "roll",
+            "pitch",
+            "yaw",
+        }, roles
         for role, pid in roles.items():
             nices = set(priority.nice_of_threads(pid))
             policies = {os.sched_getscheduler(t) for t in priority.threads_of(pid)}
             if role == "recorder":
-                assert nices == {priority.RECORD_NICE} and policies == {os.SCHED_OTHER}, (role, nices, policies)
+                assert nices == {priority.RECORD_NICE} and policies == {os.SCHED_OTHER}, (
+                    role,
+                    nices,
+                    policies,
+                )
             elif rt:
                 assert policies == {os.SCHED_FIFO}, (role, policies)
-                assert {os.sched_getparam(t).sched_priority for t in priority.threads_of(pid)} == {rt}
+                assert {os.sched_getparam(t).sched_priority for t in priority.threads_of(pid)} == {
+                    rt
+                }
             else:
-                assert nices == {priority.CONTROL_NICE} and policies == {os.SCHED_OTHER}, (role, nices, policies)
+                assert nices == {priority.CONTROL_NICE} and policies == {os.SCHED_OTHER}, (
+                    role,
+                    nices,
+                    policies,
+                )
         assert p.wait(120) == 0, (tmp_path / "launch.err").read_text()[-2000:]
     finally:
         if p.poll() is None:
@@ -114,7 +149,11 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
     s = load_summary(out)["priorities"]
     assert s["enabled"] and s["permitted"]
     assert s["tiers"]["control"] == {"nice": priority.CONTROL_NICE, "rt": rt}
-    assert s["roles"]["recorder"] == "record" and s["roles"]["heave"] == "warmup, then control" and s["roles"]["launch"] == "control"
+    assert (
+        s["roles"]["recorder"] == "record"
+        and s["roles"]["heave"] == "warmup, then control"
+        and s["roles"]["launch"] == "control"
+    )
     assert wait_no_processes(port) == []
 
 
@@ -124,6 +163,11 @@ def test_the_background_tier_only_ever_lowers_a_process():
     code = "import os; from common.process import priority; priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
     base = os.getpriority(os.PRIO_PROCESS, 0)
     for start in (0, 15):  # nice -n is relative to ours
-        out = subprocess.run(["nice", "-n", str(start), sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            ["nice", "-n", str(start), sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.returncode == 0, out.stderr
         assert int(out.stdout) == max(min(base + start, 19), priority.BACKGROUND_NICE)

@@ -2,6 +2,7 @@
 the recorder as a client): every message kept with its schema and times, the Foxglove topics
 derived, a finished file on the plant's finished event, on SIGTERM and SIGINT, and the
 flushed part recovered after SIGKILL."""
+
 from __future__ import annotations
 
 import json
@@ -12,14 +13,22 @@ import time
 
 import pytest
 import zenoh
-
-from common.recording.foxglove import FoxgloveTopics
-from common.bus.keys import Keys
-from common.recording.mcap_io import read_recording
-from common.bus.messages import TYPES
 from helpers_recorder import (
-    ROOT, WAIT_S, event_payload, path_payload, plan_payload, recording_session, state_payload, thrust_payload, wait_until,
+    ROOT,
+    WAIT_S,
+    event_payload,
+    path_payload,
+    plan_payload,
+    recording_session,
+    state_payload,
+    thrust_payload,
+    wait_until,
 )
+
+from common.bus.keys import Keys
+from common.bus.messages import TYPES
+from common.recording.foxglove import FoxgloveTopics
+from common.recording.mcap_io import read_recording
 
 KEYS = Keys("rov0")
 
@@ -27,7 +36,11 @@ KEYS = Keys("rov0")
 def from_bus(e) -> bool:
     """An entry that came from the bus: not a Foxglove topic derived by the recorder, nor its
     own count of the invalid payloads it kept (an event of source recorder)."""
-    return "/foxglove/" not in e.topic and not (isinstance(e.data, dict) and e.data.get("source") == "recorder")
+    return "/foxglove/" not in e.topic and not (
+        isinstance(e.data, dict) and e.data.get("source") == "recorder"
+    )
+
+
 BLOCK = zenoh.CongestionControl.BLOCK  # the test must not drop its own messages
 MALFORMED_STATE = b'{"seq": 3, "eta": "not a vector", "stamp_ns": 42}'
 NOT_JSON = b"\xff\xfe garbage"
@@ -62,7 +75,9 @@ def finish_and_wait(session, proc) -> tuple[int, str]:
     except subprocess.TimeoutExpired:
         proc.kill()
         _, err = proc.communicate(timeout=WAIT_S)
-        raise AssertionError(f"recorder did not exit within {WAIT_S} s of the finished event: {err[-2000:]}")
+        raise AssertionError(
+            f"recorder did not exit within {WAIT_S} s of the finished event: {err[-2000:]}"
+        )
     return proc.returncode, err
 
 
@@ -72,7 +87,11 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
         code, err = finish_and_wait(session, proc)
     assert code == 0, err
     lines = err.strip().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("recorder: recording dmpc/rov0/**") and "finished" in lines[1]
+    assert (
+        len(lines) == 2
+        and lines[0].startswith("recorder: recording dmpc/rov0/**")
+        and "finished" in lines[1]
+    )
     assert "Traceback" not in err
 
     rec = read_recording(str(out))
@@ -92,7 +111,11 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     # schemas: one per type, the type's JSON Schema; untyped key on schema id 0
     by_topic = rec.schema_of_topic()
     assert by_topic[KEYS.state] == "dmpc.state" and by_topic[KEYS.plan("yaw")] == "dmpc.plan"
-    assert by_topic[KEYS.thrust] == "dmpc.thrust" and by_topic[KEYS.event] == "dmpc.event" and by_topic[KEYS.path] == "dmpc.path"
+    assert (
+        by_topic[KEYS.thrust] == "dmpc.thrust"
+        and by_topic[KEYS.event] == "dmpc.event"
+        and by_topic[KEYS.path] == "dmpc.path"
+    )
     assert by_topic[f"{KEYS.root}/debug/blob"] is None
     for name, encoding, data in rec.schemas.values():
         assert encoding == "jsonschema"
@@ -100,13 +123,25 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
             assert json.loads(data) == TYPES[name[5:]].schema()
     # the malformed state is kept on the state channel
     malformed = [e for e in rec.entries if e.raw == MALFORMED_STATE]
-    assert len(malformed) == 1 and malformed[0].schema_name == "dmpc.state" and malformed[0].publish_time == 42
+    assert (
+        len(malformed) == 1
+        and malformed[0].schema_name == "dmpc.state"
+        and malformed[0].publish_time == 42
+    )
     # Foxglove topics derived from the valid states and the path
     fox = FoxgloveTopics(KEYS.root)
     groups = rec.by_topic()
     assert len(groups[fox.pose]) == 12 and len(groups[fox.tf]) == 13  # + the static world->ned
-    assert len(groups[fox.reference_path]) == 1 and len(groups[fox.target_path]) == 1 and len(groups[fox.scene]) == 1
-    assert [len(e.data["poses"]) for e in groups[fox.path]] == [1, 11, 12]  # states 0, 10 and the end
+    assert (
+        len(groups[fox.reference_path]) == 1
+        and len(groups[fox.target_path]) == 1
+        and len(groups[fox.scene]) == 1
+    )
+    assert [len(e.data["poses"]) for e in groups[fox.path]] == [
+        1,
+        11,
+        12,
+    ]  # states 0, 10 and the end
     state_by_stamp = {e.data["stamp_ns"]: e for e in groups[KEYS.state] if e.raw != MALFORMED_STATE}
     for e in groups[fox.pose]:
         src = state_by_stamp[e.publish_time]
@@ -120,7 +155,9 @@ def test_signal_mid_run_finishes_the_file(tmp_path, sig):
         sent = publish_run(session, steps=5)
         # bounded wait: the recorder flushes at least every 0.5 s, so the messages show up
         # in the unfinished file; then stop it mid-run (no finished event)
-        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent))
+        assert wait_until(
+            lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent)
+        )
         assert not read_recording(str(out)).finished
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=WAIT_S)
@@ -134,7 +171,9 @@ def test_signal_mid_run_finishes_the_file(tmp_path, sig):
 def test_killed_recorder_leaves_the_flushed_messages(tmp_path):
     with recording_session(tmp_path) as (session, proc, out):
         sent = publish_run(session, steps=5)
-        assert wait_until(lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent))
+        assert wait_until(
+            lambda: len([e for e in read_recording(str(out)).entries if from_bus(e)]) == len(sent)
+        )
         proc.kill()
         proc.wait(WAIT_S)
     rec = read_recording(str(out))
@@ -152,16 +191,26 @@ def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
     assert kinds == [("surge", "finished"), ("plant", "ready"), ("plant", "finished")]
 
 
-@pytest.mark.parametrize("args,message", [
-    (["recorder", "--out", "x.mcap", "--robot", "bad/name"], "invalid robot name"),
-    (["recorder", "--out", "/nonexistent-dir/x.mcap"], "does not exist"),
-    (["recorder", "--out", "x.mcap", "--connect", "nonsense"], "invalid Zenoh endpoint"),
-    (["recorder", "--out", "x.mcap", "--flush-interval", "5"], "--flush-interval"),
-    (["plant", "--out", "x.mcap"], "invalid choice"),
-    (["recorder"], "--out"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["recorder", "--out", "x.mcap", "--robot", "bad/name"], "invalid robot name"),
+        (["recorder", "--out", "/nonexistent-dir/x.mcap"], "does not exist"),
+        (["recorder", "--out", "x.mcap", "--connect", "nonsense"], "invalid Zenoh endpoint"),
+        (["recorder", "--out", "x.mcap", "--flush-interval", "5"], "--flush-interval"),
+        (["plant", "--out", "x.mcap"], "invalid choice"),
+        (["recorder"], "--out"),
+    ],
+)
 def test_bad_command_line_is_one_line_and_exit_2(tmp_path, args, message):
-    proc = subprocess.run([sys.executable, "-m", "recorder", *args], cwd=tmp_path, capture_output=True, text=True, timeout=WAIT_S, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    proc = subprocess.run(
+        [sys.executable, "-m", "recorder", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr

@@ -1,15 +1,15 @@
 """CSV reference paths: validation with one-line errors, smooth interpolation, heading."""
+
 import math
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from paths import circle, weave, write_csv
 
 from common.model.dynamics import dynamics_function
 from common.model.params import INITIAL_STATE, RobotParams
 from common.reference.path import CsvPath, HelixPath, PathError, check_path, kinematic_reference
-
-from paths import circle, weave, write_csv
 
 
 def test_csv_path_interpolates_the_samples_smoothly(tmp_path):
@@ -18,7 +18,9 @@ def test_csv_path_interpolates_the_samples_smoothly(tmp_path):
     pos, vel, acc = p.derivatives(t)
     assert_allclose(pos, circle(t), atol=1e-6)
     w = 0.5
-    assert_allclose(vel[:, :2], np.stack([-0.2 * np.sin(w * t), 0.2 * np.cos(w * t)], axis=1), atol=1e-4)
+    assert_allclose(
+        vel[:, :2], np.stack([-0.2 * np.sin(w * t), 0.2 * np.cos(w * t)], axis=1), atol=1e-4
+    )
     assert_allclose(np.linalg.norm(acc[:, :2], axis=1), 0.4 * w * w, atol=1e-3)
 
 

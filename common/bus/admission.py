@@ -31,13 +31,22 @@ and subscriber on these machines) is spent before any of this; only the router c
 a flood earlier, and Zenoh's router filters (downsampling, low-pass) cannot tell one
 publisher from another nor count what they drop (docs/realtime.md).
 """
+
 from __future__ import annotations
 
 import os
 import threading
 import time
 
-from common.bus.messages import OVERSIZE, PLAN, RATE_LIMITED, REFERENCE, horizon_max_bytes, max_bytes_for_key, type_for_key
+from common.bus.messages import (
+    OVERSIZE,
+    PLAN,
+    RATE_LIMITED,
+    REFERENCE,
+    horizon_max_bytes,
+    max_bytes_for_key,
+    type_for_key,
+)
 
 #: a publisher's sustained budget at one receiving process, messages a second
 MSGS_PER_S = 5000.0
@@ -82,7 +91,14 @@ class Gate:
     second's burst); ``admit(sample)`` says whether a sample may be decoded, and counts a
     refusal with ``count(OVERSIZE or RATE_LIMITED, key)`` (an ``Inbox.reject``)."""
 
-    def __init__(self, count, msgs_per_s: float = MSGS_PER_S, bytes_per_s: float = BYTES_PER_S, clock=time.monotonic, max_bytes=None):
+    def __init__(
+        self,
+        count,
+        msgs_per_s: float = MSGS_PER_S,
+        bytes_per_s: float = BYTES_PER_S,
+        clock=time.monotonic,
+        max_bytes=None,
+    ):
         """``max_bytes(key)``: the largest payload taken on a key (e.g.
         ``receiver_max_bytes``), checked first (``oversize``)."""
         self.count = count

@@ -18,6 +18,7 @@ At most one fault per message, drawn in that order. Each process draws from its 
 stream, ``random.Random(f"{seed}:{role}")``, so a run is reproducible. The injector
 counts what it did; the process reports the counts in an event at its end.
 """
+
 from __future__ import annotations
 
 import random
@@ -68,24 +69,32 @@ def parse_faults(spec: str | None) -> list[FaultRule]:
         for item in faults.split(","):
             name, eq, value = item.strip().partition("=")
             if name not in KINDS or not eq:
-                raise ValueError(f"--faults: unknown fault {item.strip()!r} (expected one of {', '.join(KINDS)} with =P)")
+                raise ValueError(
+                    f"--faults: unknown fault {item.strip()!r} (expected one of {', '.join(KINDS)} with =P)"
+                )
             if name == "delay" and "@" in value:
                 value, _, steps = value.partition("@")
                 try:
                     kw["delay_steps"] = int(steps)
                 except ValueError:
-                    raise ValueError(f"--faults: delay steps must be an integer, got {steps!r}") from None
+                    raise ValueError(
+                        f"--faults: delay steps must be an integer, got {steps!r}"
+                    ) from None
                 if kw["delay_steps"] < 1:
                     raise ValueError("--faults: delay steps must be at least 1")
             try:
                 p = float(value)
             except ValueError:
-                raise ValueError(f"--faults: {name} probability must be a number, got {value!r}") from None
+                raise ValueError(
+                    f"--faults: {name} probability must be a number, got {value!r}"
+                ) from None
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"--faults: {name} probability must be in [0, 1], got {p:g}")
             kw[name] = p
         if sum(kw.get(k, 0.0) for k in KINDS) > 1.0 + 1e-12:
-            raise ValueError(f"--faults: the probabilities of {keys.strip()!r} add up to more than 1")
+            raise ValueError(
+                f"--faults: the probabilities of {keys.strip()!r} add up to more than 1"
+            )
         rules.append(FaultRule(keys.strip(), **kw))
     return rules
 
@@ -102,8 +111,12 @@ class FaultInjector:
 
     def __post_init__(self):
         self._rng = random.Random(f"{self.seed}:{self.role}")
-        self._delayed: dict[str, list[tuple[int, bytes]]] = defaultdict(list)  # key -> (release seq, payload)
-        self._swapped: dict[str, list[bytes]] = defaultdict(list)  # key -> held until the next message
+        self._delayed: dict[str, list[tuple[int, bytes]]] = defaultdict(
+            list
+        )  # key -> (release seq, payload)
+        self._swapped: dict[str, list[bytes]] = defaultdict(
+            list
+        )  # key -> held until the next message
 
     def outgoing(self, key: str, seq: int, payload: bytes) -> list[bytes]:
         """key relative to dmpc/<robot>/; seq the message's step."""
@@ -113,7 +126,12 @@ class FaultInjector:
             now.append(payload)
         else:
             x = self._rng.random()
-            edges = (("drop", rule.drop), ("delay", rule.delay), ("duplicate", rule.duplicate), ("reorder", rule.reorder))
+            edges = (
+                ("drop", rule.drop),
+                ("delay", rule.delay),
+                ("duplicate", rule.duplicate),
+                ("reorder", rule.reorder),
+            )
             kind, acc = None, 0.0
             for name, p in edges:
                 acc += p
@@ -136,7 +154,9 @@ class FaultInjector:
                 now.append(payload)
         return self._release(key, seq, now)
 
-    def _release(self, key: str, seq: int, now: list[bytes], keep_swapped: bool = False) -> list[bytes]:
+    def _release(
+        self, key: str, seq: int, now: list[bytes], keep_swapped: bool = False
+    ) -> list[bytes]:
         if not keep_swapped and self._swapped.get(key):
             now += self._swapped.pop(key)
         held = self._delayed.get(key)

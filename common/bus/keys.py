@@ -1,4 +1,5 @@
 """Key expressions of a run (contract; documented in docs/contract.md). MCAP topics are these."""
+
 from __future__ import annotations
 
 import re
@@ -52,7 +53,13 @@ class FoxgloveTopics:
         base = f"{root}/foxglove"
         self.tf = f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned->base_link
         self.pose = f"{base}/pose"  #: foxglove.PoseInFrame: robot pose in ned, every state
-        self.path = f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
-        self.reference_path = f"{base}/reference_path"  #: foxglove.PosesInFrame: user's reference, once
-        self.target_path = f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
+        self.path = (
+            f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
+        )
+        self.reference_path = (
+            f"{base}/reference_path"  #: foxglove.PosesInFrame: user's reference, once
+        )
+        self.target_path = (
+            f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
+        )
         self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link

@@ -17,6 +17,7 @@ thrusters' limits, attitude within the model's domain), and that a step's ``t`` 
 duplicate ``seq``) and count rejections by these codes, so that counts add up across
 processes (summary.json ``rejected_messages``).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -45,8 +46,25 @@ KEY_MISMATCH = "key_mismatch"  #: published on another key than its content says
 STALE_SEQ = "stale_seq"  #: seq older than what the receiver has moved past (a replay)
 FUTURE_SEQ = "future_seq"  #: seq further ahead than any legitimate sender can be
 DUPLICATE = "duplicate"  #: a second message for a slot already filled (the first one wins)
-RATE_LIMITED = "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.bus.admission)
-REASONS = (OVERSIZE, JSON, NON_FINITE, SCHEMA, TYPE, SHAPE, LIMIT, TIME, UNKNOWN_CONTROLLER, KEY_MISMATCH, STALE_SEQ, FUTURE_SEQ, DUPLICATE, RATE_LIMITED)
+RATE_LIMITED = (
+    "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.bus.admission)
+)
+REASONS = (
+    OVERSIZE,
+    JSON,
+    NON_FINITE,
+    SCHEMA,
+    TYPE,
+    SHAPE,
+    LIMIT,
+    TIME,
+    UNKNOWN_CONTROLLER,
+    KEY_MISMATCH,
+    STALE_SEQ,
+    FUTURE_SEQ,
+    DUPLICATE,
+    RATE_LIMITED,
+)
 
 #: largest payload of a plan or a reference, bytes: the largest legitimate ones, at the
 #: largest horizon (N = 100: 1712 numbers), are about 40 KB: 6x margin. A receiver that
@@ -109,12 +127,24 @@ class F:
 HEADER = (
     F("seq", "int", "step index k the message belongs to", bound=(0, MAX_SEQ)),
     F("t", "number", "simulation time of step k, s"),
-    F("stamp_ns", "int", "sender's wall clock when sent, ns since the Unix epoch", bound=(0, 2**64 - 1)),
+    F(
+        "stamp_ns",
+        "int",
+        "sender's wall clock when sent, ns since the Unix epoch",
+        bound=(0, 2**64 - 1),
+    ),
 )
 
 
 class MessageType:
-    def __init__(self, name: str, doc: str, fields: tuple, stepped: bool = False, max_bytes: int = MAX_PAYLOAD_BYTES):
+    def __init__(
+        self,
+        name: str,
+        doc: str,
+        fields: tuple,
+        stepped: bool = False,
+        max_bytes: int = MAX_PAYLOAD_BYTES,
+    ):
         """``stepped``: the message belongs to step ``seq`` at ``t = seq * DT``;
         ``max_bytes``: larger payloads are rejected before they are parsed."""
         self.name = name
@@ -144,8 +174,13 @@ class MessageType:
         self.validate(msg)
         try:  # validated above: no NaN or infinity can reach it
             return orjson.dumps(msg)
-        except (TypeError, orjson.JSONEncodeError) as exc:  # e.g. an int beyond 64 bits in a free-form field
-            raise MessageError(f"{self.name}: not encodable as JSON ({str(exc).splitlines()[0][:80]})", TYPE) from None
+        except (
+            TypeError,
+            orjson.JSONEncodeError,
+        ) as exc:  # e.g. an int beyond 64 bits in a free-form field
+            raise MessageError(
+                f"{self.name}: not encodable as JSON ({str(exc).splitlines()[0][:80]})", TYPE
+            ) from None
 
     def decode(self, payload: bytes | str) -> dict:
         """Check the size, parse and validate; raises MessageError (and nothing else)."""
@@ -154,7 +189,9 @@ class MessageType:
         except TypeError:
             raise MessageError(f"{self.name}: expected bytes", JSON) from None
         if size > self.max_bytes:
-            raise MessageError(f"{self.name}: payload of {size} bytes, more than {self.max_bytes}", OVERSIZE)
+            raise MessageError(
+                f"{self.name}: payload of {size} bytes, more than {self.max_bytes}", OVERSIZE
+            )
         if type(payload) not in (bytes, bytearray, memoryview, str):  # e.g. Zenoh's ZBytes
             try:
                 payload = bytes(payload)
@@ -164,7 +201,9 @@ class MessageType:
             msg = orjson.loads(payload)  # rejects NaN and Infinity literals
         except (orjson.JSONDecodeError, TypeError) as exc:
             if _non_finite_json(payload, exc):
-                raise MessageError(f"{self.name}: NaN or infinity, not valid JSON", NON_FINITE) from None
+                raise MessageError(
+                    f"{self.name}: NaN or infinity, not valid JSON", NON_FINITE
+                ) from None
             raise MessageError(f"{self.name}: not valid JSON ({str(exc)[:80]})", JSON) from None
         self.validate(msg)
         return msg
@@ -179,10 +218,14 @@ class MessageType:
                 continue
             _check(self.name, f, msg[f.name])
         if self.stepped and abs(msg["t"] - msg["seq"] * DT) > TIME_TOLERANCE_S:
-            raise MessageError(f"{self.name}: t = {msg['t']:.9g} s is not seq * {DT:g} s (seq {msg['seq']})", TIME)
+            raise MessageError(
+                f"{self.name}: t = {msg['t']:.9g} s is not seq * {DT:g} s (seq {msg['seq']})", TIME
+            )
         if self is PLAN:
             if msg["controller"] not in CONTROLLERS:
-                raise MessageError(f"plan: unknown controller {msg['controller'][:64]!r}", UNKNOWN_CONTROLLER)
+                raise MessageError(
+                    f"plan: unknown controller {msg['controller'][:64]!r}", UNKNOWN_CONTROLLER
+                )
             _check_plan_inputs(msg["controller"], msg["u"])
 
 
@@ -213,7 +256,9 @@ def _non_finite_json(payload, exc) -> bool:
         return True
     if isinstance(payload, str):
         payload = payload.encode("utf-8", "surrogatepass")
-    if not isinstance(payload, (bytes, bytearray, memoryview)) or not (b"NaN" in payload or b"Infinity" in payload):
+    if not isinstance(payload, (bytes, bytearray, memoryview)) or not (
+        b"NaN" in payload or b"Infinity" in payload
+    ):
         return False
     try:
         json.loads(bytes(payload))
@@ -334,9 +379,27 @@ STATE = MessageType(
     "state",
     "Plant state at step k (published by the plant before the controllers plan step k).",
     (
-        F("eta", "vector", "pose [x, y, z, phi, theta, psi] (m, rad), NED", 6, bound=STATE_BOUND[:6]),
-        F("nu", "vector", "body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6, bound=STATE_BOUND[6:]),
-        F("eta_ref", "vector", "the user's reference pose at t (level kinematic reference)", 6, bound=STATE_BOUND[:6]),
+        F(
+            "eta",
+            "vector",
+            "pose [x, y, z, phi, theta, psi] (m, rad), NED",
+            6,
+            bound=STATE_BOUND[:6],
+        ),
+        F(
+            "nu",
+            "vector",
+            "body velocity [u, v, w, p, q, r] (m/s, rad/s)",
+            6,
+            bound=STATE_BOUND[6:],
+        ),
+        F(
+            "eta_ref",
+            "vector",
+            "the user's reference pose at t (level kinematic reference)",
+            6,
+            bound=STATE_BOUND[:6],
+        ),
         F("nu_ref", "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]),
         F("final", "bool", "true for the state after the last step (no plans are awaited)"),
     ),
@@ -349,7 +412,13 @@ REFERENCE = MessageType(
     (
         F("target", "string", "'feasible' (trajectory optimisation) or 'kinematic'"),
         F("x_ref", "matrix", "target states, N+1 rows of 12", cols=12, bound=STATE_BOUND),
-        F("u_ref", "matrix", "target actuated forces [X, Z, K, M, N], N rows of 5", cols=5, bound=FORCE_BOUND),
+        F(
+            "u_ref",
+            "matrix",
+            "target actuated forces [X, Z, K, M, N], N rows of 5",
+            cols=5,
+            bound=FORCE_BOUND,
+        ),
     ),
     stepped=True,
 )
@@ -360,15 +429,34 @@ PLAN = MessageType(
         F("controller", "string", "surge, heave, roll, pitch, yaw, cmpc or bsc"),
         F("round", "int", "exchange round within step k (0-based)", bound=(0, 999)),
         F("final", "bool", "true for the last round of step k (the one the plant applies)"),
-        F("u", "any", "inputs over the horizon: N numbers (subsystem), N lists of 5 (cmpc) or 5 numbers (bsc), within the input limits"),
+        F(
+            "u",
+            "any",
+            "inputs over the horizon: N numbers (subsystem), N lists of 5 (cmpc) or 5 numbers (bsc), within the input limits",
+        ),
         F("x_pred", "matrix", "predicted 12-state trajectory, N+1 rows", cols=12),
         F("solve_ms", "number", "wall time of the solve, inputs ready to solution, ms"),
         F("status", "string", "'ok' or why not"),
         F("iterations", "int", "solver iterations", bound=(0, 10**9)),
-        F("peer_seq", "int_map", "seq of each peer plan this plan was built on (-1: none)", bound=(-1, MAX_SEQ)),
+        F(
+            "peer_seq",
+            "int_map",
+            "seq of each peer plan this plan was built on (-1: none)",
+            bound=(-1, MAX_SEQ),
+        ),
         F("stale", "bool", "built on a peer plan older than the previous step"),
-        F("state_recv_ns", "int", "agent's wall clock when the state of step k arrived, ns", required=False),
-        F("ready_ns", "int", "agent's wall clock when this round's inputs were all in (solve start), ns", required=False),
+        F(
+            "state_recv_ns",
+            "int",
+            "agent's wall clock when the state of step k arrived, ns",
+            required=False,
+        ),
+        F(
+            "ready_ns",
+            "int",
+            "agent's wall clock when this round's inputs were all in (solve start), ns",
+            required=False,
+        ),
     ),
     stepped=True,
 )
@@ -376,16 +464,44 @@ THRUST = MessageType(
     "thrust",
     "What the plant applied over step k: thrusts after saturation and the resulting force.",
     (
-        F("u_cmd", "vector", "commanded actuated forces [X, Z, K, M, N] (N, N m)", 5, bound=TAU_MAX),
+        F(
+            "u_cmd",
+            "vector",
+            "commanded actuated forces [X, Z, K, M, N] (N, N m)",
+            5,
+            bound=TAU_MAX,
+        ),
         F("thrusts", "vector", "thrusts of T1..T5 after saturation, N", 5, bound=THRUST_MAX),
-        F("tau", "vector", "generalised force of the thrusters after saturation, no disturbance", 6, bound=FORCE_BOUND),
-        F("disturbance", "vector", "disturbance generalised force at the start of the step", 6, bound=FORCE_BOUND),
+        F(
+            "tau",
+            "vector",
+            "generalised force of the thrusters after saturation, no disturbance",
+            6,
+            bound=FORCE_BOUND,
+        ),
+        F(
+            "disturbance",
+            "vector",
+            "disturbance generalised force at the start of the step",
+            6,
+            bound=FORCE_BOUND,
+        ),
         F("saturated", "bool", "a thruster hit its limit"),
         F("state_stamp_ns", "int", "stamp_ns of the state message of step k"),
         F("plans_in_ns", "int", "plant's wall clock when the last plan for step k arrived, ns"),
         F("deadline_miss", "int_map", "controllers whose plan missed its deadline (1 each)"),
-        F("plan_recv_ns", "int_map", "plant's wall clock when each controller's final plan for k arrived, ns", required=False),
-        F("fallback", "int_map", "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)", required=False),
+        F(
+            "plan_recv_ns",
+            "int_map",
+            "plant's wall clock when each controller's final plan for k arrived, ns",
+            required=False,
+        ),
+        F(
+            "fallback",
+            "int_map",
+            "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)",
+            required=False,
+        ),
     ),
     stepped=True,
     max_bytes=MAX_FIXED_PAYLOAD_BYTES,
@@ -406,8 +522,20 @@ PATH = MessageType(
     "path",
     "The whole reference path of the run, sent once before step 0 (for display).",
     (
-        F("points", "matrix", "the user's reference positions [x, y, z], one per step", cols=3, bound=STATE_BOUND[:3]),
-        F("target_points", "matrix", "the controllers' target positions, one per step", cols=3, bound=STATE_BOUND[:3]),
+        F(
+            "points",
+            "matrix",
+            "the user's reference positions [x, y, z], one per step",
+            cols=3,
+            bound=STATE_BOUND[:3],
+        ),
+        F(
+            "target_points",
+            "matrix",
+            "the controllers' target positions, one per step",
+            cols=3,
+            bound=STATE_BOUND[:3],
+        ),
         F("dt", "number", "sampling period, s", bound=3600.0),
     ),
     max_bytes=MAX_PATH_PAYLOAD_BYTES,
@@ -449,11 +577,15 @@ def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
         raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
     on_key = key.rsplit("/", 1)[-1] if mtype is PLAN else None
     if on_key is not None and on_key not in CONTROLLERS:
-        raise MessageError(f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER)
+        raise MessageError(
+            f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER
+        )
     msg = mtype.decode(payload)  # its size first, before it is copied or parsed
     if on_key is not None:
         if on_key != msg["controller"]:
-            raise MessageError(f"plan: from {msg['controller']!r} on the key of {on_key!r}", KEY_MISMATCH)
+            raise MessageError(
+                f"plan: from {msg['controller']!r} on the key of {on_key!r}", KEY_MISMATCH
+            )
     return msg
 
 

@@ -3,6 +3,7 @@
 ``Node`` is used inside ``with open_session(...) as session`` by each process entry point
 (plant, agents, recorder, launch), so the Zenoh session is always closed on the way out.
 """
+
 from __future__ import annotations
 
 import sys
@@ -18,7 +19,9 @@ from common.process.priority import become_ready
 
 
 class Node:
-    def __init__(self, session: zenoh.Session, robot: str, role: str, faults: FaultInjector | None = None):
+    def __init__(
+        self, session: zenoh.Session, robot: str, role: str, faults: FaultInjector | None = None
+    ):
         self.session = session
         self.keys = Keys(robot)
         self.role = role
@@ -29,7 +32,9 @@ class Node:
         self._token = None
         self._subs = []
         self._subs.append(
-            session.liveliness().declare_subscriber(self.keys.alive_any, self._on_alive, history=True)
+            session.liveliness().declare_subscriber(
+                self.keys.alive_any, self._on_alive, history=True
+            )
         )
 
     # -- liveliness -----------------------------------------------------------------------
@@ -70,7 +75,9 @@ class Node:
         if pub is None:
             # BLOCK: never drop a message (the recording must hold all); express: send at
             # once instead of waiting to batch with the next message (lower hop latency)
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
             self._pubs[key] = pub
         return pub
 
@@ -83,11 +90,22 @@ class Node:
         if self.faults is None:
             pub.put(data)
         else:
-            for d in self.faults.outgoing(key[len(self.keys.root) + 1 :], int(msg.get("seq", 0)), data):
+            for d in self.faults.outgoing(
+                key[len(self.keys.root) + 1 :], int(msg.get("seq", 0)), data
+            ):
                 pub.put(d)
         return msg
 
-    def event(self, kind: str, text: str, level: str = "info", seq: int = 0, t: float = 0.0, data=None, stderr: bool = True) -> None:
+    def event(
+        self,
+        kind: str,
+        text: str,
+        level: str = "info",
+        seq: int = 0,
+        t: float = 0.0,
+        data=None,
+        stderr: bool = True,
+    ) -> None:
         """Publish an ``event``; warnings and errors also go to stderr unless ``stderr`` is False."""
         msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
         if data is not None:
@@ -118,7 +136,11 @@ class Node:
                 except zenoh.ZError:
                     pass
             if self.faults.counts:
-                self.event("faults_injected", f"injected {sum(self.faults.counts.values())} message faults", data=self.faults.summary())
+                self.event(
+                    "faults_injected",
+                    f"injected {sum(self.faults.counts.values())} message faults",
+                    data=self.faults.summary(),
+                )
         for s in self._subs:
             try:
                 s.undeclare()
@@ -161,4 +183,3 @@ def die_with_parent() -> None:
 
 def log(role: str, text: str) -> None:
     print(f"[{role}] {text}", file=sys.stderr, flush=True)
-

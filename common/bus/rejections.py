@@ -11,6 +11,7 @@ thread (never from a Zenoh callback: a publication may block under congestion), 
 more on ``publish`` / ``close`` at the end of the run. A reader takes the last such event of
 each source (``analysis.summary``). Nothing is published while nothing was rejected.
 """
+
 from __future__ import annotations
 
 import threading
@@ -23,7 +24,9 @@ INTERVAL_S = 1.0
 
 def describe(counts: dict) -> str:
     """One line: 'rejected 12 messages so far (json 3, limit 9)'."""
-    reasons = ", ".join(f"{r} {n}" for r, n in sorted(counts["by_reason"].items(), key=lambda kv: (-kv[1], kv[0])))
+    reasons = ", ".join(
+        f"{r} {n}" for r, n in sorted(counts["by_reason"].items(), key=lambda kv: (-kv[1], kv[0]))
+    )
     return f"rejected {counts['total']} message{'s' if counts['total'] != 1 else ''} so far ({reasons})"
 
 
@@ -57,7 +60,15 @@ class RejectionReporter:
             self.published_total = counts["total"]
             seq, t = self.step()
             # on stderr the first time only: the recording and the summary hold them all
-            self.node.event(EVENT_KIND, describe(counts), "warning", seq, t, data=counts, stderr=not self._logged)
+            self.node.event(
+                EVENT_KIND,
+                describe(counts),
+                "warning",
+                seq,
+                t,
+                data=counts,
+                stderr=not self._logged,
+            )
             self._logged = True
             return True
 

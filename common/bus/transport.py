@@ -5,6 +5,7 @@ Layout (measured on these machines): ``launch.py`` runs a Zenoh *router* listeni
 process on another host joins the run the same way: ``--connect tcp/<launch host>:<port>``.
 Multicast scouting is off unless a ``--zenoh-config`` file says otherwise.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,13 +29,41 @@ def free_port() -> int:
 
 def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client") -> None:
     g = parser.add_argument_group("Zenoh")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file; --listen/--connect are applied on top")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default=mode_default, help=f"Zenoh mode (default {mode_default})")
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a Zenoh JSON5 configuration file; --listen/--connect are applied on top",
+    )
+    g.add_argument(
+        "--mode",
+        choices=("peer", "client", "router"),
+        default=mode_default,
+        help=f"Zenoh mode (default {mode_default})",
+    )
     f = parser.add_argument_group("Fault injection (testing aid)")
-    f.add_argument("--faults", metavar="SPEC", default=None, help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/bus/faults.py)")
-    f.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injector (default 0)")
+    f.add_argument(
+        "--faults",
+        metavar="SPEC",
+        default=None,
+        help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/bus/faults.py)",
+    )
+    f.add_argument(
+        "--fault-seed", type=int, default=0, help="seed of the fault injector (default 0)"
+    )
 
 
 def faults_from_args(args, role: str):
@@ -47,18 +76,28 @@ def faults_from_args(args, role: str):
 
 def check_endpoint(ep: str) -> str:
     """Reject an endpoint that is not of the form proto/address (one-line reason)."""
-    if not isinstance(ep, str) or "/" not in ep or ep.startswith("/") or ep.endswith("/") or any(c.isspace() for c in ep):
+    if (
+        not isinstance(ep, str)
+        or "/" not in ep
+        or ep.startswith("/")
+        or ep.endswith("/")
+        or any(c.isspace() for c in ep)
+    ):
         raise ValueError(f"invalid Zenoh endpoint {ep!r}: expected e.g. tcp/127.0.0.1:7447")
     return ep
 
 
-def make_config(listen=(), connect=(), config_file: str | None = None, mode: str = "client") -> zenoh.Config:
+def make_config(
+    listen=(), connect=(), config_file: str | None = None, mode: str = "client"
+) -> zenoh.Config:
     """A Zenoh config: the file (if any), then mode, endpoints, no multicast, timestamps."""
     if config_file:
         try:
             conf = zenoh.Config.from_file(config_file)
         except Exception as exc:  # zenoh raises its own error types
-            raise ValueError(f"cannot read Zenoh config {config_file}: {str(exc).splitlines()[0][:200]}") from None
+            raise ValueError(
+                f"cannot read Zenoh config {config_file}: {str(exc).splitlines()[0][:200]}"
+            ) from None
     else:
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
@@ -125,7 +164,11 @@ class Inbox:
         """Cumulative rejection counts: {"total", "by_reason", "by_key"} (a snapshot)."""
         with self._cv:
             by_reason = dict(self.rejected)
-            return {"total": sum(by_reason.values()), "by_reason": by_reason, "by_key": dict(self.__dict__.get("rejected_by_key", {}))}
+            return {
+                "total": sum(by_reason.values()),
+                "by_reason": by_reason,
+                "by_key": dict(self.__dict__.get("rejected_by_key", {})),
+            }
 
     def pop(self, slot: tuple):
         with self._cv:

@@ -1,8 +1,8 @@
 """Controller tuning, kept apart from the physical parameters."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-
 
 from common.model.params import DT
 
@@ -48,10 +48,14 @@ class MPCSettings:
 
     horizon: int = 6  #: prediction horizon N, samples
     dt: float = DT  #: sampling period delta, s
-    substeps: int = 1  #: RK4 steps per sample in the prediction model (one is accurate to ~1e-5 here)
+    substeps: int = (
+        1  #: RK4 steps per sample in the prediction model (one is accurate to ~1e-5 here)
+    )
     formulation: str = "coop"  #: "paper" (Section 4, Algorithm 1) or "coop"
     rounds: int = 3  #: plan exchanges per step (coop); the paper's scheme uses 1
-    mixing: float | None = None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
+    mixing: float | None = (
+        None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
+    )
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
@@ -62,7 +66,7 @@ class MPCSettings:
         if self.mixing is None:
             object.__setattr__(self, "mixing", default_mixing(self.formulation, self.horizon))
 
-    def validate(self) -> "MPCSettings":
+    def validate(self) -> MPCSettings:
         """Raise ValueError with a one-line reason if a setting is out of range."""
         if not (1 <= self.horizon <= 100):
             raise ValueError(f"horizon must be in 1..100, got {self.horizon}")
@@ -86,7 +90,7 @@ class MPCSettings:
             raise ValueError("weights.R must be 5 positive numbers")
         return self
 
-    def with_(self, **kw) -> "MPCSettings":
+    def with_(self, **kw) -> MPCSettings:
         return replace(self, **kw)
 
 
@@ -101,5 +105,7 @@ def default_mixing(formulation: str, horizon: int) -> float:
 
 def paper_settings(**kw) -> MPCSettings:
     """The paper's DMPC: Section 4 formulation, one exchange, its weights and reference."""
-    base = MPCSettings(formulation="paper", rounds=1, mixing=1.0, weights=PAPER_WEIGHTS, target="kinematic")
+    base = MPCSettings(
+        formulation="paper", rounds=1, mixing=1.0, weights=PAPER_WEIGHTS, target="kinematic"
+    )
     return replace(base, **kw)

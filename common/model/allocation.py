@@ -1,4 +1,5 @@
 """Thrust allocation: generalised force <-> thrusts of T1..T5, with saturation."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

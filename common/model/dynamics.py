@@ -6,9 +6,10 @@ gravity at the body origin, diagonal added mass. The controllers use these funct
 symbolically, the plant evaluates the same functions numerically; the only second copy
 of the equations is the independent NumPy oracle in ``tests/test_model.py``.
 """
+
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -108,7 +109,7 @@ def rk4(f, x, u, dt: float, substeps: int):
     return x
 
 
-@lru_cache(maxsize=None)
+@cache
 def dynamics_function(p: RobotParams) -> ca.Function:
     """CasADi Function ``f(x[12], tau[6]) -> x_dot[12]``."""
     x = ca.SX.sym("x", NX)
@@ -116,7 +117,7 @@ def dynamics_function(p: RobotParams) -> ca.Function:
     return ca.Function("f", [x, tau], [state_derivative(p, x, tau)], ["x", "tau"], ["x_dot"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def discrete_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
     """CasADi Function ``F(x[12], u[5]) -> x_next`` : RK4 over dt with actuated forces u."""
     f = dynamics_function(p)
@@ -127,7 +128,7 @@ def discrete_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
     return ca.Function("F", [x, u], [xn], ["x", "u"], ["x_next"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def plant_step_function(p: RobotParams, dt: float, substeps: int) -> ca.Function:
     """CasADi Function ``Fp(x[12], tau[6]) -> x_next``: RK4 over dt with the full tau
     (thrusters plus disturbance), used by the plant."""
@@ -145,7 +146,8 @@ def actuated(tau6) -> np.ndarray:
 def inverse_dynamics(p: RobotParams, eta, nu, nu_dot) -> np.ndarray:
     """tau = M nu_dot + C(nu) nu + D(nu) nu + g(eta), numerically (N, N m)."""
     e, n = ca.DM(eta), ca.DM(nu)
-    tau = p.mass_diag * np.asarray(nu_dot, dtype=float) + np.asarray(
-        coriolis(p, n) + damping(p, n) + restoring(p, e)
-    ).ravel()
+    tau = (
+        p.mass_diag * np.asarray(nu_dot, dtype=float)
+        + np.asarray(coriolis(p, n) + damping(p, n) + restoring(p, e)).ravel()
+    )
     return np.asarray(tau, dtype=float).ravel()

@@ -6,6 +6,7 @@ as SI values (kg, kg/s, kg/m, kg·m², ...). Added-mass and damping coefficients
 positive magnitudes. Values the paper does not give (z_B, thruster geometry, per-thruster
 limits) are documented assumptions; see docs/model.md.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,7 +31,9 @@ class ThrusterGeometry:
     """
 
     L1: float = 0.2 / math.sqrt(3.0)  #: aft vertical thruster T5 distance behind the origin, m
-    L2: float = 0.2 / (2.0 * math.sqrt(3.0))  #: fore vertical thrusters T3/T4 ahead of the origin, m
+    L2: float = 0.2 / (
+        2.0 * math.sqrt(3.0)
+    )  #: fore vertical thrusters T3/T4 ahead of the origin, m
     L3: float = 0.1  #: horizontal thrusters T1/T2 lateral offset, m
     L4: float = 0.1  #: fore vertical thrusters T3/T4 lateral offset, m
     #: per-thruster thrust limit, N (T1..T5). Chosen so the whole box of generalised-force

@@ -1,4 +1,5 @@
 """Shared command-line plumbing: argparse that fails with one line and exit code 2."""
+
 from __future__ import annotations
 
 import argparse
@@ -45,12 +46,12 @@ def fraction(text: str) -> float:
     return v
 
 
-def fail(prog: str, message: str, code: int = 2) -> "NoReturn":  # noqa: F821
+def fail(prog: str, message: str, code: int = 2) -> NoReturn:  # noqa: F821
     print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
     sys.exit(code)
 
 
-def run_entry_point(prog: str, parser: argparse.ArgumentParser, main) -> "NoReturn":  # noqa: F821
+def run_entry_point(prog: str, parser: argparse.ArgumentParser, main) -> NoReturn:  # noqa: F821
     """The one shape of every process entry point: parse, run ``main(args)``, turn bad
     input (ValueError, a one-line message) into exit code 2 and Ctrl-C into 130."""
     args = parser.parse_args()

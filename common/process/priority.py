@@ -30,6 +30,7 @@ and summary.json records it (``priorities``). Linux keeps a nice value per threa
 tier is applied to every thread of a process (``apply``); threads started later inherit
 it from the thread that starts them.
 """
+
 from __future__ import annotations
 
 import os
@@ -85,8 +86,13 @@ class Tiers:
     def summary(self) -> dict:
         """For summary.json: the tiers, whether they were permitted, each role's tier."""
         d = asdict(self)
-        return {"enabled": self.enabled, "permitted": self.permitted, "note": self.note, "roles": dict(self.roles),
-                "tiers": {k: d[k] for k in ("control", "warmup", "record", "background")}}
+        return {
+            "enabled": self.enabled,
+            "permitted": self.permitted,
+            "note": self.note,
+            "roles": dict(self.roles),
+            "tiers": {k: d[k] for k in ("control", "warmup", "record", "background")},
+        }
 
     def describe(self) -> str:
         if not self.enabled:
@@ -139,20 +145,38 @@ def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
     if not enabled or not sys.platform.startswith("linux"):
         same = Tier(base)
         note = "" if enabled else "turned off (--priorities off)"
-        return Tiers(same, same, same, same, permitted=False, enabled=False, note=note or "scheduling tiers need Linux")
+        return Tiers(
+            same,
+            same,
+            same,
+            same,
+            permitted=False,
+            enabled=False,
+            note=note or "scheduling tiers need Linux",
+        )
     control = Tier(CONTROL_NICE, rt_priority)
     try:
         apply(os.getpid(), control)
         permitted = True
     except PermissionError:
         if rt_priority:
-            raise ValueError(f"--rt-priority {rt_priority} needs root or CAP_SYS_NICE (SCHED_FIFO)") from None
+            raise ValueError(
+                f"--rt-priority {rt_priority} needs root or CAP_SYS_NICE (SCHED_FIFO)"
+            ) from None
         permitted = False
     if permitted:
-        return Tiers(control, Tier(WARMUP_NICE), Tier(RECORD_NICE), Tier(BACKGROUND_NICE), permitted=True)
+        return Tiers(
+            control, Tier(WARMUP_NICE), Tier(RECORD_NICE), Tier(BACKGROUND_NICE), permitted=True
+        )
     own = Tier(base)
-    return Tiers(own, own, Tier(max(base, RECORD_NICE)), Tier(max(base, BACKGROUND_NICE)), permitted=False,
-                 note=f"no privilege to raise priorities (root or CAP_SYS_NICE): the control tier stays at nice {base}")
+    return Tiers(
+        own,
+        own,
+        Tier(max(base, RECORD_NICE)),
+        Tier(max(base, BACKGROUND_NICE)),
+        permitted=False,
+        note=f"no privilege to raise priorities (root or CAP_SYS_NICE): the control tier stays at nice {base}",
+    )
 
 
 def become_ready() -> str | None:

@@ -16,11 +16,12 @@ Frames (all right-handed, metres):
 Timestamps are ``{sec, nsec}`` from the source message's ``stamp_ns`` (ns since the Unix
 epoch): Foxglove's 3D panel positions a message by this field.
 """
+
 from __future__ import annotations
 
 import json
 import math
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from common.bus.keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
@@ -44,7 +45,7 @@ PATH_EVERY = 10  #: the travelled path is re-sent every this many states
 PATH_MAX_POSES = 1000  #: ... with at most this many poses (decimated beyond)
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_schema(name: str) -> dict:
     """The official JSON Schema of ``foxglove.<Name>`` (vendored copy, @foxglove/schemas).
 
@@ -113,7 +114,11 @@ def base_link_transform(state: dict) -> dict:
 
 def pose_in_frame(state: dict) -> dict:
     """foxglove.PoseInFrame: the robot's pose in ``ned`` from a state message."""
-    return {"timestamp": timestamp(state["stamp_ns"]), "frame_id": NED, "pose": pose_of_eta(state["eta"])}
+    return {
+        "timestamp": timestamp(state["stamp_ns"]),
+        "frame_id": NED,
+        "pose": pose_of_eta(state["eta"]),
+    }
 
 
 def poses_in_frame(stamp_ns: int, poses, frame_id: str = NED) -> dict:
@@ -124,7 +129,9 @@ def poses_in_frame(stamp_ns: int, poses, frame_id: str = NED) -> dict:
 def points_path(stamp_ns: int, points) -> dict:
     """foxglove.PosesInFrame in ``ned`` of positions [[x, y, z], ...] (m), identity
     orientations (a path: Foxglove draws it as a line or as arrows)."""
-    return poses_in_frame(stamp_ns, ({"position": vector3(p), "orientation": dict(IDENTITY)} for p in points))
+    return poses_in_frame(
+        stamp_ns, ({"position": vector3(p), "orientation": dict(IDENTITY)} for p in points)
+    )
 
 
 def body_scene(stamp_ns: int) -> dict:
@@ -225,7 +232,10 @@ class FoxgloveDeriver:
             return []
         self._static_sent = True
         t = self.topics
-        return [(t.tf, FRAME_TRANSFORM, ned_in_world_transform(stamp_ns)), (t.scene, SCENE_UPDATE, body_scene(stamp_ns))]
+        return [
+            (t.tf, FRAME_TRANSFORM, ned_in_world_transform(stamp_ns)),
+            (t.scene, SCENE_UPDATE, body_scene(stamp_ns)),
+        ]
 
     def on_path(self, path: dict) -> list:
         """The reference path and the controllers' target path (``points``,

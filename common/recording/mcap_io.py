@@ -18,6 +18,7 @@ Layout of a recording:
 Every message of a run is kept: a payload that is not valid for its type is written as it
 came, on its topic's channel (schema id 0 when the topic has no known type).
 """
+
 from __future__ import annotations
 
 import json
@@ -36,8 +37,8 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from common.recording import foxglove
 from common.bus.messages import TYPES, MessageError
+from common.recording import foxglove
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
@@ -56,7 +57,7 @@ def schema_data(schema_name: str) -> bytes:
     schema.
     """
     if schema_name.startswith("dmpc."):
-        mtype = TYPES[schema_name[len("dmpc."):]]
+        mtype = TYPES[schema_name[len("dmpc.") :]]
         return json.dumps(mtype.schema(), separators=(",", ":")).encode()
     if schema_name.startswith("foxglove."):
         return json.dumps(foxglove.load_schema(schema_name), separators=(",", ":")).encode()
@@ -99,18 +100,29 @@ class McapRecorderWriter:
             return 0
         sid = self._schemas.get(schema_name)
         if sid is None:
-            sid = self._writer.register_schema(schema_name, SCHEMA_ENCODING, schema_data(schema_name))
+            sid = self._writer.register_schema(
+                schema_name, SCHEMA_ENCODING, schema_data(schema_name)
+            )
             self._schemas[schema_name] = sid
         return sid
 
     def _channel_id(self, topic: str, schema_name: str | None) -> int:
         cid = self._channels.get((topic, schema_name))
         if cid is None:
-            cid = self._writer.register_channel(topic, MESSAGE_ENCODING, self._schema_id(schema_name))
+            cid = self._writer.register_channel(
+                topic, MESSAGE_ENCODING, self._schema_id(schema_name)
+            )
             self._channels[(topic, schema_name)] = cid
         return cid
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int, schema_name: str | None) -> None:
+    def write(
+        self,
+        topic: str,
+        payload: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        schema_name: str | None,
+    ) -> None:
         """Append one message to the current chunk.
 
         ``log_time_ns`` (receive time) and ``publish_time_ns`` (sender's stamp) are ns since
@@ -123,11 +135,19 @@ class McapRecorderWriter:
             if self._finished:
                 raise ValueError(f"{self.path}: recording already finished")
             cid = self._channel_id(topic, schema_name)
-            self._writer.add_message(cid, log_time=log_time_ns, data=bytes(payload), publish_time=publish_time_ns, sequence=self.message_count & 0xFFFFFFFF)
+            self._writer.add_message(
+                cid,
+                log_time=log_time_ns,
+                data=bytes(payload),
+                publish_time=publish_time_ns,
+                sequence=self.message_count & 0xFFFFFFFF,
+            )
             self.message_count += 1
             self.counts[topic] += 1
 
-    def write_json(self, topic: str, msg: dict, log_time_ns: int, publish_time_ns: int, schema_name: str) -> None:
+    def write_json(
+        self, topic: str, msg: dict, log_time_ns: int, publish_time_ns: int, schema_name: str
+    ) -> None:
         """``write`` of a dict as compact JSON (no NaN or infinity)."""
         payload = json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
         self.write(topic, payload, log_time_ns, publish_time_ns, schema_name)
@@ -223,7 +243,15 @@ class Recording(NamedTuple):
 
 #: What a truncated file can raise while it is read (record cut short, chunk cut short or
 #: corrupt, bad CRC).
-_TRUNCATION_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError, KeyError, zstandard.ZstdError)
+_TRUNCATION_ERRORS = (
+    McapError,
+    struct.error,
+    EOFError,
+    ValueError,
+    OSError,
+    KeyError,
+    zstandard.ZstdError,
+)
 
 
 def read_recording(path: str) -> Recording:
@@ -257,7 +285,7 @@ def is_valid(entry: RecordEntry) -> bool:
     if not entry.schema_name or not entry.schema_name.startswith("dmpc."):
         return True
     try:
-        TYPES[entry.schema_name[len("dmpc."):]].decode(entry.raw)
+        TYPES[entry.schema_name[len("dmpc.") :]].decode(entry.raw)
     except (MessageError, KeyError):
         return False
     return True
@@ -284,7 +312,15 @@ def _make_entry(msg: Message, channels: dict, schemas: dict) -> RecordEntry:
     topic, _, schema_id = channels[msg.channel_id]
     schema = schemas.get(schema_id)
     raw = bytes(msg.data)
-    return RecordEntry(topic, msg.log_time, msg.publish_time, _decode(raw), raw, schema[0] if schema else None, msg.sequence)
+    return RecordEntry(
+        topic,
+        msg.log_time,
+        msg.publish_time,
+        _decode(raw),
+        raw,
+        schema[0] if schema else None,
+        msg.sequence,
+    )
 
 
 def _read_indexed(path: str) -> Recording:
@@ -294,8 +330,13 @@ def _read_indexed(path: str) -> Recording:
         if summary is None:
             raise McapError("no summary")
         schemas = {i: (s.name, s.encoding, bytes(s.data)) for i, s in summary.schemas.items()}
-        channels = {i: (c.topic, c.message_encoding, c.schema_id) for i, c in summary.channels.items()}
-        messages = [_make_entry(m, channels, schemas) for _, _, m in reader.iter_messages(log_time_order=False)]
+        channels = {
+            i: (c.topic, c.message_encoding, c.schema_id) for i, c in summary.channels.items()
+        }
+        messages = [
+            _make_entry(m, channels, schemas)
+            for _, _, m in reader.iter_messages(log_time_order=False)
+        ]
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     return Recording(messages, schemas, channels, True, metadata)
 

@@ -12,6 +12,7 @@ before the run, the optimal control problem
 by direct multiple shooting and IPOPT. Its states and inputs are then one trajectory that
 every subsystem can agree on. Position is measured against the user's path, not this.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -69,9 +70,18 @@ def solve_feasible_reference(
     if cache_dir is not None:
         # the key covers the inputs and the code that computes the answer (model, this file)
         code = b"".join(Path(f).read_bytes() for f in (dynamics.__file__, __file__))
-        blob = json.dumps(
-            [repr(params), asdict(settings), np.round(pos_ref, 12).tolist(), list(map(float, x0)), dt],
-        ).encode() + hashlib.sha256(code).digest()
+        blob = (
+            json.dumps(
+                [
+                    repr(params),
+                    asdict(settings),
+                    np.round(pos_ref, 12).tolist(),
+                    list(map(float, x0)),
+                    dt,
+                ],
+            ).encode()
+            + hashlib.sha256(code).digest()
+        )
         key = Path(cache_dir) / f"feasible-{hashlib.sha256(blob).hexdigest()[:20]}.npz"
         if key.is_file():
             data = np.load(key)
@@ -122,7 +132,14 @@ def solve_feasible_reference(
         "feasible",
         "ipopt",
         {"x": z, "f": cost, "g": g},
-        {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500, "ipopt.mu_strategy": "adaptive"},
+        {
+            "expand": True,
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": 500,
+            "ipopt.mu_strategy": "adaptive",
+        },
     )
     t0 = time.perf_counter()
     sol = solver(x0=z0, lbx=lbz, ubx=ubz, lbg=0, ubg=0)

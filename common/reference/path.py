@@ -7,6 +7,7 @@ u_R = |horizontal velocity|, v_R = 0, w_R = z_dot, p_R = q_R = 0, r_R = psi_R_do
 reference satisfies eta_dot = J(eta) nu exactly but is not dynamically feasible (the robot
 has no sway thruster); see ``common.reference.feasible`` for a feasible one.
 """
+
 from __future__ import annotations
 
 import csv
@@ -119,9 +120,7 @@ def read_path_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if abs(t[0]) > 1e-9:
         raise PathError(f"{p}: time must start at 0, starts at {t[0]:g} s")
     if dt.max() > 1.0 / MIN_RATE_HZ + 1e-9:
-        raise PathError(
-            f"{p}: sampled below {MIN_RATE_HZ:g} Hz (largest step {dt.max():g} s)"
-        )
+        raise PathError(f"{p}: sampled below {MIN_RATE_HZ:g} Hz (largest step {dt.max():g} s)")
     return t, arr[:, 1:]
 
 
@@ -147,7 +146,9 @@ def load_path(spec: str) -> Path3D:
     return CsvPath(spec)
 
 
-def kinematic_reference(path: Path3D, t, psi0: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def kinematic_reference(
+    path: Path3D, t, psi0: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The level kinematic reference (eta_R, nu_R) at times t, shape (len(t), 6) each.
 
     The heading is continuous in time: atan2 is unwrapped along t, which must be sorted.
@@ -168,7 +169,9 @@ def kinematic_reference(path: Path3D, t, psi0: float | None = None) -> tuple[np.
             else:
                 hold = raw[i]
     psi = np.unwrap(raw)
-    r = np.where(moving, (vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0]) / np.maximum(vh2, 1e-300), 0.0)
+    r = np.where(
+        moving, (vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0]) / np.maximum(vh2, 1e-300), 0.0
+    )
     zeros = np.zeros_like(t)
     eta = np.stack([pos[:, 0], pos[:, 1], pos[:, 2], zeros, zeros, psi], axis=1)
     nu = np.stack([np.sqrt(vh2), zeros, vel[:, 2], zeros, zeros, r], axis=1)

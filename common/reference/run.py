@@ -6,6 +6,7 @@
   trajectory optimisation (default) or the kinematic reference itself (the paper's), with
   the horizon window for step k published on the ``reference`` topic.
 """
+
 from __future__ import annotations
 
 import os
@@ -14,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.reference.feasible import FeasibleSettings, solve_feasible_reference
 from common.model.dynamics import actuated, inverse_dynamics
 from common.model.params import RobotParams
+from common.reference.feasible import FeasibleSettings, solve_feasible_reference
 from common.reference.path import Path3D, check_path, kinematic_reference
 
 
@@ -63,7 +64,9 @@ def build_run_reference(
     if target == "kinematic":
         nu_dot = np.gradient(nu, dt, axis=0)
         x_target = np.hstack([eta, nu])
-        u_target = np.array([actuated(inverse_dynamics(params, eta[k], nu[k], nu_dot[k])) for k in range(n)])
+        u_target = np.array(
+            [actuated(inverse_dynamics(params, eta[k], nu[k], nu_dot[k])) for k in range(n)]
+        )
         u_target = np.clip(u_target, -np.asarray(params.tau_max), np.asarray(params.tau_max))
     elif target == "feasible":
         fr = solve_feasible_reference(params, path, x0, dt, n, feasible, cache_dir=cache_dir)
