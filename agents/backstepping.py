@@ -108,8 +108,13 @@ class BacksteppingAgent:
     it tracks the first sample of the reference window (the target at time t)."""
 
     def __init__(
-        self, params: RobotParams, dt: float, gains: BacksteppingGains = BacksteppingGains()
+        self,
+        params: RobotParams,
+        dt: float,
+        gains: BacksteppingGains = BacksteppingGains(),
+        name: str = "bsc",
     ):
+        self.name = name
         self.ctrl = BacksteppingController(params, dt, gains)
 
     def plan(self, seq: int, x0, window):
@@ -121,4 +126,9 @@ class BacksteppingAgent:
         x0 = np.asarray(x0, dtype=float)
         tau = self.ctrl.control(x0, window.x_ref[0])
         ms = (time.perf_counter() - t0) * 1e3
-        return Plan("bsc", seq, 0, tau, x0[None, :], ms, "ok", 0)
+        return Plan(self.name, seq, 0, tau, x0[None, :], ms, "ok", 0)
+
+
+def backstepping(name: str, params: RobotParams, settings) -> BacksteppingAgent:
+    """The registry's factory of the backstepping baseline."""
+    return BacksteppingAgent(params, settings.dt, name=name)

@@ -41,7 +41,7 @@ class CompiledFunction:
 
     def __call__(self, *inputs):
         """Evaluate; returns views of the output buffers (valid until the next call)."""
-        for buf, x in zip(self.inputs, inputs):
+        for buf, x in zip(self.inputs, inputs, strict=False):
             buf[:] = np.ravel(x, order="F")  # CasADi's column-major layout
         if self._f(*self._args) != 0:
             raise FloatingPointError("generated function reported an error")

@@ -27,6 +27,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from common.control import registry
 from common.control.settings import MPCSettings
 from common.model.dynamics import NU, NX, discrete_dynamics, dynamics_function, expand_actuated, rk4
 from common.model.params import RobotParams
@@ -50,16 +51,8 @@ class Subsystem:
         return 6 + self.velocity_index
 
 
-SUBSYSTEMS = {
-    s.name: s
-    for s in (
-        Subsystem("surge", 0, 0),
-        Subsystem("heave", 1, 2),
-        Subsystem("roll", 2, 3),
-        Subsystem("pitch", 3, 4),
-        Subsystem("yaw", 4, 5),
-    )
-}
+#: the distributed MPC's subsystems (``common.control.registry``), by name
+SUBSYSTEMS = {c.name: Subsystem(c.name, c.inputs[0], c.velocity) for c in registry.SUBSYSTEMS}
 SUBSYSTEM_NAMES = tuple(SUBSYSTEMS)
 
 
@@ -288,7 +281,9 @@ class CentralisedMPC:
         settings: MPCSettings,
         builder: ProblemBuilder | None = None,
         compiled: bool = False,
+        name: str = "cmpc",
     ):
+        self.name = name
         self.b = builder or ProblemBuilder(params, settings)
         N = self.b.N
         lb = np.tile(-self.b.umax, N)
@@ -322,7 +317,7 @@ class CentralisedMPC:
             status = f"fallback({res.status})"
         self._last = (seq, U)
         x_pred, status = finite_prediction(self.predict(x0, U, window), x0, status)
-        return Plan("cmpc", seq, 0, U, x_pred, res.solve_ms, status, res.iterations)
+        return Plan(self.name, seq, 0, U, x_pred, res.solve_ms, status, res.iterations)
 
 
 class SubsystemAgent:
@@ -438,3 +433,13 @@ def finite_prediction(x_pred: np.ndarray, x0: np.ndarray, status: str) -> tuple[
     return np.tile(
         np.asarray(x0, dtype=float), (x_pred.shape[0], 1)
     ), f"{status}; prediction not finite, x0 held"
+
+
+def subsystem_agent(name: str, params: RobotParams, settings: MPCSettings) -> SubsystemAgent:
+    """The registry's factory of a distributed-MPC subsystem."""
+    return SubsystemAgent(name, params, settings)
+
+
+def centralised_mpc(name: str, params: RobotParams, settings: MPCSettings) -> CentralisedMPC:
+    """The registry's factory of the centralised NMPC (compiled, as a process runs it)."""
+    return CentralisedMPC(params, settings, compiled=True, name=name)

@@ -134,7 +134,8 @@ class GaussNewtonSQP:
         z = np.clip(np.asarray(z0, dtype=float), lb, ub)
         cost = None
         status, it = "max_iter", 0
-        for it in range(1, self.max_iter + 1):
+        while it < self.max_iter:
+            it += 1
             r, J = (np.asarray(v) for v in self._rj(z, p))  # views of the compiled buffers
             r = r.ravel()
             if cost is None:

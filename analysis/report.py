@@ -310,8 +310,8 @@ def write_report(paths: list[str], out: str | Path) -> Path:
         "",
     ]
     lines += [
-        "## Tracking errors (RMS and max position error over t ≥ %g s, against the reference path)"
-        % SETTLE_TIME_S,
+        "## Tracking errors (RMS and max position error over "
+        f"t ≥ {SETTLE_TIME_S:g} s, against the reference path)",
         "",
     ]
     lines += [
@@ -322,11 +322,14 @@ def write_report(paths: list[str], out: str | Path) -> Path:
         s = r.summary
         outcome = ("diverged / stopped" if r.diverged else "completed") + _recording_note(r)
         lines.append(
-            f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} | {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} | {s['steps']} | {outcome} |"
+            f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} "
+            f"| {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} "
+            f"| {s['steps']} | {outcome} |"
         )
     lines += ["", "## Table 2: computation time per update", ""]
     lines += [
-        "| controller | this project, mean (ms) | p50 (ms) | paper (ms, MATLAB fmincon, i7-10700) |",
+        "| controller | this project, mean (ms) | p50 (ms) "
+        "| paper (ms, MATLAB fmincon, i7-10700) |",
         "|---|---|---|---|",
     ]
     t2 = {}
@@ -336,11 +339,14 @@ def write_report(paths: list[str], out: str | Path) -> Path:
             v = np.asarray(rs[0].per_update_ms)
             t2[c] = float(v.mean())
             lines.append(
-                f"| {c.upper()} | {v.mean():.3f} | {np.median(v):.3f} | {PAPER_TABLE2[c] * 1e3:.1f} |"
+                f"| {c.upper()} | {v.mean():.3f} | {np.median(v):.3f} "
+                f"| {PAPER_TABLE2[c] * 1e3:.1f} |"
             )
     lines += [
         "",
-        "A DMPC update is the five subsystems solving in parallel: per step, the slowest subsystem's solve of each exchange round, summed over the rounds (the initial step, Algorithm 1's centralised solve, is excluded).",
+        "A DMPC update is the five subsystems solving in parallel: per step, the slowest "
+        "subsystem's solve of each exchange round, summed over the rounds (the initial step, "
+        "Algorithm 1's centralised solve, is excluded).",
     ]
     if "cmpc" in t2 and "dmpc" in t2:
         ratio = t2["dmpc"] / t2["cmpc"]
@@ -351,7 +357,9 @@ def write_report(paths: list[str], out: str | Path) -> Path:
         ]
         if ratio > 1.5 * paper:
             lines.append(
-                "This does not reproduce the paper: with a structure-exploiting solver the centralised problem (30 inputs) is cheap, and the cooperative DMPC solves three rounds per step."
+                "This does not reproduce the paper: with a structure-exploiting solver the "
+                "centralised problem (30 inputs) is cheap, and the cooperative DMPC solves "
+                "three rounds per step."
             )
     lines += ["", "## Where this project differs from the paper", ""]
     diffs = []
@@ -364,11 +372,14 @@ def write_report(paths: list[str], out: str | Path) -> Path:
             diffs.append(f"- As in the paper (its Fig. 5), DMPC with N = {n} diverges or stops.")
         elif rms is not None and rms <= GOOD_RMS_M:
             diffs.append(
-                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it tracks, RMS {_cm(rms)}: the controllers track a dynamically feasible target, so a short horizon suffices."
+                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it tracks, "
+                f"RMS {_cm(rms)}: the controllers track a dynamically feasible target, so a "
+                "short horizon suffices."
             )
         else:
             diffs.append(
-                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays bounded but tracks poorly, RMS {_cm(rms)}."
+                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays "
+                f"bounded but tracks poorly, RMS {_cm(rms)}."
             )
     bsc = [r for r in base if r.controller == "bsc"]
     mpc = [r for r in base if r.controller in ("dmpc", "cmpc")]
@@ -377,12 +388,15 @@ def write_report(paths: list[str], out: str | Path) -> Path:
             bsc[0].summary["rms_position_error_m"] > r.summary["rms_position_error_m"] for r in mpc
         )
         diffs.append(
-            f"- BSC is {'worse than' if worse else 'not worse than'} both MPCs without disturbance ({_cm(bsc[0].summary['rms_position_error_m'])}), {'as' if worse else 'unlike'} in the paper."
+            f"- BSC is {'worse than' if worse else 'not worse than'} both MPCs without "
+            f"disturbance ({_cm(bsc[0].summary['rms_position_error_m'])}), "
+            f"{'as' if worse else 'unlike'} in the paper."
         )
     for r in dist:
         if r.controller in ("dmpc", "cmpc"):
             diffs.append(
-                f"- With the paper's disturbance {r.controller.upper()} stays at {_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator)."
+                f"- With the paper's disturbance {r.controller.upper()} stays at "
+                f"{_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator)."
             )
     lines += diffs or ["- (no comparison runs given)"]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]

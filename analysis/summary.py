@@ -97,7 +97,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
     solve = defaultdict(list)
     plans_per_ctrl = defaultdict(int)
     seen = set()
-    for topic, log_ns, pub_ns, msg in records:
+    for topic, _log_ns, _pub_ns, msg in records:
         if not isinstance(msg, dict):
             continue
         kind = topic.split("/")[2] if topic.count("/") >= 2 else topic
@@ -220,9 +220,12 @@ def format_table(summary: dict) -> str:
     lines = [
         f"controller        {summary['controller']}",
         f"steps             {summary['steps']}",
-        f"RMS position err  {f(summary['rms_position_error_m'], 100, ' cm')}   (t >= {SETTLE_TIME_S:g} s, against the reference path)",
+        f"RMS position err  {f(summary['rms_position_error_m'], 100, ' cm')}   "
+        f"(t >= {SETTLE_TIME_S:g} s, against the reference path)",
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
-        f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
+        f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  "
+        f"p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  "
+        f"max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
         *(
             [
@@ -256,7 +259,8 @@ def format_table(summary: dict) -> str:
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]
     lines += [
-        f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  max {f(s['max'], 1, ' ms')}"
+        f"  {n:<15} p50 {f(s['p50'], 1, ' ms')}  p99 {f(s['p99'], 1, ' ms')}  "
+        f"max {f(s['max'], 1, ' ms')}"
         for n, s in summary["solve_ms"].items()
     ]
     lines.append(f"recording         {summary['mcap']}")

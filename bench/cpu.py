@@ -78,8 +78,9 @@ def speed_reference(repeats: int = 300) -> dict:
 def describe_reference(ref: dict) -> str:
     """One line for the top of a benchmark's output."""
     return (
-        f"**CPU-speed reference** (to scale these figures to another machine or day): a fixed compiled heave solve "
-        f"{ref['solve_ms']:.3f} ms, a fixed Python loop {ref['python_ms']:.2f} ms (medians; 1-min load {ref['load_1min']})"
+        "**CPU-speed reference** (to scale these figures to another machine or day): "
+        f"a fixed compiled heave solve {ref['solve_ms']:.3f} ms, a fixed Python loop "
+        f"{ref['python_ms']:.2f} ms (medians; 1-min load {ref['load_1min']})"
     )
 
 
@@ -344,7 +345,10 @@ def main(argv=None) -> int:
         return 0
     ap = argparse.ArgumentParser(
         prog="python -m bench.cpu",
-        description="Zenoh's CPU per message: publisher, router and subscriber, three processes on loopback.",
+        description=(
+            "Zenoh's CPU per message: publisher, router and subscriber, "
+            "three processes on loopback."
+        ),
     )
     ap.add_argument("--messages", type=int, default=2000, help="messages to send (default 2000)")
     ap.add_argument("--rate", type=float, default=1000.0, help="messages per second (default 1000)")
@@ -356,7 +360,8 @@ def main(argv=None) -> int:
         ap.error("--messages must be >= 10, --rate > 0 and --size >= 1")
     r = message_cost(a.messages, a.rate, a.size)
     print(
-        f"{r['messages']} messages of {r['size_bytes']} B at {r['rate_hz']:g} Hz ({r['received']} received)"
+        f"{r['messages']} messages of {r['size_bytes']} B at {r['rate_hz']:g} Hz "
+        f"({r['received']} received)"
     )
     for k in ("publisher", "router", "subscriber"):
         print(f"  {k:<10} {r[k + '_us']:6.1f} us of CPU per message")

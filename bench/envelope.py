@@ -63,7 +63,8 @@ def main() -> int:
     p = RobotParams()
     rows = []
     print(
-        "| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s | roll (rad) | pitch (rad) | side-slip (rad) | feasible |"
+        "| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s "
+        "| roll (rad) | pitch (rad) | side-slip (rad) | feasible |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for V, R, Vz in [
@@ -79,7 +80,8 @@ def main() -> int:
         s, phi, th, beta = min_force_fraction(p, V, R, Vz)
         rows.append({"V": V, "R": R, "Vz": Vz, "s": s, "phi": phi, "theta": th, "beta": beta})
         print(
-            f"| {V} | {R} | {Vz} | {s:.2f} | {phi:.2f} | {th:.2f} | {beta:.2f} | {'yes' if s <= 1 else 'no'} |"
+            f"| {V} | {R} | {Vz} | {s:.2f} | {phi:.2f} | {th:.2f} | {beta:.2f} "
+            f"| {'yes' if s <= 1 else 'no'} |"
         )
     if args.json:
         with open(args.json, "w") as fh:

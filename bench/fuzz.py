@@ -82,7 +82,11 @@ MAX_DEPTH = 5000
 def build_parser() -> Parser:
     ap = Parser(
         prog="bench.fuzz",
-        description="Publish seeded garbage on every key of a running run (broken JSON, wrong types and lengths, NaN and infinity, values beyond limits, unknown controllers, replays, duplicates, large messages) and print how many of each were sent.",
+        description=(
+            "Publish seeded garbage on every key of a running run (broken JSON, wrong types "
+            "and lengths, NaN and infinity, values beyond limits, unknown controllers, "
+            "replays, duplicates, large messages) and print how many of each were sent."
+        ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument(
@@ -90,7 +94,10 @@ def build_parser() -> Parser:
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="the run's Zenoh endpoint (launch.py --listen), e.g. tcp/127.0.0.1:7447 (required, repeatable)",
+        help=(
+            "the run's Zenoh endpoint (launch.py --listen), e.g. tcp/127.0.0.1:7447 "
+            "(required, repeatable)"
+        ),
     )
     ap.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/...")
     ap.add_argument("--duration", type=positive_float, default=20.0, help="seconds of fuzzing")
@@ -111,7 +118,10 @@ def build_parser() -> Parser:
         "--heavy-rate",
         type=float,
         default=0.0,
-        help="heavy messages per second: valid JSON, under the size cap, that must be parsed whole to be rejected (0: none)",
+        help=(
+            "heavy messages per second: valid JSON, under the size cap, that must be parsed "
+            "whole to be rejected (0: none)"
+        ),
     )
     ap.add_argument(
         "--heavy-bytes",
@@ -641,7 +651,9 @@ def format_report(rep: dict) -> str:
         + f"  {rep['total']:>6}"
     )
     lines.append(
-        f"sent {rep['total']} messages in {rep['duration_s']:g} s (seed {rep['seed']}); every one but the {sum(rep['copies_by_key'].values())} replays and duplicates is invalid for its key"
+        f"sent {rep['total']} messages in {rep['duration_s']:g} s (seed {rep['seed']}); "
+        f"every one but the {sum(rep['copies_by_key'].values())} replays and duplicates "
+        "is invalid for its key"
     )
     return "\n".join(lines)
 

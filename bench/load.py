@@ -69,7 +69,10 @@ CASES = {
 def build_parser() -> Parser:
     ap = Parser(
         prog="bench.load",
-        description="Realtime runs beside CPU hogs, with and without the scheduling tiers and the publishers' budgets, side by side.",
+        description=(
+            "Realtime runs beside CPU hogs, with and without the scheduling tiers and the "
+            "publishers' budgets, side by side."
+        ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument(
@@ -88,7 +91,10 @@ def build_parser() -> Parser:
         "--cores",
         type=int_in(1, 1024),
         default=None,
-        help="pin this benchmark, its runs and its hogs to the first CORES CPUs (a smaller machine); default: all",
+        help=(
+            "pin this benchmark, its runs and its hogs to the first CORES CPUs "
+            "(a smaller machine); default: all"
+        ),
     )
     ap.add_argument(
         "--only",
@@ -234,7 +240,8 @@ def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
 def table(rows: list[dict], hogs: int) -> str:
     by = {r["case"]: r for r in rows}
     lines = [
-        "| case | misses | worst controller | ratio | safe hold | RMS (t >= 10 s) | step latency p50 / p99 | clock slips | notes |",
+        "| case | misses | worst controller | ratio | safe hold | RMS (t >= 10 s) "
+        "| step latency p50 / p99 | clock slips | notes |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -258,11 +265,15 @@ def table(rows: list[dict], hogs: int) -> str:
             notes.append(f"failed: {r.get('error')}")
         rms = "-" if r["rms_cm"] is None else f"{r['rms_cm']:.2f} cm"
         lines.append(
-            f"| {r['case']} | {r['misses']} | {worst} | {ratio} | {hold} | {rms} | {r['latency_p50']:.1f} / {r['latency_p99']:.1f} ms | {r['clock_slips']} | {'; '.join(notes)} |"
+            f"| {r['case']} | {r['misses']} | {worst} | {ratio} | {hold} | {rms} "
+            f"| {r['latency_p50']:.1f} / {r['latency_p99']:.1f} ms | {r['clock_slips']} "
+            f"| {'; '.join(notes)} |"
         )
     lines.append("")
     lines.append(
-        f"ratio: (misses + 1) against the case named; loaded cases beside {hogs} CPU hog(s) at nice 0; DMPC, helix, ideal model and perfect state, no disturbance, --clock realtime"
+        "ratio: (misses + 1) against the case named; loaded cases beside "
+        f"{hogs} CPU hog(s) at nice 0; DMPC, helix, ideal model and perfect state, "
+        "no disturbance, --clock realtime"
     )
     return "\n".join(lines)
 
@@ -285,8 +296,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 130
     text = (
-        f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, {len(os.sched_getaffinity(0))} of {os.cpu_count()} cores\n{describe_reference(ref)}\n\n"
-        + table(rows, cfg.hogs)
+        f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}, "
+        f"{len(os.sched_getaffinity(0))} of {os.cpu_count()} cores\n"
+        f"{describe_reference(ref)}\n\n" + table(rows, cfg.hogs)
     )
     print(text, flush=True)
     (out / "load.json").write_text(

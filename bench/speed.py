@@ -596,7 +596,12 @@ def rows_solvers(r: dict, jit: bool) -> list:
     fast = "sqp, compiled C" if jit else "sqp, SX (jit=False)"
     out = []
     for name, c in r.items():
-        notes = f"n = {c['n']}; max abs du = {c['max_abs_du']:.2g} ({c['max_abs_du_of_bound'] * 100:.2g} % of the bound); max cost gap J_fast - J_IPOPT = {c['max_cost_gap']:.2g} (median J {c['median_cost']:.2g})"
+        notes = (
+            f"n = {c['n']}; max abs du = {c['max_abs_du']:.2g} "
+            f"({c['max_abs_du_of_bound'] * 100:.2g} % of the bound); "
+            f"max cost gap J_fast - J_IPOPT = {c['max_cost_gap']:.2g} "
+            f"(median J {c['median_cost']:.2g})"
+        )
         out.append(
             row(
                 1,
@@ -633,7 +638,8 @@ def rows_transport(r: dict, launch_s: float, cores: int) -> list:
             ms(r["in_process_controllers_ms"]["p50"]),
             ms(r["in_process_controllers_ms"]["p99"]),
             "",
-            f"plant step k-1 done -> plant step k starts; n = {r['in_process_controllers_ms']['n']}; the 5 agents one after the other",
+            "plant step k-1 done -> plant step k starts; "
+            f"n = {r['in_process_controllers_ms']['n']}; the 5 agents one after the other",
         ),
         row(
             2,
@@ -651,7 +657,8 @@ def rows_transport(r: dict, launch_s: float, cores: int) -> list:
             ms(z.get("p50")),
             ms(z.get("p99")),
             f"Zenoh/one process {num(r['ratio_p50'])}",
-            f"summary step_latency_ms: state sent -> last final plan in, n = {z.get('n')}; 5 agent processes on {cores} cores",
+            "summary step_latency_ms: state sent -> last final plan in, "
+            f"n = {z.get('n')}; 5 agent processes on {cores} cores",
         ),
     ]
 
@@ -688,7 +695,8 @@ def rows_cmpc(r: dict) -> list:
                 f"{c['label']}, N = {N}, {5 * N} decision variables",
                 ms(c["ms"]["p50"]),
                 ms(c["ms"]["p99"]),
-                f"DMPC/CMPC {num(c['ratio_solve_sum'], 2)} (solves), {num(c['ratio_controllers'], 2)} (wall)",
+                f"DMPC/CMPC {num(c['ratio_solve_sum'], 2)} (solves), "
+                f"{num(c['ratio_controllers'], 2)} (wall)",
                 f"warm start: previous solution shifted; status {statuses(c['status'])}",
             )
         )
@@ -746,7 +754,10 @@ def rows_horizon(r: dict, horizon_s: float) -> list:
             if c["p50"] and base["controllers_ms"]["p50"]
             else ""
         )
-        notes = f"solves {ms(h['solve_sum_ms']['p50'])}, {num(h['mean_iterations'], 2)} SQP iterations per solve; {outcome(h['steps'], h['planned_steps'], h['error'])}"
+        notes = (
+            f"solves {ms(h['solve_sum_ms']['p50'])}, {num(h['mean_iterations'], 2)} "
+            f"SQP iterations per solve; {outcome(h['steps'], h['planned_steps'], h['error'])}"
+        )
         out.append(
             row(
                 5,
@@ -774,7 +785,8 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
         )
         ok = "completed" if x["exit"] == 0 else f"failed ({x['exit']}): {x['error']}"
         notes = (
-            f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}"
+            f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), "
+            f"max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}"
             + (f"; {x['reused']}" if x.get("reused") else "")
         )
         out.append(
@@ -823,7 +835,9 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
                     ms(ck["total_ms_per_step"]),
                     "",
                     f"/ {cores} cores = {ms(floor)} floor",
-                    f"step latency p50 {ms(lat.get('p50'))}; wall {ms(ck['wall_ms_per_step'])} per step; {ck['steps']} steps in {ck['window_s']:.1f} s sampled",
+                    f"step latency p50 {ms(lat.get('p50'))}; "
+                    f"wall {ms(ck['wall_ms_per_step'])} per step; "
+                    f"{ck['steps']} steps in {ck['window_s']:.1f} s sampled",
                 )
             )
     m = results["cpu"]["message_cost"]
@@ -836,7 +850,8 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
                 f"{m[who + '_us']:.0f} us",
                 "",
                 "",
-                f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, three processes on loopback (python -m bench.cpu)",
+                f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, "
+                "three processes on loopback (python -m bench.cpu)",
             )
         )
     return out
@@ -849,8 +864,15 @@ def header_lines(machine: dict, cfg: BenchConfig, quick: bool, reference: dict) 
     return [
         f"**Measured:** {time.strftime('%Y-%m-%d %H:%M %Z')}",
         describe_reference(reference),
-        f"**Machine:** {machine['cpu']}, {machine['cores']} cores ({machine['cores_usable']} usable), Python {machine['python']}, casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, eclipse-zenoh {machine['eclipse-zenoh']}); 1-min load average before the run {machine['load_1min_start']}",
-        f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); in-process step times leave out step 0 (it also holds the centralised initialisation)",
+        f"**Machine:** {machine['cpu']}, {machine['cores']} cores "
+        f"({machine['cores_usable']} usable), Python {machine['python']}, "
+        f"casadi {machine['casadi']} (numpy {machine['numpy']}, daqp {machine['daqp']}, "
+        f"eclipse-zenoh {machine['eclipse-zenoh']}); "
+        f"1-min load average before the run {machine['load_1min_start']}",
+        f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; "
+        f"DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, "
+        f"fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); "
+        "in-process step times leave out step 0 (it also holds the centralised initialisation)",
     ]
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.model.allocation import AllocationResult, ThrustAllocator
+from common.model.disturbance import DISTURBANCES, no_disturbance
 from common.model.dynamics import NX, actuated, inverse_dynamics, plant_step_function
 from common.model.params import RobotParams
 
@@ -23,19 +24,6 @@ ATTITUDE_LIMIT = 1.45
 
 class PlantError(RuntimeError):
     """The simulated robot left the model's domain (non-finite state or |theta| ~ pi/2)."""
-
-
-def no_disturbance(t: float) -> np.ndarray:
-    return np.zeros(6)
-
-
-def paper_disturbance(t: float) -> np.ndarray:
-    """Section 5.3: w(t) = [5 sin t, 5 cos t, 5 sin t] N, taken as body-frame forces on
-    surge, sway and heave (the paper does not say which frame)."""
-    return np.array([5 * math.sin(t), 5 * math.cos(t), 5 * math.sin(t), 0.0, 0.0, 0.0])
-
-
-DISTURBANCES = {"none": no_disturbance, "paper": paper_disturbance}
 
 
 def step(

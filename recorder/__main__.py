@@ -1,13 +1,13 @@
-"""The recorder process: ``python -m recorder recorder --robot rov0 --out run.mcap ...``."""
+"""The recorder process: ``python -m recorder recorder --out run.mcap --robot rov0 ...``."""
 
-import sys
+from common.process.lifecycle import process_config, process_parser, run_entry_point
+from recorder.process import run
 
-from recorder.core import config_from_argv, log, main
+DESCRIPTION = "Record every message of a run to MCAP, with the Foxglove topics derived from it."
 
 if __name__ == "__main__":
-    _config = config_from_argv()
-    try:
-        sys.exit(main(_config))
-    except ValueError as _exc:
-        log(f"error: {_exc}")
-        sys.exit(2)
+    parser = process_parser("recorder", DESCRIPTION, ["recorder"])
+    parser.add_argument(
+        "--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)"
+    )
+    run_entry_point("recorder", parser, run, process_config)

@@ -35,19 +35,14 @@ others'.
 
 from __future__ import annotations
 
-import argparse
-import os
 import queue
-import signal
-import sys
 import threading
 import time
-from dataclasses import dataclass
 
 import orjson
 
 from common.bus.admission import Gate
-from common.bus.keys import Keys, check_robot
+from common.bus.keys import Keys
 from common.bus.messages import (
     EVENT,
     OVERSIZE,
@@ -61,35 +56,18 @@ from common.bus.messages import (
 )
 from common.bus.rejections import EVENT_KIND as REJECTED_KIND
 from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
+from common.config import RunConfig
 from common.recording.foxglove import FoxgloveDeriver
 from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
 
 ROLE = "recorder"
-#: seconds recorded after the plant's finished event (the other processes' last events)
-LINGER_S = 1.0
-FLUSH_INTERVAL_S = (
-    0.5  #: no written message stays unflushed longer than this, s (what a SIGKILL loses)
-)
+#: no written message stays unflushed longer than this by default, s (what a SIGKILL loses)
+FLUSH_INTERVAL_S = RunConfig.flush_interval
 #: bytes kept of a payload over its type's cap (and of a large one while the queue is full)
 RECORD_HEAD_BYTES = 1024
 #: bytes of payloads waiting in the queue past which large payloads are truncated too
 MAX_QUEUED_BYTES = 64 * 1024 * 1024
 BACKLOG = "backlog"  #: reason of a payload truncated because the queue was full
-
-
-def log(text: str) -> None:
-    """One line on stderr, prefixed with the role."""
-    print(f"{ROLE}: {text}", file=sys.stderr, flush=True)
-
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    """What ``main`` needs: the robot, the output file and the Zenoh configuration."""
-
-    robot: str
-    out: str
-    zenoh_config: object  #: a zenoh.Config (see common.bus.transport.make_config)
-    flush_interval_s: float = FLUSH_INTERVAL_S
 
 
 class Recorder:
@@ -373,133 +351,3 @@ def _stamp_of(msg, fallback: int) -> int:
     if isinstance(stamp, int) and not isinstance(stamp, bool) and 0 <= stamp < 2**64:
         return stamp
     return fallback
-
-
-# -- the process ----------------------------------------------------------------------------
-class _Stop:
-    """SIGINT/SIGTERM set this instead of raising in the middle of the main loop."""
-
-    def __init__(self):
-        self.event = threading.Event()
-        self.signal_name = None
-
-    def __call__(self, signum, frame):
-        self.signal_name = signal.Signals(signum).name
-        self.event.set()
-
-
-def main(config: RecorderConfig) -> int:
-    """Record until the plant's finished event, SIGINT or SIGTERM; 0 on success.
-
-    Raises ``ValueError`` (one line) if the output file or the Zenoh session cannot be
-    opened."""
-    from common.bus.node import die_with_parent
-    from common.bus.transport import open_session  # zenoh is imported only by the process
-
-    die_with_parent()  # its scheduling tier is launch.py's to set (common.process.priority)
-
-    keys = Keys(config.robot)
-    try:
-        writer = McapRecorderWriter(config.out, metadata=_run_metadata(config))
-    except OSError as exc:
-        raise ValueError(f"cannot create {config.out}: {exc.strerror or exc}") from None
-    stop = _Stop()
-    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    recorder = Recorder(keys, writer, config.flush_interval_s)
-    started = time.monotonic()
-    try:
-        with open_session(config.zenoh_config) as session:
-            subscriber = session.declare_subscriber(keys.all, recorder.on_sample)
-            recorder.start()
-            token = session.liveliness().declare_token(keys.alive(ROLE))
-            log(f"recording {keys.all} to {config.out}")
-            try:
-                while not (stop.event.is_set() or recorder.finished.wait(0.1)):
-                    pass
-                # the others' last words (final counts, faults injected) follow the plant's
-                # finished event within milliseconds: record a moment longer for them
-                if not stop.event.is_set():
-                    stop.event.wait(LINGER_S)
-            finally:
-                token.undeclare()
-                subscriber.undeclare()
-    finally:
-        recorder.stop()
-        finish_error = _finish(writer)
-        for s, h in old_handlers.items():
-            signal.signal(s, h)
-    why = f"on {stop.signal_name}" if stop.signal_name else "on the plant's finished event"
-    if recorder.error is not None or finish_error is not None:
-        log(
-            f"error writing {config.out}: {recorder.error or finish_error!r} ({writer.message_count} messages written)"
-        )
-        return 1
-    log(
-        f"finished {config.out} {why} after {time.monotonic() - started:.1f} s: {writer.message_count} messages written "
-        f"({recorder.received} received, {recorder.invalid} invalid kept, {recorder.truncated} of them cut to their head, {recorder.derived} foxglove); "
-        f"{recorder.flushes} flushes, a message waited at most {recorder.max_flush_lag_s:.2f} s from receipt to flushed"
-    )
-    return 0
-
-
-def _finish(writer: McapRecorderWriter):
-    """Finish the file; the exception if that failed (disk full...), else None."""
-    try:
-        writer.finish()
-    except Exception as exc:  # noqa: BLE001 - reported as one line by main
-        return exc
-    return None
-
-
-def _run_metadata(config: RecorderConfig) -> dict:
-    return {
-        "robot": config.robot,
-        "keys": Keys(config.robot).all,
-        "recorder_start_ns": time.time_ns(),
-    }
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from common.bus.transport import add_zenoh_args
-    from common.process.cli import Parser
-
-    p = Parser(
-        prog=ROLE, description="Record every message of a run to MCAP (with Foxglove topics)."
-    )
-    p.add_argument("role", choices=[ROLE], help="the role name (so ps shows it): recorder")
-    p.add_argument(
-        "--robot", default="rov0", help="robot name: keys dmpc/<robot>/** (default rov0)"
-    )
-    p.add_argument(
-        "--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)"
-    )
-    p.add_argument(
-        "--flush-interval",
-        type=float,
-        default=FLUSH_INTERVAL_S,
-        metavar="S",
-        help=f"flush the MCAP at least this often, s (default {FLUSH_INTERVAL_S})",
-    )
-    add_zenoh_args(p)
-    return p
-
-
-def config_from_argv(argv=None) -> RecorderConfig:
-    """Parse the command line; bad input exits 2 with a one-line message."""
-    from common.bus.transport import config_from_args
-
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        check_robot(args.robot)
-        if not (0.01 <= args.flush_interval <= 1.0):
-            raise ValueError("--flush-interval must be between 0.01 and 1 s")
-        out_dir = os.path.dirname(os.path.abspath(args.out))
-        if not os.path.isdir(out_dir):
-            raise ValueError(f"--out: directory {out_dir} does not exist")
-        if os.path.isdir(args.out):
-            raise ValueError(f"--out: {args.out} is a directory")
-        conf = config_from_args(args)
-    except ValueError as exc:
-        parser.error(str(exc))
-    return RecorderConfig(args.robot, args.out, conf, args.flush_interval)

@@ -30,6 +30,6 @@ def write_csv(path, fn, duration, rate_hz=20.0):
     xyz = fn(t)
     with open(path, "w") as fh:
         fh.write("t,x,y,z\n")
-        for ti, (x, y, z) in zip(t, xyz):
+        for ti, (x, y, z) in zip(t, xyz, strict=True):
             fh.write(f"{ti:.6f},{x:.9f},{y:.9f},{z:.9f}\n")
     return path

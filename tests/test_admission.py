@@ -153,16 +153,16 @@ def test_the_budgets_are_far_above_what_a_legitimate_publisher_sends():
 
 
 def test_an_agent_drops_a_flood_undecoded_and_keeps_every_state_of_the_plant():
-    from agents.__main__ import AgentIO
+    from agents.io import AgentIO
 
     inbox = Inbox()
     io_ = AgentIO("heave", inbox, N)
-    io_.gate = Gate(
+    io_.intake.gate = Gate(
         inbox.reject,
         msgs_per_s=1e9,
         bytes_per_s=100_000,
         clock=Clock(),
-        max_bytes=io_.gate.max_bytes,
+        max_bytes=io_.intake.gate.max_bytes,
     )
     heavy = orjson.dumps(
         {"seq": 1, "t": 0.1, "stamp_ns": 1, "eta": [0.5] * 1700}
@@ -190,8 +190,8 @@ def test_an_agent_drops_a_flood_undecoded_and_keeps_every_state_of_the_plant():
 
 
 def test_a_plan_on_the_key_of_no_peer_is_rejected_before_it_is_decoded():
-    from agents.__main__ import AgentIO
-    from plant.__main__ import PlanBook
+    from agents.io import AgentIO
+    from plant.book import PlanBook
 
     inbox = Inbox()
     io_ = AgentIO("heave", inbox, N)

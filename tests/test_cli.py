@@ -22,7 +22,7 @@ def run(args, timeout=60):
 
 def assert_one_line_error(proc, needle):
     assert proc.returncode == 2, proc.stderr
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     assert needle in lines[0], lines[0]
@@ -123,4 +123,4 @@ def test_process_entry_points_reject_bad_roles(module, role):
         [sys.executable, "-m", module, role], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert len([l for l in proc.stderr.splitlines() if l.strip()]) == 1
+    assert len([line for line in proc.stderr.splitlines() if line.strip()]) == 1

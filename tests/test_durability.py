@@ -239,7 +239,8 @@ class LaunchRun:
             wait_for(lambda: len(self.states) >= n or self.popen.poll() is not None, timeout, 0.01)
             and len(self.states) >= n
         ), (
-            f"{len(self.states)} states seen; launch exit {self.popen.poll()}: {self.stderr()[-2000:]}"
+            f"{len(self.states)} states seen; launch exit {self.popen.poll()}: "
+            f"{self.stderr()[-2000:]}"
         )
         self.note_sessions()
 
@@ -347,14 +348,17 @@ def test_sigkill_of_the_recorder_keeps_every_flushed_message_and_report_reads_it
         if t <= r["t_kill"] - FLUSH_INTERVAL_S - RECORDER_LAG_ALLOWANCE_S
     ]
     assert old_enough and seqs[-1] >= max(old_enough), (
-        f"last recovered step {seqs[-1]}, but step {max(old_enough)} was seen more than {FLUSH_INTERVAL_S + RECORDER_LAG_ALLOWANCE_S:g} s before the kill"
+        f"last recovered step {seqs[-1]}, but step {max(old_enough)} was seen more than "
+        f"{FLUSH_INTERVAL_S + RECORDER_LAG_ALLOWANCE_S:g} s before the kill"
     )
     # what the kill lost, measured: states seen before the kill that are not in the file
     last_seen, _ = max(r["seen_at_kill"])
     first_lost_t = min((t for s, t in r["seen_at_kill"] if s > seqs[-1]), default=r["t_kill"])
     print(
-        f"\nSIGKILL of the recorder at step {last_seen}: {len(seqs)} states recovered (0..{seqs[-1]}), {last_seen - seqs[-1]} lost; "
-        f"the oldest lost state was seen {r['t_kill'] - first_lost_t:.2f} s before the kill; {len(rec.entries)} messages recovered in all"
+        f"\nSIGKILL of the recorder at step {last_seen}: {len(seqs)} states recovered "
+        f"(0..{seqs[-1]}), {last_seen - seqs[-1]} lost; "
+        f"the oldest lost state was seen {r['t_kill'] - first_lost_t:.2f} s before the kill; "
+        f"{len(rec.entries)} messages recovered in all"
     )
     # the summary (whatever the run's outcome) lists the killed segment as it was read
     s = load_summary(run.out)
@@ -455,7 +459,8 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
         assert wait_for(lambda: not run.left(), STOP_WITHIN_S + 5, 0.05), run.left()
         t_gone = time.monotonic() - t0
         print(
-            f"\nCtrl-C ({target}, {clock}): launch.py exited after {t_exit:.2f} s, every process gone after {t_gone:.2f} s"
+            f"\nCtrl-C ({target}, {clock}): launch.py exited after {t_exit:.2f} s, "
+            f"every process gone after {t_gone:.2f} s"
         )
         assert code == 130, run.stderr()[-2000:]
         assert t_gone <= STOP_WITHIN_S, f"processes gone {t_gone:.2f} s after SIGINT"

@@ -376,10 +376,10 @@ def test_each_held_controller_keeps_the_pose_of_its_own_hold():
 def test_a_late_peer_is_waited_for_again_soon_then_every_few_seconds():
     """A peer late at a wait is waited for again 1, 2, 4, ..., 32 steps later, then every
     32: a slow peer is back the step after; a hung one costs 14 waits in 300 steps, not 300."""
-    from agents.__main__ import READMIT_EVERY, readmission_due
+    from agents.rounds import READMIT_EVERY, readmission_due
 
     due = [d for d in range(0, 301) if readmission_due(d)]
     assert due[:6] == [1, 2, 4, 8, 16, 32] and all(
-        b - a <= READMIT_EVERY for a, b in zip(due, due[1:])
+        b - a <= READMIT_EVERY for a, b in zip(due, due[1:], strict=False)
     )
     assert len(due) == 14 and not readmission_due(0) and not readmission_due(3)

@@ -25,16 +25,17 @@ from e2e import ROOT, load_summary
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.__main__ import AgentIO
+from agents.io import AgentIO
 from analysis.summary import format_table, rejected_messages, summarise
 from common.bus import messages as M
 from common.bus.keys import CONTROLLERS, Keys
 from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
 from common.bus.rejections import RejectionReporter
 from common.bus.transport import Inbox
+from common.control import registry
 from common.model.params import DT, RobotParams
 from common.recording.mcap_io import McapRecorderWriter, read_recording
-from plant.__main__ import PlanBook
+from plant.book import PlanBook
 from recorder.core import RECORD_HEAD_BYTES, Recorder
 
 KEYS = Keys("rov0")
@@ -281,14 +282,13 @@ def valid_messages(draw):
         }
     elif name == "plan":
         c = draw(st.sampled_from(CONTROLLERS))
-        i = M._SUBSYSTEM_INPUT.get(c)
-        u = (
-            [vec(5, 5) for _ in range(N)]
-            if c == "cmpc"
-            else vec(5, 5)
-            if c == "bsc"
-            else vec(N, M.TAU_MAX[i])
-        )
+        ctrl = registry.controller(c)
+        shape = ctrl.plan_shape(N)
+        bound = [M.TAU_MAX[j] for j in ctrl.inputs]
+        u = vec(shape[0], bound[0]) if len(shape) == 1 and len(ctrl.inputs) == 1 else None
+        if u is None:  # several inputs: one sample or N of them, each within its limits
+            row = lambda: [draw(st.floats(-b, b)) for b in bound]  # noqa: E731
+            u = row() if len(shape) == 1 else [row() for _ in range(N)]
         msg = {
             "seq": k,
             "t": k * DT,
@@ -448,9 +448,10 @@ def test_plan_book_never_raises_and_files_or_counts_once(payload, name):
 
 def test_plan_book_replays_duplicates_and_the_future():
     b = book()
-    send = lambda m, name=None: b.on_plan(
-        Sample(KEYS.plan(name or m["controller"]), PLAN.encode(m))
-    )  # noqa: E731
+
+    def send(m, name=None):
+        return b.on_plan(Sample(KEYS.plan(name or m["controller"]), PLAN.encode(m)))
+
     b.complete(5)  # the plant is at step 5
     send(plan(5, "heave"))
     assert b.inbox.get(("plan", 5, "heave")) is not None
@@ -553,11 +554,15 @@ def test_agent_callbacks_never_raise_and_file_or_count_once(which, payload):
 
 def test_agent_replays_duplicates_restart_and_resends():
     io = agent("surge")
-    put = lambda key, m: getattr(io, CALLBACKS[key][1])(
-        Sample(
-            KEYS.plan(m["controller"]) if key == "plan" else CALLBACKS[key][0], TYPES[key].encode(m)
+
+    def put(key, m):
+        return getattr(io, CALLBACKS[key][1])(
+            Sample(
+                KEYS.plan(m["controller"]) if key == "plan" else CALLBACKS[key][0],
+                TYPES[key].encode(m),
+            )
         )
-    )  # noqa: E731
+
     for k in range(6):
         put("reference", reference(k))
         put("state", state(k))
@@ -662,15 +667,17 @@ def test_rejected_keys_are_bounded():
 
 
 def test_summary_takes_the_last_counts_of_each_process():
-    ev = lambda src, data, kind="rejected": {
-        "seq": 0,
-        "t": 0.0,
-        "source": src,
-        "level": "warning",
-        "kind": kind,
-        "text": "",
-        "data": data,
-    }  # noqa: E731
+    def ev(src, data, kind="rejected"):
+        return {
+            "seq": 0,
+            "t": 0.0,
+            "source": src,
+            "level": "warning",
+            "kind": kind,
+            "text": "",
+            "data": data,
+        }
+
     events = [
         ev("plant", {"total": 2, "by_reason": {"json": 2}, "by_key": {"k/plan/a": 2}}),
         ev("surge", {"total": 1, "by_reason": {"limit": 1}, "by_key": {"k/state": 1}}),
@@ -701,7 +708,7 @@ def test_summary_takes_the_last_counts_of_each_process():
     assert "rejected msgs" not in format_table(summarise([], "dmpc", "x.mcap"))
 
 
-# -- the recorder ------------------------------------------------------------------------------------
+# -- the recorder ----------------------------------------------------------------------------------
 def test_recorder_keeps_invalid_payloads_cuts_oversized_ones_and_counts_them(tmp_path):
     out = tmp_path / "r.mcap"
     rec = Recorder(KEYS, McapRecorderWriter(str(out)), flush_interval_s=0.1)
@@ -815,7 +822,7 @@ def test_fuzz_garbage_is_invalid_for_every_decoder():
     assert n > 300 and fz.gave_up < 5
 
 
-# -- end to end --------------------------------------------------------------------------------------
+# -- end to end ------------------------------------------------------------------------------------
 def fuzz_the_run(run, *fuzz_args: str) -> None:
     """Driver of a fuzzed background run: once the plant has started (seen on a session of
     our own), bench.fuzz with ``fuzz_args`` through the run's --listen endpoint."""
@@ -898,7 +905,10 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     fz = json.loads(run.data["fuzz_json"].read_text())
     s = load_summary(out)
     print(
-        f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms"
+        f"\nwall {wall:.1f} s; fuzzer sent {fz['total']} ({fz['by_category']}); "
+        f"rejected {s['rejected_messages']['total']} {s['rejected_messages']['by_reason']}; "
+        f"RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; "
+        f"step latency p50 {s['step_latency_ms']['p50']:.1f} ms"
     )
     print(json.dumps({src: p["total"] for src, p in s["rejected_messages"]["by_process"].items()}))
 
@@ -1023,7 +1033,10 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     s = load_summary(run.out)
     rej = s["rejected_messages"]["by_process"]
     print(
-        f"\nflood of {fz['total']} heavy messages; RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; step latency p50 {s['step_latency_ms']['p50']:.1f} ms p99 {s['step_latency_ms']['p99']:.1f} ms"
+        f"\nflood of {fz['total']} heavy messages; "
+        f"RMS {s['rms_position_error_m'] * 100:.2f} cm; {s['deadline_misses']} deadline misses; "
+        f"step latency p50 {s['step_latency_ms']['p50']:.1f} ms "
+        f"p99 {s['step_latency_ms']['p99']:.1f} ms"
     )
     print(json.dumps({src: p["by_reason"] for src, p in rej.items()}))
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []

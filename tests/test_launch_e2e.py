@@ -183,7 +183,7 @@ def test_a_dying_agent_beyond_its_restarts_ends_the_run_with_a_clear_error(tmp_p
             p.kill()
             p.wait()
     assert p.returncode == 1
-    last = [l for l in err.splitlines() if l.startswith("launch.py: error")]
+    last = [line for line in err.splitlines() if line.startswith("launch.py: error")]
     assert last and "yaw killed by SIGKILL" in last[-1] and "--restarts 0 used up" in last[-1]
     assert "Traceback" not in err
     assert wait_no_processes(port) == []
@@ -216,7 +216,7 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     err_file.seek(0)
     err = err_file.read()
     assert p.returncode == 1
-    last = [l for l in err.splitlines() if l.startswith("launch.py: error")]
+    last = [line for line in err.splitlines() if line.startswith("launch.py: error")]
     assert last and "no plan from pitch" in last[-1], err[-2000:]
     assert wait_no_processes(port) == []
     rec = read_recording(str(out / "run.mcap"))

@@ -21,7 +21,8 @@ from common.reference.path import HelixPath, kinematic_reference
 P = RobotParams()
 
 
-# -- an independent NumPy oracle, written from the paper's equations (signs restored), not from common/model/dynamics.py ----------
+# -- an independent NumPy oracle, written from the paper's equations (signs restored),
+#    not from common/model/dynamics.py -------------------------------------------------------------
 def numpy_xdot(p: RobotParams, x, tau):
     x = np.asarray(x, float)
     ph, th, ps = x[3:6]
@@ -178,7 +179,7 @@ def test_helix_kinematic_reference_satisfies_the_kinematics():
     kin = np.array(
         [
             np.asarray(f(np.concatenate([e, n]), np.zeros(6))).ravel()[:6]
-            for e, n in zip(eta[::50], nu[::50])
+            for e, n in zip(eta[::50], nu[::50], strict=True)
         ]
     )
     assert_allclose(kin[:, :3], vel[::50], atol=1e-12)

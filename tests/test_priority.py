@@ -160,7 +160,10 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
 def test_the_background_tier_only_ever_lowers_a_process():
     """launch.py report puts itself in the background tier (nice 10); a process that was
     already lower stays where it was."""
-    code = "import os; from common.process import priority; priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
+    code = (
+        "import os; from common.process import priority; "
+        "priority.lower_to(priority.BACKGROUND_NICE); print(os.getpriority(os.PRIO_PROCESS, 0))"
+    )
     base = os.getpriority(os.PRIO_PROCESS, 0)
     for start in (0, 15):  # nice -n is relative to ours
         out = subprocess.run(

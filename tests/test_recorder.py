@@ -72,12 +72,12 @@ def finish_and_wait(session, proc) -> tuple[int, str]:
     session.put(KEYS.event, event_payload("finished"), congestion_control=BLOCK)
     try:
         _, err = proc.communicate(timeout=WAIT_S)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired as exc:
         proc.kill()
         _, err = proc.communicate(timeout=WAIT_S)
         raise AssertionError(
             f"recorder did not exit within {WAIT_S} s of the finished event: {err[-2000:]}"
-        )
+        ) from exc
     return proc.returncode, err
 
 
@@ -89,7 +89,7 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     lines = err.strip().splitlines()
     assert (
         len(lines) == 2
-        and lines[0].startswith("recorder: recording dmpc/rov0/**")
+        and lines[0].startswith("[recorder] recording dmpc/rov0/**")
         and "finished" in lines[1]
     )
     assert "Traceback" not in err
@@ -100,7 +100,7 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     # every message, in publish order (one publisher, one route: FIFO), bytes unchanged
     assert [(e.topic, e.raw) for e in bus[:-1]] == [(k, p) for k, p, _, _ in sent]
     assert bus[-1].data["kind"] == "finished"
-    for e, (_, payload, before, after) in zip(bus, sent):
+    for e, (_, payload, before, _after) in zip(bus, sent, strict=False):
         assert before <= e.log_time  # log_time is the receive time
         assert e.log_time <= time.time_ns()
         data = e.data if isinstance(e.data, dict) else {}

@@ -1,1 +1,2 @@
-"""The bus: key expressions, message types and their codec, Zenoh sessions, nodes, admission, faults, rejections."""
+"""The bus: key expressions, message types and their codec, Zenoh sessions, nodes,
+admission, faults and rejections."""

@@ -70,7 +70,8 @@ def parse_faults(spec: str | None) -> list[FaultRule]:
             name, eq, value = item.strip().partition("=")
             if name not in KINDS or not eq:
                 raise ValueError(
-                    f"--faults: unknown fault {item.strip()!r} (expected one of {', '.join(KINDS)} with =P)"
+                    f"--faults: unknown fault {item.strip()!r} "
+                    f"(expected one of {', '.join(KINDS)} with =P)"
                 )
             if name == "delay" and "@" in value:
                 value, _, steps = value.partition("@")

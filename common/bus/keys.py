@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import re
 
+from common.control.registry import NAMES as CONTROLLERS
+
 PREFIX = "dmpc"
-CONTROLLERS = ("surge", "heave", "roll", "pitch", "yaw", "cmpc", "bsc")
+
 ROLES = ("plant", "recorder") + CONTROLLERS
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
@@ -42,7 +44,12 @@ class Keys:
         return f"{self.root}/alive/{role}"
 
     def role_of_alive(self, key: str) -> str:
-        return str(key).rsplit("/", 1)[-1]
+        return parse_key(key)[1] or ""
+
+    def parse(self, key) -> tuple[str | None, str | None]:
+        """(kind, name) of a key of this run: ("plan", "heave") for plan/heave, ("state",
+        None) for state; (None, None) for a key that is not one of the run's."""
+        return parse_key(key, self.root)
 
 
 class FoxgloveTopics:
@@ -63,3 +70,14 @@ class FoxgloveTopics:
             f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
         )
         self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link
+
+
+def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:
+    """The one topic parser: (kind, name) of ``dmpc/<robot>/<kind>[/<name>]`` (under
+    ``root`` if given); (None, None) for anything else."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != PREFIX:
+        return None, None
+    if root is not None and "/".join(parts[:2]) != root:
+        return None, None
+    return parts[2], ("/".join(parts[3:]) if len(parts) > 3 else None)

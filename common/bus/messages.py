@@ -6,13 +6,13 @@ time, s) and ``stamp_ns`` (the sender's wall clock when sent, ns since the Unix 
 reason, so nothing malformed (wrong type or length, NaN, infinity) reaches a controller or
 the plant.
 
-Hostile input (docs/failures.md, "Hostile and malformed input"): ``decode`` checks the payload's size
-before parsing it (``max_bytes``: ``MAX_PAYLOAD_BYTES``, or ``MAX_PATH_PAYLOAD_BYTES`` for
-the one-off ``path``), then JSON, then every field: its JSON type (``true`` is not a
-number, not even inside an array), its shape, finiteness and its limits (``F.bound``:
-generous physical bounds a legitimate sender never reaches, e.g. thrusts within the
-thrusters' limits, attitude within the model's domain), and that a step's ``t`` is
-``seq * DT``. Every ``MessageError`` carries a short, stable ``reason`` (one of
+Hostile input (docs/failures.md, "Hostile and malformed input"): ``decode`` checks the
+payload's size before parsing it (``max_bytes``: ``MAX_PAYLOAD_BYTES``, or
+``MAX_PATH_PAYLOAD_BYTES`` for the one-off ``path``), then JSON, then every field: its JSON
+type (``true`` is not a number, not even inside an array), its shape, finiteness and its
+limits (``F.bound``: generous physical bounds a legitimate sender never reaches, e.g.
+thrusts within the thrusters' limits, attitude within the model's domain), and that a
+step's ``t`` is ``seq * DT``. Every ``MessageError`` carries a short, stable ``reason`` (one of
 ``REASONS``); the receivers add the reasons that need context (unknown controller, stale or
 duplicate ``seq``) and count rejections by these codes, so that counts add up across
 processes (summary.json ``rejected_messages``).
@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import orjson
 
-from common.bus.keys import CONTROLLERS
+from common.bus.keys import parse_key
+from common.control import registry
 from common.model.params import DT, RobotParams
 
 # -- reasons a message is rejected (contract: the keys of summary.json rejected_messages) ---
@@ -222,31 +223,24 @@ class MessageType:
                 f"{self.name}: t = {msg['t']:.9g} s is not seq * {DT:g} s (seq {msg['seq']})", TIME
             )
         if self is PLAN:
-            if msg["controller"] not in CONTROLLERS:
+            if msg["controller"] not in registry.BY_NAME:
                 raise MessageError(
                     f"plan: unknown controller {msg['controller'][:64]!r}", UNKNOWN_CONTROLLER
                 )
             _check_plan_inputs(msg["controller"], msg["u"])
 
 
-#: the input [X, Z, K, M, N] that each subsystem controller decides
-_SUBSYSTEM_INPUT = {"surge": 0, "heave": 1, "roll": 2, "pitch": 3, "yaw": 4}
-
-
 def _check_plan_inputs(controller: str, u) -> None:
-    """A plan's ``u`` for its controller: 1..1000 numbers (a subsystem), rows of 5 (cmpc) or
-    5 numbers (bsc), within the limits of the inputs it decides. The receivers check the
-    horizon N besides."""
+    """A plan's ``u`` for its controller (``common.control.registry``): 1..1000 samples
+    over the horizon, or one sample, of the inputs it decides, within their limits. The
+    receivers, who know the run's horizon N, check it besides."""
+    c = registry.BY_NAME[controller]
     if not isinstance(u, list):
         raise MessageError("plan.u: expected a list", TYPE)
     if not 1 <= len(u) <= 1000:
         raise MessageError("plan.u: expected 1 to 1000 samples", SHAPE)
-    if controller == "cmpc":
-        number_array("plan.u", u, (len(u), 5), TAU_MAX)
-    elif controller == "bsc":
-        number_array("plan.u", u, (5,), TAU_MAX)
-    else:
-        number_array("plan.u", u, (len(u),), TAU_MAX[_SUBSYSTEM_INPUT[controller]])
+    shape = c.plan_shape(len(u)) if c.plan == registry.HORIZON else c.plan_shape(0)
+    number_array("plan.u", u, shape, [TAU_MAX[i] for i in c.inputs])
 
 
 def _non_finite_json(payload, exc) -> bool:
@@ -432,7 +426,9 @@ PLAN = MessageType(
         F(
             "u",
             "any",
-            "inputs over the horizon: N numbers (subsystem), N lists of 5 (cmpc) or 5 numbers (bsc), within the input limits",
+            "inputs over the horizon, in the controller's plan shape (common.control.registry):"
+            " N numbers (one input), N lists (several), or one sample (a control law), within"
+            " the input limits",
         ),
         F("x_pred", "matrix", "predicted 12-state trajectory, N+1 rows", cols=12),
         F("solve_ms", "number", "wall time of the solve, inputs ready to solution, ms"),
@@ -499,7 +495,8 @@ THRUST = MessageType(
         F(
             "fallback",
             "int_map",
-            "controllers whose inputs came from the plant's safe hold this step, their plans run out (1 each)",
+            "controllers whose inputs came from the plant's safe hold this step, their plans "
+            "run out (1 each)",
             required=False,
         ),
     ),
@@ -546,10 +543,10 @@ TYPES = {m.name: m for m in (STATE, REFERENCE, PLAN, THRUST, EVENT, PATH)}
 
 def type_for_key(key: str) -> MessageType | None:
     """The message type published on a run key (None for keys that are not messages)."""
-    parts = str(key).split("/")
-    if len(parts) >= 3 and parts[2] == "plan":
-        return PLAN
-    return TYPES.get(parts[2]) if len(parts) == 3 else None
+    kind, name = parse_key(key)
+    if kind == "plan":
+        return PLAN if name else None
+    return TYPES.get(kind) if name is None else None
 
 
 def horizon_max_bytes(horizon: int) -> int:
@@ -575,8 +572,8 @@ def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
     mtype = mtype or type_for_key(key)
     if mtype is None:
         raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
-    on_key = key.rsplit("/", 1)[-1] if mtype is PLAN else None
-    if on_key is not None and on_key not in CONTROLLERS:
+    on_key = parse_key(key)[1] if mtype is PLAN else None
+    if on_key is not None and on_key not in registry.BY_NAME:
         raise MessageError(
             f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER
         )

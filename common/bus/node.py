@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 
@@ -15,6 +14,7 @@ import zenoh
 from common.bus.faults import FaultInjector
 from common.bus.keys import Keys
 from common.bus.messages import EVENT, MessageError, MessageType
+from common.process.lifecycle import log
 from common.process.priority import become_ready
 
 
@@ -106,7 +106,8 @@ class Node:
         data=None,
         stderr: bool = True,
     ) -> None:
-        """Publish an ``event``; warnings and errors also go to stderr unless ``stderr`` is False."""
+        """Publish an ``event``; warnings and errors also go to stderr unless ``stderr``
+        is False."""
         msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
         if data is not None:
             msg["data"] = data
@@ -159,27 +160,3 @@ class Node:
             except Exception:
                 pass
         self._pubs.clear()
-
-
-def die_with_parent() -> None:
-    """When started by launch.py (DMPC_SUPERVISED=1), ask Linux to SIGTERM this process if
-    launch.py dies, so that not even a SIGKILL of the supervisor leaves orphans."""
-    import os
-    import signal as _signal
-
-    if os.environ.get("DMPC_SUPERVISED") != "1" or not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        PR_SET_PDEATHSIG = 1
-        libc.prctl(PR_SET_PDEATHSIG, int(_signal.SIGTERM), 0, 0, 0)
-        if os.getppid() == 1:  # the parent died before prctl took effect
-            os.kill(os.getpid(), _signal.SIGTERM)
-    except OSError:
-        pass
-
-
-def log(role: str, text: str) -> None:
-    print(f"[{role}] {text}", file=sys.stderr, flush=True)

@@ -27,7 +27,8 @@ def describe(counts: dict) -> str:
     reasons = ", ".join(
         f"{r} {n}" for r, n in sorted(counts["by_reason"].items(), key=lambda kv: (-kv[1], kv[0]))
     )
-    return f"rejected {counts['total']} message{'s' if counts['total'] != 1 else ''} so far ({reasons})"
+    n = counts["total"]
+    return f"rejected {n} message{'s' if n != 1 else ''} so far ({reasons})"
 
 
 class RejectionReporter:

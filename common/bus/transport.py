@@ -54,16 +54,6 @@ def add_zenoh_args(parser: argparse.ArgumentParser, mode_default: str = "client"
         default=mode_default,
         help=f"Zenoh mode (default {mode_default})",
     )
-    f = parser.add_argument_group("Fault injection (testing aid)")
-    f.add_argument(
-        "--faults",
-        metavar="SPEC",
-        default=None,
-        help="seeded faults on the outgoing messages (of this process; launch.py passes it to the plant and the controllers), e.g. 'plan/*:drop=0.1,delay=0.05@1' (see common/bus/faults.py)",
-    )
-    f.add_argument(
-        "--fault-seed", type=int, default=0, help="seed of the fault injector (default 0)"
-    )
 
 
 def faults_from_args(args, role: str):

@@ -52,7 +52,8 @@ class MPCSettings:
         1  #: RK4 steps per sample in the prediction model (one is accurate to ~1e-5 here)
     )
     formulation: str = "coop"  #: "paper" (Section 4, Algorithm 1) or "coop"
-    rounds: int = 3  #: plan exchanges per step (coop); the paper's scheme uses 1
+    #: plan exchanges per step (coop); the paper's scheme uses 1; None: default_rounds
+    rounds: int | None = None
     mixing: float | None = (
         None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
     )
@@ -63,6 +64,8 @@ class MPCSettings:
     jit: bool = True  #: compile the subsystem problems to C (cached between runs)
 
     def __post_init__(self):
+        if self.rounds is None:
+            object.__setattr__(self, "rounds", default_rounds(self.formulation))
         if self.mixing is None:
             object.__setattr__(self, "mixing", default_mixing(self.formulation, self.horizon))
 
@@ -92,6 +95,12 @@ class MPCSettings:
 
     def with_(self, **kw) -> MPCSettings:
         return replace(self, **kw)
+
+
+def default_rounds(formulation: str) -> int:
+    """The default number of plan exchanges per step: one in the paper's scheme (its
+    Algorithm 1), three in the cooperative one."""
+    return 1 if formulation == "paper" else 3
 
 
 def default_mixing(formulation: str, horizon: int) -> float:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 
 
 class CliError(Exception):
@@ -39,26 +38,20 @@ def int_in(lo: int, hi: int):
     return parse
 
 
+def float_in(lo: float, hi: float):
+    """A parser of a number in [lo, hi]."""
+
+    def parse(text: str) -> float:
+        v = positive_float(text) if lo > 0 else float(text)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number in {lo:g}..{hi:g}, got {text!r}")
+        return v
+
+    return parse
+
+
 def fraction(text: str) -> float:
     v = positive_float(text)
     if v > 1:
         raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
     return v
-
-
-def fail(prog: str, message: str, code: int = 2) -> NoReturn:  # noqa: F821
-    print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
-    sys.exit(code)
-
-
-def run_entry_point(prog: str, parser: argparse.ArgumentParser, main) -> NoReturn:  # noqa: F821
-    """The one shape of every process entry point: parse, run ``main(args)``, turn bad
-    input (ValueError, a one-line message) into exit code 2 and Ctrl-C into 130."""
-    args = parser.parse_args()
-    name = getattr(args, "role", None) or prog
-    try:
-        sys.exit(main(args))
-    except ValueError as exc:
-        fail(name, str(exc))
-    except KeyboardInterrupt:
-        sys.exit(130)

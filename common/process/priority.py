@@ -97,7 +97,10 @@ class Tiers:
     def describe(self) -> str:
         if not self.enabled:
             return "priorities off: every process at the launcher's scheduling"
-        text = f"control tier {self.control.describe()} (plant, controllers, router), recorder {self.record.describe()}, warm-up {self.warmup.describe()}"
+        text = (
+            f"control tier {self.control.describe()} (plant, controllers, router), "
+            f"recorder {self.record.describe()}, warm-up {self.warmup.describe()}"
+        )
         return text + (f" ({self.note})" if self.note else "")
 
 
@@ -175,7 +178,10 @@ def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
         Tier(max(base, RECORD_NICE)),
         Tier(max(base, BACKGROUND_NICE)),
         permitted=False,
-        note=f"no privilege to raise priorities (root or CAP_SYS_NICE): the control tier stays at nice {base}",
+        note=(
+            "no privilege to raise priorities (root or CAP_SYS_NICE): "
+            f"the control tier stays at nice {base}"
+        ),
     )
 
 

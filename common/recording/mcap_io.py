@@ -447,5 +447,8 @@ def read_run(run_dir_or_mcap) -> RunRecording:
     if not paths:
         raise FileNotFoundError(f"no recording at {run_dir_or_mcap}")
     recordings = [read_recording(str(p)) for p in paths]
-    segments = [SegmentInfo(str(p), r.finished, len(r.entries)) for p, r in zip(paths, recordings)]
+    segments = [
+        SegmentInfo(str(p), r.finished, len(r.entries))
+        for p, r in zip(paths, recordings, strict=True)
+    ]
     return RunRecording(segments, recordings)

@@ -1,1 +1,2 @@
-"""References: paths (helix or CSV), the feasible trajectory optimised from a path, the run's target."""
+"""References: paths (helix or CSV), the feasible trajectory optimised from a path, the
+run's target."""

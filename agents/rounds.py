@@ -1,0 +1,48 @@
+"""The exchange-round schedule of the distributed MPC, shared by the processes and the
+in-process loop (``agents.loop``).
+
+In round 0 of step k an agent plans on its peers' final plans of step k - 1 (the paper's
+assumed controls, shifted by one sample); in round r > 0 on their plans of round r - 1 of
+step k. A peer that was late at a wait is not waited for again until its readmission is
+due (``readmission_due``): a slow peer is back a step later, a hung or dead one costs a
+timeout every few seconds, not one a step (which, on a busy machine, carried all the
+others past the realtime deadline).
+"""
+
+from __future__ import annotations
+
+#: readmission waits of a late peer come at most this many steps apart
+READMIT_EVERY = 32
+
+
+def wanted(k: int, r: int, rounds: int, peers) -> list[tuple[int, int, str]]:
+    """The (seq, round, peer) plans round r of step k is built on."""
+    if r == 0:
+        return [(k - 1, rounds - 1, p) for p in peers] if k > 0 else []
+    return [(k, r - 1, p) for p in peers]
+
+
+def readmission_due(steps_absent: int) -> bool:
+    """Whether a peer late at a wait ``steps_absent`` steps ago, and not heard from since, is
+    waited for again this step: 1, 2, 4, ... steps after, then every ``READMIT_EVERY``."""
+    d = steps_absent
+    return d > 0 and ((d & (d - 1) == 0 and d <= READMIT_EVERY) or d % READMIT_EVERY == 0)
+
+
+class LatePeers:
+    """Which peers were late at a wait and have not delivered since (peer -> that step)."""
+
+    def __init__(self):
+        self.absent: dict[str, int] = {}
+
+    def to_wait_for(self, k: int, r: int, want: list) -> list:
+        """The wanted plans worth waiting for: not those of an absent peer, except in
+        round 0 of a step at which its readmission is due."""
+        due = {p for p, since in self.absent.items() if readmission_due(k - since)}
+        return [w for w in want if w[2] not in self.absent or (r == 0 and w[2] in due)]
+
+    def update(self, k: int, late, came) -> None:
+        for p in late:
+            self.absent.setdefault(p, k)
+        for p in came:
+            self.absent.pop(p, None)

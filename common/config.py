@@ -1,0 +1,284 @@
+"""The settings of a run, each declared once, with its default, unit and a one-line doc.
+
+``RunConfig`` is the one place a setting lives. From it come launch.py's flags
+(``add_arguments``), the flags launch.py gives each process it starts (``child_argv``: the
+same flags, so each process parses them with the same parser), ``summary.json``'s
+``config`` and the recording's ``dmpc.config`` metadata (``as_dict``). Settings of scope
+``run`` reach every process; those of scope ``launch`` are launch.py's own. The Zenoh
+flags (where a process listens and connects) are not run settings: each process has its
+own (``common.bus.transport.add_zenoh_args``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+
+from common.bus.faults import parse_faults
+from common.bus.keys import check_robot
+from common.control import registry
+from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing, default_rounds
+from common.model.disturbance import DISTURBANCES
+from common.model.params import DT
+from common.process.cli import float_in, fraction, int_in, positive_float
+
+RUN, LAUNCH = "run", "launch"
+
+
+def setting(default, doc: str, unit: str = "", *, parse=None, choices=None, scope=RUN, **kw):
+    """A field of ``RunConfig``: its default, what it means, its unit, how its flag is read
+    (``parse`` a text -> value function, or ``choices``) and who gets it (``scope``)."""
+    meta = dict(doc=doc, unit=unit, parse=parse, choices=choices, scope=scope, **kw)
+    return field(default=default, metadata=meta)
+
+
+_MPC = MPCSettings  # its field defaults are the defaults of the matching run settings
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every setting of a run (launch.py's flags: ``--name-with-dashes``)."""
+
+    robot: str = setting("rov0", "robot name: every key is dmpc/<robot>/...", parse=check_robot)
+    controller: str = setting(
+        registry.DISTRIBUTED,
+        "control scheme: the distributed MPC, or a baseline in one process",
+        choices=tuple(registry.SCHEMES),
+    )
+    dmpc: str = setting(
+        _MPC.formulation,
+        "DMPC formulation: the paper's (one exchange), or cooperative (several rounds)",
+        choices=("paper", "coop"),
+    )
+    rounds: int | None = setting(
+        None, "plan exchanges per step (unset: 3 coop, 1 paper)", parse=int_in(1, 50)
+    )
+    mixing: float | None = setting(
+        None,
+        "alpha: new plan = alpha solution + (1 - alpha) previous (unset: min(0.5, 3/N) "
+        "coop, 1 paper)",
+        parse=fraction,
+    )
+    weights: str = setting("tuned", "MPC weight set", choices=tuple(sorted(WEIGHT_SETS)))
+    target: str = setting(
+        _MPC.target,
+        "what the controllers track: the feasible trajectory optimised from the path, or the "
+        "paper's kinematic reference",
+        choices=("feasible", "kinematic"),
+    )
+    solver: str = setting(_MPC.solver, "subproblem solver", choices=("sqp", "ipopt"))
+    reference: str = setting("helix", "'helix' or a CSV file with header t,x,y,z (s, m, NED)")
+    duration: float = setting(40.0, "simulated time", "s", parse=positive_float)
+    horizon: int = setting(
+        _MPC.horizon, "prediction horizon N", f"samples of {DT:g} s", parse=int_in(1, 100)
+    )
+    disturbance: str = setting(
+        "none",
+        "disturbance on the robot (the paper's: periodic body-frame forces)",
+        choices=tuple(sorted(DISTURBANCES)),
+    )
+    clock: str = setting(
+        "lockstep",
+        "lockstep: the plant waits for every plan (deterministic); realtime: it ticks every "
+        f"{DT:g} s of wall time and covers a late plan with the previous one, shifted",
+        choices=("lockstep", "realtime"),
+    )
+    deadline: float = setting(
+        0.8,
+        "realtime: fraction of the period after the state by which plans must be in",
+        parse=fraction,
+    )
+    plan_timeout: float = setting(
+        10.0,
+        "lockstep: how long the plant waits for a plan before it fails the run",
+        "s",
+        parse=positive_float,
+    )
+    startup_timeout: float = setting(
+        180.0, "how long to wait for every process to be ready", "s", parse=positive_float
+    )
+    peer_timeout: float | None = setting(
+        None,
+        "how long an agent waits for a peer's plan before it uses the peer's newest, marked "
+        "stale (unset: 5 s lockstep, 0.02 s realtime)",
+        "s",
+        parse=positive_float,
+    )
+    substeps: int = setting(
+        10, "the plant's RK4 sub-steps per control period", parse=int_in(1, 1000)
+    )
+    cache_dir: str | None = setting(
+        None, "cache of feasible references and compiled solvers (unset: the user cache)"
+    )
+    flush_interval: float = setting(
+        0.5,
+        "the recorder flushes the MCAP at least this often (what a SIGKILL loses)",
+        "s",
+        parse=float_in(0.01, 1.0),
+    )
+    faults: str | None = setting(
+        None,
+        "testing aid: seeded faults on the plant's and controllers' outgoing messages, e.g. "
+        "'plan/*:drop=0.1,delay=0.05@1' (docs/failures.md)",
+        metavar="SPEC",
+    )
+    fault_seed: int = setting(0, "seed of the fault injector", parse=int)
+    slow: str | None = setting(
+        None,
+        "testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step",
+        metavar="CONTROLLER:MS:EVERY",
+    )
+    out: str | None = setting(
+        None, "run directory (unset: runs/<timestamp>)", scope=LAUNCH, metavar="DIR"
+    )
+    quiet: bool = setting(False, "no progress bar", scope=LAUNCH)
+    restarts: int = setting(
+        3,
+        "times a controller or the recorder that dies or hangs is restarted before the run fails",
+        parse=int_in(0, 100),
+        scope=LAUNCH,
+    )
+    priorities: str = setting(
+        "on",
+        "scheduling tiers: plant, controllers and router first, the recorder next, a process "
+        "warming up last (docs/realtime.md); off: all at launch.py's",
+        choices=("on", "off"),
+        scope=LAUNCH,
+    )
+    rt_priority: int | None = setting(
+        None,
+        "run the control tier under SCHED_FIFO priority P (needs root or CAP_SYS_NICE)",
+        parse=int_in(1, 99),
+        scope=LAUNCH,
+        metavar="P",
+    )
+
+    # -- values that follow from others (computed here only) ---------------------------
+    @property
+    def exchange_rounds(self) -> int:
+        return self.rounds or default_rounds(self.dmpc)
+
+    @property
+    def mixing_alpha(self) -> float:
+        return self.mixing or default_mixing(self.dmpc, self.horizon)
+
+    @property
+    def peer_wait_s(self) -> float:
+        return self.peer_timeout or (0.02 if self.clock == "realtime" else 5.0)
+
+    @property
+    def controllers(self) -> tuple:
+        """The names of the scheme's controllers (one process each)."""
+        return tuple(c.name for c in registry.scheme(self.controller))
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / DT))
+
+    def mpc_settings(self) -> MPCSettings:
+        """The controllers' MPC settings of this run (validated)."""
+        return MPCSettings(
+            horizon=self.horizon,
+            formulation=self.dmpc,
+            rounds=self.exchange_rounds,
+            mixing=self.mixing_alpha,
+            weights=WEIGHT_SETS[self.weights],
+            target=self.target,
+            solver=self.solver,
+        ).validate()
+
+    def slow_plan(self) -> tuple | None:
+        """``slow`` as (controller, ms, every), or None; ValueError on a bad spec."""
+        return parse_slow(self.slow)
+
+    def validate(self) -> RunConfig:
+        """Check what one flag cannot check alone; ValueError with a one-line reason."""
+        self.slow_plan()
+        parse_faults(self.faults)
+        if self.rt_priority and self.priorities == "off":
+            raise ValueError("--rt-priority needs --priorities on")
+        if self.duration < 10 * DT:
+            raise ValueError(f"--duration must be at least {10 * DT:g} s")
+        return self
+
+    def as_dict(self) -> dict:
+        """Every setting by name (summary.json ``config``, the recording's metadata)."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **kw) -> RunConfig:
+        return dataclasses.replace(self, **kw)
+
+
+FIELDS = dataclasses.fields(RunConfig)
+
+
+def flag(f: dataclasses.Field) -> str:
+    return "--" + f.name.replace("_", "-")
+
+
+def add_arguments(parser: argparse.ArgumentParser, scopes=(RUN, LAUNCH)) -> None:
+    """The flags of the settings of ``scopes``, each with its doc, unit and default."""
+    g = parser.add_argument_group("run settings")
+    for f in FIELDS:
+        m = f.metadata
+        if m["scope"] not in scopes:
+            continue
+        unit = f"; {m['unit']}" if m["unit"] else ""
+        default = "" if f.default is None else f" (default {f.default}{unit})"
+        help_ = (m["doc"] + (default or (f" ({m['unit']})" if m["unit"] else ""))).replace(
+            "%", "%%"
+        )
+        if f.type == "bool":
+            g.add_argument(flag(f), action="store_true", default=f.default, help=help_)
+            continue
+        kw = {"metavar": m["metavar"]} if "metavar" in m else {}
+        kw.update(type=_one_line(m["parse"] or str), choices=m["choices"], default=f.default)
+        g.add_argument(flag(f), help=help_, **kw)
+
+
+def _one_line(parse):
+    """``parse`` with its ValueError's own message as argparse's (one line, exit 2)."""
+
+    def read(text: str):
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    read.__name__ = getattr(parse, "__name__", "value")
+    return read
+
+
+def from_args(args: argparse.Namespace) -> RunConfig:
+    """The RunConfig of parsed flags (settings a parser does not have keep their default)."""
+    return RunConfig(**{f.name: getattr(args, f.name) for f in FIELDS if hasattr(args, f.name)})
+
+
+def child_argv(cfg: RunConfig) -> list[str]:
+    """The flags that give a process started by launch.py the run's settings: every
+    ``run`` setting that differs from its default."""
+    argv = []
+    for f in FIELDS:
+        value = getattr(cfg, f.name)
+        if f.metadata["scope"] != RUN or value == f.default:
+            continue
+        argv += [flag(f)] if f.type == "bool" else [flag(f), str(value)]
+    return argv
+
+
+def parse_slow(text: str | None):
+    """'yaw:90:10' -> ('yaw', 90.0, 10); None -> None; ValueError on anything else."""
+    if not text:
+        return None
+    parts = text.split(":")
+    try:
+        name, ms, every = parts[0], float(parts[1]), int(parts[2])
+    except (IndexError, ValueError):
+        raise ValueError(f"--slow expects CONTROLLER:MS:EVERY, got {text!r}") from None
+    if name not in registry.NAMES or not (ms > 0) or every < 1 or len(parts) != 3:
+        raise ValueError(
+            f"--slow expects CONTROLLER:MS:EVERY with a controller, MS > 0, EVERY >= 1, "
+            f"got {text!r}"
+        )
+    return name, ms, every

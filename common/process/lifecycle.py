@@ -1,0 +1,135 @@
+"""The one lifecycle of every process of a run: parse, configure, open, ready, stop, close.
+
+Each process's ``__main__`` is ``run_entry_point(prog, parser, configure, run)``: parse
+the command line, build its configuration (``configure``: bad input is a one-line error,
+exit code 2), then ``run(config)``. Inside ``run``, ``node_process`` opens the Zenoh
+session and the process's ``Node`` and turns SIGINT and SIGTERM into a ``Stop`` that the
+process's loop sees; on the way out the node and the session are closed, whatever happened.
+Every line a process writes for people is ``log(role, text)``: ``[role] text``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from common.bus.transport import add_zenoh_args, config_from_args, open_session
+
+
+def log(role: str, text: str) -> None:
+    """One line for people on stderr, ``[role] text`` (launch.py shows it as it is)."""
+    print(f"[{role}] {text}", file=sys.stderr, flush=True)
+
+
+class Stop:
+    """Set by SIGINT or SIGTERM (or by the process itself): the process then ends its loop
+    and closes cleanly. ``on_stop`` callbacks run when it is set (e.g. to wake a wait)."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.signal_name: str | None = None
+        self._callbacks = []
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+    def on_stop(self, callback) -> None:
+        self._callbacks.append(callback)
+
+    def set(self, signum=None, frame=None) -> None:
+        if signum is not None:
+            self.signal_name = signal.Signals(signum).name
+        self.event.set()
+        for cb in self._callbacks:
+            cb()
+
+    def wait(self, timeout: float) -> bool:
+        return self.event.wait(timeout)
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """What a process started by launch.py runs with: its role, the run's settings
+    (``common.config.RunConfig``), its Zenoh configuration and its own flags."""
+
+    role: str
+    run: object  #: common.config.RunConfig
+    zenoh: object  #: zenoh.Config
+    args: argparse.Namespace
+
+
+def process_parser(prog: str, description: str, roles) -> argparse.ArgumentParser:
+    """The parser of a process: its role, the run's settings, the Zenoh flags."""
+    from common.config import RUN, add_arguments
+    from common.process.cli import Parser
+
+    ap = Parser(prog=prog, description=description)
+    ap.add_argument("role", choices=tuple(roles), help="the process's role (ps shows it)")
+    add_arguments(ap, scopes=(RUN,))
+    add_zenoh_args(ap)
+    return ap
+
+
+def process_config(args: argparse.Namespace) -> ProcessConfig:
+    """The ProcessConfig of parsed flags; ValueError (one line) on a bad combination."""
+    from common.config import from_args
+
+    run = from_args(args).validate()
+    return ProcessConfig(args.role, run, config_from_args(args), args)
+
+
+@contextmanager
+def node_process(role: str, robot: str, zenoh_config, faults=None):
+    """``with node_process(...) as (node, stop)``: the session and the Node of a process,
+    SIGINT/SIGTERM turned into ``stop``; both closed on the way out."""
+    from common.bus.node import Node
+
+    die_with_parent()
+    stop = Stop()
+    old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with open_session(zenoh_config) as session:
+            node = Node(session, robot, role, faults)
+            try:
+                yield node, stop
+            finally:
+                node.close()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_entry_point(prog: str, parser, run, configure=lambda args: args) -> None:
+    """Parse, configure, run; bad input (ValueError) is one line and exit code 2, Ctrl-C
+    before the process has its own handler is 130."""
+    args = parser.parse_args()
+    name = getattr(args, "role", None) or prog
+    try:
+        sys.exit(run(configure(args)))
+    except ValueError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+def die_with_parent() -> None:
+    """When started by launch.py (DMPC_SUPERVISED=1), ask Linux to SIGTERM this process if
+    launch.py dies, so that not even a SIGKILL of the supervisor leaves orphans."""
+    if os.environ.get("DMPC_SUPERVISED") != "1" or not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() == 1:  # the parent died before prctl took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+    except OSError:
+        pass

@@ -1,0 +1,237 @@
+"""The plant process: the simulated robot in oil, which owns the run's clock.
+
+Every step it publishes ``reference`` and ``state``, waits for the controllers' final
+plans (``plant.clock``), applies what ``plant.core.Coverage`` gives of them (their plans;
+late or missing ones shifted, then the safe hold) through allocation and saturation,
+integrates one period and publishes ``thrust``. A lockstep plan that does not come within
+``--plan-timeout`` ends the run with an error naming the controller furthest behind.
+"""
+
+from __future__ import annotations
+
+import time
+
+from common.bus.messages import PATH, REFERENCE, STATE, THRUST
+from common.bus.transport import Inbox, faults_from_args
+from common.control import registry
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.process.lifecycle import ProcessConfig, log, node_process
+from common.reference.path import load_path
+from common.reference.run import build_run_reference, default_cache_dir
+
+from .book import PlanBook
+from .clock import LockstepClock, RealtimeClock
+from .core import Coverage, PlantError, PlantSimulator
+
+
+def run(config: ProcessConfig) -> int:
+    """Build the reference, wait for the run's processes, step the clock to the end."""
+    cfg = config.run
+    params = RobotParams()
+    path = load_path(cfg.reference)
+    t0 = time.perf_counter()
+    cache = cfg.cache_dir or str(default_cache_dir())
+    ref = build_run_reference(
+        params, path, INITIAL_STATE, DT, cfg.duration, cfg.horizon, cfg.target, cache
+    )
+    took = time.perf_counter() - t0
+    log("plant", f"reference '{path.name}' ({cfg.target}) ready in {took:.1f} s, {ref.steps} steps")
+    sim = PlantSimulator(params, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance)
+    waits = set(cfg.controllers) | {r for r in config.args.wait_for.split(",") if r}
+    with node_process("plant", cfg.robot, config.zenoh, faults_from_args(config.args, "plant")) as (
+        node,
+        stop,
+    ):
+        inbox = Inbox()
+        book = PlanBook(inbox, cfg.controllers, cfg.horizon, params.tau_max, node)
+        try:
+            node.subscribe(node.keys.plan_any, book.on_plan)
+            for key in (node.keys.state, node.keys.reference, node.keys.thrust, node.keys.path):
+                node.publisher(key)
+            node.declare_ready()
+            missing = node.wait_alive(waits, cfg.startup_timeout, lambda: bool(stop))
+            if stop:
+                return 130
+            if missing:
+                text = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
+                node.event("error", text, "error")
+                return 1
+            return Stepper(cfg, node, inbox, book, sim, ref, stop).run()
+        finally:
+            book.close()  # the final rejection counts, before the session closes
+            inbox.close()
+
+
+class Stepper:
+    """The run's steps, from the path to the finished event."""
+
+    def __init__(self, cfg, node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref, stop):
+        self.cfg, self.node, self.inbox, self.book = cfg, node, inbox, book
+        self.sim, self.ref, self.stop, self.keys = sim, ref, stop, node.keys
+        if cfg.clock == "realtime":
+            self.clock = RealtimeClock(inbox, stop, cfg.plan_timeout, cfg.deadline)
+        else:
+            self.clock = LockstepClock(inbox, stop, cfg.plan_timeout)
+        self.controllers = [registry.controller(c) for c in book.controllers]
+        # their plans, shifted plans, then the safe hold
+        self.cover = Coverage(sim.params, registry.inputs_of(book.controllers))
+        self.misses = 0
+        self.holding: set[str] = set()  # controllers under the safe hold
+        self.late: set[str] = set()  # controllers in a run of deadline misses
+
+    def run(self) -> int:
+        K = self.ref.steps
+        self.announce()
+        for k in range(K + 1):
+            self.clock.tick(k, self.node)
+            if self.stop:
+                return self.stopped(k)
+            if k == K:
+                self.publish_inputs(k, final=True)
+                break
+            window, state = self.publish_inputs(k)
+
+            def resend(window=window, state=state):
+                self.node.publish(self.keys.reference, REFERENCE, {**window, "resent": True})
+                self.node.publish(self.keys.state, STATE, {**state, "resent": True})
+
+            self.clock.wait_plans(k, self.book.complete, resend)
+            if self.stop:
+                return self.stopped(k)
+            code = self.apply(k, state)
+            if code is not None:
+                return code
+        rejected = dict(self.inbox.rejected)
+        data = {"steps": K, "deadline_misses": self.misses, "rejected_messages": rejected}
+        text = f"{K} steps done, {self.misses} deadline misses"
+        self.node.event("finished", text, seq=K, t=K * DT, data=data)
+        return 0
+
+    def announce(self) -> None:
+        """The whole path (for display), then the started event."""
+        ref, K, cfg = self.ref, self.ref.steps, self.cfg
+        path = {
+            "seq": 0,
+            "t": 0.0,
+            "points": ref.eta_ref[: K + 1, :3].tolist(),
+            "target_points": ref.x_target[: K + 1, :3].tolist(),
+            "dt": DT,
+        }
+        self.node.publish(self.keys.path, PATH, path)
+        names = self.book.controllers
+        data = {
+            "steps": K,
+            "clock": cfg.clock,
+            "disturbance": cfg.disturbance,
+            "horizon": cfg.horizon,
+            "target": ref.target,
+            "reference": cfg.reference,
+            "controllers": names,
+        }
+        text = f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(names)}"
+        self.node.event("started", text, data=data)
+
+    def stopped(self, k: int) -> int:
+        self.node.event("stopped", f"stopped by signal at step {k}", "warning", k, k * DT)
+        return 130
+
+    def publish_inputs(self, k: int, final: bool = False) -> tuple[dict | None, dict]:
+        """The reference window (not after the last step) and the state of step k."""
+        t, x, ref = k * DT, self.sim.x, self.ref
+        window = None
+        if not final:
+            xr, ur = ref.window(k)
+            msg = {
+                "seq": k,
+                "t": t,
+                "target": ref.target,
+                "x_ref": xr.tolist(),
+                "u_ref": ur.tolist(),
+            }
+            window = self.node.publish(self.keys.reference, REFERENCE, msg)
+        state = {
+            "seq": k,
+            "t": t,
+            "eta": x[:6].tolist(),
+            "nu": x[6:].tolist(),
+            "eta_ref": ref.eta_ref[k].tolist(),
+            "nu_ref": ref.nu_ref[k].tolist(),
+            "final": final,
+        }
+        return window, self.node.publish(self.keys.state, STATE, state)
+
+    def apply(self, k: int, state: dict) -> int | None:
+        """Apply step k's plans (covering missing ones, or failing the run in lockstep);
+        an exit code if the run ends here."""
+        t, x = k * DT, self.sim.x
+        got = {c: self.inbox.get(("plan", k, c)) for c in self.book.controllers}
+        missing = [c for c, p in got.items() if p is None]
+        if missing and not self.clock.timed(k):
+            return self.no_plan(k)
+        samples = {
+            c.name: None if got[c.name] is None else c.samples(got[c.name]["u"])
+            for c in self.controllers
+        }
+        u5, out = self.cover.command(k, x, samples)
+        self.account(k, missing, out)
+        received = [p["_recv_ns"] for p in got.values() if p is not None]
+        plans_in = max(received) if not missing else time.time_ns()  # last in, or the deadline
+        try:
+            res = self.sim.step(u5, t)
+        except PlantError as exc:
+            self.node.event("error", str(exc), "error", k, t)
+            return 1
+        alloc = res.allocation
+        thrust = {
+            "seq": k,
+            "t": t,
+            "u_cmd": u5.tolist(),
+            "thrusts": alloc.thrusts.tolist(),
+            "tau": alloc.tau.tolist(),
+            "disturbance": res.disturbance.tolist(),
+            "saturated": alloc.saturated,
+            "state_stamp_ns": state["stamp_ns"],
+            "plans_in_ns": plans_in,
+            "deadline_miss": {c: 1 for c in missing},
+            "fallback": {c: 1 for c in out},
+            "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None},
+        }
+        self.node.publish(self.keys.thrust, THRUST, thrust)
+        self.book.step_done(k)
+        self.clock.applied(k)
+        return None
+
+    def no_plan(self, k: int) -> int:
+        laggards, rounds = self.book.laggards(k)
+        detail = ", ".join(f"{c} {'none' if r < 0 else f'round {r}'}" for c, r in rounds.items())
+        text = (
+            f"no plan from {', '.join(laggards)} for step {k} within "
+            f"{self.cfg.plan_timeout:g} s (last received: {detail})"
+        )
+        self.node.event("error", text, "error", k, k * DT, data={"rounds": rounds})
+        return 1
+
+    def account(self, k: int, missing: list, out: list) -> None:
+        """Events for the deadline misses, and for the safe hold engaged and released."""
+        t, ev = k * DT, self.node.event
+        for c in missing:
+            self.misses += 1
+            if c in out:
+                covered = "the safe hold (its plans ran out)"
+            else:
+                covered = f"its plan of step {self.cover.last[c][0]} shifted"
+            text = f"{c}: no plan for step {k} by the deadline; applying {covered}"
+            first = c not in self.late  # on stderr once per run of misses
+            self.late.add(c)
+            ev("deadline_miss", text, "warning", k, t, data={"controller": c}, stderr=first)
+        self.late.intersection_update(missing)
+        for c in sorted(set(out) - self.holding):
+            text = (
+                f"{c}: no plan left to apply; the plant's safe hold takes its inputs (hold "
+                "depth, level attitude, heading, brake surge)"
+            )
+            ev("fallback", text, "warning", k, t, data={"controller": c})
+        for c in sorted(self.holding - set(out)):
+            text = f"{c}: plans again, safe hold released for it"
+            ev("recovered", text, "info", k, t, data={"controller": c})
+        self.holding = set(out)

@@ -1,0 +1,93 @@
+"""The recorder process: subscribe to ``dmpc/<robot>/**`` and write it all to one MCAP.
+
+It declares its liveliness token once it records, finishes the file and exits 0 on the
+plant's ``finished`` event (recording ``LINGER_S`` longer for the others' last words),
+on SIGINT and on SIGTERM. The recording's ``dmpc.run`` metadata holds the robot and the
+run's settings (``common.config.RunConfig``), as launch.py passed them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+from common.bus.keys import Keys
+from common.process.lifecycle import ProcessConfig, log, node_process
+from common.recording.mcap_io import McapRecorderWriter
+
+from .core import ROLE, Recorder
+
+#: seconds recorded after the plant's finished event (the other processes' last events)
+LINGER_S = 1.0
+
+
+def check_out(out: str) -> str:
+    """The MCAP file to write; ValueError (one line) if it cannot be."""
+    out_dir = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(out_dir):
+        raise ValueError(f"--out: directory {out_dir} does not exist")
+    if os.path.isdir(out):
+        raise ValueError(f"--out: {out} is a directory")
+    return out
+
+
+def run_metadata(config: ProcessConfig) -> dict:
+    """The recording's metadata (str -> str): the robot, its keys, the run's settings."""
+    cfg = config.run
+    return {
+        "robot": cfg.robot,
+        "keys": Keys(cfg.robot).all,
+        "recorder_start_ns": str(time.time_ns()),
+        "config": json.dumps(cfg.as_dict(), sort_keys=True),
+    }
+
+
+def run(config: ProcessConfig) -> int:
+    """Record until the plant's finished event, SIGINT or SIGTERM; 0 on success."""
+    out = check_out(config.args.out)
+    cfg = config.run
+    try:
+        writer = McapRecorderWriter(out, metadata=run_metadata(config))
+    except OSError as exc:
+        raise ValueError(f"cannot create {out}: {exc.strerror or exc}") from None
+    recorder = Recorder(Keys(cfg.robot), writer, cfg.flush_interval)
+    started = time.monotonic()
+    try:
+        with node_process(ROLE, cfg.robot, config.zenoh) as (node, stop):
+            node.subscribe(node.keys.all, recorder.on_sample)
+            recorder.start()
+            node.declare_ready()
+            log(ROLE, f"recording {node.keys.all} to {out}")
+            while not (stop or recorder.finished.wait(0.1)):
+                pass
+            # the others' last words (final counts, faults injected) follow the plant's
+            # finished event within milliseconds: record a moment longer for them
+            if not stop:
+                stop.wait(LINGER_S)
+            why = f"on {stop.signal_name}" if stop else "on the plant's finished event"
+    finally:
+        recorder.stop()
+        finish_error = finish(writer)
+    if recorder.error is not None or finish_error is not None:
+        error = recorder.error or finish_error
+        log(ROLE, f"error writing {out}: {error!r} ({writer.message_count} messages written)")
+        return 1
+    r = recorder
+    log(
+        ROLE,
+        f"finished {out} {why} after {time.monotonic() - started:.1f} s: "
+        f"{writer.message_count} messages written ({r.received} received, {r.invalid} invalid "
+        f"kept, {r.truncated} of them cut to their head, {r.derived} foxglove); {r.flushes} "
+        f"flushes, a message waited at most {r.max_flush_lag_s:.2f} s from receipt to flushed",
+    )
+    return 0
+
+
+def finish(writer: McapRecorderWriter):
+    """Finish the file; the exception if that failed (disk full...), else None."""
+    try:
+        writer.finish()
+    except Exception as exc:  # noqa: BLE001 - reported as one line by run
+        return exc
+    return None

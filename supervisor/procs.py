@@ -1,0 +1,141 @@
+"""The processes of a run: started in their scheduling tier, their output logged, stopped
+in order (SIGINT, then SIGTERM, then SIGKILL)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.process import priority
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class ProcSpec:
+    role: str
+    argv: list
+    critical: bool = True  #: its failure ends the run (unless it can be restarted)
+    restartable: bool = False  #: launch.py restarts it when it dies or hangs (bounded)
+    #: its scheduling tier once ready (common.process.priority); it warms up below
+    tier: str = "control"
+
+
+@dataclass
+class Proc:
+    spec: ProcSpec
+    popen: subprocess.Popen
+    lines: list = field(default_factory=list)
+
+
+class Supervisor:
+    """Starts, watches and stops the processes of one run."""
+
+    def __init__(self, out_dir: Path, tiers: priority.Tiers):
+        self.procs: dict[str, Proc] = {}
+        self.out_dir = out_dir
+        self.tiers = tiers
+        self.lock = threading.Lock()
+
+    def start(self, spec: ProcSpec, attempt: int = 0) -> None:
+        """Start (attempt 0) or restart (attempt n: its log is appended to) a process: a
+        control-tier process in the warm-up tier, told to take the control tier as it
+        declares itself ready; the recorder in its own tier."""
+        env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
+        env.pop(priority.READY_ENV, None)
+        tiers = self.tiers
+        warm = spec.tier == "control" and tiers.enabled and tiers.permitted
+        if warm:
+            env[priority.READY_ENV] = tiers.control.encode()
+        log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
+        if attempt:
+            log.write(f"--- launch.py: restart {attempt} ---\n")
+        p = subprocess.Popen(
+            spec.argv,
+            cwd=HERE,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            text=True,
+            bufsize=1,
+        )
+        if tiers.enabled:  # before it has started a thread of its own: they inherit it
+            priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
+            tiers.roles[spec.role] = "warmup, then control" if warm else spec.tier
+        proc = Proc(spec, p)
+        self.procs[spec.role] = proc
+        threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
+
+    def _pump(self, proc: Proc, log) -> None:
+        with log:
+            for line in proc.popen.stdout:
+                log.write(line)
+                log.flush()
+                line = line.rstrip("\n")
+                proc.lines.append(line)
+                del proc.lines[:-50]
+                text = line if line.startswith("[") else f"[{proc.spec.role}] {line}"
+                with self.lock:
+                    print(
+                        "\r\033[K" + text if sys.stderr.isatty() else text,
+                        file=sys.stderr,
+                        flush=True,
+                    )
+
+    def failed(self) -> list[tuple[str, int]]:
+        """Critical processes that have exited (role, code)."""
+        return [
+            (r, p.popen.returncode)
+            for r, p in self.procs.items()
+            if p.popen.poll() is not None and p.spec.critical
+        ]
+
+    def wait(self, role: str, timeout: float) -> int | None:
+        try:
+            return self.procs[role].popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, roles=None, grace: float = 3.0) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``grace`` seconds."""
+        procs = [self.procs[r] for r in (roles or list(self.procs)) if r in self.procs]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            alive = [p for p in procs if p.popen.poll() is None]
+            if not alive:
+                return
+            for p in alive:
+                try:
+                    os.killpg(p.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for p in alive:
+                try:
+                    p.popen.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+    def kill(self, role: str) -> None:
+        """SIGKILL a process group at once (a hung process) and reap it."""
+        p = self.procs[role].popen
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def tail(self, role: str, n: int = 3) -> str:
+        lines = [s for s in self.procs[role].lines if s.strip()] if role in self.procs else []
+        return " | ".join(lines[-n:])

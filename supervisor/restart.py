@@ -1,0 +1,121 @@
+"""Bounded restarts of the processes of a run that die or hang."""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import sys
+import time
+from pathlib import Path
+
+from common.bus.node import Node
+from common.model.params import DT
+
+from .procs import Supervisor
+
+#: a process still running this long after its liveliness token went is hung (a process
+#: that ends normally undeclares its token and exits within a fraction of a second), s
+HANG_GRACE_S = 3.0
+
+
+class Restarter:
+    """Bounded restarts of the run's restartable processes (the controllers and the
+    recorder). A process that fails (exits non-zero, or is killed) before the plant has
+    finished is restarted with the same command line (the recorder into the run's next
+    segment, run-<n>.mcap); one whose liveliness token is gone while the process still
+    runs ``HANG_GRACE_S`` later (hung: its Zenoh lease expired) is killed first. A clean
+    exit (code 0) is not restarted. Each restart is an ``event`` (kind ``restart``) on the
+    bus, published once the new process is ready for the recorder, so that the recording
+    says so."""
+
+    def __init__(self, sup: Supervisor, node: Node, limit: int, out: Path):
+        self.sup, self.node, self.limit, self.out = sup, node, limit, out
+        self.count: dict[str, int] = {}
+        self.ready: set[str] = set()  # roles seen alive since their last (re)start
+        self.pending: dict[str, dict] = {}  # role -> restart event waiting for it to be ready
+        self.missing_since: dict[str, float] = {}  # role -> when its token went while it runs
+        # restarted roles whose token has not been seen absent since: the token there may
+        # still be the dead process's, on its way out, not the new one's
+        self.old_token: set[str] = set()
+        self.seq = 0  # the newest step seen on the bus (for the events' seq and t)
+
+    def check(self, restart: bool = True) -> str | None:
+        """One pass (``restart`` False: only publish the pending events); returns an error
+        text when a process is beyond its restarts."""
+        alive = self.node.alive()
+        for role in self.sup.procs:
+            if role not in alive:
+                self.old_token.discard(role)
+            elif role not in self.old_token:  # the token is this process's, not a dead one's
+                self.ready.add(role)
+        for role, proc in list(self.sup.procs.items()):
+            if not proc.spec.restartable or not restart:
+                continue
+            code = proc.popen.poll()
+            gone = code is None and role in self.ready and role not in alive
+            if not gone:
+                self.missing_since.pop(role, None)
+            if (
+                gone
+                and time.monotonic() - self.missing_since.setdefault(role, time.monotonic())
+                > HANG_GRACE_S
+            ):
+                reason = "hung (its liveliness token expired)"
+                self.sup.kill(role)
+            elif code == 0:  # a clean exit: it saw the run's end (or was told to stop)
+                continue
+            elif code is not None:
+                reason = (
+                    f"killed by {signal.Signals(-code).name}"
+                    if code < 0 and -code in signal.valid_signals()
+                    else f"exited with code {code}"
+                )
+            else:
+                continue
+            n = self.count.get(role, 0) + 1
+            if n > self.limit:
+                used = f"--restarts {self.limit} used up ({self.sup.tail(role)})"
+                return f"{role} {reason}; not restarted again: {used}"
+            self.count[role] = n
+            spec = proc.spec
+            if role == "recorder":  # a new segment: the killed one keeps its flushed chunks
+                argv = list(spec.argv)
+                argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
+                spec = dataclasses.replace(spec, argv=argv)
+            self.ready.discard(role)
+            self.old_token.add(role)
+            self.missing_since.pop(role, None)
+            self.sup.start(spec, attempt=n)
+            with self.sup.lock:
+                print(
+                    f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            self.pending[role] = {
+                "role": role,
+                "attempt": n,
+                "limit": self.limit,
+                "reason": reason,
+                "step": self.seq,
+                "wall_ns": time.time_ns(),
+            }
+        for role in [r for r in self.pending if r in self.ready and "recorder" in self.ready]:
+            d = self.pending.pop(role)
+            back = (time.time_ns() - d["wall_ns"]) / 1e9
+            text = (
+                f"{role} {d['reason']} at step {d['step']}; restarted ({d['attempt']} of "
+                f"{d['limit']}), back after {back:.1f} s"
+            )
+            self.node.event(
+                "restart", text, "warning", self.seq, self.seq * DT, data=d, stderr=False
+            )
+        return None
+
+    def flush_events(self, timeout: float = 5.0) -> None:
+        """Before the run ends: wait (bounded) for restarted processes to be ready, so that
+        their restart events reach the recording."""
+        deadline = time.monotonic() + timeout
+        while self.pending and time.monotonic() < deadline:
+            self.check(restart=False)
+            time.sleep(0.05)

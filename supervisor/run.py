@@ -1,0 +1,253 @@
+"""One run, from launch.py: the router, the processes, the watch, the end, the summary.
+
+launch.py runs the Zenoh router of the run (``--listen``; a process on another host joins
+with ``--connect`` to it), starts every process (``supervisor.specs``) in its scheduling
+tier, waits until each has declared its liveliness token, shows progress while the plant
+steps the clock, restarts a controller or the recorder that dies or hangs (bounded),
+stops everything (SIGINT -> SIGTERM -> SIGKILL) and writes ``summary.json`` beside the
+recording, computed from the recording alone.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.bus.intake import Intake
+from common.bus.messages import EVENT, STATE
+from common.bus.transport import Inbox, check_endpoint, free_port, make_config
+from common.config import RunConfig
+from common.model.params import DT, INITIAL_STATE
+from common.process import priority
+from common.process.lifecycle import log, node_process
+from common.reference.path import check_path, load_path
+
+from .procs import HERE, Supervisor
+from .progress import Progress
+from .restart import Restarter
+from .specs import connect_endpoint, process_specs
+
+#: how long the recorder may take to finish after the plant, s
+RECORDER_FINISH_S = 30.0
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """A run's settings and where launch.py's router listens."""
+
+    run: RunConfig
+    listen: tuple
+    connect: tuple
+    zenoh_config: str | None
+    mode: str
+
+    def validate(self) -> LaunchConfig:
+        """Everything checkable before a process starts; ValueError with a one-line reason."""
+        self.run.validate()
+        for ep in self.listen + self.connect:
+            check_endpoint(ep)
+        if self.zenoh_config and not Path(self.zenoh_config).is_file():
+            raise ValueError(f"Zenoh config file not found: {self.zenoh_config}")
+        check_path(load_path(self.run.reference), INITIAL_STATE[:3], self.run.duration)
+        return self
+
+
+def run(config: LaunchConfig) -> int:
+    """The whole run; its exit code (0, 1 on a failed run, 130 when interrupted)."""
+    cfg = config.run
+    # launch.py takes the control tier before its router's threads start (they inherit it)
+    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
+    tiers.roles["launch"] = "control"
+    out = run_directory(cfg.out)
+    listen = list(config.listen) or [f"tcp/127.0.0.1:{free_port()}"]
+    conf = make_config(listen, list(config.connect), config.zenoh_config, config.mode)
+    sup = Supervisor(out, tiers)
+    t_start = time.monotonic()
+    with node_process("launch", cfg.robot, conf) as (node, stop):
+        watch = Watch(cfg, node, sup, out)
+        try:
+            log("launch", f"run directory {out}; Zenoh router on {', '.join(listen)}")
+            log("launch", f"priorities: {tiers.describe()}")
+            for spec in process_specs(cfg, connect_endpoint(listen[0]), out / "run.mcap"):
+                sup.start(spec)
+            watch.until_ready(stop, t_start)
+            watch.until_end(stop)
+        finally:
+            # controllers and plant first, the recorder last so that it records their ends
+            sup.stop([r for r in sup.procs if r != "recorder"])
+            sup.stop(["recorder"], grace=10.0)
+            watch.intake.close()
+    rec = sup.procs.get("recorder")
+    rec_code = rec.popen.returncode if rec is not None else None
+    summarise_run(cfg, out, sup, watch.error, bool(stop), time.monotonic() - t_start)
+    return exit_code(watch.error, bool(stop), rec_code)
+
+
+def run_directory(out: str | None) -> Path:
+    """The run directory (created, with its logs/): ``out`` or runs/<timestamp>."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = Path(out) if out else HERE / "runs" / stamp
+    if path.exists() and (path / "run.mcap").exists():
+        raise ValueError(f"run directory {path} already holds a recording; choose another --out")
+    (path / "logs").mkdir(parents=True, exist_ok=True)
+    return path
+
+
+class Watch:
+    """What launch.py sees of the run: states (progress), events (errors, the end), the
+    processes (exits, hangs, restarts). What it decodes is admitted and counted like every
+    other receiver's (``common.bus.intake``)."""
+
+    def __init__(self, cfg: RunConfig, node, sup: Supervisor, out: Path):
+        self.cfg, self.node, self.sup = cfg, node, sup
+        self.restarter = Restarter(sup, node, cfg.restarts, out)
+        self.progress = Progress(cfg.steps, cfg.quiet)
+        self.error: str | None = None
+        self.finished = False
+        seq = self.restarter
+        self.intake = Intake(Inbox(), None, node, lambda: (seq.seq, seq.seq * DT))
+        node.subscribe(node.keys.state, self.on_state)
+        node.subscribe(node.keys.event, self.on_event)
+
+    def on_state(self, sample) -> None:
+        self.intake.receive(sample, STATE, self._state)
+
+    def _state(self, msg: dict) -> None:
+        self.restarter.seq = max(self.restarter.seq, msg["seq"])
+        self.progress.update(msg["seq"], self.sup.lock)
+
+    def on_event(self, sample) -> None:
+        self.intake.receive(sample, EVENT, self._event)
+
+    def _event(self, msg: dict) -> None:
+        if msg["source"] not in self.sup.procs:  # not one of this run's processes
+            return
+        if msg["level"] == "error" and self.error is None:
+            self.error = f"{msg['source']}: {msg['text']}"
+        if msg["source"] == "plant" and msg["kind"] == "finished":
+            self.finished = True
+            self.intake.close()  # the final counts, while the recorder still records
+
+    def fail(self, text: str | None) -> None:
+        self.error = self.error or text
+
+    def until_ready(self, stop, t_start: float) -> None:
+        """Wait until every process has declared its token (or fails, or Ctrl-C)."""
+        roles, timeout = set(self.sup.procs), self.cfg.startup_timeout
+        missing = self.node.wait_alive(
+            roles, timeout, lambda: bool(stop) or bool(self.sup.failed())
+        )
+        if stop or self.sup.failed():
+            return
+        if missing:
+            self.fail(f"not ready after {timeout:g} s: {', '.join(sorted(missing))}")
+        else:
+            took = time.monotonic() - t_start
+            log("launch", f"all {len(roles)} processes ready after {took:.1f} s")
+
+    def until_end(self, stop) -> None:
+        """Until the plant exits, something fails, or Ctrl-C; then the restart events and
+        the recorder's end."""
+        while self.error is None and not stop:
+            code = self.sup.wait("plant", 0.2)
+            if code is not None:
+                if code != 0:
+                    self.fail(f"plant exited with code {code}: {self.sup.tail('plant')}")
+                break
+            self.check_processes()
+        if not stop:
+            self.restarter.flush_events()
+        if sys.stderr.isatty() and not self.cfg.quiet:
+            print(file=sys.stderr)
+        if self.error is None and not stop and self.sup.wait("recorder", RECORDER_FINISH_S) is None:
+            self.fail(f"recorder did not finish within {RECORDER_FINISH_S:g} s of the plant")
+
+    def check_processes(self) -> None:
+        """Before the plant's finished event, a controller or the recorder that dies or
+        hangs is restarted; after it the others end on their own (code 0)."""
+        if not self.finished:
+            self.fail(self.restarter.check())
+        procs = self.sup.procs
+        for r, c in self.sup.failed():
+            if r == "plant":
+                continue
+            if not procs[r].spec.restartable or (self.finished and c != 0):
+                self.fail(f"{r} exited with code {c}: {self.sup.tail(r)}")
+                return
+
+
+def summarise_run(cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall_s: float):
+    """Summarise the run from its recording (every segment in ``out``: run.mcap, then the
+    run-<n>.mcap of each restarted recorder, each finished or recovered up to its last
+    flush), write summary.json and print the table."""
+    from analysis.summary import format_table, summarise
+    from common.recording.mcap_io import read_run, run_segments
+
+    mcap = out / "run.mcap"
+    if not run_segments(out):
+        print(f"launch.py: no recording in {out}: no summary", file=sys.stderr)
+        return
+    try:
+        run = read_run(out)
+        records = run.messages(valid_only=True)
+        extra = {
+            "dmpc": cfg.dmpc if cfg.controller == "dmpc" else None,
+            "clock": cfg.clock,
+            "reference": cfg.reference,
+            "duration_s": cfg.duration,
+            "horizon": cfg.horizon,
+            "disturbance": cfg.disturbance,
+            "config": cfg.as_dict(),
+            "wall_time_s": wall_s,
+            "interrupted": interrupted,
+            "priorities": sup.tiers.summary(),
+            "error": error,
+            **recording_fields(run, records),
+        }
+        summary = summarise(records, cfg.controller, str(mcap), extra=extra)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        print(format_table(summary), file=sys.stdout, flush=True)
+        if len(run.segments) > 1 or not run.finished:
+            parts = [
+                f"{Path(s.path).name}: {'finished' if s.finished else 'unfinished (recovered)'}, "
+                f"{s.messages} messages"
+                for s in run.segments
+            ]
+            print("recording segments  " + "; ".join(parts), flush=True)
+        print(f"summary: {out / 'summary.json'}", flush=True)
+    except Exception as exc:  # a broken recording must not hide the run's outcome
+        print(f"launch.py: could not summarise {mcap}: {exc}", file=sys.stderr)
+
+
+def exit_code(error: str | None, interrupted: bool, rec_code) -> int:
+    if interrupted:
+        print("launch.py: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    if error:
+        print(f"launch.py: error: {error}", file=sys.stderr)
+        return 1
+    if rec_code not in (0, None):
+        print(f"launch.py: error: recorder exited with code {rec_code}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def recording_fields(run, records) -> dict:
+    """The summary's account of the recording it was computed from: ``recording_segments``
+    [{path, finished, messages}], ``recording_finished`` (every segment finished by its
+    recorder) and ``recording_gaps``: the ranges [first, last] of step numbers with no
+    recorded state between the first and the last recorded one (what a killed recorder
+    lost before its successor started). ``records``: the run's valid messages."""
+    from common.bus.keys import parse_key
+
+    seqs = sorted({m.data["seq"] for m in records if parse_key(m.topic) == ("state", None)})
+    gaps = [[a + 1, b - 1] for a, b in zip(seqs, seqs[1:], strict=False) if b > a + 1]
+    return {
+        "recording_segments": [s.as_dict() for s in run.segments],
+        "recording_finished": run.finished,
+        "recording_gaps": gaps,
+    }

@@ -1,0 +1,38 @@
+"""The command line of every process of a run, generated from its settings."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from common.config import RunConfig, child_argv
+
+from .procs import ProcSpec
+
+PYTHON = sys.executable
+
+
+def connect_endpoint(listen: str) -> str:
+    """The endpoint a local child connects to, for a listen endpoint (0.0.0.0 -> loopback)."""
+    proto, _, addr = listen.partition("/")
+    host, _, port = addr.rpartition(":")
+    if host in ("0.0.0.0", "[::]", ""):
+        host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
+    """The recorder, the scheme's controllers and the plant, each given the run's
+    settings (``common.config.child_argv``) and the router to connect to."""
+    settings = child_argv(cfg)
+    zen = ["--connect", connect, "--mode", "client"]
+
+    def cmd(module: str, role: str, *extra) -> list[str]:
+        return [PYTHON, "-m", module, role, *settings, *extra, *zen]
+
+    recorder = cmd("recorder", "recorder", "--out", str(mcap))
+    specs = [ProcSpec("recorder", recorder, restartable=True, tier="record")]
+    for name in cfg.controllers:
+        specs.append(ProcSpec(name, cmd("agents", name), restartable=True))
+    specs.append(ProcSpec("plant", cmd("plant", "plant")))
+    return specs
