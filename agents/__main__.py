@@ -1,14 +1,7 @@
 """A controller process: ``python -m agents NAME --robot rov0 ...`` (one per controller)."""
 
-from agents.process import run
-from common.control import registry
-from common.process.lifecycle import process_config, process_parser, run_entry_point
-
-DESCRIPTION = (
-    "One controller of a run: a subsystem NMPC of the distributed MPC, or a baseline "
-    "deciding all five inputs. It takes the run's settings as launch.py passes them."
-)
+from agents.process import build_parser, run
+from common.process.lifecycle import process_config, run_entry_point
 
 if __name__ == "__main__":
-    parser = process_parser("agents", DESCRIPTION, registry.NAMES)
-    run_entry_point("agents", parser, run, process_config)
+    run_entry_point("agents", build_parser(), run, process_config)

@@ -21,8 +21,10 @@ from common.model.params import RobotParams
 
 from .core import Plan
 
-#: natural frequencies of the surge, heave, roll, pitch and yaw loops, rad/s
-OMEGA = (1.0, 1.0, 2.0, 2.0, 1.5)
+#: natural frequencies of the surge, heave, roll, pitch and yaw loops, rad/s. Measured on
+#: the helix's feasible target (ideal model, perfect state, 40 s): 0.02 cm RMS from 10 s on;
+#: a yaw loop at 1.5 rad/s lets the uncontrolled sway drift (0.2 m RMS)
+OMEGA = (2.0, 2.0, 4.0, 4.0, 3.0)
 
 
 def _wrap(a: float) -> float:

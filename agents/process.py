@@ -12,14 +12,23 @@ import time
 
 import numpy as np
 
-from common.bus.messages import PLAN
+from common.bus.messages import PLAN, PlanMessage
 from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.params import RobotParams
-from common.process.lifecycle import ProcessConfig, log, node_process
+from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
 from .io import AgentIO, step_inputs, window_of
 from .rounds import LatePeers, wanted
+
+
+def build_parser():
+    """The command line: the controller's name, the run's settings, the Zenoh flags."""
+    description = (
+        "One controller of a run: a subsystem NMPC of the distributed MPC, or a baseline "
+        "deciding all five inputs. It takes the run's settings as launch.py passes them."
+    )
+    return process_parser("agents", description, registry.NAMES)
 
 
 def run(config: ProcessConfig) -> int:
@@ -46,7 +55,7 @@ def run(config: ProcessConfig) -> int:
                 else:
                     ready_ns = time.time_ns()
                     plan = core.plan(k, state["eta"] + state["nu"], window)
-                    node.publish(node.keys.plan(name), PLAN, plan_message(plan, state, ready_ns))
+                    node.send(node.keys.plan(name), plan_message(plan, state, ready_ns))
             return 130 if stop else 0  # stopped by a signal, not by the run's end
         finally:
             io.final_report()
@@ -91,7 +100,7 @@ class Exchange:
             if final and self.slow and k % self.slow[1] == 0:
                 time.sleep(self.slow[0] / 1e3)  # testing aid: a deliberately late plan
             msg = plan_message(plan, state, ready_ns, final, plan.stale or bool(late))
-            sent = self.node.publish(self.key, PLAN, msg)
+            sent = self.node.send(self.key, msg)
             if final:
                 self.answered = sent
 
@@ -159,21 +168,21 @@ def steps(inbox: Inbox, stop, node, on_resend=None):
         k += 1
 
 
-def plan_message(plan, state: dict, ready_ns: int, final=True, stale=False) -> dict:
+def plan_message(plan, state: dict, ready_ns: int, final=True, stale=False) -> PlanMessage:
     """The ``plan`` message (contract) of a core's Plan for the state it answers."""
-    return {
-        "seq": plan.seq,
-        "t": state["t"],
-        "controller": plan.controller,
-        "round": plan.round,
-        "final": final,
-        "u": plan.u.tolist(),
-        "x_pred": plan.x_pred.tolist(),
-        "solve_ms": plan.solve_ms,
-        "status": plan.status,
-        "iterations": plan.iterations,
-        "peer_seq": {n: int(v) for n, v in plan.peer_seq.items()},
-        "stale": bool(stale),
-        "state_recv_ns": state["_recv_ns"],
-        "ready_ns": ready_ns,
-    }
+    return PlanMessage(
+        seq=plan.seq,
+        t=state["t"],
+        controller=plan.controller,
+        round=plan.round,
+        final=final,
+        u=plan.u.tolist(),
+        x_pred=plan.x_pred.tolist(),
+        solve_ms=plan.solve_ms,
+        status=plan.status,
+        iterations=plan.iterations,
+        peer_seq={n: int(v) for n, v in plan.peer_seq.items()},
+        stale=bool(stale),
+        state_recv_ns=state["_recv_ns"],
+        ready_ns=ready_ns,
+    )

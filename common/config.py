@@ -202,9 +202,14 @@ class RunConfig:
             raise ValueError(f"--duration must be at least {10 * DT:g} s")
         return self
 
-    def as_dict(self) -> dict:
-        """Every setting by name (summary.json ``config``, the recording's metadata)."""
-        return dataclasses.asdict(self)
+    def as_dict(self, scopes=(RUN, LAUNCH)) -> dict:
+        """The settings of ``scopes`` by name: all for summary.json's ``config``, the run's
+        for the recording's metadata (what every process got)."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.metadata["scope"] in scopes
+        }
 
     def replace(self, **kw) -> RunConfig:
         return dataclasses.replace(self, **kw)
@@ -250,9 +255,11 @@ def _one_line(parse):
     return read
 
 
-def from_args(args: argparse.Namespace) -> RunConfig:
-    """The RunConfig of parsed flags (settings a parser does not have keep their default)."""
-    return RunConfig(**{f.name: getattr(args, f.name) for f in FIELDS if hasattr(args, f.name)})
+def from_args(args: argparse.Namespace, scopes=(RUN, LAUNCH)) -> RunConfig:
+    """The RunConfig of flags parsed by a parser with the settings of ``scopes`` (the
+    others keep their default)."""
+    kw = {f.name: getattr(args, f.name) for f in FIELDS if f.metadata["scope"] in scopes}
+    return RunConfig(**kw)
 
 
 def child_argv(cfg: RunConfig) -> list[str]:
@@ -282,3 +289,19 @@ def parse_slow(text: str | None):
             f"got {text!r}"
         )
     return name, ms, every
+
+
+def markdown_table() -> str:
+    """The settings as a Markdown table (docs/cli.md holds it; a test keeps it current)."""
+    rows = ["| flag | default | unit | scope | meaning |", "|---|---|---|---|---|"]
+    for f in FIELDS:
+        m = f.metadata
+        choices = f" ({', '.join(m['choices'])})" if m["choices"] else ""
+        default = "unset" if f.default is None else f"`{f.default}`"
+        doc = m["doc"].replace("|", "\\|") + choices
+        rows.append(f"| `{flag(f)}` | {default} | {m['unit']} | {m['scope']} | {doc} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

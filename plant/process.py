@@ -11,17 +11,41 @@ from __future__ import annotations
 
 import time
 
-from common.bus.messages import PATH, REFERENCE, STATE, THRUST
+from common.bus.messages import (
+    REFERENCE,
+    STATE,
+    PathMessage,
+    ReferenceMessage,
+    StateMessage,
+    ThrustMessage,
+)
 from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
-from common.process.lifecycle import ProcessConfig, log, node_process
+from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import load_path
 from common.reference.run import build_run_reference, default_cache_dir
 
 from .book import PlanBook
 from .clock import LockstepClock, RealtimeClock
 from .core import Coverage, PlantError, PlantSimulator
+
+
+def build_parser():
+    """The command line: the role, the run's settings, the Zenoh flags, what to wait for."""
+    description = (
+        "The simulated robot in oil: owns the clock, applies the controllers' plans, "
+        "publishes the state. It takes the run's settings as launch.py passes them."
+    )
+    ap = process_parser("plant", description, ["plant"])
+    ap.add_argument(
+        "--wait-for",
+        default="recorder",
+        metavar="ROLES",
+        help="comma-separated roles besides the controllers to wait for ('' for none; "
+        "default recorder)",
+    )
+    return ap
 
 
 def run(config: ProcessConfig) -> int:
@@ -110,14 +134,14 @@ class Stepper:
     def announce(self) -> None:
         """The whole path (for display), then the started event."""
         ref, K, cfg = self.ref, self.ref.steps, self.cfg
-        path = {
-            "seq": 0,
-            "t": 0.0,
-            "points": ref.eta_ref[: K + 1, :3].tolist(),
-            "target_points": ref.x_target[: K + 1, :3].tolist(),
-            "dt": DT,
-        }
-        self.node.publish(self.keys.path, PATH, path)
+        path = PathMessage(
+            seq=0,
+            t=0.0,
+            points=ref.eta_ref[: K + 1, :3].tolist(),
+            target_points=ref.x_target[: K + 1, :3].tolist(),
+            dt=DT,
+        )
+        self.node.send(self.keys.path, path)
         names = self.book.controllers
         data = {
             "steps": K,
@@ -141,24 +165,20 @@ class Stepper:
         window = None
         if not final:
             xr, ur = ref.window(k)
-            msg = {
-                "seq": k,
-                "t": t,
-                "target": ref.target,
-                "x_ref": xr.tolist(),
-                "u_ref": ur.tolist(),
-            }
-            window = self.node.publish(self.keys.reference, REFERENCE, msg)
-        state = {
-            "seq": k,
-            "t": t,
-            "eta": x[:6].tolist(),
-            "nu": x[6:].tolist(),
-            "eta_ref": ref.eta_ref[k].tolist(),
-            "nu_ref": ref.nu_ref[k].tolist(),
-            "final": final,
-        }
-        return window, self.node.publish(self.keys.state, STATE, state)
+            msg = ReferenceMessage(
+                seq=k, t=t, target=ref.target, x_ref=xr.tolist(), u_ref=ur.tolist()
+            )
+            window = self.node.send(self.keys.reference, msg)
+        state = StateMessage(
+            seq=k,
+            t=t,
+            eta=x[:6].tolist(),
+            nu=x[6:].tolist(),
+            eta_ref=ref.eta_ref[k].tolist(),
+            nu_ref=ref.nu_ref[k].tolist(),
+            final=final,
+        )
+        return window, self.node.send(self.keys.state, state)
 
     def apply(self, k: int, state: dict) -> int | None:
         """Apply step k's plans (covering missing ones, or failing the run in lockstep);
@@ -182,21 +202,21 @@ class Stepper:
             self.node.event("error", str(exc), "error", k, t)
             return 1
         alloc = res.allocation
-        thrust = {
-            "seq": k,
-            "t": t,
-            "u_cmd": u5.tolist(),
-            "thrusts": alloc.thrusts.tolist(),
-            "tau": alloc.tau.tolist(),
-            "disturbance": res.disturbance.tolist(),
-            "saturated": alloc.saturated,
-            "state_stamp_ns": state["stamp_ns"],
-            "plans_in_ns": plans_in,
-            "deadline_miss": {c: 1 for c in missing},
-            "fallback": {c: 1 for c in out},
-            "plan_recv_ns": {c: p["_recv_ns"] for c, p in got.items() if p is not None},
-        }
-        self.node.publish(self.keys.thrust, THRUST, thrust)
+        thrust = ThrustMessage(
+            seq=k,
+            t=t,
+            u_cmd=u5.tolist(),
+            thrusts=alloc.thrusts.tolist(),
+            tau=alloc.tau.tolist(),
+            disturbance=res.disturbance.tolist(),
+            saturated=alloc.saturated,
+            state_stamp_ns=state["stamp_ns"],
+            plans_in_ns=plans_in,
+            deadline_miss={c: 1 for c in missing},
+            fallback={c: 1 for c in out},
+            plan_recv_ns={c: p["_recv_ns"] for c, p in got.items() if p is not None},
+        )
+        self.node.send(self.keys.thrust, thrust)
         self.book.step_done(k)
         self.clock.applied(k)
         return None

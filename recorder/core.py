@@ -39,8 +39,7 @@ import queue
 import threading
 import time
 
-import orjson
-
+from common.bus import codec
 from common.bus.admission import Gate
 from common.bus.keys import Keys
 from common.bus.messages import (
@@ -49,6 +48,7 @@ from common.bus.messages import (
     PATH,
     RATE_LIMITED,
     STATE,
+    EventMessage,
     MessageError,
     decode_on_key,
     max_bytes_for_key,
@@ -56,6 +56,7 @@ from common.bus.messages import (
 )
 from common.bus.rejections import EVENT_KIND as REJECTED_KIND
 from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
+from common.bus.rejections import RejectionCounts
 from common.config import RunConfig
 from common.recording.foxglove import FoxgloveDeriver
 from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
@@ -92,12 +93,8 @@ class Recorder:
         self.received = 0  #: samples from the bus written
         self.invalid = 0  #: ... of which not valid for their type (kept as they came)
         self.truncated = 0  #: ... of which over the cap or in a backlog: only the head kept
-        self.rejected: dict = {
-            "total": 0,
-            "by_reason": {},
-            "by_key": {},
-            "backlog": 0,
-        }  #: invalid ones counted
+        self.counts = RejectionCounts()  #: the invalid ones, by reason and key
+        self.backlog = 0  #: large payloads cut in a backlog (may have been valid)
         self._rejected_written = (0, 0)  # (total, backlog) of the last counts written
         self._rejected_at = 0.0  # monotonic time they were written
         self._queued_bytes = 0  # payload bytes in the queue
@@ -286,48 +283,48 @@ class Recorder:
         self.received += 1
         self.truncated += 1
         if reason == BACKLOG:
-            self.rejected["backlog"] += 1
+            self.backlog += 1
         else:
             self.invalid += 1
             self._count(reason, key)
         self.write_rejections()
 
     def _count(self, reason: str, key: str) -> None:
-        """Count one invalid payload by reason and key (64 keys by name, then "other")."""
-        r = self.rejected
-        r["total"] += 1
-        r["by_reason"][reason] = r["by_reason"].get(reason, 0) + 1
-        key = key[:200] if key[:200] in r["by_key"] or len(r["by_key"]) < 64 else "other"
-        r["by_key"][key] = r["by_key"].get(key, 0) + 1
+        self.counts.count(reason, key)
+
+    @property
+    def rejected(self) -> dict:
+        """The counts of invalid payloads ({"total", "by_reason", "by_key"}) and ``backlog``."""
+        return {**self.counts.snapshot(), "backlog": self.backlog}
 
     def write_rejections(self, force: bool = False) -> None:
         """Write the cumulative counts of invalid payloads into the recording as an event of
         source recorder, kind rejected: when they changed, at most once a second (``force``:
         now, at the end)."""
-        state = (self.rejected["total"], self.rejected["backlog"])
+        counts = self.rejected
+        state = (counts["total"], counts["backlog"])
         if state == self._rejected_written or (
             not force and time.monotonic() - self._rejected_at < REJECTED_INTERVAL_S
         ):
             return
         self._rejected_written, self._rejected_at = state, time.monotonic()
         now = time.time_ns()
-        data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.rejected.items()}
+        data = counts
         text = f"{state[0]} invalid messages recorded as they came" + (
             f", {state[1]} large ones cut in a backlog" if state[1] else ""
         )
-        msg = {
-            "seq": 0,
-            "t": 0.0,
-            "stamp_ns": now,
-            "source": ROLE,
-            "level": "warning",
-            "kind": REJECTED_KIND,
-            "text": text,
-            "data": data,
-        }
-        self.writer.write(
-            self.keys.event, EVENT.encode(msg), now, now, dmpc_schema_name(EVENT.name)
+        msg = EventMessage(
+            seq=0,
+            t=0.0,
+            stamp_ns=now,
+            source=ROLE,
+            level="warning",
+            kind=REJECTED_KIND,
+            text=text,
+            data=data,
         )
+        payload = EVENT.encode(msg.to_dict())
+        self.writer.write(self.keys.event, payload, now, now, dmpc_schema_name(EVENT.name))
 
     def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
@@ -339,10 +336,7 @@ class Recorder:
 
 
 def _loose_json(payload: bytes):
-    try:
-        return orjson.loads(payload)
-    except (ValueError, UnicodeDecodeError):
-        return None
+    return codec.decode_or_none(payload)
 
 
 def _stamp_of(msg, fallback: int) -> int:

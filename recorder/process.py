@@ -8,18 +8,29 @@ run's settings (``common.config.RunConfig``), as launch.py passed them.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
+from common.bus import codec
 from common.bus.keys import Keys
-from common.process.lifecycle import ProcessConfig, log, node_process
+from common.config import RUN
+from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.recording.mcap_io import McapRecorderWriter
 
 from .core import ROLE, Recorder
 
 #: seconds recorded after the plant's finished event (the other processes' last events)
 LINGER_S = 1.0
+
+
+def build_parser():
+    """The command line: the role, the file, the run's settings, the Zenoh flags."""
+    description = "Record every message of a run to MCAP, with the Foxglove topics derived from it."
+    ap = process_parser(ROLE, description, [ROLE])
+    ap.add_argument(
+        "--out", required=True, metavar="FILE.mcap", help="the MCAP file to write (overwritten)"
+    )
+    return ap
 
 
 def check_out(out: str) -> str:
@@ -39,7 +50,7 @@ def run_metadata(config: ProcessConfig) -> dict:
         "robot": cfg.robot,
         "keys": Keys(cfg.robot).all,
         "recorder_start_ns": str(time.time_ns()),
-        "config": json.dumps(cfg.as_dict(), sort_keys=True),
+        "config": codec.encode(cfg.as_dict(scopes=(RUN,))).decode(),
     }
 
 

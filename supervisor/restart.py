@@ -51,55 +51,62 @@ class Restarter:
         for role, proc in list(self.sup.procs.items()):
             if not proc.spec.restartable or not restart:
                 continue
-            code = proc.popen.poll()
-            gone = code is None and role in self.ready and role not in alive
-            if not gone:
-                self.missing_since.pop(role, None)
-            if (
-                gone
-                and time.monotonic() - self.missing_since.setdefault(role, time.monotonic())
-                > HANG_GRACE_S
-            ):
-                reason = "hung (its liveliness token expired)"
-                self.sup.kill(role)
-            elif code == 0:  # a clean exit: it saw the run's end (or was told to stop)
-                continue
-            elif code is not None:
-                reason = (
-                    f"killed by {signal.Signals(-code).name}"
-                    if code < 0 and -code in signal.valid_signals()
-                    else f"exited with code {code}"
-                )
-            else:
+            reason = self.failure(role, proc, alive)
+            if reason is None:
                 continue
             n = self.count.get(role, 0) + 1
             if n > self.limit:
                 used = f"--restarts {self.limit} used up ({self.sup.tail(role)})"
                 return f"{role} {reason}; not restarted again: {used}"
-            self.count[role] = n
-            spec = proc.spec
-            if role == "recorder":  # a new segment: the killed one keeps its flushed chunks
-                argv = list(spec.argv)
-                argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
-                spec = dataclasses.replace(spec, argv=argv)
-            self.ready.discard(role)
-            self.old_token.add(role)
+            self.restart(role, proc.spec, n, reason)
+        self.announce_ready()
+        return None
+
+    def failure(self, role: str, proc, alive: set) -> str | None:
+        """Why ``role`` needs a restart (a hung one is killed first), or None: running and
+        alive, or ended cleanly (code 0: it saw the run's end, or was told to stop)."""
+        code = proc.popen.poll()
+        gone = code is None and role in self.ready and role not in alive
+        if not gone:
             self.missing_since.pop(role, None)
-            self.sup.start(spec, attempt=n)
-            with self.sup.lock:
-                print(
-                    f"[launch] {role} {reason} at step {self.seq}: restarted ({n} of {self.limit})",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            self.pending[role] = {
-                "role": role,
-                "attempt": n,
-                "limit": self.limit,
-                "reason": reason,
-                "step": self.seq,
-                "wall_ns": time.time_ns(),
-            }
+        elif (
+            time.monotonic() - self.missing_since.setdefault(role, time.monotonic()) > HANG_GRACE_S
+        ):
+            self.sup.kill(role)
+            return "hung (its liveliness token expired)"
+        if code is None or code == 0:
+            return None
+        if code < 0 and -code in signal.valid_signals():
+            return f"killed by {signal.Signals(-code).name}"
+        return f"exited with code {code}"
+
+    def restart(self, role: str, spec, n: int, reason: str) -> None:
+        """Start attempt ``n`` of ``role`` (the recorder into the run's next segment: the
+        killed one keeps its flushed chunks); its event waits until it is ready."""
+        self.count[role] = n
+        if role == "recorder":
+            argv = list(spec.argv)
+            argv[argv.index("--out") + 1] = str(self.out / f"run-{n + 1}.mcap")
+            spec = dataclasses.replace(spec, argv=argv)
+        self.ready.discard(role)
+        self.old_token.add(role)
+        self.missing_since.pop(role, None)
+        self.sup.start(spec, attempt=n)
+        with self.sup.lock:
+            text = f"{role} {reason} at step {self.seq}: restarted ({n} of {self.limit})"
+            print(f"[launch] {text}", file=sys.stderr, flush=True)
+        self.pending[role] = {
+            "role": role,
+            "attempt": n,
+            "limit": self.limit,
+            "reason": reason,
+            "step": self.seq,
+            "wall_ns": time.time_ns(),
+        }
+
+    def announce_ready(self) -> None:
+        """The restart events of the restarted processes that are ready (once the recorder
+        is, so that the recording holds them)."""
         for role in [r for r in self.pending if r in self.ready and "recorder" in self.ready]:
             d = self.pending.pop(role)
             back = (time.time_ns() - d["wall_ns"]) / 1e9
@@ -110,7 +117,6 @@ class Restarter:
             self.node.event(
                 "restart", text, "warning", self.seq, self.seq * DT, data=d, stderr=False
             )
-        return None
 
     def flush_events(self, timeout: float = 5.0) -> None:
         """Before the run ends: wait (bounded) for restarted processes to be ready, so that

@@ -45,3 +45,25 @@ def test_no_page_points_outside_the_repository():
         text = page.read_text()
         assert "../shared" not in text and "design.md" not in text, page
         assert not re.search(r"\b[Ii]ssue \d+", text), page
+
+
+def test_the_settings_table_is_the_declarations():
+    """docs/cli.md's table of settings is ``python -m common.config``, current."""
+    from common.config import markdown_table
+
+    text = (ROOT / "docs" / "cli.md").read_text()
+    table = text.split("<!-- settings: python -m common.config -->\n", 1)[1]
+    assert table.split("\n<!-- end settings -->", 1)[0] == markdown_table()
+
+
+def test_the_readme_draws_the_layout_as_it_is():
+    """The README's layout block has one line per package, and every package is in it."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Layout", 1)[1].split("```", 2)[1]
+    drawn = {line.split()[0].rstrip("/") for line in block.strip().splitlines()}
+    packages = {p.parent.relative_to(ROOT).as_posix() for p in ROOT.glob("*/__init__.py")}
+    packages |= {p.parent.relative_to(ROOT).as_posix() for p in ROOT.glob("common/*/__init__.py")}
+    packages -= {"tests"}
+    assert packages <= drawn, packages - drawn
+    for name in drawn:
+        assert (ROOT / name).exists(), name

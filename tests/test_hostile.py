@@ -30,7 +30,7 @@ from analysis.summary import format_table, rejected_messages, summarise
 from common.bus import messages as M
 from common.bus.keys import CONTROLLERS, Keys
 from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
-from common.bus.rejections import RejectionReporter
+from common.bus.rejections import RejectionCounts, RejectionReporter
 from common.bus.transport import Inbox
 from common.control import registry
 from common.model.params import DT, RobotParams
@@ -661,8 +661,8 @@ def test_rejected_keys_are_bounded():
     r = inbox.rejections()
     assert (
         r["total"] == 500
-        and len(r["by_key"]) == Inbox.MAX_REJECT_KEYS + 1
-        and r["by_key"]["other"] == 500 - Inbox.MAX_REJECT_KEYS
+        and len(r["by_key"]) == RejectionCounts.MAX_KEYS + 1
+        and r["by_key"]["other"] == 500 - RejectionCounts.MAX_KEYS
     )
 
 

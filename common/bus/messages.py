@@ -21,14 +21,14 @@ processes (summary.json ``rejected_messages``).
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
 import numpy as np
-import orjson
 
+from common.bus import codec
 from common.bus.keys import parse_key
 from common.control import registry
 from common.model.params import DT, RobotParams
@@ -97,6 +97,11 @@ FORCE_BOUND = 1e4
 TAU_MAX = tuple(float(v) for v in _P.tau_max)
 #: limits of the thrusts T1..T5 (common.model.params), N
 THRUST_MAX = tuple(float(v) for v in _P.geometry.thrust_max)
+#: doc of the ``resent`` flag of state, reference and plan
+RESENT_DOC = (
+    "true for a copy of a message sent before: the plant re-sends the step's inputs while "
+    "it waits (lockstep), an agent its final plan in answer"
+)
 _REL = 1 + 1e-9  #: a limit is met up to rounding
 
 
@@ -125,32 +130,63 @@ class F:
     bound: object = None
 
 
-HEADER = (
-    F("seq", "int", "step index k the message belongs to", bound=(0, MAX_SEQ)),
-    F("t", "number", "simulation time of step k, s"),
-    F(
-        "stamp_ns",
+def spec(kind: str, doc: str, length=None, cols=None, bound=None, required=True, **kw):
+    """A message field: its kind and doc (``F``); an optional field defaults to None and
+    is left out of the message then. ``default`` gives a required field a default (the
+    header's ``stamp_ns``, filled in when the message is sent)."""
+    meta = {"spec": dict(kind=kind, doc=doc, length=length, cols=cols, bound=bound)}
+    meta["spec"]["required"] = required
+    if "default" in kw or not required:
+        return field(default=kw.get("default"), metadata=meta)
+    return field(metadata=meta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Message:
+    """The header of every message: the step it belongs to, its time and its stamp."""
+
+    seq: int = spec("int", "step index k the message belongs to", bound=(0, MAX_SEQ))
+    t: float = spec("number", "simulation time of step k, s")
+    stamp_ns: int | None = spec(
         "int",
         "sender's wall clock when sent, ns since the Unix epoch",
         bound=(0, 2**64 - 1),
-    ),
-)
+        default=None,
+    )
+
+    TYPE: ClassVar[MessageType]
+
+    def to_dict(self) -> dict:
+        """The message as it goes on the bus (fields that are None left out)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, msg: dict):
+        """The typed message of a decoded (validated) one; fields it does not declare are
+        left behind."""
+        return cls(**{f.name: msg[f.name] for f in fields(cls) if f.name in msg})
 
 
 class MessageType:
-    def __init__(
-        self,
-        name: str,
-        doc: str,
-        fields: tuple,
-        stepped: bool = False,
-        max_bytes: int = MAX_PAYLOAD_BYTES,
-    ):
+    """A message type on the bus: its typed class, its name (the key's kind), its fields
+    (``F``: validation and JSON Schema) and its limits."""
+
+    def __init__(self, cls, name: str, stepped: bool = False, max_bytes: int = MAX_PAYLOAD_BYTES):
         """``stepped``: the message belongs to step ``seq`` at ``t = seq * DT``;
         ``max_bytes``: larger payloads are rejected before they are parsed."""
+        self.cls = cls
+        cls.TYPE = self
         self.name = name
-        self.doc = doc
-        self.fields = HEADER + tuple(fields)
+        self.doc = " ".join((cls.__doc__ or "").split())
+        self.fields = tuple(F(f.name, **f.metadata["spec"]) for f in fields(cls))
+        unknown = [f.name for f in self.fields if f.kind not in CHECKS]
+        if unknown:  # a programming error in a type's declaration
+            raise TypeError(f"{name}: fields of no known kind: {unknown}")
         self._by_name = {f.name: f for f in self.fields}
         self.stepped = stepped
         self.max_bytes = max_bytes
@@ -174,14 +210,9 @@ class MessageType:
         msg.setdefault("stamp_ns", time.time_ns())
         self.validate(msg)
         try:  # validated above: no NaN or infinity can reach it
-            return orjson.dumps(msg)
-        except (
-            TypeError,
-            orjson.JSONEncodeError,
-        ) as exc:  # e.g. an int beyond 64 bits in a free-form field
-            raise MessageError(
-                f"{self.name}: not encodable as JSON ({str(exc).splitlines()[0][:80]})", TYPE
-            ) from None
+            return codec.encode(msg)
+        except codec.CodecError as exc:  # e.g. an int beyond 64 bits in a free-form field
+            raise MessageError(f"{self.name}: {exc}", TYPE) from None
 
     def decode(self, payload: bytes | str) -> dict:
         """Check the size, parse and validate; raises MessageError (and nothing else)."""
@@ -199,13 +230,13 @@ class MessageType:
             except Exception:  # noqa: BLE001 - whatever it is, it is not a payload
                 raise MessageError(f"{self.name}: expected bytes", JSON) from None
         try:
-            msg = orjson.loads(payload)  # rejects NaN and Infinity literals
-        except (orjson.JSONDecodeError, TypeError) as exc:
-            if _non_finite_json(payload, exc):
+            msg = codec.decode(payload)  # rejects NaN and Infinity literals
+        except codec.CodecError as exc:
+            if exc.non_finite:
                 raise MessageError(
                     f"{self.name}: NaN or infinity, not valid JSON", NON_FINITE
                 ) from None
-            raise MessageError(f"{self.name}: not valid JSON ({str(exc)[:80]})", JSON) from None
+            raise MessageError(f"{self.name}: {exc}", JSON) from None
         self.validate(msg)
         return msg
 
@@ -243,83 +274,88 @@ def _check_plan_inputs(controller: str, u) -> None:
     number_array("plan.u", u, shape, [TAU_MAX[i] for i in c.inputs])
 
 
-def _non_finite_json(payload, exc) -> bool:
-    """Whether a payload that orjson refused is JSON but for NaN / Infinity (the standard
-    library reads those tokens) or a number beyond a double."""
-    if "infinity when parsed" in str(exc):
-        return True
-    if isinstance(payload, str):
-        payload = payload.encode("utf-8", "surrogatepass")
-    if not isinstance(payload, (bytes, bytearray, memoryview)) or not (
-        b"NaN" in payload or b"Infinity" in payload
-    ):
-        return False
-    try:
-        json.loads(bytes(payload))
-    except Exception:  # noqa: BLE001 - any failure: it is not JSON, whatever the reason
-        return False
-    return True
-
-
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _check(tname: str, f: F, v) -> None:
-    where = f"{tname}.{f.name}"
-    k = f.kind
-    if k == "int":
-        if not _is_int(v):
-            raise MessageError(f"{where}: expected an integer", TYPE)
-        if f.bound is not None and not f.bound[0] <= v <= f.bound[1]:
-            raise MessageError(f"{where}: expected an integer in {f.bound[0]}..{f.bound[1]}", LIMIT)
-    elif k == "number":
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            raise MessageError(f"{where}: expected a finite number", TYPE)
-        try:
-            finite = math.isfinite(v)
-        except OverflowError:  # an int beyond a double
-            finite = False
-        if not finite:
-            raise MessageError(f"{where}: expected a finite number", NON_FINITE)
-        if f.bound is not None and abs(v) > f.bound * _REL:
-            raise MessageError(f"{where}: magnitude beyond {f.bound:g}", LIMIT)
-    elif k == "string":
-        if not isinstance(v, str):
-            raise MessageError(f"{where}: expected a string", TYPE)
-        if len(v) > 4096:
-            raise MessageError(f"{where}: expected a string (at most 4096 characters)", SHAPE)
-    elif k == "bool":
-        if not isinstance(v, bool):
-            raise MessageError(f"{where}: expected true or false", TYPE)
-    elif k == "vector":
-        if not isinstance(v, list):
-            raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", TYPE)
-        if (f.length is not None and len(v) != f.length) or len(v) > 10000:
-            raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", SHAPE)
-        _check_numbers(where, v, v, f.bound)
-    elif k == "matrix":
-        if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
-            raise MessageError(f"{where}: expected a list of rows", TYPE)
-        if len(v) > 10000:
-            raise MessageError(f"{where}: expected at most 10000 rows", SHAPE)
-        if v and f.cols is not None and any(len(row) != f.cols for row in v):
-            raise MessageError(f"{where}: expected rows of {f.cols} numbers", SHAPE)
-        if v:
-            _check_numbers(where, v, itertools.chain.from_iterable(v), f.bound)
-    elif k == "int_map":
-        if not isinstance(v, dict):
-            raise MessageError(f"{where}: expected an object of integers", TYPE)
-        if len(v) > 64:
-            raise MessageError(f"{where}: expected at most 64 entries", SHAPE)
-        if not all(_is_int(x) for x in v.values()):
-            raise MessageError(f"{where}: expected integer values", TYPE)
-        if f.bound is not None and not all(f.bound[0] <= x <= f.bound[1] for x in v.values()):
-            raise MessageError(f"{where}: expected integers in {f.bound[0]}..{f.bound[1]}", LIMIT)
-    elif k == "any":
-        pass
-    else:  # pragma: no cover - a programming error in a type definition
-        raise AssertionError(k)
+    """One field's value against its kind, shape and bound (MessageError with a reason)."""
+    CHECKS[f.kind](f"{tname}.{f.name}", f, v)
+
+
+def _check_int(where: str, f: F, v) -> None:
+    if not _is_int(v):
+        raise MessageError(f"{where}: expected an integer", TYPE)
+    if f.bound is not None and not f.bound[0] <= v <= f.bound[1]:
+        raise MessageError(f"{where}: expected an integer in {f.bound[0]}..{f.bound[1]}", LIMIT)
+
+
+def _check_number(where: str, f: F, v) -> None:
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        raise MessageError(f"{where}: expected a finite number", TYPE)
+    try:
+        finite = math.isfinite(v)
+    except OverflowError:  # an int beyond a double
+        finite = False
+    if not finite:
+        raise MessageError(f"{where}: expected a finite number", NON_FINITE)
+    if f.bound is not None and abs(v) > f.bound * _REL:
+        raise MessageError(f"{where}: magnitude beyond {f.bound:g}", LIMIT)
+
+
+def _check_string(where: str, f: F, v) -> None:
+    if not isinstance(v, str):
+        raise MessageError(f"{where}: expected a string", TYPE)
+    if len(v) > 4096:
+        raise MessageError(f"{where}: expected a string (at most 4096 characters)", SHAPE)
+
+
+def _check_bool(where: str, f: F, v) -> None:
+    if not isinstance(v, bool):
+        raise MessageError(f"{where}: expected true or false", TYPE)
+
+
+def _check_vector(where: str, f: F, v) -> None:
+    if not isinstance(v, list):
+        raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", TYPE)
+    if (f.length is not None and len(v) != f.length) or len(v) > 10000:
+        raise MessageError(f"{where}: expected a list of {f.length or 'some'} numbers", SHAPE)
+    _check_numbers(where, v, v, f.bound)
+
+
+def _check_matrix(where: str, f: F, v) -> None:
+    if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
+        raise MessageError(f"{where}: expected a list of rows", TYPE)
+    if len(v) > 10000:
+        raise MessageError(f"{where}: expected at most 10000 rows", SHAPE)
+    if v and f.cols is not None and any(len(row) != f.cols for row in v):
+        raise MessageError(f"{where}: expected rows of {f.cols} numbers", SHAPE)
+    if v:
+        _check_numbers(where, v, itertools.chain.from_iterable(v), f.bound)
+
+
+def _check_int_map(where: str, f: F, v) -> None:
+    if not isinstance(v, dict):
+        raise MessageError(f"{where}: expected an object of integers", TYPE)
+    if len(v) > 64:
+        raise MessageError(f"{where}: expected at most 64 entries", SHAPE)
+    if not all(_is_int(x) for x in v.values()):
+        raise MessageError(f"{where}: expected integer values", TYPE)
+    if f.bound is not None and not all(f.bound[0] <= x <= f.bound[1] for x in v.values()):
+        raise MessageError(f"{where}: expected integers in {f.bound[0]}..{f.bound[1]}", LIMIT)
+
+
+#: the check of each field kind ("any": free-form, checked by whoever reads it)
+CHECKS = {
+    "int": _check_int,
+    "number": _check_number,
+    "string": _check_string,
+    "bool": _check_bool,
+    "vector": _check_vector,
+    "matrix": _check_matrix,
+    "int_map": _check_int_map,
+    "any": lambda where, f, v: None,
+}
 
 
 _NUMBER_TYPES = {int, float}
@@ -369,175 +405,149 @@ def _field_schema(f: F) -> dict:
     return s
 
 
-STATE = MessageType(
-    "state",
-    "Plant state at step k (published by the plant before the controllers plan step k).",
-    (
-        F(
-            "eta",
-            "vector",
-            "pose [x, y, z, phi, theta, psi] (m, rad), NED",
-            6,
-            bound=STATE_BOUND[:6],
-        ),
-        F(
-            "nu",
-            "vector",
-            "body velocity [u, v, w, p, q, r] (m/s, rad/s)",
-            6,
-            bound=STATE_BOUND[6:],
-        ),
-        F(
-            "eta_ref",
-            "vector",
-            "the user's reference pose at t (level kinematic reference)",
-            6,
-            bound=STATE_BOUND[:6],
-        ),
-        F("nu_ref", "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]),
-        F("final", "bool", "true for the state after the last step (no plans are awaited)"),
-    ),
-    stepped=True,
-    max_bytes=MAX_FIXED_PAYLOAD_BYTES,
-)
-REFERENCE = MessageType(
-    "reference",
-    "The target the controllers track over the horizon from step k (feasible or kinematic).",
-    (
-        F("target", "string", "'feasible' (trajectory optimisation) or 'kinematic'"),
-        F("x_ref", "matrix", "target states, N+1 rows of 12", cols=12, bound=STATE_BOUND),
-        F(
-            "u_ref",
-            "matrix",
-            "target actuated forces [X, Z, K, M, N], N rows of 5",
-            cols=5,
-            bound=FORCE_BOUND,
-        ),
-    ),
-    stepped=True,
-)
-PLAN = MessageType(
-    "plan",
-    "A controller's plan for step k: its inputs over the horizon and the predicted trajectory.",
-    (
-        F("controller", "string", "surge, heave, roll, pitch, yaw, cmpc or bsc"),
-        F("round", "int", "exchange round within step k (0-based)", bound=(0, 999)),
-        F("final", "bool", "true for the last round of step k (the one the plant applies)"),
-        F(
-            "u",
-            "any",
-            "inputs over the horizon, in the controller's plan shape (common.control.registry):"
-            " N numbers (one input), N lists (several), or one sample (a control law), within"
-            " the input limits",
-        ),
-        F("x_pred", "matrix", "predicted 12-state trajectory, N+1 rows", cols=12),
-        F("solve_ms", "number", "wall time of the solve, inputs ready to solution, ms"),
-        F("status", "string", "'ok' or why not"),
-        F("iterations", "int", "solver iterations", bound=(0, 10**9)),
-        F(
-            "peer_seq",
-            "int_map",
-            "seq of each peer plan this plan was built on (-1: none)",
-            bound=(-1, MAX_SEQ),
-        ),
-        F("stale", "bool", "built on a peer plan older than the previous step"),
-        F(
-            "state_recv_ns",
-            "int",
-            "agent's wall clock when the state of step k arrived, ns",
-            required=False,
-        ),
-        F(
-            "ready_ns",
-            "int",
-            "agent's wall clock when this round's inputs were all in (solve start), ns",
-            required=False,
-        ),
-    ),
-    stepped=True,
-)
-THRUST = MessageType(
-    "thrust",
-    "What the plant applied over step k: thrusts after saturation and the resulting force.",
-    (
-        F(
-            "u_cmd",
-            "vector",
-            "commanded actuated forces [X, Z, K, M, N] (N, N m)",
-            5,
-            bound=TAU_MAX,
-        ),
-        F("thrusts", "vector", "thrusts of T1..T5 after saturation, N", 5, bound=THRUST_MAX),
-        F(
-            "tau",
-            "vector",
-            "generalised force of the thrusters after saturation, no disturbance",
-            6,
-            bound=FORCE_BOUND,
-        ),
-        F(
-            "disturbance",
-            "vector",
-            "disturbance generalised force at the start of the step",
-            6,
-            bound=FORCE_BOUND,
-        ),
-        F("saturated", "bool", "a thruster hit its limit"),
-        F("state_stamp_ns", "int", "stamp_ns of the state message of step k"),
-        F("plans_in_ns", "int", "plant's wall clock when the last plan for step k arrived, ns"),
-        F("deadline_miss", "int_map", "controllers whose plan missed its deadline (1 each)"),
-        F(
-            "plan_recv_ns",
-            "int_map",
-            "plant's wall clock when each controller's final plan for k arrived, ns",
-            required=False,
-        ),
-        F(
-            "fallback",
-            "int_map",
-            "controllers whose inputs came from the plant's safe hold this step, their plans "
-            "run out (1 each)",
-            required=False,
-        ),
-    ),
-    stepped=True,
-    max_bytes=MAX_FIXED_PAYLOAD_BYTES,
-)
-EVENT = MessageType(
-    "event",
-    "Lifecycle notices, warnings and errors of any process.",
-    (
-        F("source", "string", "the role that sent it"),
-        F("level", "string", "info, warning or error"),
-        F("kind", "string", "machine-readable kind, e.g. ready, started, finished, error"),
-        F("text", "string", "human-readable text"),
-        F("data", "any", "kind-specific details", required=False),
-    ),
-    max_bytes=MAX_EVENT_PAYLOAD_BYTES,
-)
-PATH = MessageType(
-    "path",
-    "The whole reference path of the run, sent once before step 0 (for display).",
-    (
-        F(
-            "points",
-            "matrix",
-            "the user's reference positions [x, y, z], one per step",
-            cols=3,
-            bound=STATE_BOUND[:3],
-        ),
-        F(
-            "target_points",
-            "matrix",
-            "the controllers' target positions, one per step",
-            cols=3,
-            bound=STATE_BOUND[:3],
-        ),
-        F("dt", "number", "sampling period, s", bound=3600.0),
-    ),
-    max_bytes=MAX_PATH_PAYLOAD_BYTES,
-)
+@dataclass(frozen=True, kw_only=True)
+class StateMessage(Message):
+    """Plant state at step k (published by the plant before the controllers plan step k)."""
 
+    eta: list = spec(
+        "vector", "pose [x, y, z, phi, theta, psi] (m, rad), NED", 6, bound=STATE_BOUND[:6]
+    )
+    nu: list = spec(
+        "vector", "body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6, bound=STATE_BOUND[6:]
+    )
+    eta_ref: list = spec(
+        "vector",
+        "the user's reference pose at t (level kinematic reference)",
+        6,
+        bound=STATE_BOUND[:6],
+    )
+    nu_ref: list = spec(
+        "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]
+    )
+    final: bool = spec("bool", "true for the state after the last step (no plans are awaited)")
+    resent: bool | None = spec("bool", RESENT_DOC, required=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReferenceMessage(Message):
+    """The target the controllers track over the horizon from step k (feasible or
+    kinematic)."""
+
+    target: str = spec("string", "'feasible' (trajectory optimisation) or 'kinematic'")
+    x_ref: list = spec("matrix", "target states, N+1 rows of 12", cols=12, bound=STATE_BOUND)
+    u_ref: list = spec(
+        "matrix",
+        "target actuated forces [X, Z, K, M, N], N rows of 5",
+        cols=5,
+        bound=FORCE_BOUND,
+    )
+    resent: bool | None = spec("bool", RESENT_DOC, required=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanMessage(Message):
+    """A controller's plan for step k: its inputs over the horizon and the predicted
+    trajectory."""
+
+    controller: str = spec("string", "the controller's name (common.control.registry)")
+    round: int = spec("int", "exchange round within step k (0-based)", bound=(0, 999))
+    final: bool = spec("bool", "true for the last round of step k (the one the plant applies)")
+    u: list = spec(
+        "any",
+        "inputs over the horizon, in the controller's plan shape (common.control.registry):"
+        " N numbers (one input), N lists (several), or one sample (a control law), within"
+        " the input limits",
+    )
+    x_pred: list = spec("matrix", "predicted 12-state trajectory, N+1 rows", cols=12)
+    solve_ms: float = spec("number", "wall time of the solve, inputs ready to solution, ms")
+    status: str = spec("string", "'ok' or why not")
+    iterations: int = spec("int", "solver iterations", bound=(0, 10**9))
+    peer_seq: dict = spec(
+        "int_map", "seq of each peer plan this plan was built on (-1: none)", bound=(-1, MAX_SEQ)
+    )
+    stale: bool = spec("bool", "built on a peer plan older than the previous step")
+    state_recv_ns: int | None = spec(
+        "int", "agent's wall clock when the state of step k arrived, ns", required=False
+    )
+    ready_ns: int | None = spec(
+        "int",
+        "agent's wall clock when this round's inputs were all in (solve start), ns",
+        required=False,
+    )
+    resent: bool | None = spec("bool", RESENT_DOC, required=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThrustMessage(Message):
+    """What the plant applied over step k: thrusts after saturation and the resulting
+    force."""
+
+    u_cmd: list = spec(
+        "vector", "commanded actuated forces [X, Z, K, M, N] (N, N m)", 5, bound=TAU_MAX
+    )
+    thrusts: list = spec("vector", "thrusts of T1..T5 after saturation, N", 5, bound=THRUST_MAX)
+    tau: list = spec(
+        "vector",
+        "generalised force of the thrusters after saturation, no disturbance",
+        6,
+        bound=FORCE_BOUND,
+    )
+    disturbance: list = spec(
+        "vector", "disturbance generalised force at the start of the step", 6, bound=FORCE_BOUND
+    )
+    saturated: bool = spec("bool", "a thruster hit its limit")
+    state_stamp_ns: int = spec("int", "stamp_ns of the state message of step k")
+    plans_in_ns: int = spec("int", "plant's wall clock when the last plan for step k arrived, ns")
+    deadline_miss: dict = spec("int_map", "controllers whose plan missed its deadline (1 each)")
+    plan_recv_ns: dict | None = spec(
+        "int_map",
+        "plant's wall clock when each controller's final plan for k arrived, ns",
+        required=False,
+    )
+    fallback: dict | None = spec(
+        "int_map",
+        "controllers whose inputs came from the plant's safe hold this step, their plans "
+        "run out (1 each)",
+        required=False,
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class EventMessage(Message):
+    """Lifecycle notices, warnings and errors of any process."""
+
+    source: str = spec("string", "the role that sent it")
+    level: str = spec("string", "info, warning or error")
+    kind: str = spec("string", "machine-readable kind, e.g. ready, started, finished, error")
+    text: str = spec("string", "human-readable text")
+    data: object = spec("any", "kind-specific details", required=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathMessage(Message):
+    """The whole reference path of the run, sent once before step 0 (for display)."""
+
+    points: list = spec(
+        "matrix",
+        "the user's reference positions [x, y, z], one per step",
+        cols=3,
+        bound=STATE_BOUND[:3],
+    )
+    target_points: list = spec(
+        "matrix",
+        "the controllers' target positions, one per step",
+        cols=3,
+        bound=STATE_BOUND[:3],
+    )
+    dt: float = spec("number", "sampling period, s", bound=3600.0)
+
+
+STATE = MessageType(StateMessage, "state", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
+REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
+PLAN = MessageType(PlanMessage, "plan", stepped=True)
+THRUST = MessageType(ThrustMessage, "thrust", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
+EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
+PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 TYPES = {m.name: m for m in (STATE, REFERENCE, PLAN, THRUST, EVENT, PATH)}
 
 

@@ -13,7 +13,7 @@ import zenoh
 
 from common.bus.faults import FaultInjector
 from common.bus.keys import Keys
-from common.bus.messages import EVENT, MessageError, MessageType
+from common.bus.messages import EventMessage, Message, MessageError, MessageType
 from common.process.lifecycle import log
 from common.process.priority import become_ready
 
@@ -96,6 +96,10 @@ class Node:
                 pub.put(d)
         return msg
 
+    def send(self, key: str, msg: Message) -> dict:
+        """Publish a typed message on key; returns it as sent (a dict, stamped)."""
+        return self.publish(key, msg.TYPE, msg.to_dict())
+
     def event(
         self,
         kind: str,
@@ -108,11 +112,11 @@ class Node:
     ) -> None:
         """Publish an ``event``; warnings and errors also go to stderr unless ``stderr``
         is False."""
-        msg = {"seq": seq, "t": t, "source": self.role, "level": level, "kind": kind, "text": text}
-        if data is not None:
-            msg["data"] = data
+        msg = EventMessage(
+            seq=seq, t=t, source=self.role, level=level, kind=kind, text=text, data=data
+        )
         try:
-            self.publish(self.keys.event, EVENT, msg)
+            self.send(self.keys.event, msg)
         except (MessageError, zenoh.ZError):
             pass
         if level != "info" and stderr:

@@ -22,6 +22,43 @@ EVENT_KIND = "rejected"
 INTERVAL_S = 1.0
 
 
+class RejectionCounts:
+    """Cumulative counts of rejected messages by reason (``common.bus.messages.REASONS``)
+    and by the key they came on: at most ``MAX_KEYS`` keys by name, then "other" (a flood on
+    ever new keys cannot grow them). Thread-safe. Every receiver counts with one."""
+
+    MAX_KEYS = 64
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.by_reason: dict[str, int] = {}
+        self.by_key: dict[str, int] = {}
+
+    def count(self, reason: str, key=None) -> None:
+        with self._lock:
+            self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+            if key is not None:
+                key = str(key)[:200]
+                if key not in self.by_key and len(self.by_key) >= self.MAX_KEYS:
+                    key = "other"
+                self.by_key[key] = self.by_key.get(key, 0) + 1
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.by_reason.values())
+
+    def snapshot(self) -> dict:
+        """{"total", "by_reason", "by_key"}: what a ``rejected`` event's data holds."""
+        with self._lock:
+            by_reason = dict(self.by_reason)
+            return {
+                "total": sum(by_reason.values()),
+                "by_reason": by_reason,
+                "by_key": dict(self.by_key),
+            }
+
+
 def describe(counts: dict) -> str:
     """One line: 'rejected 12 messages so far (json 3, limit 9)'."""
     reasons = ", ".join(

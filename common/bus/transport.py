@@ -13,9 +13,10 @@ import json
 import socket
 import threading
 import time
-from collections import defaultdict
 
 import zenoh
+
+from common.bus.rejections import RejectionCounts
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -123,7 +124,7 @@ class Inbox:
         self._cv = threading.Condition()
         self._items: dict[tuple, dict] = {}
         self._latest: dict[str, dict] = {}
-        self.rejected: dict[str, int] = defaultdict(int)
+        self.counts = RejectionCounts()  #: what was rejected on the way in
         self.closed = False
 
     def put(self, slot: tuple, msg: dict, latest_key: str | None = None) -> None:
@@ -135,30 +136,18 @@ class Inbox:
                     self._latest[latest_key] = msg
             self._cv.notify_all()
 
-    #: keys counted by name in a rejection snapshot; further keys are counted as "other"
-    MAX_REJECT_KEYS = 64
-
     def reject(self, reason: str, key: str | None = None) -> None:
-        """Count one rejected message: by reason (``common.bus.messages.REASONS``) and by the
-        key it came on (at most ``MAX_REJECT_KEYS`` keys by name: a flood on ever new keys
-        cannot grow the counts)."""
-        with self._cv:
-            self.rejected[reason] += 1
-            by_key = self.__dict__.setdefault("rejected_by_key", {})
-            if key is not None:
-                key = str(key)[:200]
-                key = key if key in by_key or len(by_key) < self.MAX_REJECT_KEYS else "other"
-                by_key[key] = by_key.get(key, 0) + 1
+        """Count one rejected message, by reason and by the key it came on."""
+        self.counts.count(reason, key)
+
+    @property
+    def rejected(self) -> dict:
+        """The rejection counts by reason."""
+        return self.counts.snapshot()["by_reason"]
 
     def rejections(self) -> dict:
         """Cumulative rejection counts: {"total", "by_reason", "by_key"} (a snapshot)."""
-        with self._cv:
-            by_reason = dict(self.rejected)
-            return {
-                "total": sum(by_reason.values()),
-                "by_reason": by_reason,
-                "by_key": dict(self.__dict__.get("rejected_by_key", {})),
-            }
+        return self.counts.snapshot()
 
     def pop(self, slot: tuple):
         with self._cv:

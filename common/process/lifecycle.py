@@ -77,9 +77,9 @@ def process_parser(prog: str, description: str, roles) -> argparse.ArgumentParse
 
 def process_config(args: argparse.Namespace) -> ProcessConfig:
     """The ProcessConfig of parsed flags; ValueError (one line) on a bad combination."""
-    from common.config import from_args
+    from common.config import RUN, from_args
 
-    run = from_args(args).validate()
+    run = from_args(args, scopes=(RUN,)).validate()
     return ProcessConfig(args.role, run, config_from_args(args), args)
 
 

@@ -21,7 +21,6 @@ came, on its topic's channel (schema id 0 when the topic has no known type).
 
 from __future__ import annotations
 
-import json
 import re
 import struct
 import threading
@@ -37,11 +36,12 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from common.bus import codec
 from common.bus.messages import TYPES, MessageError
 from common.recording import foxglove
 
-SCHEMA_ENCODING = "jsonschema"
-MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = codec.SCHEMA_ENCODING
+MESSAGE_ENCODING = codec.MESSAGE_ENCODING
 LIBRARY = "transformer-dmpc recorder (mcap-python)"
 
 
@@ -58,9 +58,9 @@ def schema_data(schema_name: str) -> bytes:
     """
     if schema_name.startswith("dmpc."):
         mtype = TYPES[schema_name[len("dmpc.") :]]
-        return json.dumps(mtype.schema(), separators=(",", ":")).encode()
+        return codec.encode(mtype.schema())
     if schema_name.startswith("foxglove."):
-        return json.dumps(foxglove.load_schema(schema_name), separators=(",", ":")).encode()
+        return codec.encode(foxglove.load_schema(schema_name))
     raise KeyError(schema_name)
 
 
@@ -149,7 +149,7 @@ class McapRecorderWriter:
         self, topic: str, msg: dict, log_time_ns: int, publish_time_ns: int, schema_name: str
     ) -> None:
         """``write`` of a dict as compact JSON (no NaN or infinity)."""
-        payload = json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
+        payload = codec.encode_finite(msg)
         self.write(topic, payload, log_time_ns, publish_time_ns, schema_name)
 
     def flush(self) -> None:
@@ -302,10 +302,7 @@ def group_by_topic(messages) -> dict:
 def _decode(raw: bytes):
     """The JSON of a recorded payload, or None (not JSON: the recorder keeps what came,
     garbage included; RecursionError: nested deeper than the parser goes)."""
-    try:
-        return json.loads(raw)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        return None
+    return codec.decode_or_none(raw)
 
 
 def _make_entry(msg: Message, channels: dict, schemas: dict) -> RecordEntry:
