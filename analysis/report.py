@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from analysis.summary import SETTLE_TIME_S, summarise
+from common.bus.keys import kind_of
+from common.control import registry
 from common.model.params import RobotParams
 from common.recording.mcap_io import read_run
 
@@ -59,6 +61,52 @@ class Run:
         return (not self.summary.get("completed")) or rms is None or rms > FAILED_RMS_M
 
 
+def _run_controller(plans: list[dict]) -> str:
+    """The run's controller from its plans: DMPC when any subsystem planned, else the one named."""
+    controllers = sorted({p["controller"] for p in plans})
+    return (
+        registry.DISTRIBUTED
+        if any(c in registry.SUBSYSTEM_NAMES for c in controllers)
+        else (controllers[0] if controllers else "unknown")
+    )
+
+
+def _plant_started_data(msgs) -> dict:
+    """The ``data`` of the plant's ``started`` event ({} without one): the run's settings."""
+    started = [
+        m.data
+        for m in msgs
+        if kind_of(m.topic) == "event"
+        and m.data.get("kind") == "started"
+        and m.data.get("source") == "plant"
+    ]
+    return (started[0].get("data") or {}) if started else {}
+
+
+def _run_horizon(data: dict, msgs) -> int | None:
+    """The horizon N from the started event, else from the first reference's length."""
+    horizon = data.get("horizon")
+    if horizon is None:
+        refs = [m.data for m in msgs if kind_of(m.topic) == "reference"]
+        horizon = len(refs[0]["u_ref"]) if refs else None
+    return horizon
+
+
+def _per_update_ms(plans: list[dict]) -> list[float]:
+    """Computation time of each update after step 0 (the initialisation), in step order.
+
+    A DMPC update is its five subsystems solving in parallel, so the slowest final-round
+    solve of each step (summed over rounds); a CMPC/BSC update is its solve."""
+    per_update = {}
+    for p in plans:
+        key = (p["seq"], p["round"])
+        per_update[key] = max(per_update.get(key, 0.0), p["solve_ms"])
+    by_seq = {}
+    for (seq, _), v in per_update.items():
+        by_seq[seq] = by_seq.get(seq, 0.0) + v
+    return [by_seq[k] for k in sorted(by_seq) if k > 0]
+
+
 def load_run(path: str) -> Run:
     """Reduce one run's recording to a Run: ``path`` is a run directory (its run.mcap,
     run-2.mcap, ...) or an MCAP file ``X.mcap`` (with the ``X-<n>.mcap`` beside it), each
@@ -69,39 +117,16 @@ def load_run(path: str) -> Run:
         raise ValueError(f"recording not found: {path}") from None
     meta = rec.metadata.get("dmpc.run", {})
     msgs = rec.messages(valid_only=True)
-    states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda s: s["seq"])
-    thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda s: s["seq"])
+    states = sorted((m.data for m in msgs if kind_of(m.topic) == "state"), key=lambda s: s["seq"])
+    thrusts = sorted((m.data for m in msgs if kind_of(m.topic) == "thrust"), key=lambda s: s["seq"])
     if not states:
         raise ValueError(f"{path}: no state messages: not a recording of a run")
-    plans = [m.data for m in msgs if "/plan/" in m.topic]
-    controllers = sorted({p["controller"] for p in plans})
-    controller = (
-        "dmpc"
-        if any(c in ("surge", "heave", "roll", "pitch", "yaw") for c in controllers)
-        else (controllers[0] if controllers else "unknown")
-    )
-    started = [
-        m.data
-        for m in msgs
-        if m.topic.endswith("/event")
-        and m.data.get("kind") == "started"
-        and m.data.get("source") == "plant"
-    ]
-    data = (started[0].get("data") or {}) if started else {}
+    plans = [m.data for m in msgs if kind_of(m.topic) == "plan"]
+    controller = _run_controller(plans)
+    data = _plant_started_data(msgs)
     disturbance = str(data.get("disturbance", meta.get("disturbance", "none")))
-    horizon = data.get("horizon")
-    if horizon is None:
-        refs = [m.data for m in msgs if m.topic.endswith("/reference")]
-        horizon = len(refs[0]["u_ref"]) if refs else None
-    # per update: a DMPC update is its five subsystems solving in parallel, so the slowest
-    # final-round solve of each step (summed over rounds); a CMPC/BSC update is its solve
-    per_update = {}
-    for p in plans:
-        key = (p["seq"], p["round"])
-        per_update[key] = max(per_update.get(key, 0.0), p["solve_ms"])
-    by_seq = {}
-    for (seq, _), v in per_update.items():
-        by_seq[seq] = by_seq.get(seq, 0.0) + v
+    horizon = _run_horizon(data, msgs)
+    per_update_ms = _per_update_ms(plans)
     summary = summarise(
         [(m.topic, m.log_time, m.publish_time, m.data) for m in msgs], controller, str(path)
     )
@@ -116,7 +141,7 @@ def load_run(path: str) -> Run:
         u=np.array([th["u_cmd"] for th in thrusts]) if thrusts else np.zeros((0, 5)),
         tu=np.array([th["t"] for th in thrusts]),
         summary=summary,
-        per_update_ms=[by_seq[k] for k in sorted(by_seq) if k > 0],  # step 0 is the initialisation
+        per_update_ms=per_update_ms,
         segments=list(rec.segments),
     )
 
@@ -251,58 +276,56 @@ def _cm(v) -> str:
     return "-" if v is None else f"{v * 100:.2f} cm"
 
 
-def write_report(paths: list[str], out: str | Path) -> Path:
-    """Figures and report.md in ``out`` from the recordings ``paths``; returns report.md."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = [load_run(p) for p in paths]
+def _is_paper_horizon(r: Run) -> bool:
+    """Whether r belongs in the controller comparison: any non-DMPC run, or DMPC at N = 6."""
+    return r.controller != "dmpc" or r.horizon in (None, 6)
+
+
+def _pick(rs: list[Run]) -> list[Run]:
+    """One run per controller (the first of each) for the comparison figures."""
+    seen, res = set(), []
+    for r in rs:
+        if r.controller not in seen:
+            seen.add(r.controller)
+            res.append(r)
+    return res
+
+
+def _write_figures(
+    runs: list[Run], base: list[Run], dist: list[Run], horizons: list[Run], out: Path
+) -> list[str]:
+    """Draw Fig. 3 to 8 (those the runs allow) into out; returns their file names, in order."""
     params = RobotParams()
-    base = [
-        r
-        for r in runs
-        if r.disturbance == "none" and (r.controller != "dmpc" or r.horizon in (None, 6))
-    ]
-    dist = [
-        r
-        for r in runs
-        if r.disturbance != "none" and (r.controller != "dmpc" or r.horizon in (None, 6))
-    ]
-    horizons = [r for r in runs if r.controller == "dmpc" and r.disturbance == "none"]
     figures = []
-
-    def pick(rs):  # one run per controller for the comparison figures
-        seen, res = set(), []
-        for r in rs:
-            if r.controller not in seen:
-                seen.add(r.controller)
-                res.append(r)
-        return res
-
     if base:
-        fig_3d(pick(base), out / "fig3_trajectories.png", "Fig. 3: trajectories, no disturbance")
+        fig_3d(_pick(base), out / "fig3_trajectories.png", "Fig. 3: trajectories, no disturbance")
         fig_axes(
-            pick(base), out / "fig4_axes.png", "Fig. 4: each axis against time, no disturbance"
+            _pick(base), out / "fig4_axes.png", "Fig. 4: each axis against time, no disturbance"
         )
         figures += ["fig3_trajectories.png", "fig4_axes.png"]
     if len({r.horizon for r in horizons}) > 1:
         fig_horizon(horizons, out / "fig5_horizons.png")
         figures.append("fig5_horizons.png")
-    ctrl_run = next((r for r in pick(base) if r.controller == "dmpc"), (base or runs)[0])
+    ctrl_run = next((r for r in _pick(base) if r.controller == "dmpc"), (base or runs)[0])
     fig_controls(ctrl_run, out / "fig6_controls.png", params)
     figures.append("fig6_controls.png")
     if dist:
         fig_3d(
-            pick(dist),
+            _pick(dist),
             out / "fig7_trajectories_disturbance.png",
             "Fig. 7: trajectories with the paper's disturbance",
         )
         fig_axes(
-            pick(dist),
+            _pick(dist),
             out / "fig8_axes_disturbance.png",
             "Fig. 8: each axis against time, with disturbance",
         )
         figures += ["fig7_trajectories_disturbance.png", "fig8_axes_disturbance.png"]
+    return figures
 
+
+def _tracking_lines(runs: list[Run]) -> list[str]:
+    """The report's opening and its table of every run's tracking errors."""
     lines = [
         "# Report",
         "",
@@ -326,7 +349,12 @@ def write_report(paths: list[str], out: str | Path) -> Path:
             f"| {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} "
             f"| {s['steps']} | {outcome} |"
         )
-    lines += ["", "## Table 2: computation time per update", ""]
+    return lines
+
+
+def _table2_lines(base: list[Run]) -> tuple[list[str], dict]:
+    """Table 2 (computation time per update against the paper's) and its mean ms by controller."""
+    lines = ["", "## Table 2: computation time per update", ""]
     lines += [
         "| controller | this project, mean (ms) | p50 (ms) "
         "| paper (ms, MATLAB fmincon, i7-10700) |",
@@ -361,7 +389,11 @@ def write_report(paths: list[str], out: str | Path) -> Path:
                 "centralised problem (30 inputs) is cheap, and the cooperative DMPC solves "
                 "three rounds per step."
             )
-    lines += ["", "## Where this project differs from the paper", ""]
+    return lines, t2
+
+
+def _horizon_differences(horizons: list[Run]) -> list[str]:
+    """How the DMPC runs at the paper's diverging horizons compare with its Fig. 5."""
     diffs = []
     for n in PAPER_DIVERGING_HORIZONS:
         rs = [r for r in horizons if r.horizon == n]
@@ -381,8 +413,18 @@ def write_report(paths: list[str], out: str | Path) -> Path:
                 f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays "
                 f"bounded but tracks poorly, RMS {_cm(rms)}."
             )
-    bsc = [r for r in base if r.controller == "bsc"]
-    mpc = [r for r in base if r.controller in ("dmpc", "cmpc")]
+    return diffs
+
+
+def _controller_differences(base: list[Run], dist: list[Run]) -> list[str]:
+    """How BSC against the MPCs, and the MPCs under disturbance, compare with the paper."""
+    diffs = []
+
+    def tracked(r) -> bool:  # a run shorter than the settling time has no RMS
+        return r.summary.get("rms_position_error_m") is not None
+
+    bsc = [r for r in base if r.controller == "bsc" and tracked(r)]
+    mpc = [r for r in base if r.controller in ("dmpc", "cmpc") and tracked(r)]
     if bsc and mpc:
         worse = all(
             bsc[0].summary["rms_position_error_m"] > r.summary["rms_position_error_m"] for r in mpc
@@ -393,39 +435,53 @@ def write_report(paths: list[str], out: str | Path) -> Path:
             f"{'as' if worse else 'unlike'} in the paper."
         )
     for r in dist:
-        if r.controller in ("dmpc", "cmpc"):
+        if r.controller in ("dmpc", "cmpc") and tracked(r):
             diffs.append(
                 f"- With the paper's disturbance {r.controller.upper()} stays at "
                 f"{_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator)."
             )
+    return diffs
+
+
+def _report_json(runs: list[Run], t2: dict, figures: list[str]) -> dict:
+    """report.json: each run's figures, Table 2's means and the figures' file names."""
+    return {
+        "runs": [
+            {
+                "path": r.path,
+                "controller": r.controller,
+                "horizon": r.horizon,
+                "disturbance": r.disturbance,
+                "rms_position_error_m": r.summary["rms_position_error_m"],
+                "max_position_error_m": r.summary["max_position_error_m"],
+                "per_update_ms_mean": float(np.mean(r.per_update_ms)) if r.per_update_ms else None,
+                "diverged": r.diverged,
+                "segments": [seg.as_dict() for seg in r.segments],
+            }
+            for r in runs
+        ],
+        "table2_ms": t2,
+        "figures": figures,
+    }
+
+
+def write_report(paths: list[str], out: str | Path) -> Path:
+    """Figures and report.md in ``out`` from the recordings ``paths``; returns report.md."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [load_run(p) for p in paths]
+    base = [r for r in runs if r.disturbance == "none" and _is_paper_horizon(r)]
+    dist = [r for r in runs if r.disturbance != "none" and _is_paper_horizon(r)]
+    horizons = [r for r in runs if r.controller == "dmpc" and r.disturbance == "none"]
+    figures = _write_figures(runs, base, dist, horizons, out)
+    lines = _tracking_lines(runs)
+    table2, t2 = _table2_lines(base)
+    lines += table2
+    lines += ["", "## Where this project differs from the paper", ""]
+    diffs = _horizon_differences(horizons) + _controller_differences(base, dist)
     lines += diffs or ["- (no comparison runs given)"]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(
-        json.dumps(
-            {
-                "runs": [
-                    {
-                        "path": r.path,
-                        "controller": r.controller,
-                        "horizon": r.horizon,
-                        "disturbance": r.disturbance,
-                        "rms_position_error_m": r.summary["rms_position_error_m"],
-                        "max_position_error_m": r.summary["max_position_error_m"],
-                        "per_update_ms_mean": float(np.mean(r.per_update_ms))
-                        if r.per_update_ms
-                        else None,
-                        "diverged": r.diverged,
-                        "segments": [seg.as_dict() for seg in r.segments],
-                    }
-                    for r in runs
-                ],
-                "table2_ms": t2,
-                "figures": figures,
-            },
-            indent=2,
-        )
-        + "\n"
-    )
+    (out / "report.json").write_text(json.dumps(_report_json(runs, t2, figures), indent=2) + "\n")
     return report

@@ -7,6 +7,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from common.bus.keys import kind_of, parse_key
+
 #: tracking error is measured over t >= this (the start-up transient is excluded), s
 SETTLE_TIME_S = 10.0
 
@@ -89,18 +91,16 @@ def hop_latencies(states, plans, thrusts) -> dict:
     return out
 
 
-def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
-    """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
-    copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
-    on the bus) the first recorded counts, as the receivers take the first."""
+def _by_kind(records) -> tuple[list, list, list, list, dict]:
+    """Sort records into states, thrusts, events and plans (the first copy of each step's
+    state, thrust or plan only) and the solve times by controller."""
     states, thrusts, events, plans = [], [], [], []
     solve = defaultdict(list)
-    plans_per_ctrl = defaultdict(int)
     seen = set()
     for topic, _log_ns, _pub_ns, msg in records:
         if not isinstance(msg, dict):
             continue
-        kind = topic.split("/")[2] if topic.count("/") >= 2 else topic
+        kind = kind_of(topic) or topic
         if kind in ("state", "thrust", "plan"):
             slot = (topic, msg.get("seq"), msg.get("round"))
             if slot in seen:
@@ -114,9 +114,15 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
             events.append(msg)
         elif kind == "plan":
             plans.append(msg)
-            name = msg.get("controller", topic.rsplit("/", 1)[-1])
-            solve[name].append(msg.get("solve_ms"))
-            plans_per_ctrl[name] += 1
+            solve[msg.get("controller", parse_key(topic)[1])].append(msg.get("solve_ms"))
+    return states, thrusts, events, plans, solve
+
+
+def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
+    """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
+    copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
+    on the bus) the first recorded counts, as the receivers take the first."""
+    states, thrusts, events, plans, solve = _by_kind(records)
     states.sort(key=lambda s: s["seq"])
     latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
     hops = hop_latencies(states, plans, thrusts)
@@ -211,12 +217,40 @@ def rejected_messages(events) -> dict:
     }
 
 
+def _fmt(v, scale=1.0, unit=""):
+    """v * scale with 3 significant digits and its unit, "-" for None (format_table's cells)."""
+    return "-" if v is None else f"{v * scale:.3g}{unit}"
+
+
+def _fault_lines(summary: dict) -> list[str]:
+    """format_table's rejected-messages, restarts and safe-hold lines, each only when nonzero."""
+    lines = []
+    if (rej := summary.get("rejected_messages") or {}).get("total"):
+        lines.append(
+            f"rejected msgs     {rej['total']}: "
+            + ", ".join(f"{r} {n}" for r, n in rej["by_reason"].items())
+            + " (by process: "
+            + ", ".join(f"{s} {p['total']}" for s, p in rej["by_process"].items())
+            + ")"
+        )
+    if summary.get("restarts"):
+        lines.append(
+            "restarts          "
+            + "; ".join(
+                f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"]
+            )
+        )
+    if summary.get("safe_hold_steps"):
+        lines.append(
+            "safe hold steps   "
+            + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())
+        )
+    return lines
+
+
 def format_table(summary: dict) -> str:
     """A human-readable table of the summary."""
-
-    def f(v, scale=1.0, unit=""):
-        return "-" if v is None else f"{v * scale:.3g}{unit}"
-
+    f = _fmt
     lines = [
         f"controller        {summary['controller']}",
         f"steps             {summary['steps']}",
@@ -227,35 +261,7 @@ def format_table(summary: dict) -> str:
         f"p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  "
         f"max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
-        *(
-            [
-                f"rejected msgs     {rej['total']}: "
-                + ", ".join(f"{r} {n}" for r, n in rej["by_reason"].items())
-                + " (by process: "
-                + ", ".join(f"{s} {p['total']}" for s, p in rej["by_process"].items())
-                + ")"
-            ]
-            if (rej := summary.get("rejected_messages") or {}).get("total")
-            else []
-        ),
-        *(
-            [
-                "restarts          "
-                + "; ".join(
-                    f"{r['role']} at step {r['step']} ({r['reason']})" for r in summary["restarts"]
-                )
-            ]
-            if summary.get("restarts")
-            else []
-        ),
-        *(
-            [
-                "safe hold steps   "
-                + ", ".join(f"{c} {n}" for c, n in summary["safe_hold_steps"].items())
-            ]
-            if summary.get("safe_hold_steps")
-            else []
-        ),
+        *_fault_lines(summary),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]
     lines += [

@@ -19,8 +19,12 @@ import sys
 import threading
 import time
 
+from common.control import registry
+
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-ROLES = ("plant", "surge", "heave", "roll", "pitch", "yaw", "cmpc", "bsc", "recorder")
+#: the subsystem whose solve is the speed reference (heave: the second input, Z)
+REFERENCE_SUBSYSTEM = registry.SUBSYSTEM_NAMES[1]
+ROLES = ("plant", *registry.NAMES, "recorder")
 
 
 # -- how fast this machine is today ---------------------------------------------------------
@@ -44,7 +48,7 @@ def speed_reference(repeats: int = 300) -> dict:
     from common.model.params import INITIAL_STATE, RobotParams
 
     settings = MPCSettings()
-    agent = SubsystemAgent("heave", RobotParams(), settings)
+    agent = SubsystemAgent(REFERENCE_SUBSYSTEM, RobotParams(), settings)
     x0 = np.asarray(INITIAL_STATE, dtype=float)
     N = settings.horizon
     x_ref = np.tile(x0, (N + 1, 1))

@@ -44,9 +44,10 @@ import threading
 import time
 from collections import defaultdict, deque
 
-from common.bus.keys import CONTROLLERS, Keys, check_robot
+from common.bus.keys import CONTROLLERS, Keys, check_robot, parse_key
 from common.bus.messages import MessageError, decode_on_key
 from common.bus.transport import make_config, open_session
+from common.control.registry import SUBSYSTEM_NAMES
 from common.model.params import DT
 from common.process.cli import Parser, positive_float
 
@@ -79,16 +80,8 @@ TRIES = 20
 MAX_DEPTH = 5000
 
 
-def build_parser() -> Parser:
-    ap = Parser(
-        prog="bench.fuzz",
-        description=(
-            "Publish seeded garbage on every key of a running run (broken JSON, wrong types "
-            "and lengths, NaN and infinity, values beyond limits, unknown controllers, "
-            "replays, duplicates, large messages) and print how many of each were sent."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+def _add_target_args(ap: Parser) -> None:
+    """--connect, --robot, --duration and --seed: which run, how long, which garbage."""
     ap.add_argument(
         "--connect",
         action="append",
@@ -102,6 +95,10 @@ def build_parser() -> Parser:
     ap.add_argument("--robot", default="rov0", help="robot name: keys dmpc/<robot>/...")
     ap.add_argument("--duration", type=positive_float, default=20.0, help="seconds of fuzzing")
     ap.add_argument("--seed", type=int, default=1, help="seed of the garbage (random.Random)")
+
+
+def _add_rate_args(ap: Parser) -> None:
+    """--rate, --large-*, --heavy-*: how many messages of each size a second, how large."""
     ap.add_argument(
         "--rate",
         type=float,
@@ -129,6 +126,10 @@ def build_parser() -> Parser:
         default=200_000,
         help="size of a heavy message, bytes (under the 256 KiB cap)",
     )
+
+
+def _add_output_and_zenoh_args(ap: Parser) -> None:
+    """--json (where the counts go) and --zenoh-config, --mode (how the session opens)."""
     ap.add_argument(
         "--json",
         metavar="FILE",
@@ -141,6 +142,21 @@ def build_parser() -> Parser:
         help="a Zenoh JSON5 configuration file; --connect is applied on top",
     )
     ap.add_argument("--mode", choices=("peer", "client"), default="client", help="Zenoh mode")
+
+
+def build_parser() -> Parser:
+    ap = Parser(
+        prog="bench.fuzz",
+        description=(
+            "Publish seeded garbage on every key of a running run (broken JSON, wrong types "
+            "and lengths, NaN and infinity, values beyond limits, unknown controllers, "
+            "replays, duplicates, large messages) and print how many of each were sent."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _add_target_args(ap)
+    _add_rate_args(ap)
+    _add_output_and_zenoh_args(ap)
     return ap
 
 
@@ -166,79 +182,108 @@ def check_args(ap: Parser, cfg) -> None:
 
 
 # -- valid templates (mutated into garbage) --------------------------------------------------
-def _template(kind: str, seq: int, controller: str = "surge") -> dict:
+def _state_template(seq: int, t: float) -> dict:
+    """A valid ``state`` message at step seq."""
+    return {
+        "seq": seq,
+        "t": t,
+        "eta": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
+        "nu": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+        "eta_ref": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
+        "nu_ref": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+        "final": False,
+    }
+
+
+def _reference_template(seq: int, t: float) -> dict:
+    """A valid ``reference`` message at step seq (a horizon of 6)."""
+    return {
+        "seq": seq,
+        "t": t,
+        "target": "feasible",
+        "x_ref": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
+        "u_ref": [[1.0, 0.0, 0.0, 0.0, 0.0]] * 6,
+    }
+
+
+def _plan_template(seq: int, t: float, controller: str) -> dict:
+    """A valid plan of ``controller`` at step seq: u shaped as that controller's."""
+    if controller == "cmpc":  # all five inputs over the horizon
+        u = [[0.5] * 5] * 6
+    elif controller == "bsc":  # the five inputs of this step
+        u = [0.5] * 5
+    else:  # a subsystem's one input over the horizon
+        u = [0.5] * 6
+    return {
+        "seq": seq,
+        "t": t,
+        "controller": controller,
+        "round": 0,
+        "final": True,
+        "u": u,
+        "x_pred": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
+        "solve_ms": 0.2,
+        "status": "ok",
+        "iterations": 2,
+        "peer_seq": {SUBSYSTEM_NAMES[1]: seq - 1},
+        "stale": False,
+    }
+
+
+def _thrust_template(seq: int, t: float) -> dict:
+    """A valid ``thrust`` message at step seq, stamped now."""
+    return {
+        "seq": seq,
+        "t": t,
+        "u_cmd": [1.0, 0.0, 0.0, 0.0, 0.0],
+        "thrusts": [0.5, 0.5, 0.0, 0.0, 0.0],
+        "tau": [1.0, 0, 0, 0, 0, 0],
+        "disturbance": [0.0] * 6,
+        "saturated": False,
+        "state_stamp_ns": time.time_ns(),
+        "plans_in_ns": time.time_ns(),
+        "deadline_miss": {},
+    }
+
+
+def _event_template(seq: int, t: float) -> dict:
+    """A valid ``event`` message at step seq, from the fuzzer."""
+    return {
+        "seq": seq,
+        "t": t,
+        "source": "fuzz",
+        "level": "info",
+        "kind": "fuzz",
+        "text": "a fuzzed event",
+    }
+
+
+def _path_template() -> dict:
+    """A valid ``path`` message (always step 0)."""
+    return {
+        "seq": 0,
+        "t": 0.0,
+        "points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
+        "target_points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
+        "dt": DT,
+    }
+
+
+def _template(kind: str, seq: int, controller: str = SUBSYSTEM_NAMES[0]) -> dict:
     """A valid message of ``kind`` at step seq (the starting point of a mutation)."""
     t = seq * DT
     if kind == "state":
-        return {
-            "seq": seq,
-            "t": t,
-            "eta": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
-            "nu": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
-            "eta_ref": [0.5, 0.0, 0.1, 0.0, 0.0, 0.2],
-            "nu_ref": [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
-            "final": False,
-        }
+        return _state_template(seq, t)
     if kind == "reference":
-        return {
-            "seq": seq,
-            "t": t,
-            "target": "feasible",
-            "x_ref": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
-            "u_ref": [[1.0, 0.0, 0.0, 0.0, 0.0]] * 6,
-        }
+        return _reference_template(seq, t)
     if kind == "plan":
-        u = (
-            [[0.5] * 5] * 6
-            if controller == "cmpc"
-            else [0.5] * 5
-            if controller == "bsc"
-            else [0.5] * 6
-        )
-        return {
-            "seq": seq,
-            "t": t,
-            "controller": controller,
-            "round": 0,
-            "final": True,
-            "u": u,
-            "x_pred": [[0.5, 0, 0.1, 0, 0, 0.2, 0.1, 0, 0, 0, 0, 0]] * 7,
-            "solve_ms": 0.2,
-            "status": "ok",
-            "iterations": 2,
-            "peer_seq": {"heave": seq - 1},
-            "stale": False,
-        }
+        return _plan_template(seq, t, controller)
     if kind == "thrust":
-        return {
-            "seq": seq,
-            "t": t,
-            "u_cmd": [1.0, 0.0, 0.0, 0.0, 0.0],
-            "thrusts": [0.5, 0.5, 0.0, 0.0, 0.0],
-            "tau": [1.0, 0, 0, 0, 0, 0],
-            "disturbance": [0.0] * 6,
-            "saturated": False,
-            "state_stamp_ns": time.time_ns(),
-            "plans_in_ns": time.time_ns(),
-            "deadline_miss": {},
-        }
+        return _thrust_template(seq, t)
     if kind == "event":
-        return {
-            "seq": seq,
-            "t": t,
-            "source": "fuzz",
-            "level": "info",
-            "kind": "fuzz",
-            "text": "a fuzzed event",
-        }
+        return _event_template(seq, t)
     if kind == "path":
-        return {
-            "seq": 0,
-            "t": 0.0,
-            "points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
-            "target_points": [[0.5, 0.0, 0.0], [0.5, 0.1, 0.0]],
-            "dt": DT,
-        }
+        return _path_template()
     raise KeyError(kind)
 
 
@@ -393,147 +438,189 @@ class Fuzzer:
 
     def _base(self, key: str) -> dict:
         kind = self.kind_of[key]
-        controller = key.rsplit("/", 1)[-1] if kind == "plan" else "surge"
+        controller = parse_key(key)[1] if kind == "plan" else None
         if controller not in CONTROLLERS:
-            controller = "surge"
+            controller = SUBSYSTEM_NAMES[0]
         with self._lock:
             seq = self.newest_seq
         return _template(kind, seq, controller)
 
     def _invalid(self, key: str, cat: str) -> tuple[str, bytes]:
         """(key, payload) of category cat; the key may change (unknown controllers)."""
-        rng = self.rng
         kind = self.kind_of[key]
         msg = self._base(key)
         msg["stamp_ns"] = time.time_ns()
-        if cat == "broken_json":
-            text = json.dumps(msg).encode()
-            choice = rng.randrange(6)
-            if choice == 0:
-                return key, text[: rng.randrange(1, max(2, len(text) - 1))]
-            if choice == 1:
-                return key, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
-            if choice == 2:
-                return key, b"\xff\xfe" + text
-            if choice == 3:  # nested arrays, unclosed, up to MAX_DEPTH deep
-                return key, b"[" * rng.randrange(1, MAX_DEPTH)
-            if choice == 4:
-                return key, text.replace(b'"', b"'")
-            return key, text + b"}garbage"
-        if cat == "wrong_types":
-            field, shape = rng.choice(
-                _NUMERIC[kind]
-                + [
-                    (f, "other")
-                    for f in ("final", "controller", "source", "status", "target")
-                    if f in msg
-                ]
-            )
-            bad = rng.choice([True, False, None, "1.0", {"a": 1}, [1, 2], "x"])
-            if (
-                shape == "vector"
-                and isinstance(msg.get(field), list)
-                and msg[field]
-                and not isinstance(msg[field][0], list)
-            ):
-                v = list(msg[field])
-                v[rng.randrange(len(v))] = rng.choice([True, False, None, "1.0", [1.0]])
-                msg[field] = v
-            elif shape == "matrix" and msg.get(field):
-                rows = [list(r) for r in msg[field]]
-                r = rng.randrange(len(rows))
-                rows[r][rng.randrange(len(rows[r]))] = rng.choice([True, False, None, "0.5"])
-                msg[field] = rows
-            else:
-                msg[field] = bad
-            if rng.random() < 0.1:
-                return key, json.dumps(rng.choice([[msg], "state", 42, None, True])).encode()
+        mutate = self._MUTATIONS.get(cat)
+        if mutate is None:
+            raise KeyError(cat)
+        return mutate(self, key, kind, msg)
+
+    # -- one mutation per category of INVALID: (key, kind, valid msg) -> (key, payload) ----
+    def _broken_json(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """Not JSON: cut short, random bytes, a BOM, deep unclosed arrays, quotes, a tail."""
+        rng = self.rng
+        text = json.dumps(msg).encode()
+        choice = rng.randrange(6)
+        if choice == 0:
+            return key, text[: rng.randrange(1, max(2, len(text) - 1))]
+        if choice == 1:
+            return key, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+        if choice == 2:
+            return key, b"\xff\xfe" + text
+        if choice == 3:  # nested arrays, unclosed, up to MAX_DEPTH deep
+            return key, b"[" * rng.randrange(1, MAX_DEPTH)
+        if choice == 4:
+            return key, text.replace(b'"', b"'")
+        return key, text + b"}garbage"
+
+    def _wrong_types(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """One field (or one element of a vector or matrix) of the wrong type, or a message
+        that is not an object."""
+        rng = self.rng
+        field, shape = rng.choice(
+            _NUMERIC[kind]
+            + [
+                (f, "other")
+                for f in ("final", "controller", "source", "status", "target")
+                if f in msg
+            ]
+        )
+        bad = rng.choice([True, False, None, "1.0", {"a": 1}, [1, 2], "x"])
+        if (
+            shape == "vector"
+            and isinstance(msg.get(field), list)
+            and msg[field]
+            and not isinstance(msg[field][0], list)
+        ):
+            v = list(msg[field])
+            v[rng.randrange(len(v))] = rng.choice([True, False, None, "1.0", [1.0]])
+            msg[field] = v
+        elif shape == "matrix" and msg.get(field):
+            rows = [list(r) for r in msg[field]]
+            r = rng.randrange(len(rows))
+            rows[r][rng.randrange(len(rows[r]))] = rng.choice([True, False, None, "0.5"])
+            msg[field] = rows
+        else:
+            msg[field] = bad
+        if rng.random() < 0.1:
+            return key, json.dumps(rng.choice([[msg], "state", 42, None, True])).encode()
+        return key, json.dumps(msg).encode()
+
+    def _wrong_lengths(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """A vector or matrix (or a matrix row) too short or too long, sometimes with a field
+        missing; on ``event``, a text over its limit."""
+        rng = self.rng
+        choices = [f for f, s in _NUMERIC[kind] if s in ("vector", "matrix")]
+        if kind == "event":
+            msg["text"] = "x" * rng.randrange(4097, 6000)
             return key, json.dumps(msg).encode()
-        if cat == "wrong_lengths":
-            choices = [f for f, s in _NUMERIC[kind] if s in ("vector", "matrix")]
-            if kind == "event":
-                msg["text"] = "x" * rng.randrange(4097, 6000)
-                return key, json.dumps(msg).encode()
-            field = rng.choice(choices)
-            v = msg[field]
-            if rng.random() < 0.5 and isinstance(v[0], list):
-                rows = [list(r) for r in v]
-                r = rng.randrange(len(rows))
-                rows[r] = rows[r][:-1] if rng.random() < 0.5 else rows[r] + [0.0]
-                msg[field] = rows
-            elif isinstance(v[0], list):
-                msg[field] = [] if field == "u" else [[0.0] * rng.choice((1, 11, 13))] * len(v)
-            else:
-                msg[field] = (
-                    [] if rng.random() < 0.3 else (v[:-1] if rng.random() < 0.5 else v + [0.0])
-                )
-            if rng.random() < 0.1:  # a field missing
-                msg.pop(rng.choice([f for f in msg if f not in ("stamp_ns",)]))
+        field = rng.choice(choices)
+        v = msg[field]
+        if rng.random() < 0.5 and isinstance(v[0], list):
+            rows = [list(r) for r in v]
+            r = rng.randrange(len(rows))
+            rows[r] = rows[r][:-1] if rng.random() < 0.5 else rows[r] + [0.0]
+            msg[field] = rows
+        elif isinstance(v[0], list):
+            msg[field] = [] if field == "u" else [[0.0] * rng.choice((1, 11, 13))] * len(v)
+        else:
+            msg[field] = [] if rng.random() < 0.3 else (v[:-1] if rng.random() < 0.5 else v + [0.0])
+        if rng.random() < 0.1:  # a field missing
+            msg.pop(rng.choice([f for f in msg if f not in ("stamp_ns",)]))
+        return key, json.dumps(msg).encode()
+
+    def _non_finite(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """NaN, +-Infinity or an overflowing literal in one numeric field or element."""
+        rng = self.rng
+        token = rng.choice(["NaN", "Infinity", "-Infinity", "1e400", "-1e999"])
+        field, shape = rng.choice(_NUMERIC[kind])
+        marker = "__NONFINITE__"
+        if (
+            shape == "vector"
+            and isinstance(msg[field], list)
+            and not isinstance(msg[field][0], list)
+        ):
+            v = list(msg[field])
+            v[rng.randrange(len(v))] = marker
+            msg[field] = v
+        elif shape == "matrix":
+            rows = [list(r) for r in msg[field]]
+            r = rng.randrange(len(rows))
+            rows[r][rng.randrange(len(rows[r]))] = marker
+            msg[field] = rows
+        else:
+            msg[field] = marker
+        return key, json.dumps(msg).replace(f'"{marker}"', token).encode()
+
+    def _beyond_limits(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """One value of _BEYOND: well-formed, but past its field's limit."""
+        rng = self.rng
+        field, index, value = rng.choice(_BEYOND[kind])
+        if index is None:
+            msg[field] = value
+        elif isinstance(msg[field][0], list):
+            rows = [list(r) for r in msg[field]]
+            rows[rng.randrange(len(rows))][index % len(rows[0])] = value
+            msg[field] = rows
+        else:
+            v = list(msg[field])
+            v[index % len(v)] = value
+            msg[field] = v
+        return key, json.dumps(msg).encode()
+
+    def _bad_time(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """A ``t`` that is not ``seq * DT``."""
+        msg["t"] = msg["seq"] * DT + self.rng.choice([0.05, -0.05, 1.0, 1e3])
+        return key, json.dumps(msg).encode()
+
+    def _unknown_controller(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """A plan from a controller that is not one: on its key, or naming it, or both."""
+        rng = self.rng
+        name = rng.choice(UNKNOWN_NAMES)
+        choice = rng.randrange(3)
+        if choice == 0:  # on its own key, naming itself
+            key = self.keys.plan(name)
+            msg["controller"] = name
+        elif choice == 1:  # on an unknown key, naming a real controller
+            key = self.keys.plan(name)
+        else:  # on a real controller's key, naming an unknown one
+            msg["controller"] = name
+        return key, json.dumps(msg).encode()
+
+    def _heavy_payload(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """Valid JSON under the size cap: a vector of thousands of numbers where a few belong;
+        made once per key, so that the flooder's own cost stays small."""
+        if key not in self._heavy:
+            field = next(f for f, shape in _NUMERIC[kind] if shape in ("vector", "matrix"))
+            msg[field] = [0.5] * max(1, (self.heavy_bytes - 400) // 4)
+            self._heavy[key] = json.dumps(msg, separators=(",", ":")).encode()
+        return key, self._heavy[key]
+
+    def _large_payload(self, key: str, kind: str, msg: dict) -> tuple[str, bytes]:
+        """About large_bytes: a padded message without its seq, a long array, or random bytes."""
+        rng = self.rng
+        pad = self.large_bytes - 200
+        choice = rng.randrange(3)
+        if choice == 0:
+            msg["status" if kind == "plan" else "junk"] = "x" * pad
+            msg.pop("seq", None)  # invalid even under a cap that allows it
             return key, json.dumps(msg).encode()
-        if cat == "non_finite":
-            token = rng.choice(["NaN", "Infinity", "-Infinity", "1e400", "-1e999"])
-            field, shape = rng.choice(_NUMERIC[kind])
-            marker = "__NONFINITE__"
-            if (
-                shape == "vector"
-                and isinstance(msg[field], list)
-                and not isinstance(msg[field][0], list)
-            ):
-                v = list(msg[field])
-                v[rng.randrange(len(v))] = marker
-                msg[field] = v
-            elif shape == "matrix":
-                rows = [list(r) for r in msg[field]]
-                r = rng.randrange(len(rows))
-                rows[r][rng.randrange(len(rows[r]))] = marker
-                msg[field] = rows
-            else:
-                msg[field] = marker
-            return key, json.dumps(msg).replace(f'"{marker}"', token).encode()
-        if cat == "beyond_limits":
-            field, index, value = rng.choice(_BEYOND[kind])
-            if index is None:
-                msg[field] = value
-            elif isinstance(msg[field][0], list):
-                rows = [list(r) for r in msg[field]]
-                rows[rng.randrange(len(rows))][index % len(rows[0])] = value
-                msg[field] = rows
-            else:
-                v = list(msg[field])
-                v[index % len(v)] = value
-                msg[field] = v
-            return key, json.dumps(msg).encode()
-        if cat == "bad_time":
-            msg["t"] = msg["seq"] * DT + rng.choice([0.05, -0.05, 1.0, 1e3])
-            return key, json.dumps(msg).encode()
-        if cat == "unknown_controller":
-            name = rng.choice(UNKNOWN_NAMES)
-            choice = rng.randrange(3)
-            if choice == 0:  # on its own key, naming itself
-                key = self.keys.plan(name)
-                msg["controller"] = name
-            elif choice == 1:  # on an unknown key, naming a real controller
-                key = self.keys.plan(name)
-            else:  # on a real controller's key, naming an unknown one
-                msg["controller"] = name
-            return key, json.dumps(msg).encode()
-        if cat == "heavy":  # a vector of thousands of numbers where a few belong; made once
-            if key not in self._heavy:  # per key: the flooder's own cost stays small
-                field = next(f for f, shape in _NUMERIC[kind] if shape in ("vector", "matrix"))
-                msg[field] = [0.5] * max(1, (self.heavy_bytes - 400) // 4)
-                self._heavy[key] = json.dumps(msg, separators=(",", ":")).encode()
-            return key, self._heavy[key]
-        if cat == "large":
-            pad = self.large_bytes - 200
-            choice = rng.randrange(3)
-            if choice == 0:
-                msg["status" if kind == "plan" else "junk"] = "x" * pad
-                msg.pop("seq", None)  # invalid even under a cap that allows it
-                return key, json.dumps(msg).encode()
-            if choice == 1:
-                return key, b"[" + b"0.5," * (pad // 4) + b"true]"
-            return key, bytes(rng.randrange(256) for _ in range(256)) * (pad // 256)
-        raise KeyError(cat)
+        if choice == 1:
+            return key, b"[" + b"0.5," * (pad // 4) + b"true]"
+        return key, bytes(rng.randrange(256) for _ in range(256)) * (pad // 256)
+
+    #: the mutation of each category of INVALID
+    _MUTATIONS = {
+        "broken_json": _broken_json,
+        "wrong_types": _wrong_types,
+        "wrong_lengths": _wrong_lengths,
+        "non_finite": _non_finite,
+        "beyond_limits": _beyond_limits,
+        "bad_time": _bad_time,
+        "unknown_controller": _unknown_controller,
+        "heavy": _heavy_payload,
+        "large": _large_payload,
+    }
 
     def record(self, key: str, cat: str, payload: bytes) -> None:
         self.sent[key][cat] += 1
@@ -569,6 +656,46 @@ def _invalid_for(key: str, payload: bytes) -> bool:
     return False
 
 
+def _publish_for(cfg, fz: Fuzzer, publisher) -> None:
+    """Send fz's garbage for cfg.duration s, each size at its own rate (large first, then
+    heavy, then small when several are due), through publisher(key)."""
+    t0 = time.monotonic()
+    end = t0 + cfg.duration
+    sent = {"large": 0, "heavy": 0, "small": 0}
+    rates = {"large": cfg.large_rate, "heavy": cfg.heavy_rate, "small": cfg.rate}
+    while True:
+        now = time.monotonic()
+        if now >= end:
+            break
+        due = [kind for kind, n in sent.items() if n < (now - t0) * rates[kind]]
+        if due:
+            sent[due[0]] += 1
+            got = fz.draw(large=due[0] == "large", heavy=due[0] == "heavy")
+        else:
+            nxt = min([t0 + n / rates[kind] for kind, n in sent.items() if rates[kind] > 0] + [end])
+            time.sleep(max(0.0, nxt - time.monotonic()))
+            continue
+        if got is None:
+            continue
+        key, cat, payload = got
+        publisher(key).put(payload)
+        fz.record(key, cat, payload)
+
+
+def _settings(cfg) -> dict:
+    """The run's settings, as the report gives them beside the counts."""
+    return dict(
+        robot=cfg.robot,
+        seed=cfg.seed,
+        duration_s=cfg.duration,
+        rate=cfg.rate,
+        large_rate=cfg.large_rate,
+        large_bytes=cfg.large_bytes,
+        heavy_rate=cfg.heavy_rate,
+        heavy_bytes=cfg.heavy_bytes,
+    )
+
+
 def run(cfg) -> dict:
     fz = Fuzzer(cfg.robot, cfg.seed, cfg.large_bytes, cfg.heavy_bytes)
     conf = make_config((), cfg.connect, cfg.zenoh_config, cfg.mode)
@@ -591,30 +718,7 @@ def run(cfg) -> dict:
                     )
                 return pubs[key]
 
-            t0 = time.monotonic()
-            end = t0 + cfg.duration
-            sent = {"large": 0, "heavy": 0, "small": 0}
-            rates = {"large": cfg.large_rate, "heavy": cfg.heavy_rate, "small": cfg.rate}
-            while True:
-                now = time.monotonic()
-                if now >= end:
-                    break
-                due = [kind for kind, n in sent.items() if n < (now - t0) * rates[kind]]
-                if due:
-                    sent[due[0]] += 1
-                    got = fz.draw(large=due[0] == "large", heavy=due[0] == "heavy")
-                else:
-                    nxt = min(
-                        [t0 + n / rates[kind] for kind, n in sent.items() if rates[kind] > 0]
-                        + [end]
-                    )
-                    time.sleep(max(0.0, nxt - time.monotonic()))
-                    continue
-                if got is None:
-                    continue
-                key, cat, payload = got
-                publisher(key).put(payload)
-                fz.record(key, cat, payload)
+            _publish_for(cfg, fz, publisher)
             time.sleep(LINGER_S)  # what is queued goes out before the session closes: exact counts
         finally:
             for s in subs:
@@ -622,16 +726,7 @@ def run(cfg) -> dict:
             for p in pubs.values():
                 p.undeclare()
     out = fz.report()
-    out.update(
-        robot=cfg.robot,
-        seed=cfg.seed,
-        duration_s=cfg.duration,
-        rate=cfg.rate,
-        large_rate=cfg.large_rate,
-        large_bytes=cfg.large_bytes,
-        heavy_rate=cfg.heavy_rate,
-        heavy_bytes=cfg.heavy_bytes,
-    )
+    out.update(_settings(cfg))
     return out
 
 

@@ -36,7 +36,9 @@ from pathlib import Path
 
 from bench.cpu import describe_reference, speed_reference
 from bench.hog import start_hogs, stop_hogs
+from common.bus.keys import kind_of
 from common.bus.transport import free_port
+from common.control import registry
 from common.process.cli import Parser, int_in, positive_float
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,16 +124,20 @@ def pid_of(port: int, role: str) -> int | None:
     return None
 
 
-def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
-    use_hogs, flags, env_extra, action, _ = CASES[name]
+def _fresh_run_dir(out: Path, name: str) -> Path:
+    """The case's run directory under out (its name without commas or spaces), emptied of an
+    earlier run."""
     run_dir = out / name.replace(", ", "-").replace(" ", "-")
     if run_dir.exists():
         import shutil
 
         shutil.rmtree(run_dir)
-    port = free_port()
-    env = dict(os.environ, **env_extra)
-    cmd = [
+    return run_dir
+
+
+def _launch_cmd(duration: float, run_dir: Path, port: int, flags: list[str]) -> list[str]:
+    """The case's ``launch.py --clock realtime`` command, listening on port for bench.fuzz."""
+    return [
         sys.executable,
         str(ROOT / "launch.py"),
         "--clock",
@@ -145,6 +151,45 @@ def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
         "--quiet",
         *flags,
     ]
+
+
+def _wait_ready(p: subprocess.Popen, err_path: Path, t0: float) -> None:
+    """Until launch.py reports its processes ready on stderr, exits, or 300 s after t0."""
+    while (
+        "processes ready" not in err_path.read_text()
+        and p.poll() is None
+        and time.monotonic() - t0 < 300
+    ):
+        time.sleep(0.1)
+
+
+def _act(action: str | None, port: int, env: dict) -> None:
+    """The case's action once the run is ready: SIGKILL heave 10 s in, or 12 s of flood from
+    bench.fuzz 2 s in (returning when the flood ends), or nothing."""
+    if action == "kill":
+        time.sleep(10.0)
+        pid = pid_of(port, registry.SUBSYSTEM_NAMES[1])  # heave
+        if pid:
+            os.kill(pid, signal.SIGKILL)
+    elif action == "flood":
+        time.sleep(2.0)
+        subprocess.run(
+            [sys.executable, "-m", "bench.fuzz", "--connect", f"tcp/127.0.0.1:{port}", *FLOOD],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            timeout=120,
+        )
+
+
+def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
+    """Run one case of CASES beside its hogs and measure it."""
+    use_hogs, flags, env_extra, action, _ = CASES[name]
+    run_dir = _fresh_run_dir(out, name)
+    port = free_port()
+    env = dict(os.environ, **env_extra)
+    cmd = _launch_cmd(duration, run_dir, port, flags)
     hog_procs = start_hogs(hogs if use_hogs else 0)
     err_path = out / f"{run_dir.name}.err"
     t0 = time.monotonic()
@@ -159,34 +204,8 @@ def run_case(name: str, hogs: int, duration: float, out: Path) -> dict:
                 start_new_session=True,
             )
             try:
-                while (
-                    "processes ready" not in err_path.read_text()
-                    and p.poll() is None
-                    and time.monotonic() - t0 < 300
-                ):
-                    time.sleep(0.1)
-                if action == "kill":
-                    time.sleep(10.0)
-                    pid = pid_of(port, "heave")
-                    if pid:
-                        os.kill(pid, signal.SIGKILL)
-                elif action == "flood":
-                    time.sleep(2.0)
-                    subprocess.run(
-                        [
-                            sys.executable,
-                            "-m",
-                            "bench.fuzz",
-                            "--connect",
-                            f"tcp/127.0.0.1:{port}",
-                            *FLOOD,
-                        ],
-                        cwd=ROOT,
-                        env=env,
-                        stdout=subprocess.DEVNULL,
-                        stderr=subprocess.DEVNULL,
-                        timeout=120,
-                    )
+                _wait_ready(p, err_path, t0)
+                _act(action, port, env)
                 p.wait(duration + 300)
             finally:
                 if p.poll() is None:
@@ -210,9 +229,9 @@ def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
     msgs = read_run(run_dir).messages(valid_only=True)
     per = Counter()
     for m in msgs:
-        if m.topic.endswith("/thrust"):
+        if kind_of(m.topic) == "thrust":
             per.update(m.data["deadline_miss"].keys())
-    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    events = [m.data for m in msgs if kind_of(m.topic) == "event"]
     back = [e["text"].rsplit("back after ", 1)[-1] for e in events if e["kind"] == "restart"]
     row.update(
         completed=s["completed"],

@@ -53,6 +53,7 @@ from agents.core import (
 )
 from analysis.summary import SETTLE_TIME_S, percentiles
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
+from common.bus.keys import kind_of
 from common.control.settings import MPCSettings
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.recording.mcap_io import read_messages
@@ -425,12 +426,9 @@ def dmpc_vs_cmpc(
 # -- parts 2, 4, 6: launch.py runs --------------------------------------------------------------
 
 
-def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0) -> dict:
-    """One ``launch.py --quiet`` run as a subprocess into run_dir (replaced if it holds an
-    earlier run of this bench). Returns the exit code, the last error line, the summary."""
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
-    cmd = [
+def _launch_cmd(run_dir: Path, duration: float, flags=()) -> list[str]:
+    """The ``launch.py --quiet`` command of a bench run into run_dir."""
+    return [
         sys.executable,
         str(ROOT / "launch.py"),
         "--duration",
@@ -440,12 +438,11 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
         str(run_dir),
         *flags,
     ]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    sampler = CpuSampler(proc.pid)
-    sampler.start()
+
+
+def _wait_launch(proc: subprocess.Popen, timeout: float) -> tuple[int | None, str]:
+    """(exit code, last stderr line if it failed) of launch.py; past timeout s it is stopped
+    (Ctrl-C, then killed after 30 s) and the code is None."""
     try:
         _, stderr = proc.communicate(timeout=timeout)
         code = proc.returncode
@@ -458,18 +455,41 @@ def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0)
             proc.kill()
             proc.communicate()
         code, err = None, f"timed out after {timeout:g} s"
+    return code, err
+
+
+def _launch_cpu(run_dir: Path, code: int | None, samples) -> dict | None:
+    """CPU per step by process of a completed run, from the /proc samples and its recorded
+    state stamps (None when the run failed or has no recording)."""
+    if not ((run_dir / "run.mcap").is_file() and code == 0):
+        return None
+    stamps = [
+        m.data["stamp_ns"]
+        for m in read_messages(str(run_dir / "run.mcap"), valid_only=True)
+        if kind_of(m.topic) == "state"
+    ]
+    return cpu_per_step(samples, stamps)
+
+
+def run_launch(run_dir: Path, duration: float, flags=(), timeout: float = 900.0) -> dict:
+    """One ``launch.py --quiet`` run as a subprocess into run_dir (replaced if it holds an
+    earlier run of this bench). Returns the exit code, the last error line, the summary."""
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    cmd = _launch_cmd(run_dir, duration, flags)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    sampler = CpuSampler(proc.pid)
+    sampler.start()
+    try:
+        code, err = _wait_launch(proc, timeout)
     finally:
         sampler.stop()
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    cpu = None
-    if (run_dir / "run.mcap").is_file() and code == 0:
-        stamps = [
-            m.data["stamp_ns"]
-            for m in read_messages(str(run_dir / "run.mcap"), valid_only=True)
-            if m.topic.endswith("/state")
-        ]
-        cpu = cpu_per_step(sampler.samples, stamps)
+    cpu = _launch_cpu(run_dir, code, sampler.samples)
     return {
         "cmd": " ".join(["launch.py", *cmd[2:]]),
         "exit": code,
@@ -803,10 +823,8 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
     return out
 
 
-def rows_cpu(results: dict, cfg: BenchConfig) -> list:
-    """Part 7: CPU per step by process in the default launch run, the total for each K, and
-    Zenoh's CPU per message; the floor they set on the step latency."""
-    cores = results["cpu"]["cores"]
+def _rows_cpu_by_process(results: dict, cfg: BenchConfig) -> list:
+    """Part 7: CPU per step of each process in the default launch run."""
     out = []
     c = results["launch"].get("cpu")
     if c:
@@ -823,6 +841,12 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
                     what,
                 )
             )
+    return out
+
+
+def _rows_cpu_by_rounds(results: dict, cores: int) -> list:
+    """Part 7: CPU per step of all processes for each K, and the floor it sets on the step."""
+    out = []
     for K, x in results["rounds"].items():
         ck, lat = x.get("cpu"), x.get("step_latency_ms") or {}
         if ck:
@@ -840,21 +864,36 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
                     f"{ck['steps']} steps in {ck['window_s']:.1f} s sampled",
                 )
             )
-    m = results["cpu"]["message_cost"]
-    for who in ("publisher", "router", "subscriber"):
-        out.append(
-            row(
-                7,
-                "Zenoh CPU per message",
-                who,
-                f"{m[who + '_us']:.0f} us",
-                "",
-                "",
-                f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, "
-                "three processes on loopback (python -m bench.cpu)",
-            )
-        )
     return out
+
+
+def _rows_message_cost(results: dict) -> list:
+    """Part 7: what one Zenoh message costs its publisher, the router and a subscriber."""
+    m = results["cpu"]["message_cost"]
+    return [
+        row(
+            7,
+            "Zenoh CPU per message",
+            who,
+            f"{m[who + '_us']:.0f} us",
+            "",
+            "",
+            f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, "
+            "three processes on loopback (python -m bench.cpu)",
+        )
+        for who in ("publisher", "router", "subscriber")
+    ]
+
+
+def rows_cpu(results: dict, cfg: BenchConfig) -> list:
+    """Part 7: CPU per step by process in the default launch run, the total for each K, and
+    Zenoh's CPU per message; the floor they set on the step latency."""
+    cores = results["cpu"]["cores"]
+    return (
+        _rows_cpu_by_process(results, cfg)
+        + _rows_cpu_by_rounds(results, cores)
+        + _rows_message_cost(results)
+    )
 
 
 def header_lines(machine: dict, cfg: BenchConfig, quick: bool, reference: dict) -> list[str]:

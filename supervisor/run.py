@@ -108,10 +108,13 @@ class Watch:
         self.progress = Progress(cfg.steps, cfg.quiet)
         self.error: str | None = None
         self.finished = False
-        seq = self.restarter
-        self.intake = Intake(Inbox(), None, node, lambda: (seq.seq, seq.seq * DT))
+        self.intake = Intake(Inbox(), None, node, self._step)
         node.subscribe(node.keys.state, self.on_state)
         node.subscribe(node.keys.event, self.on_event)
+
+    def _step(self) -> tuple[int, float]:
+        """The newest step seen (to stamp launch.py's rejection events with)."""
+        return self.restarter.seq, self.restarter.seq * DT
 
     def on_state(self, sample) -> None:
         self.intake.receive(sample, STATE, self._state)

@@ -81,3 +81,8 @@ def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:
     if root is not None and "/".join(parts[:2]) != root:
         return None, None
     return parts[2], ("/".join(parts[3:]) if len(parts) > 3 else None)
+
+
+def kind_of(key) -> str | None:
+    """The kind of a run's key (``state``, ``plan``, ``event``, ...), None for another key."""
+    return parse_key(key)[0]

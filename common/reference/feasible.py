@@ -54,42 +54,41 @@ class FeasibleReference:
     status: str
 
 
-def solve_feasible_reference(
+def _cache_file(
+    params: RobotParams, pos_ref, x0, dt: float, settings: FeasibleSettings, cache_dir
+) -> Path:
+    """Where the answer for these inputs is cached: the key covers the inputs and the code
+    that computes the answer (the model and this file), so a change to either misses."""
+    code = b"".join(Path(f).read_bytes() for f in (dynamics.__file__, __file__))
+    blob = (
+        json.dumps(
+            [
+                repr(params),
+                asdict(settings),
+                np.round(pos_ref, 12).tolist(),
+                list(map(float, x0)),
+                dt,
+            ],
+        ).encode()
+        + hashlib.sha256(code).digest()
+    )
+    return Path(cache_dir) / f"feasible-{hashlib.sha256(blob).hexdigest()[:20]}.npz"
+
+
+def _collocation_problem(
     params: RobotParams,
     path: Path3D,
-    x0,
+    t: np.ndarray,
+    pos_ref: np.ndarray,
     dt: float,
     steps: int,
-    settings: FeasibleSettings = FeasibleSettings(),
-    cache_dir: str | Path | None = None,
-) -> FeasibleReference:
-    """Trajectory optimisation over ``steps`` samples of ``dt`` starting from state x0."""
-    t = np.arange(steps + 1) * dt
-    pos_ref = path.derivatives(t)[0]
-    key = None
-    if cache_dir is not None:
-        # the key covers the inputs and the code that computes the answer (model, this file)
-        code = b"".join(Path(f).read_bytes() for f in (dynamics.__file__, __file__))
-        blob = (
-            json.dumps(
-                [
-                    repr(params),
-                    asdict(settings),
-                    np.round(pos_ref, 12).tolist(),
-                    list(map(float, x0)),
-                    dt,
-                ],
-            ).encode()
-            + hashlib.sha256(code).digest()
-        )
-        key = Path(cache_dir) / f"feasible-{hashlib.sha256(blob).hexdigest()[:20]}.npz"
-        if key.is_file():
-            data = np.load(key)
-            return FeasibleReference(t, data["x"], data["u"], 0.0, "cached")
+    settings: FeasibleSettings,
+):
+    """The NLP's decision vector z = (X, Xm, U), its cost and its equality constraints g.
 
-    # Hermite-Simpson collocation with the input held over each sample: fourth order like
-    # the controllers' RK4, and its Hessian is that of f alone (an RK4 shooting Hessian is
-    # ~50x larger and made this solve take minutes).
+    Hermite-Simpson collocation with the input held over each sample: fourth order like
+    the controllers' RK4, and its Hessian is that of f alone (an RK4 shooting Hessian is
+    ~50x larger and made this solve take minutes)."""
     f = dynamics_function(params)
     X = ca.MX.sym("X", NX, steps + 1)
     Xm = ca.MX.sym("Xm", NX, steps)
@@ -112,6 +111,14 @@ def solve_feasible_reference(
     cost += settings.w_du * ca.sumsqr(U[:, 1:] - U[:, :-1]) + settings.w_u * ca.sumsqr(U)
     g = ca.veccat(g_mid, g_end)
     z = ca.veccat(X, Xm, U)
+    return z, cost, g
+
+
+def _bounds(
+    params: RobotParams, x0, steps: int, settings: FeasibleSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds on z: x_0 fixed, roll and pitch bounded at the knots and the
+    midpoints, the inputs within margin * tau_max."""
     umax = settings.margin * np.asarray(params.tau_max)
     xlb = np.full((NX, steps + 1), -np.inf)
     xub = np.full((NX, steps + 1), np.inf)
@@ -122,13 +129,22 @@ def solve_feasible_reference(
     mlb[3:5, :], mub[3:5, :] = -settings.attitude_max, settings.attitude_max
     lbz = np.concatenate([xlb.ravel(order="F"), mlb.ravel(order="F"), np.tile(-umax, steps)])
     ubz = np.concatenate([xub.ravel(order="F"), mub.ravel(order="F"), np.tile(umax, steps)])
-    # initial guess: the level kinematic reference, heading continuous from x0
+    return lbz, ubz
+
+
+def _initial_guess(path: Path3D, t: np.ndarray, x0, steps: int) -> np.ndarray:
+    """z's starting point: the level kinematic reference, heading continuous from x0, and
+    zero inputs."""
     eta_k, nu_k = kinematic_reference(path, t)
     x_guess = np.hstack([eta_k, nu_k])
     x_guess[0] = np.asarray(x0, dtype=float)
     xm_guess = (x_guess[:-1] + x_guess[1:]) / 2
-    z0 = np.concatenate([x_guess.ravel(), xm_guess.ravel(), np.zeros(NU * steps)])
-    solver = ca.nlpsol(
+    return np.concatenate([x_guess.ravel(), xm_guess.ravel(), np.zeros(NU * steps)])
+
+
+def _ipopt_solver(z, cost, g):
+    """IPOPT on the NLP, quiet, with the options this problem is solved with."""
+    return ca.nlpsol(
         "feasible",
         "ipopt",
         {"x": z, "f": cost, "g": g},
@@ -141,6 +157,30 @@ def solve_feasible_reference(
             "ipopt.mu_strategy": "adaptive",
         },
     )
+
+
+def solve_feasible_reference(
+    params: RobotParams,
+    path: Path3D,
+    x0,
+    dt: float,
+    steps: int,
+    settings: FeasibleSettings = FeasibleSettings(),
+    cache_dir: str | Path | None = None,
+) -> FeasibleReference:
+    """Trajectory optimisation over ``steps`` samples of ``dt`` starting from state x0."""
+    t = np.arange(steps + 1) * dt
+    pos_ref = path.derivatives(t)[0]
+    key = None
+    if cache_dir is not None:
+        key = _cache_file(params, pos_ref, x0, dt, settings, cache_dir)
+        if key.is_file():
+            data = np.load(key)
+            return FeasibleReference(t, data["x"], data["u"], 0.0, "cached")
+    z, cost, g = _collocation_problem(params, path, t, pos_ref, dt, steps, settings)
+    lbz, ubz = _bounds(params, x0, steps, settings)
+    z0 = _initial_guess(path, t, x0, steps)
+    solver = _ipopt_solver(z, cost, g)
     t0 = time.perf_counter()
     sol = solver(x0=z0, lbx=lbz, ubx=ubz, lbg=0, ubg=0)
     elapsed = time.perf_counter() - t0
