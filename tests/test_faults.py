@@ -12,6 +12,7 @@ import pytest
 from background import scenario
 from e2e import agent_pid, load_summary, wait_for
 
+from agents.rounds import READMIT_EVERY, readmission_due
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process import priority
 from common.recording.mcap_io import read_run
@@ -220,10 +221,16 @@ def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(backgr
         5:
     ]  # it keeps up
     assert all(np.all(np.abs(th["u_cmd"]) <= np.asarray(P.tau_max) + 1e-9) for th in thrusts)
-    # the others do not wait for the hung one past what their deadline leaves: a few misses each
+    # the others do not wait for the hung one but when its readmission is due (1, 2, 4, ...
+    # steps after it was late, then every READMIT_EVERY): at most one miss each at each of
+    # those waits (on a slow machine a 20 ms wait can carry a step past its deadline), and
+    # one at the first wait; waiting every step would miss ~150
+    absent = held[-1] - (held[0] - s["horizon"])
+    waits = 1 + sum(readmission_due(d) for d in range(1, absent + 1))
     misses = misses_by_controller(thrusts)
-    print(f"\ndeadline misses {misses}; step latency p50 {s['step_latency_ms']['p50']:.1f} ms")
-    assert all(n <= 5 for c, n in misses.items() if c != "pitch"), misses
+    p50 = s["step_latency_ms"]["p50"]
+    print(f"\ndeadline misses {misses} (at most {waits}); step latency p50 {p50:.1f} ms")
+    assert all(n <= waits for c, n in misses.items() if c != "pitch"), misses
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     t, e = position_errors(states)
     assert t[-1] - held[-1] * DT >= 12.0  # the tracking window below starts after the release
@@ -376,8 +383,6 @@ def test_each_held_controller_keeps_the_pose_of_its_own_hold():
 def test_a_late_peer_is_waited_for_again_soon_then_every_few_seconds():
     """A peer late at a wait is waited for again 1, 2, 4, ..., 32 steps later, then every
     32: a slow peer is back the step after; a hung one costs 14 waits in 300 steps, not 300."""
-    from agents.rounds import READMIT_EVERY, readmission_due
-
     due = [d for d in range(0, 301) if readmission_due(d)]
     assert due[:6] == [1, 2, 4, 8, 16, 32] and all(
         b - a <= READMIT_EVERY for a, b in zip(due, due[1:], strict=False)

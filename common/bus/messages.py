@@ -158,12 +158,8 @@ class Message:
 
     def to_dict(self) -> dict:
         """The message as it goes on the bus (fields that are None left out)."""
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if v is not None:
-                out[f.name] = v
-        return out
+        d = self.__dict__
+        return {n: d[n] for n in self.TYPE.names if d[n] is not None}
 
     @classmethod
     def from_dict(cls, msg: dict):
@@ -184,6 +180,7 @@ class MessageType:
         self.name = name
         self.doc = " ".join((cls.__doc__ or "").split())
         self.fields = tuple(F(f.name, **f.metadata["spec"]) for f in fields(cls))
+        self.names = tuple(f.name for f in self.fields)
         unknown = [f.name for f in self.fields if f.kind not in CHECKS]
         if unknown:  # a programming error in a type's declaration
             raise TypeError(f"{name}: fields of no known kind: {unknown}")
