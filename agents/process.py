@@ -35,6 +35,11 @@ def run(config: ProcessConfig) -> int:
     """Build the core, join the run, plan every step until the run ends or a signal."""
     cfg, name = config.run, config.role
     ctrl = registry.controller(name)
+    if name not in cfg.controllers:  # the plant would not take its plans
+        raise ValueError(
+            f"{name} is not a controller of --controller {cfg.controller} "
+            f"({', '.join(cfg.controllers)}); pass the run's --controller"
+        )
     settings = cfg.mpc_settings()
     t0 = time.perf_counter()
     core = ctrl.build(RobotParams(), settings)

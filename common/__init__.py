@@ -1,4 +1,6 @@
-"""Shared pieces of the DMPC system: parameters, model, references, messages, transport.
+"""What several processes share: the run's settings (``config``), the controller registry
+(``control``), the robot (``model``), references, the bus, the recording format and the
+process plumbing.
 
 Conventions used everywhere in this project:
 

@@ -124,3 +124,22 @@ def test_process_entry_points_reject_bad_roles(module, role):
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len([line for line in proc.stderr.splitlines() if line.strip()]) == 1
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["agents", "pd"], "not a controller of --controller dmpc"),
+        (["agents", "heave", "--controller", "cmpc"], "not a controller of --controller cmpc"),
+        (["agents", "heave", "--horizon", "0"], "--horizon"),
+        (["plant", "plant", "--deadline", "2"], "--deadline"),
+    ],
+)
+def test_a_process_started_by_hand_refuses_settings_that_do_not_fit(argv, message):
+    """A controller not of the run's scheme would publish plans no one takes: refused,
+    one line, exit 2, before it builds anything or joins the bus."""
+    proc = subprocess.run(
+        [sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr

@@ -107,6 +107,9 @@ scenario(
     ["--duration", "40", "--clock", "realtime"],
     kill_heave_after_10s,
     users=("test_a_killed_agent_is_restarted_and_tracking_recovers",),
+    # its claim is about the other controllers' deadlines beside one CPU hog: a second
+    # realtime run beside it would take them (measured: 6-8 misses each at a 56 ms p50)
+    exclusive=True,
 )
 
 
@@ -182,6 +185,7 @@ scenario(
     ["--duration", "40", "--clock", "realtime"],
     stop_pitch_after_3s,
     users=("test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it",),
+    exclusive=True,  # as "killed": the others' deadlines are what it checks
 )
 
 

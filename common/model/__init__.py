@@ -1,1 +1,1 @@
-"""The robot: its parameters, its 6-DOF dynamics in oil, and the thrust allocation."""
+"""The robot: its parameters, its 6-DOF dynamics in oil, thrust allocation, disturbances."""

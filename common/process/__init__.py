@@ -1,1 +1,1 @@
-"""Process plumbing: the command line, scheduling tiers."""
+"""Process plumbing: the lifecycle of every process, the command line, scheduling tiers."""
