@@ -261,7 +261,10 @@ def valid_messages(draw):
     name = draw(st.sampled_from(["state", "reference", "plan", "thrust", "event", "path"]))
     k = draw(st.integers(0, 10**6))
     stamp = draw(st.integers(0, 2**64 - 1))
-    vec = lambda n, b: draw(st.lists(st.floats(-b, b, allow_nan=False), min_size=n, max_size=n))  # noqa: E731
+
+    def vec(n, b):
+        return draw(st.lists(st.floats(-b, b, allow_nan=False), min_size=n, max_size=n))
+
     if name == "state":
         msg = {
             "seq": k,
@@ -287,7 +290,10 @@ def valid_messages(draw):
         bound = [M.TAU_MAX[j] for j in ctrl.inputs]
         u = vec(shape[0], bound[0]) if len(shape) == 1 and len(ctrl.inputs) == 1 else None
         if u is None:  # several inputs: one sample or N of them, each within its limits
-            row = lambda: [draw(st.floats(-b, b)) for b in bound]  # noqa: E731
+
+            def row():
+                return [draw(st.floats(-b, b)) for b in bound]
+
             u = row() if len(shape) == 1 else [row() for _ in range(N)]
         msg = {
             "seq": k,

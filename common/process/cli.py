@@ -6,10 +6,6 @@ import argparse
 import math
 
 
-class CliError(Exception):
-    """Bad user input: reported as one line, exit code 2."""
-
-
 class Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's default prints usage first; keep it one line
         self.exit(2, f"{self.prog}: error: {message}\n")
