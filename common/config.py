@@ -21,6 +21,7 @@ from common.control import registry
 from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing, default_rounds
 from common.model.disturbance import DISTURBANCES
 from common.model.params import DT
+from common.model.plant_params import load_plant_params
 from common.process.cli import float_in, fraction, int_in, positive_float
 
 RUN, LAUNCH = "run", "launch"
@@ -77,6 +78,12 @@ class RunConfig:
         "none",
         "disturbance on the robot (the paper's: periodic body-frame forces)",
         choices=tuple(sorted(DISTURBANCES)),
+    )
+    plant_params: str | None = setting(
+        None,
+        "the simulated robot's true parameters and thruster lag, a TOML file (unset: the "
+        "controllers' model, ideal thrusters; docs/examples/)",
+        metavar="FILE.toml",
     )
     clock: str = setting(
         "lockstep",
@@ -196,6 +203,7 @@ class RunConfig:
         """Check what one flag cannot check alone; ValueError with a one-line reason."""
         self.slow_plan()
         parse_faults(self.faults)
+        load_plant_params(self.plant_params)
         if self.rt_priority and self.priorities == "off":
             raise ValueError("--rt-priority needs --priorities on")
         if self.duration < 10 * DT:

@@ -8,6 +8,7 @@ every sub-step.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -35,16 +36,33 @@ def step(
     substeps: int,
     disturbance=no_disturbance,
 ) -> np.ndarray:
-    """Integrate x over [t0, t0 + dt] with the thrusters' generalised force (6, held) plus
-    the disturbance (re-evaluated at each sub-step's midpoint). Pure: returns x_next."""
+    """Integrate x over [t0, t0 + dt] with the thrusters' generalised force (6, held; or
+    one row of 6 per sub-step) plus the disturbance (re-evaluated at each sub-step's
+    midpoint). Pure: returns x_next."""
     h = dt / substeps
     F = plant_step_function(params, h, 1)
     x = np.asarray(x, dtype=float)
-    tau_thrusters = np.asarray(tau_thrusters, dtype=float)
+    tau = np.broadcast_to(np.asarray(tau_thrusters, dtype=float), (substeps, 6))
     for i in range(substeps):
         w = disturbance(t0 + (i + 0.5) * h)
-        x = np.asarray(F(x, tau_thrusters + w)).ravel()
+        x = np.asarray(F(x, tau[i] + w)).ravel()
     return x
+
+
+def lagged_thrusts(T0, T_cmd, time_constant: float, dt: float, substeps: int):
+    """First-order thruster lag over one period, the command held: the thrusts at its end
+    and each sub-step's mean thrust (substeps x 5), both exact for the lag."""
+    T0, T_cmd = np.asarray(T0, dtype=float), np.asarray(T_cmd, dtype=float)
+    if time_constant <= 0:
+        return T_cmd.copy(), np.tile(T_cmd, (substeps, 1))
+    h = dt / substeps
+    a = math.exp(-h / time_constant)
+    mean_gain = time_constant / h * (1.0 - a)  # the mean of the decaying part over a sub-step
+    means, T = [], T0
+    for _ in range(substeps):
+        means.append(T_cmd + (T - T_cmd) * mean_gain)
+        T = T_cmd + (T - T_cmd) * a
+    return T, np.array(means)
 
 
 @dataclass
@@ -55,10 +73,18 @@ class StepResult:
 
 
 class PlantSimulator:
-    """The robot in oil: allocation, saturation, disturbance and RK4 integration."""
+    """The robot in oil: allocation, saturation, thruster lag, disturbance and RK4
+    integration. ``params`` are the true robot's (the controllers may have another model);
+    ``time_constant``: the thrusters' first-order lag, s (0: ideal)."""
 
     def __init__(
-        self, params: RobotParams, x0, dt: float, substeps: int = 10, disturbance: str = "none"
+        self,
+        params: RobotParams,
+        x0,
+        dt: float,
+        substeps: int = 10,
+        disturbance: str = "none",
+        time_constant: float = 0.0,
     ):
         if disturbance not in DISTURBANCES:
             raise ValueError(f"unknown disturbance {disturbance!r}; expected none or paper")
@@ -67,6 +93,8 @@ class PlantSimulator:
         self.substeps = substeps
         self.disturbance = DISTURBANCES[disturbance]
         self.allocator = ThrustAllocator(params.geometry)
+        self.time_constant = time_constant
+        self.thrusts = np.zeros(5)  #: the thrusters' actual thrusts, N (lag's state)
         self.x = np.asarray(x0, dtype=float).copy()
         if self.x.shape != (NX,):
             raise ValueError("initial state must have 12 components")
@@ -79,7 +107,12 @@ class PlantSimulator:
         tau6 = np.array([u5[0], 0.0, u5[1], u5[2], u5[3], u5[4]])
         alloc = self.allocator.allocate(tau6)
         w0 = self.disturbance(t)
-        x_next = step(self.params, self.x, alloc.tau, t, self.dt, self.substeps, self.disturbance)
+        end, means = lagged_thrusts(
+            self.thrusts, alloc.thrusts, self.time_constant, self.dt, self.substeps
+        )
+        # each sub-step's mean generalised force (ideal thrusters: the command's, held)
+        tau = means @ self.allocator.B.T if self.time_constant > 0 else alloc.tau
+        x_next = step(self.params, self.x, tau, t, self.dt, self.substeps, self.disturbance)
         if not np.all(np.isfinite(x_next)):
             raise PlantError(f"state became non-finite at t = {t:.2f} s")
         if abs(x_next[3]) > ATTITUDE_LIMIT or abs(x_next[4]) > ATTITUDE_LIMIT:
@@ -87,7 +120,9 @@ class PlantSimulator:
                 f"attitude left the model's domain at t = {t:.2f} s "
                 f"(phi = {x_next[3]:.2f}, theta = {x_next[4]:.2f} rad)"
             )
-        self.x = x_next
+        self.x, self.thrusts = x_next, end
+        if self.time_constant > 0:  # what the thrusters gave over the period, on average
+            alloc = dataclasses.replace(alloc, tau=tau.mean(axis=0))
         return StepResult(x_next, alloc, w0)
 
 

@@ -22,6 +22,7 @@ from common.bus.messages import (
 from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.model.plant_params import load_plant_params
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import load_path
 from common.reference.run import build_run_reference, default_cache_dir
@@ -60,7 +61,10 @@ def run(config: ProcessConfig) -> int:
     )
     took = time.perf_counter() - t0
     log("plant", f"reference '{path.name}' ({cfg.target}) ready in {took:.1f} s, {ref.steps} steps")
-    sim = PlantSimulator(params, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance)
+    true = load_plant_params(cfg.plant_params)  # the robot simulated; the controllers' is params
+    sim = PlantSimulator(
+        true.robot, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance, true.time_constant
+    )
     waits = set(cfg.controllers) | {r for r in config.args.wait_for.split(",") if r}
     with node_process("plant", cfg.robot, config.zenoh, faults_from_args(config.args, "plant")) as (
         node,
@@ -80,7 +84,7 @@ def run(config: ProcessConfig) -> int:
                 text = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
                 node.event("error", text, "error")
                 return 1
-            return Stepper(cfg, node, inbox, book, sim, ref, stop).run()
+            return Stepper(cfg, node, inbox, book, sim, ref, stop, params).run()
         finally:
             book.close()  # the final rejection counts, before the session closes
             inbox.close()
@@ -89,7 +93,7 @@ def run(config: ProcessConfig) -> int:
 class Stepper:
     """The run's steps, from the path to the finished event."""
 
-    def __init__(self, cfg, node, inbox: Inbox, book: PlanBook, sim: PlantSimulator, ref, stop):
+    def __init__(self, cfg, node, inbox, book: PlanBook, sim: PlantSimulator, ref, stop, params):
         self.cfg, self.node, self.inbox, self.book = cfg, node, inbox, book
         self.sim, self.ref, self.stop, self.keys = sim, ref, stop, node.keys
         if cfg.clock == "realtime":
@@ -98,7 +102,8 @@ class Stepper:
             self.clock = LockstepClock(inbox, stop, cfg.plan_timeout)
         self.controllers = [registry.controller(c) for c in book.controllers]
         # their plans, shifted plans, then the safe hold
-        self.cover = Coverage(sim.params, registry.inputs_of(book.controllers))
+        # (the safe hold is the plant's own controller: it has the controllers' model)
+        self.cover = Coverage(params, registry.inputs_of(book.controllers))
         self.misses = 0
         self.holding: set[str] = set()  # controllers under the safe hold
         self.late: set[str] = set()  # controllers in a run of deadline misses
@@ -151,6 +156,8 @@ class Stepper:
             "target": ref.target,
             "reference": cfg.reference,
             "controllers": names,
+            "plant_params": cfg.plant_params,
+            "thruster_time_constant_s": self.sim.time_constant,
         }
         text = f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(names)}"
         self.node.event("started", text, data=data)

@@ -69,6 +69,7 @@ SETTINGS = RunConfig(
     faults="plan/*:drop=0.1",
     fault_seed=7,
     slow="yaw:50:10",
+    plant_params="docs/examples/heavier20.toml",
     robot="r2",
     out="/tmp/o",
     quiet=True,
