@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from common.model.dynamics import rotation_matrix
 from common.model.params import RobotParams
 
 from .core import Plan
@@ -45,22 +46,7 @@ class PDController:
         """The inputs [X, Z, K, M, N] for state x (12) and the target's state and input."""
         x, xt = np.asarray(x, dtype=float), np.asarray(x_target, dtype=float)
         phi, theta, psi = x[3:6]
-        # the position error in the body frame (Rzyx transposed), NED -> body
-        cph, sph, cth, sth, cps, sps = (
-            math.cos(phi),
-            math.sin(phi),
-            math.cos(theta),
-            math.sin(theta),
-            math.cos(psi),
-            math.sin(psi),
-        )
-        R = np.array(
-            [
-                [cps * cth, -sps * cph + cps * sth * sph, sps * sph + cps * cph * sth],
-                [sps * cth, cps * cph + sph * sth * sps, -cps * sph + sth * sps * cph],
-                [-sth, cth * sph, cth * cph],
-            ]
-        )
+        R = rotation_matrix(phi, theta, psi)  # body -> NED; its transpose: NED -> body
         e_body = R.T @ (xt[:3] - x[:3])
         err = np.array([e_body[0], e_body[2], _wrap(xt[3] - phi), _wrap(xt[4] - theta)])
         err = np.append(err, _wrap(xt[5] - psi))

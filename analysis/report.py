@@ -471,7 +471,7 @@ def write_report(paths: list[str], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     runs = [load_run(p) for p in paths]
     base = [r for r in runs if r.disturbance == "none" and _is_paper_horizon(r)]
-    dist = [r for r in runs if r.disturbance != "none" and _is_paper_horizon(r)]
+    dist = [r for r in runs if r.disturbance == "paper" and _is_paper_horizon(r)]
     horizons = [r for r in runs if r.controller == "dmpc" and r.disturbance == "none"]
     figures = _write_figures(runs, base, dist, horizons, out)
     lines = _tracking_lines(runs)

@@ -19,7 +19,7 @@ from common.bus.faults import parse_faults
 from common.bus.keys import check_robot
 from common.control import registry
 from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing, default_rounds
-from common.model.disturbance import DISTURBANCES
+from common.model.disturbance import check_disturbance
 from common.model.params import DT
 from common.model.plant_params import load_plant_params
 from common.process.cli import float_in, fraction, int_in, positive_float
@@ -76,8 +76,11 @@ class RunConfig:
     )
     disturbance: str = setting(
         "none",
-        "disturbance on the robot (the paper's: periodic body-frame forces)",
-        choices=tuple(sorted(DISTURBANCES)),
+        "what the environment does to the robot: none, paper (the paper's periodic body-frame "
+        "forces), current:VX,VY,VZ (a uniform world-frame current, m/s) or a CSV of body-frame "
+        "forces, header t,X,Y,Z,K,M,N (docs/conditions.md)",
+        parse=check_disturbance,
+        metavar="SPEC",
     )
     plant_params: str | None = setting(
         None,

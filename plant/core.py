@@ -15,8 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.model.allocation import AllocationResult, ThrustAllocator
-from common.model.disturbance import DISTURBANCES, no_disturbance
-from common.model.dynamics import NX, actuated, inverse_dynamics, plant_step_function
+from common.model.disturbance import make_disturbance, no_disturbance
+from common.model.dynamics import (
+    NX,
+    actuated,
+    current_step_function,
+    inverse_dynamics,
+    plant_step_function,
+    rotation_matrix,
+)
 from common.model.params import RobotParams
 
 #: the plant stops the run if |phi| or |theta| exceeds this (J2 is singular at pi/2), rad
@@ -35,17 +42,30 @@ def step(
     dt: float,
     substeps: int,
     disturbance=no_disturbance,
+    current=None,
 ) -> np.ndarray:
     """Integrate x over [t0, t0 + dt] with the thrusters' generalised force (6, held; or
     one row of 6 per sub-step) plus the disturbance (re-evaluated at each sub-step's
-    midpoint). Pure: returns x_next."""
+    midpoint), in a world-frame ``current`` (3, m/s; None: still oil). Pure: x_next."""
     h = dt / substeps
-    F = plant_step_function(params, h, 1)
     x = np.asarray(x, dtype=float)
     tau = np.broadcast_to(np.asarray(tau_thrusters, dtype=float), (substeps, 6))
+    still = current is None or not np.any(current)
+    if still:
+        F = plant_step_function(params, h, 1)
+    else:  # integrate the velocity relative to the oil, then back to the robot's own
+        Fc, vc = current_step_function(params, h, 1), np.asarray(current, dtype=float)
+        x = relative_to_oil(x, vc)
     for i in range(substeps):
         w = disturbance(t0 + (i + 0.5) * h)
-        x = np.asarray(F(x, tau[i] + w)).ravel()
+        x = np.asarray(F(x, tau[i] + w) if still else Fc(x, tau[i] + w, vc)).ravel()
+    return x if still else relative_to_oil(x, -vc)
+
+
+def relative_to_oil(x, vc) -> np.ndarray:
+    """The state with its linear body velocity less the current's (-vc: the inverse)."""
+    x = np.array(x, dtype=float)
+    x[6:9] -= rotation_matrix(*x[3:6]).T @ np.asarray(vc, dtype=float)
     return x
 
 
@@ -86,12 +106,12 @@ class PlantSimulator:
         disturbance: str = "none",
         time_constant: float = 0.0,
     ):
-        if disturbance not in DISTURBANCES:
-            raise ValueError(f"unknown disturbance {disturbance!r}; expected none or paper")
+        env = make_disturbance(disturbance)  # ValueError (one line) on a bad spec
         self.params = params
         self.dt = dt
         self.substeps = substeps
-        self.disturbance = DISTURBANCES[disturbance]
+        self.disturbance = env.force
+        self.current = np.asarray(env.current, dtype=float)  #: world-frame current, m/s
         self.allocator = ThrustAllocator(params.geometry)
         self.time_constant = time_constant
         self.thrusts = np.zeros(5)  #: the thrusters' actual thrusts, N (lag's state)
@@ -112,7 +132,9 @@ class PlantSimulator:
         )
         # each sub-step's mean generalised force (ideal thrusters: the command's, held)
         tau = means @ self.allocator.B.T if self.time_constant > 0 else alloc.tau
-        x_next = step(self.params, self.x, tau, t, self.dt, self.substeps, self.disturbance)
+        x_next = step(
+            self.params, self.x, tau, t, self.dt, self.substeps, self.disturbance, self.current
+        )
         if not np.all(np.isfinite(x_next)):
             raise PlantError(f"state became non-finite at t = {t:.2f} s")
         if abs(x_next[3]) > ATTITUDE_LIMIT or abs(x_next[4]) > ATTITUDE_LIMIT:

@@ -9,6 +9,7 @@ of the equations is the independent NumPy oracle in ``tests/test_model.py``.
 
 from __future__ import annotations
 
+import math
 from functools import cache
 
 import casadi as ca
@@ -30,6 +31,19 @@ def rotation_J1(phi, theta, psi):
         ca.horzcat(cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st),
         ca.horzcat(sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf),
         ca.horzcat(-st, ct * sf, ct * cf),
+    )
+
+
+def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
+    """``rotation_J1`` in NumPy (body to NED, Rzyx), for numeric code outside CasADi."""
+    cph, sph, cth, sth = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    cps, sps = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [cps * cth, -sps * cph + cps * sth * sph, sps * sph + cps * cph * sth],
+            [sps * cth, cps * cph + sph * sth * sps, -cps * sph + sth * sps * cph],
+            [-sth, cth * sph, cth * cph],
+        ]
     )
 
 
@@ -151,3 +165,23 @@ def inverse_dynamics(p: RobotParams, eta, nu, nu_dot) -> np.ndarray:
         + np.asarray(coriolis(p, n) + damping(p, n) + restoring(p, e)).ravel()
     )
     return np.asarray(tau, dtype=float).ravel()
+
+
+@cache
+def current_step_function(p: RobotParams, dt: float, substeps: int) -> ca.Function:
+    """``Fc(x_r[12], tau[6], v_c[3]) -> x_r_next``: RK4 over dt in a uniform, irrotational
+    world-frame current v_c (Fossen, 2011, Section 10.3): the state holds the velocity
+    relative to the oil, nu_r = nu - [R^T v_c; 0], which obeys the model's dynamics, and
+    the position moves with it and the current, eta_dot = J(eta) nu_r + [v_c; 0]."""
+    f = dynamics_function(p)
+
+    def f_current(x, inputs):
+        tau, vc = inputs
+        xd = f(x, tau)
+        return ca.vertcat(xd[0:3] + vc, xd[3:NX])
+
+    x = ca.SX.sym("x", NX)
+    tau = ca.SX.sym("tau", NTAU)
+    vc = ca.SX.sym("vc", 3)
+    xn = rk4(f_current, x, (tau, vc), dt, substeps)
+    return ca.Function("Fc", [x, tau, vc], [xn], ["x", "tau", "vc"], ["x_next"])
