@@ -485,12 +485,17 @@ class ThrustMessage(Message):
     thrusts: list = spec("vector", "thrusts of T1..T5 after saturation, N", 5, bound=THRUST_MAX)
     tau: list = spec(
         "vector",
-        "generalised force of the thrusters after saturation, no disturbance",
+        "generalised force of the thrusters after saturation (with a thruster lag: its mean "
+        "over the step), no disturbance",
         6,
         bound=FORCE_BOUND,
     )
     disturbance: list = spec(
-        "vector", "disturbance generalised force at the start of the step", 6, bound=FORCE_BOUND
+        "vector",
+        "disturbance generalised force at the start of the step (a current is not in it: it "
+        "acts through the velocity relative to the oil)",
+        6,
+        bound=FORCE_BOUND,
     )
     saturated: bool = spec("bool", "a thruster hit its limit")
     state_stamp_ns: int = spec("int", "stamp_ns of the state message of step k")
