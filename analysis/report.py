@@ -117,7 +117,9 @@ def load_run(path: str) -> Run:
         raise ValueError(f"recording not found: {path}") from None
     meta = rec.metadata.get("dmpc.run", {})
     msgs = rec.messages(valid_only=True)
-    states = sorted((m.data for m in msgs if kind_of(m.topic) == "state"), key=lambda s: s["seq"])
+    # the robot's path from the ground truth (recordings from before it: the state)
+    kind = "truth" if any(kind_of(m.topic) == "truth" for m in msgs) else "state"
+    states = sorted((m.data for m in msgs if kind_of(m.topic) == kind), key=lambda s: s["seq"])
     thrusts = sorted((m.data for m in msgs if kind_of(m.topic) == "thrust"), key=lambda s: s["seq"])
     if not states:
         raise ValueError(f"{path}: no state messages: not a recording of a run")

@@ -91,23 +91,25 @@ def hop_latencies(states, plans, thrusts) -> dict:
     return out
 
 
-def _by_kind(records) -> tuple[list, list, list, list, dict]:
-    """Sort records into states, thrusts, events and plans (the first copy of each step's
-    state, thrust or plan only) and the solve times by controller."""
-    states, thrusts, events, plans = [], [], [], []
+def _by_kind(records) -> tuple[list, list, list, list, list, dict]:
+    """Sort records into states, truths, thrusts, events and plans (the first copy of each
+    step's state, truth, thrust or plan only) and the solve times by controller."""
+    states, truths, thrusts, events, plans = [], [], [], [], []
     solve = defaultdict(list)
     seen = set()
     for topic, _log_ns, _pub_ns, msg in records:
         if not isinstance(msg, dict):
             continue
         kind = kind_of(topic) or topic
-        if kind in ("state", "thrust", "plan"):
+        if kind in ("state", "truth", "thrust", "plan"):
             slot = (topic, msg.get("seq"), msg.get("round"))
             if slot in seen:
                 continue
             seen.add(slot)
         if kind == "state":
             states.append(msg)
+        elif kind == "truth":
+            truths.append(msg)
         elif kind == "thrust":
             thrusts.append(msg)
         elif kind == "event":
@@ -115,15 +117,16 @@ def _by_kind(records) -> tuple[list, list, list, list, dict]:
         elif kind == "plan":
             plans.append(msg)
             solve[msg.get("controller", parse_key(topic)[1])].append(msg.get("solve_ms"))
-    return states, thrusts, events, plans, solve
+    return states, truths, thrusts, events, plans, solve
 
 
 def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
     """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
     copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
     on the bus) the first recorded counts, as the receivers take the first."""
-    states, thrusts, events, plans, solve = _by_kind(records)
+    states, truths, thrusts, events, plans, solve = _by_kind(records)
     states.sort(key=lambda s: s["seq"])
+    truths.sort(key=lambda s: s["seq"])
     latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
     hops = hop_latencies(states, plans, thrusts)
     misses = sum(len(th.get("deadline_miss") or {}) for th in thrusts)
@@ -132,7 +135,8 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
     out = {
         "controller": controller,
         "steps": len(thrusts),
-        **tracking_errors(states),
+        # the tracking errors from the ground truth (recordings from before it: the state)
+        **tracking_errors(truths or states),
         "solve_ms": {name: percentiles(v) for name, v in sorted(solve.items())},
         "step_latency_ms": percentiles(latency),
         "latency_ms": {name: percentiles(v) for name, v in hops.items()},

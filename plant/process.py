@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from common.bus.messages import (
     REFERENCE,
     STATE,
@@ -18,6 +20,7 @@ from common.bus.messages import (
     ReferenceMessage,
     StateMessage,
     ThrustMessage,
+    TruthMessage,
 )
 from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
@@ -74,7 +77,8 @@ def run(config: ProcessConfig) -> int:
         book = PlanBook(inbox, cfg.controllers, cfg.horizon, params.tau_max, node)
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
-            for key in (node.keys.state, node.keys.reference, node.keys.thrust, node.keys.path):
+            keys = node.keys
+            for key in (keys.truth, keys.state, keys.reference, keys.thrust, keys.path):
                 node.publisher(key)
             node.declare_ready()
             missing = node.wait_alive(waits, cfg.startup_timeout, lambda: bool(stop))
@@ -176,6 +180,17 @@ class Stepper:
                 seq=k, t=t, target=ref.target, x_ref=xr.tolist(), u_ref=ur.tolist()
             )
             window = self.node.send(self.keys.reference, msg)
+        truth = TruthMessage(
+            seq=k,
+            t=t,
+            eta=x[:6].tolist(),
+            nu=x[6:].tolist(),
+            eta_ref=ref.eta_ref[k].tolist(),
+            nu_ref=ref.nu_ref[k].tolist(),
+            disturbance=np.asarray(self.sim.disturbance(t), dtype=float).tolist(),
+        )
+        self.node.send(self.keys.truth, truth)
+        # what the controllers use: the true state (sensors ideal, no estimator)
         state = StateMessage(
             seq=k,
             t=t,

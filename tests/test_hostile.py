@@ -164,6 +164,7 @@ VALID = {
 }
 KEY_OF = {
     "state": KEYS.state,
+    "truth": KEYS.truth,
     "reference": KEYS.reference,
     "plan": KEYS.plan("heave"),
     "thrust": KEYS.thrust,

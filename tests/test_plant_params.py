@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from e2e import ROOT
 
+from common.control.registry import SUBSYSTEM_NAMES
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.plant_params import PlantParams, load_plant_params
 from plant.core import PlantSimulator, lagged_thrusts, step
@@ -102,7 +103,14 @@ def test_a_lagging_thruster_moves_the_robot_less_in_the_first_period():
 
 def test_a_heavier_robot_than_the_model_is_what_the_plant_simulates(tmp_path):
     """launch.py --plant-params: the plant flies the file's robot, the controllers keep the
-    model; the recording says which."""
+    model; the recording says which. The ground truth is recorded every step (with ideal
+    sensors it is what the controllers get), the summary's tracking is computed from it,
+    and no process but the recorder subscribes to anything that holds it."""
+    import zenoh
+
+    from common.bus.keys import Keys, kind_of
+    from common.recording.mcap_io import read_run
+
     out = tmp_path / "run"
     cmd = [sys.executable, "launch.py", "--plant-params", str(EXAMPLES / "heavier20.toml")]
     cmd += ["--duration", "3", "--quiet", "--out", str(out)]
@@ -110,13 +118,23 @@ def test_a_heavier_robot_than_the_model_is_what_the_plant_simulates(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["config"]["plant_params"].endswith("heavier20.toml") and s["steps"] == 30
-    from common.recording.mcap_io import read_run
-
     run = read_run(out)
-    started = [
-        m.data
-        for m in run.messages(valid_only=True)
-        if m.topic.endswith("/event") and m.data["kind"] == "started"
-    ]
+    msgs = run.messages(valid_only=True)
+    events = [m.data for m in msgs if kind_of(m.topic) == "event"]
+    started = [e for e in events if e["kind"] == "started"]
     assert started[0]["data"]["plant_params"].endswith("heavier20.toml")
-    assert json.loads(run.metadata["dmpc.run"]["config"])["plant_params"].endswith("heavier20.toml")
+    config = json.loads(run.metadata["dmpc.run"]["config"])
+    assert config["plant_params"].endswith("heavier20.toml")
+    truth = {m.data["seq"]: m.data for m in msgs if kind_of(m.topic) == "truth"}
+    state = {m.data["seq"]: m.data for m in msgs if kind_of(m.topic) == "state"}
+    assert sorted(truth) == sorted(state) == list(range(31))
+    assert all(
+        truth[k]["eta"] == state[k]["eta"] and truth[k]["nu"] == state[k]["nu"] for k in truth
+    )
+    ready = {e["source"]: e["data"]["subscriptions"] for e in events if e["kind"] == "ready"}
+    assert set(ready) == {"plant", "recorder", *SUBSYSTEM_NAMES}
+    key = zenoh.KeyExpr(Keys().truth)
+    readers = {
+        r for r, subs in ready.items() if any(zenoh.KeyExpr(k).intersects(key) for k in subs)
+    }
+    assert readers == {"recorder"}, ready

@@ -188,7 +188,13 @@ def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
         code, err = finish_and_wait(session, proc)
     assert code == 0, err
     kinds = [(e.data["source"], e.data["kind"]) for e in read_recording(str(out)).entries]
-    assert kinds == [("surge", "finished"), ("plant", "ready"), ("plant", "finished")]
+    # its own ready event first (with what it subscribes to), then the bus's in order
+    assert kinds == [
+        ("recorder", "ready"),
+        ("surge", "finished"),
+        ("plant", "ready"),
+        ("plant", "finished"),
+    ]
 
 
 @pytest.mark.parametrize(

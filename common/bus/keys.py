@@ -27,6 +27,9 @@ class Keys:
         self.root = f"{PREFIX}/{robot}"
         self.all = f"{self.root}/**"
         self.state = f"{self.root}/state"  #: plant -> all, every step
+        #: plant -> the recorder: the simulator's ground truth, every step (no controller
+        #: reads it; the summaries' tracking errors are computed from it)
+        self.truth = f"{self.root}/truth"
         self.reference = f"{self.root}/reference"  #: plant -> controllers, target over the horizon
         self.path = f"{self.root}/path"  #: plant -> all, once: the whole reference path
         self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step

@@ -426,6 +426,30 @@ class StateMessage(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class TruthMessage(Message):
+    """The simulator's ground truth at step k: the robot's true state and the true
+    disturbance force (for the record and the summaries; no controller reads it)."""
+
+    eta: list = spec(
+        "vector", "true pose [x, y, z, phi, theta, psi] (m, rad), NED", 6, bound=STATE_BOUND[:6]
+    )
+    nu: list = spec(
+        "vector", "true body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6, bound=STATE_BOUND[6:]
+    )
+    eta_ref: list = spec("vector", "the user's reference pose at t", 6, bound=STATE_BOUND[:6])
+    nu_ref: list = spec(
+        "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]
+    )
+    disturbance: list = spec(
+        "vector",
+        "true disturbance generalised force at t, body frame (a current is not in it: it acts "
+        "through the velocity relative to the oil)",
+        6,
+        bound=FORCE_BOUND,
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class ReferenceMessage(Message):
     """The target the controllers track over the horizon from step k (feasible or
     kinematic)."""
@@ -545,12 +569,13 @@ class PathMessage(Message):
 
 
 STATE = MessageType(StateMessage, "state", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
+TRUTH = MessageType(TruthMessage, "truth", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
 PLAN = MessageType(PlanMessage, "plan", stepped=True)
 THRUST = MessageType(ThrustMessage, "thrust", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
 PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
-TYPES = {m.name: m for m in (STATE, REFERENCE, PLAN, THRUST, EVENT, PATH)}
+TYPES = {m.name: m for m in (STATE, TRUTH, REFERENCE, PLAN, THRUST, EVENT, PATH)}
 
 
 def type_for_key(key: str) -> MessageType | None:

@@ -31,6 +31,7 @@ class Node:
         self._alive_cv = threading.Condition()
         self._token = None
         self._subs = []
+        self._keys: set[str] = set()  #: the key expressions it subscribed to
         self._subs.append(
             session.liveliness().declare_subscriber(
                 self.keys.alive_any, self._on_alive, history=True
@@ -67,6 +68,9 @@ class Node:
         said = become_ready()
         if said:
             log(self.role, said)
+        # what it listens to, for the record (a test checks that no controller reads truth);
+        # before its token, so that whoever sees it ready has this event ahead of its own
+        self.event("ready", f"{self.role} ready", data={"subscriptions": sorted(self._keys)})
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
 
     # -- publishing -----------------------------------------------------------------------
@@ -127,6 +131,7 @@ class Node:
         publications (an agent need not decode its own plans)."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         sub = self.session.declare_subscriber(key, callback, allowed_origin=origin)
+        self._keys.add(key)
         self._subs.append(sub)
         return sub
 
