@@ -42,6 +42,7 @@ from common.control import registry
 from common.process.cli import Parser, int_in, positive_float
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the flood of heavy valid messages (24 MB/s) this benchmark and the test suite send
 FLOOD = [
     "--duration",
     "12",

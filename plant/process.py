@@ -180,26 +180,12 @@ class Stepper:
                 seq=k, t=t, target=ref.target, x_ref=xr.tolist(), u_ref=ur.tolist()
             )
             window = self.node.send(self.keys.reference, msg)
-        truth = TruthMessage(
-            seq=k,
-            t=t,
-            eta=x[:6].tolist(),
-            nu=x[6:].tolist(),
-            eta_ref=ref.eta_ref[k].tolist(),
-            nu_ref=ref.nu_ref[k].tolist(),
-            disturbance=np.asarray(self.sim.disturbance(t), dtype=float).tolist(),
-        )
-        self.node.send(self.keys.truth, truth)
+        now = dict(seq=k, t=t, eta=x[:6].tolist(), nu=x[6:].tolist())
+        now.update(eta_ref=ref.eta_ref[k].tolist(), nu_ref=ref.nu_ref[k].tolist())
+        w = np.asarray(self.sim.disturbance(t), dtype=float)
+        self.node.send(self.keys.truth, TruthMessage(**now, disturbance=w.tolist()))
         # what the controllers use: the true state (sensors ideal, no estimator)
-        state = StateMessage(
-            seq=k,
-            t=t,
-            eta=x[:6].tolist(),
-            nu=x[6:].tolist(),
-            eta_ref=ref.eta_ref[k].tolist(),
-            nu_ref=ref.nu_ref[k].tolist(),
-            final=final,
-        )
+        state = StateMessage(**now, final=final)
         return window, self.node.send(self.keys.state, state)
 
     def apply(self, k: int, state: dict) -> int | None:

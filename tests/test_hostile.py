@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 
 from agents.io import AgentIO
 from analysis.summary import format_table, rejected_messages, summarise
+from bench import load as load_bench
 from common.bus import messages as M
 from common.bus.keys import CONTROLLERS, Keys
 from common.bus.messages import EVENT, PATH, PLAN, STATE, THRUST, TYPES, MessageError, decode_on_key
@@ -999,21 +1000,9 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
 
 
 #: the flood: heavy messages only (200 KB of valid JSON each, under the types' 256 KiB
-#: cap, which a receiver would have to parse whole to reject) at 120 a second, 24 MB/s
-FLOOD = (
-    "--duration",
-    "12",
-    "--seed",
-    "2",
-    "--rate",
-    "0",
-    "--large-rate",
-    "0",
-    "--heavy-rate",
-    "120",
-    "--heavy-bytes",
-    "200000",
-)
+#: cap, which a receiver would have to parse whole to reject) at 120 a second, 24 MB/s;
+#: the same flood bench.load measures
+FLOOD = tuple(load_bench.FLOOD)
 scenario(
     "flooded",
     ["--clock", "realtime", "--duration", "30"],
