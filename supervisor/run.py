@@ -72,9 +72,19 @@ def run(config: LaunchConfig) -> int:
         try:
             log("launch", f"run directory {out}; Zenoh router on {', '.join(listen)}")
             log("launch", f"priorities: {tiers.describe()}")
-            for spec in process_specs(cfg, connect_endpoint(listen[0]), out / "run.mcap"):
+            specs = process_specs(cfg, connect_endpoint(listen[0]), out / "run.mcap")
+            # the recorder first, and ready before any other starts: it records every
+            # process's start (its ready event lists what it reads) however fast that is
+            recorder = [s for s in specs if s.role == "recorder"]
+            for spec in recorder:
                 sup.start(spec)
-            watch.until_ready(stop, t_start)
+            if watch.until_ready(stop, t_start, {s.role for s in recorder}):
+                for spec in specs:
+                    if spec.role != "recorder":
+                        sup.start(spec)
+                if watch.until_ready(stop, t_start, set(sup.procs)):
+                    took = time.monotonic() - t_start
+                    log("launch", f"all {len(sup.procs)} processes ready after {took:.1f} s")
             watch.until_end(stop)
         finally:
             # controllers and plant first, the recorder last so that it records their ends
@@ -138,19 +148,20 @@ class Watch:
     def fail(self, text: str | None) -> None:
         self.error = self.error or text
 
-    def until_ready(self, stop, t_start: float) -> None:
-        """Wait until every process has declared its token (or fails, or Ctrl-C)."""
-        roles, timeout = set(self.sup.procs), self.cfg.startup_timeout
+    def until_ready(self, stop, t_start: float, roles: set[str]) -> bool:
+        """Wait until every one of ``roles`` has declared its token; False when one
+        fails, the startup timeout (counted from ``t_start``) passes, or Ctrl-C."""
+        timeout = self.cfg.startup_timeout
+        left = max(0.0, t_start + timeout - time.monotonic())
         missing = self.node.wait_alive(
-            roles, timeout, lambda: bool(stop) or bool(self.sup.failed())
+            roles, left, lambda: bool(stop) or bool(self.sup.failed())
         )
         if stop or self.sup.failed():
-            return
+            return False
         if missing:
             self.fail(f"not ready after {timeout:g} s: {', '.join(sorted(missing))}")
-        else:
-            took = time.monotonic() - t_start
-            log("launch", f"all {len(roles)} processes ready after {took:.1f} s")
+            return False
+        return True
 
     def until_end(self, stop) -> None:
         """Until the plant exits, something fails, or Ctrl-C; then the restart events and
