@@ -153,9 +153,7 @@ class Watch:
         fails, the startup timeout (counted from ``t_start``) passes, or Ctrl-C."""
         timeout = self.cfg.startup_timeout
         left = max(0.0, t_start + timeout - time.monotonic())
-        missing = self.node.wait_alive(
-            roles, left, lambda: bool(stop) or bool(self.sup.failed())
-        )
+        missing = self.node.wait_alive(roles, left, lambda: bool(stop) or bool(self.sup.failed()))
         if stop or self.sup.failed():
             return False
         if missing:
