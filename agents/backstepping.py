@@ -38,6 +38,13 @@ class BacksteppingGains:
     u_max: float = 0.5  #: bound on the desired surge speed, m/s
 
 
+#: the components of d_hat the controller cancels: the surge and heave forces. Not the
+#: moments: on the 20 %-heavier robot (perfect state, helix, 40 s) cancelling them takes
+#: the RMS error from 7.7 to 36 cm (the loops hold the target's attitude against a moment
+#: estimate that lags); the sway force has no thruster.
+CANCELLED = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
 def wrap(a: float) -> float:
     """Angle wrapped to (-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))
@@ -67,13 +74,17 @@ class BacksteppingController:
         self._prev[name] = value
         return 0.0 if prev is None else (value - prev) / self.dt
 
-    def control(self, x, x_target) -> np.ndarray:
+    def control(self, x, x_target, d_hat=None) -> np.ndarray:
         """Generalised forces [X, Z, K, M, N] (N, N m) driving state x (12) onto the target
-        state x_target (12: the feasible reference at this time), within the limits."""
+        state x_target (12: the feasible reference at this time), within the limits. The
+        estimated disturbance ``d_hat`` (6, body frame) is cancelled in surge and heave
+        (``CANCELLED``)."""
         g = self.g
         x = np.asarray(x, dtype=float)
         xt = np.asarray(x_target, dtype=float)
         n = np.asarray(self._n(x)).ravel()
+        if d_hat is not None:
+            n = n - np.asarray(d_hat, dtype=float) * CANCELLED
         phi, th, psi = x[3:6]
         u, v, w, p, q, r = x[6:]
         # position error in the body frame: surge and heave correct their own axis; the
@@ -117,14 +128,14 @@ class BacksteppingAgent:
         self.name = name
         self.ctrl = BacksteppingController(params, dt, gains)
 
-    def plan(self, seq: int, x0, window):
+    def plan(self, seq: int, x0, window, d_hat=None):
         import time
 
         from .core import Plan
 
         t0 = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        tau = self.ctrl.control(x0, window.x_ref[0])
+        tau = self.ctrl.control(x0, window.x_ref[0], d_hat)
         ms = (time.perf_counter() - t0) * 1e3
         return Plan(self.name, seq, 0, tau, x0[None, :], ms, "ok", 0)
 

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from common.model.dynamics import rotation_matrix
-from common.model.params import RobotParams
+from common.model.params import ACTUATED_INDEX, RobotParams
 
 from .core import Plan
 
@@ -42,8 +42,9 @@ class PDController:
         self.kp, self.kd = m * w**2, 2.0 * m * w
         self.umax = np.asarray(params.tau_max, dtype=float)
 
-    def control(self, x, x_target, u_target) -> np.ndarray:
-        """The inputs [X, Z, K, M, N] for state x (12) and the target's state and input."""
+    def control(self, x, x_target, u_target, d_hat=None) -> np.ndarray:
+        """The inputs [X, Z, K, M, N] for state x (12) and the target's state and input;
+        the estimated disturbance ``d_hat`` (6) is cancelled on the actuated axes."""
         x, xt = np.asarray(x, dtype=float), np.asarray(x_target, dtype=float)
         phi, theta, psi = x[3:6]
         R = rotation_matrix(phi, theta, psi)  # body -> NED; its transpose: NED -> body
@@ -52,12 +53,14 @@ class PDController:
         err = np.append(err, _wrap(xt[5] - psi))
         vel_err = xt[[6, 8, 9, 10, 11]] - x[[6, 8, 9, 10, 11]]
         u = np.asarray(u_target, dtype=float) + self.kp * err + self.kd * vel_err
+        if d_hat is not None:
+            u = u - np.asarray(d_hat, dtype=float)[list(ACTUATED_INDEX)]
         return np.clip(np.nan_to_num(u), -self.umax, self.umax)
 
-    def plan(self, seq: int, x0, window) -> Plan:
+    def plan(self, seq: int, x0, window, d_hat=None) -> Plan:
         t0 = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        u = self.control(x0, window.x_ref[0], window.u_ref[0])
+        u = self.control(x0, window.x_ref[0], window.u_ref[0], d_hat)
         ms = (time.perf_counter() - t0) * 1e3
         return Plan(self.name, seq, 0, u, x0[None, :], ms, "ok", 0)
 

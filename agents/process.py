@@ -59,7 +59,8 @@ def run(config: ProcessConfig) -> int:
                     loop.step(k, state, window)
                 else:
                     ready_ns = time.time_ns()
-                    plan = core.plan(k, state["eta"] + state["nu"], window)
+                    x0 = state["eta"] + state["nu"]
+                    plan = core.plan(k, x0, window, d_hat=state.get("d_hat"))
                     node.send(node.keys.plan(name), plan_message(plan, state, ready_ns))
             return 130 if stop else 0  # stopped by a signal, not by the run's end
         finally:
@@ -100,7 +101,7 @@ class Exchange:
                 return
             peer_plans, late = self._collect(k, r, want, state)
             ready_ns = time.time_ns()
-            plan = self.core.plan(k, r, x0, window, peer_plans)
+            plan = self.core.plan(k, r, x0, window, peer_plans, d_hat=state.get("d_hat"))
             final = r == self.rounds - 1
             if final and self.slow and k % self.slow[1] == 0:
                 time.sleep(self.slow[0] / 1e3)  # testing aid: a deliberately late plan

@@ -15,7 +15,7 @@ from agents.core import (
 )
 from agents.loop import run_dmpc
 from agents.solver import GaussNewtonSQP, IpoptSolver
-from common.control.settings import MPCSettings, paper_settings
+from common.control.settings import MPCSettings, Weights, paper_settings
 from common.model.dynamics import discrete_dynamics
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.reference.path import HelixPath
@@ -87,9 +87,21 @@ def test_rollout_matches_discrete_dynamics():
         assert_allclose(X[k + 1], x, atol=1e-14)
 
 
-def test_gauss_newton_sqp_matches_ipopt_on_the_bounded_problem(helix20):
-    """The fast solver finds IPOPT's solution, bounds active included."""
-    s = MPCSettings()
+#: the default weights with the paper's attitude weight: a problem whose minimum is sharp in
+#: every input (at the default light attitude weight one input's minimum is flat: the two
+#: solvers end 2e-4 N apart on it at the same cost)
+SHARP = Weights(
+    Q=(1e5,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    R=(1e-2,) * 5,
+    P=(1e6,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+)
+
+
+@pytest.mark.parametrize("weights", ["default", "sharp"])
+def test_gauss_newton_sqp_matches_ipopt_on_the_bounded_problem(helix20, weights):
+    """The fast solver finds IPOPT's solution, bounds active included: the same cost, and
+    on a sharp minimum the same inputs."""
+    s = MPCSettings() if weights == "default" else MPCSettings(weights=SHARP)
     b = ProblemBuilder(P, s)
     r = b.central_residual()
     lb = np.tile(-b.umax, 6)
@@ -101,7 +113,8 @@ def test_gauss_newton_sqp_matches_ipopt_on_the_bounded_problem(helix20):
     a, c = sqp.solve(ur.ravel(), p), ipopt.solve(ur.ravel(), p)
     assert a.status == "ok" and c.status == "ok"
     assert np.any(np.abs(a.z) >= np.abs(lb) - 1e-9)  # some bound is active
-    assert_allclose(a.z, c.z, atol=1e-4)
+    if weights == "sharp":
+        assert_allclose(a.z, c.z, atol=1e-4)
     assert abs(a.cost - c.cost) <= 1e-6 * max(1.0, c.cost)
 
 

@@ -30,13 +30,18 @@ PAPER_WEIGHTS = Weights(
     P=(1e3,) * 3 + (1e2,) * 3 + (10.0,) * 6,
     deviation=False,
 )
-#: The default weights for tracking the feasible reference: the paper's stage weights, a
-#: heavier terminal weight on position, and an input cost on the deviation from the
-#: reference's inputs.
+#: The default weights for tracking the feasible reference: the paper's stage weights on
+#: position and velocity, a heavier terminal weight on position, a light weight on
+#: attitude, and an input cost on the deviation from the reference's inputs. The attitude
+#: weight is light because a disturbance moves the attitude the robot needs away from the
+#: target's (the sway force is only countered by rolling or turning): at the paper's 1e2
+#: the MPC trades position for attitude and a 20 % heavier robot with its disturbance
+#: estimated still keeps a 1.5 cm offset; at 1 it keeps 0.06 cm. In the ideal world the
+#: two track alike (0.029 cm RMS).
 TUNED_WEIGHTS = Weights(
-    Q=(1e5,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    Q=(1e5,) * 3 + (1.0,) * 3 + (10.0,) * 6,
     R=(1e-2,) * 5,
-    P=(1e6,) * 3 + (1e2,) * 3 + (10.0,) * 6,
+    P=(1e6,) * 3 + (1.0,) * 3 + (10.0,) * 6,
     deviation=True,
 )
 WEIGHT_SETS = {"paper": PAPER_WEIGHTS, "tuned": TUNED_WEIGHTS}

@@ -143,6 +143,19 @@ def discrete_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
 
 
 @cache
+def disturbed_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
+    """``Fd(x[12], u[5], d[6]) -> x_next``: ``discrete_dynamics`` with a generalised
+    disturbance force d (body frame, held over dt) added to the actuated forces: the
+    prediction model of offset-free control, d the estimator's d_hat."""
+    f = dynamics_function(p)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    d = ca.SX.sym("d", NTAU)
+    xn = rk4(lambda xx, tt: f(xx, tt), x, expand_actuated(u) + d, dt, substeps)
+    return ca.Function("Fd", [x, u, d], [xn], ["x", "u", "d"], ["x_next"])
+
+
+@cache
 def plant_step_function(p: RobotParams, dt: float, substeps: int) -> ca.Function:
     """CasADi Function ``Fp(x[12], tau[6]) -> x_next``: RK4 over dt with the full tau
     (thrusters plus disturbance), used by the plant."""
