@@ -1,15 +1,19 @@
-"""The whole DMPC loop in one process: the plant core and the five agent cores exchanging
-plans by function call, round for round as they do over Zenoh. For tests and benchmarks."""
+"""A whole run in one process: the plant core, the sensors, the estimator core and the
+controller cores (the five agents exchanging plans by function call, round for round as
+they do over Zenoh). For tests, benchmarks and the robustness study."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.control import registry
 from common.control.registry import inputs_of
 from common.control.settings import MPCSettings
 from common.model.params import INITIAL_STATE, RobotParams
+from common.model.plant_params import PlantParams
+from common.model.sensors import Sensors, ideal_suite
 from common.reference.run import RunReference
 from plant.core import Coverage, PlantSimulator
 
@@ -20,11 +24,99 @@ from .rounds import wanted
 @dataclass
 class LoopResult:
     t: np.ndarray  #: (K+1,)
-    x: np.ndarray  #: (K+1, 12) plant states
+    x: np.ndarray  #: (K+1, 12) plant states (the truth)
     u: np.ndarray  #: (K, 5) applied actuated forces
     solve_ms: dict  #: subsystem -> list of solve times
     statuses: dict
     held_steps: int = 0  #: steps on which the safe hold gave some input (outage)
+    x_est: np.ndarray | None = None  #: (K+1, 12) what the controllers used (an estimator's)
+    d_hat: np.ndarray | None = None  #: (K+1, 6) the estimated disturbance force
+    sigma: np.ndarray | None = None  #: (K+1, 18) the estimate's standard deviations
+    saturated: int = 0  #: steps on which a thruster was at its limit
+    extra: dict = field(default_factory=dict)
+
+
+def run_loop(
+    controller: str,
+    params: RobotParams,
+    settings: MPCSettings,
+    ref: RunReference,
+    plant: PlantParams | None = None,
+    disturbance: str = "none",
+    sensors: Sensors | None = None,
+    estimator: bool = False,
+    x0=INITIAL_STATE,
+    plant_substeps: int = 10,
+) -> LoopResult:
+    """One run of scheme ``controller`` (``common.control.registry``) on the plant
+    ``plant`` (None: the model), with ``sensors`` (None: ideal) and, with ``estimator``,
+    the EKF between them and the controllers (``estimator.core``), as the processes do."""
+    from estimator.core import DisturbanceEKF
+
+    true = plant or PlantParams(params, 0.0)
+    sim = PlantSimulator(
+        true.robot, x0, settings.dt, plant_substeps, disturbance, true.time_constant
+    )
+    ctrls = registry.scheme(controller)
+    cores = {c.name: c.build(params, settings) for c in ctrls}
+    cover = Coverage(params, inputs_of(cores))
+    suite = sensors or Sensors(ideal_suite(), name="ideal")
+    ekf = DisturbanceEKF(params, settings.dt, settings.substeps, suite.suite) if estimator else None
+    K = ref.steps
+    xs, us, est, dh, sg = [sim.x.copy()], [], [], [], []
+    solve_ms = {n: [] for n in cores}
+    statuses = {n: {} for n in cores}
+    latest: dict[str, PeerPlan] = {}
+    tau_cmd, saturated = np.zeros(6), 0
+    for k in range(K + 1):
+        x_true = sim.x.copy()
+        d_hat = None
+        if ekf is None:
+            x = x_true
+        else:
+            readings = suite.sample(k, x_true)
+            if not ekf.started:
+                ekf.start(readings, x0)
+                e = ekf.estimate()
+            else:
+                e = ekf.step(tau_cmd, readings)
+            x, d_hat = e.x, e.d
+            dh.append(e.d)
+            sg.append(e.sigma)
+        est.append(np.asarray(x, dtype=float).copy())
+        if k == K:
+            break
+        window = RefWindow(*ref.window(k))
+        if all(c.exchanges for c in ctrls):
+            for plans in exchange_rounds(cores, k, x, window, settings.rounds, latest, d_hat):
+                for n, p in plans.items():
+                    solve_ms[n].append(p.solve_ms)
+                    statuses[n][p.status] = statuses[n].get(p.status, 0) + 1
+            samples = {n: list(latest[n].u) for n in cores}
+        else:
+            samples = {}
+            for c in ctrls:
+                p = cores[c.name].plan(k, x, window, d_hat=d_hat)
+                solve_ms[c.name].append(p.solve_ms)
+                statuses[c.name][p.status] = statuses[c.name].get(p.status, 0) + 1
+                samples[c.name] = c.samples(p.u.tolist())
+        u5, _ = cover.command(k, x, samples)
+        res = sim.step(u5, k * settings.dt)
+        tau_cmd = res.tau_cmd
+        saturated += bool(res.allocation.saturated)
+        xs.append(sim.x.copy())
+        us.append(u5)
+    return LoopResult(
+        np.arange(K + 1) * settings.dt,
+        np.array(xs),
+        np.array(us),
+        solve_ms,
+        statuses,
+        x_est=np.array(est),
+        d_hat=np.array(dh) if dh else None,
+        sigma=np.array(sg) if sg else None,
+        saturated=saturated,
+    )
 
 
 def run_dmpc(
@@ -74,7 +166,9 @@ def run_dmpc(
     )
 
 
-def exchange_rounds(agents: dict, k: int, x, window: RefWindow, rounds: int, latest: dict):
+def exchange_rounds(
+    agents: dict, k: int, x, window: RefWindow, rounds: int, latest: dict, d_hat=None
+):
     """Yield every agent's plans of each round of step k, each agent given the peer plans
     the processes give it (``agents.rounds.wanted``; a plan not made, e.g. in an outage,
     replaced by that peer's newest). ``latest`` (name -> PeerPlan) is kept up to date."""
@@ -87,7 +181,7 @@ def exchange_rounds(agents: dict, k: int, x, window: RefWindow, rounds: int, lat
                 pp = made.get(w) or latest.get(w[2])
                 if pp is not None:
                     peers[w[2]] = pp
-            plans[n] = agent.plan(k, r, x, window, peers)
+            plans[n] = agent.plan(k, r, x, window, peers, d_hat=d_hat)
         for n, p in plans.items():
             made[(k, r, n)] = latest[n] = PeerPlan(p.seq, p.round, p.u)
         yield plans

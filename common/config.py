@@ -22,6 +22,7 @@ from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing, de
 from common.model.disturbance import check_disturbance
 from common.model.params import DT
 from common.model.plant_params import load_plant_params
+from common.model.sensors import check_sensors
 from common.process.cli import float_in, fraction, int_in, positive_float
 
 RUN, LAUNCH = "run", "launch"
@@ -87,6 +88,22 @@ class RunConfig:
         "the simulated robot's true parameters and thruster lag, a TOML file (unset: the "
         "controllers' model, ideal thrusters; docs/examples/)",
         metavar="FILE.toml",
+    )
+    sensors: str = setting(
+        "ideal",
+        "what the robot measures: ideal (the controllers read the true state), default (10 Hz "
+        "positioning, depth, attitude, rates and Doppler velocity with white noise) or a TOML "
+        "file of sensors (docs/conditions.md)",
+        parse=check_sensors,
+        metavar="SPEC",
+    )
+    seed: int = setting(0, "seed of the sensors' noise", parse=int_in(0, 2**32 - 1))
+    estimator: str = setting(
+        "auto",
+        "the state and disturbance estimator between the sensors and the controllers: ekf, "
+        "none (the controllers read the true state; sensors must be ideal), or auto: ekf "
+        "unless sensors, plant and environment are all ideal",
+        choices=("auto", "ekf", "none"),
     )
     clock: str = setting(
         "lockstep",
@@ -202,8 +219,21 @@ class RunConfig:
         """``slow`` as (controller, ms, every), or None; ValueError on a bad spec."""
         return parse_slow(self.slow)
 
+    @property
+    def estimating(self) -> bool:
+        """Whether the run has an estimator (``estimator`` resolved: auto is ekf unless the
+        sensors, the plant and the environment are all ideal)."""
+        if self.estimator == "auto":
+            ideal = self.sensors == "ideal" and self.plant_params is None
+            return not (ideal and self.disturbance == "none")
+        return self.estimator == "ekf"
+
     def validate(self) -> RunConfig:
         """Check what one flag cannot check alone; ValueError with a one-line reason."""
+        if self.estimator == "none" and self.sensors != "ideal":
+            raise ValueError(
+                "--estimator none needs --sensors ideal (the controllers would read the truth)"
+            )
         self.slow_plan()
         parse_faults(self.faults)
         load_plant_params(self.plant_params)

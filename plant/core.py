@@ -90,6 +90,9 @@ class StepResult:
     x_next: np.ndarray
     allocation: AllocationResult
     disturbance: np.ndarray  #: the disturbance at the start of the step (6)
+    #: the force the thrusters were commanded, after allocation and saturation, before
+    #: their lag (6): what the robot's own computer knows it asked for
+    tau_cmd: np.ndarray | None = None
 
 
 class PlantSimulator:
@@ -126,6 +129,7 @@ class PlantSimulator:
             raise PlantError(f"refusing non-finite or malformed command {u5!r}")
         tau6 = np.array([u5[0], 0.0, u5[1], u5[2], u5[3], u5[4]])
         alloc = self.allocator.allocate(tau6)
+        tau_cmd = np.asarray(alloc.tau, dtype=float).copy()
         w0 = self.disturbance(t)
         end, means = lagged_thrusts(
             self.thrusts, alloc.thrusts, self.time_constant, self.dt, self.substeps
@@ -145,7 +149,7 @@ class PlantSimulator:
         self.x, self.thrusts = x_next, end
         if self.time_constant > 0:  # what the thrusters gave over the period, on average
             alloc = dataclasses.replace(alloc, tau=tau.mean(axis=0))
-        return StepResult(x_next, alloc, w0)
+        return StepResult(x_next, alloc, w0, tau_cmd)
 
 
 class SafeHold:

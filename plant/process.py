@@ -1,6 +1,9 @@
 """The plant process: the simulated robot in oil, which owns the run's clock.
 
-Every step it publishes ``reference`` and ``state``, waits for the controllers' final
+Every step it publishes ``reference``, ``truth`` and either ``state`` (ideal sensors, no
+estimator: the controllers read the true state) or ``measurement`` (what the sensors give,
+``common.model.sensors``, for the estimator, which publishes the state), waits for the
+controllers' final
 plans (``plant.clock``), applies what ``plant.core.Coverage`` gives of them (their plans;
 late or missing ones shifted, then the safe hold) through allocation and saturation,
 integrates one period and publishes ``thrust``. A lockstep plan that does not come within
@@ -14,8 +17,10 @@ import time
 import numpy as np
 
 from common.bus.messages import (
+    MEASUREMENT,
     REFERENCE,
     STATE,
+    MeasurementMessage,
     PathMessage,
     ReferenceMessage,
     StateMessage,
@@ -26,6 +31,7 @@ from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.plant_params import load_plant_params
+from common.model.sensors import Sensors, ideal_suite, load_sensors
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import load_path
 from common.reference.run import build_run_reference, default_cache_dir
@@ -69,6 +75,8 @@ def run(config: ProcessConfig) -> int:
         true.robot, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance, true.time_constant
     )
     waits = set(cfg.controllers) | {r for r in config.args.wait_for.split(",") if r}
+    if cfg.estimating:
+        waits.add("estimator")
     with node_process("plant", cfg.robot, config.zenoh, faults_from_args(config.args, "plant")) as (
         node,
         stop,
@@ -78,7 +86,8 @@ def run(config: ProcessConfig) -> int:
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
             keys = node.keys
-            for key in (keys.truth, keys.state, keys.reference, keys.thrust, keys.path):
+            outputs = (keys.truth, keys.state, keys.measurement, keys.reference, keys.thrust)
+            for key in (*outputs, keys.path):
                 node.publisher(key)
             node.declare_ready()
             missing = node.wait_alive(waits, cfg.startup_timeout, lambda: bool(stop))
@@ -109,6 +118,14 @@ class Stepper:
         # (the safe hold is the plant's own controller: it has the controllers' model)
         self.cover = Coverage(params, registry.inputs_of(book.controllers))
         self.misses = 0
+        # with an estimator the plant gives it the sensors' readings; else the true state
+        if cfg.estimating:
+            self.sensors = load_sensors(cfg.sensors, cfg.seed) or Sensors(ideal_suite())
+            self.input_key = (self.keys.measurement, MEASUREMENT)
+        else:
+            self.sensors = None
+            self.input_key = (self.keys.state, STATE)
+        self.tau_cmd = np.zeros(6)  # the force commanded over the step before
         self.holding: set[str] = set()  # controllers under the safe hold
         self.late: set[str] = set()  # controllers in a run of deadline misses
 
@@ -126,7 +143,8 @@ class Stepper:
 
             def resend(window=window, state=state):
                 self.node.publish(self.keys.reference, REFERENCE, {**window, "resent": True})
-                self.node.publish(self.keys.state, STATE, {**state, "resent": True})
+                key, mtype = self.input_key
+                self.node.publish(key, mtype, {**state, "resent": True})
 
             self.clock.wait_plans(k, self.book.complete, resend)
             if self.stop:
@@ -161,6 +179,9 @@ class Stepper:
             "reference": cfg.reference,
             "controllers": names,
             "plant_params": cfg.plant_params,
+            "sensors": cfg.sensors,
+            "seed": cfg.seed,
+            "estimator": "ekf" if cfg.estimating else "none",
             "thruster_time_constant_s": self.sim.time_constant,
         }
         text = f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(names)}"
@@ -171,7 +192,8 @@ class Stepper:
         return 130
 
     def publish_inputs(self, k: int, final: bool = False) -> tuple[dict | None, dict]:
-        """The reference window (not after the last step) and the state of step k."""
+        """The reference window (not after the last step), the truth, and the state or the
+        measurement of step k (the one sent of the two)."""
         t, x, ref = k * DT, self.sim.x, self.ref
         window = None
         if not final:
@@ -184,6 +206,18 @@ class Stepper:
         now.update(eta_ref=ref.eta_ref[k].tolist(), nu_ref=ref.nu_ref[k].tolist())
         w = np.asarray(self.sim.disturbance(t), dtype=float)
         self.node.send(self.keys.truth, TruthMessage(**now, disturbance=w.tolist()))
+        if self.sensors is not None:  # the estimator's input
+            stamp = time.time_ns()
+            readings = self.sensors.sample(k, x)
+            msg = MeasurementMessage(
+                seq=k,
+                t=t,
+                **readings,
+                sampled_ns={name: stamp for name in readings},
+                tau_cmd=self.tau_cmd.tolist(),
+                final=final,
+            )
+            return window, self.node.send(self.keys.measurement, msg)
         # what the controllers use: the true state (sensors ideal, no estimator)
         state = StateMessage(**now, final=final)
         return window, self.node.send(self.keys.state, state)
@@ -209,6 +243,7 @@ class Stepper:
         except PlantError as exc:
             self.node.event("error", str(exc), "error", k, t)
             return 1
+        self.tau_cmd = res.tau_cmd
         alloc = res.allocation
         thrust = ThrustMessage(
             seq=k,

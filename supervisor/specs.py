@@ -22,7 +22,8 @@ def connect_endpoint(listen: str) -> str:
 
 
 def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
-    """The recorder, the scheme's controllers and the plant, each given the run's
+    """The recorder, the estimator (if any), the scheme's controllers and the plant, each
+    given the run's
     settings (``common.config.child_argv``) and the router to connect to."""
     settings = child_argv(cfg)
     zen = ["--connect", connect, "--mode", "client"]
@@ -32,6 +33,8 @@ def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
 
     recorder = cmd("recorder", "recorder", "--out", str(mcap))
     specs = [ProcSpec("recorder", recorder, restartable=True, tier="record")]
+    if cfg.estimating:  # restarted, it starts over from the next measurement
+        specs.append(ProcSpec("estimator", cmd("estimator", "estimator"), restartable=True))
     for name in cfg.controllers:
         specs.append(ProcSpec(name, cmd("agents", name), restartable=True))
     specs.append(ProcSpec("plant", cmd("plant", "plant")))

@@ -166,6 +166,7 @@ VALID = {
 KEY_OF = {
     "state": KEYS.state,
     "truth": KEYS.truth,
+    "measurement": KEYS.measurement,
     "reference": KEYS.reference,
     "plan": KEYS.plan("heave"),
     "thrust": KEYS.thrust,

@@ -113,7 +113,7 @@ def test_a_heavier_robot_than_the_model_is_what_the_plant_simulates(tmp_path):
 
     out = tmp_path / "run"
     cmd = [sys.executable, "launch.py", "--plant-params", str(EXAMPLES / "heavier20.toml")]
-    cmd += ["--duration", "3", "--quiet", "--out", str(out)]
+    cmd += ["--estimator", "none", "--duration", "3", "--quiet", "--out", str(out)]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())

@@ -32,7 +32,7 @@ def rms_from(mcap):
     st = [
         m.data
         for m in read_messages(str(mcap), valid_only=True)
-        if m.topic.endswith("/state") and m.data["t"] >= 10 - 1e-9
+        if m.topic.endswith("/truth") and m.data["t"] >= 10 - 1e-9
     ]
     e = [np.linalg.norm(np.subtract(s["eta"][:3], s["eta_ref"][:3])) for s in st]
     return float(np.sqrt(np.mean(np.square(e))))

@@ -8,7 +8,7 @@ from common.control.registry import NAMES as CONTROLLERS
 
 PREFIX = "dmpc"
 
-ROLES = ("plant", "recorder") + CONTROLLERS
+ROLES = ("plant", "recorder", "estimator") + CONTROLLERS
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
@@ -26,7 +26,11 @@ class Keys:
         self.robot = check_robot(robot)
         self.root = f"{PREFIX}/{robot}"
         self.all = f"{self.root}/**"
-        self.state = f"{self.root}/state"  #: plant -> all, every step
+        #: estimator (or, with ideal sensors and none, plant) -> all, every step
+        self.state = f"{self.root}/state"
+        #: plant -> estimator, every step: the readings of the sensors that sampled and the
+        #: force commanded over the step before
+        self.measurement = f"{self.root}/measurement"
         #: plant -> the recorder: the simulator's ground truth, every step (no controller
         #: reads it; the summaries' tracking errors are computed from it)
         self.truth = f"{self.root}/truth"

@@ -404,7 +404,9 @@ def _field_schema(f: F) -> dict:
 
 @dataclass(frozen=True, kw_only=True)
 class StateMessage(Message):
-    """Plant state at step k (published by the plant before the controllers plan step k)."""
+    """The state the controllers use at step k: the estimator's estimate (with the
+    estimated disturbance ``d_hat``), or, with ideal sensors and no estimator, the plant's
+    true state."""
 
     eta: list = spec(
         "vector", "pose [x, y, z, phi, theta, psi] (m, rad), NED", 6, bound=STATE_BOUND[:6]
@@ -412,16 +414,85 @@ class StateMessage(Message):
     nu: list = spec(
         "vector", "body velocity [u, v, w, p, q, r] (m/s, rad/s)", 6, bound=STATE_BOUND[6:]
     )
-    eta_ref: list = spec(
+    final: bool = spec("bool", "true for the state after the last step (no plans are awaited)")
+    eta_ref: list | None = spec(
         "vector",
-        "the user's reference pose at t (level kinematic reference)",
+        "the user's reference pose at t (level kinematic reference); from the plant only (the "
+        "truth has it always)",
         6,
         bound=STATE_BOUND[:6],
+        required=False,
     )
-    nu_ref: list = spec(
-        "vector", "the user's reference body velocity at t", 6, bound=STATE_BOUND[6:]
+    nu_ref: list | None = spec(
+        "vector",
+        "the user's reference body velocity at t; from the plant only",
+        6,
+        bound=STATE_BOUND[6:],
+        required=False,
     )
-    final: bool = spec("bool", "true for the state after the last step (no plans are awaited)")
+    resent: bool | None = spec("bool", RESENT_DOC, required=False)
+    d_hat: list | None = spec(
+        "vector",
+        "estimated generalised disturbance force [X, Y, Z, K, M, N], body frame (N, N m): "
+        "what the model lacks, disturbance and model error together; the MPCs predict with it",
+        6,
+        bound=FORCE_BOUND,
+        required=False,
+    )
+    sigma: list | None = spec(
+        "vector",
+        "the estimate's standard deviations: the 12 states, then the 6 of d_hat",
+        18,
+        bound=FORCE_BOUND,
+        required=False,
+    )
+
+
+#: the measured components of each sensor, their bounds (the measurement's bounds: the
+#: state's, a little beyond for noise)
+SENSOR_FIELDS = {
+    "position": STATE_BOUND[0:2],
+    "depth": STATE_BOUND[2:3],
+    "attitude": (1.6, 1.6, 3.2),
+    "rates": STATE_BOUND[9:12],
+    "velocity": STATE_BOUND[6:9],
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasurementMessage(Message):
+    """What the robot's sensors gave at step k (common.model.sensors), each sensor that
+    sampled at k, and the generalised force the robot commanded over the step before: what
+    an estimator has."""
+
+    position: list | None = spec(
+        "vector", "x, y in NED, m", 2, bound=SENSOR_FIELDS["position"], required=False
+    )
+    depth: list | None = spec("vector", "z, m", 1, bound=SENSOR_FIELDS["depth"], required=False)
+    attitude: list | None = spec(
+        "vector",
+        "phi, theta, psi (psi wrapped to (-pi, pi]), rad",
+        3,
+        bound=SENSOR_FIELDS["attitude"],
+        required=False,
+    )
+    rates: list | None = spec(
+        "vector", "body rates p, q, r, rad/s", 3, bound=SENSOR_FIELDS["rates"], required=False
+    )
+    velocity: list | None = spec(
+        "vector", "body velocity u, v, w, m/s", 3, bound=SENSOR_FIELDS["velocity"], required=False
+    )
+    sampled_ns: dict = spec(
+        "int_map", "each sensor's sample stamp, ns since the Unix epoch", bound=(0, 2**63 - 1)
+    )
+    tau_cmd: list = spec(
+        "vector",
+        "generalised force the thrusters were commanded over the step from k-1 to k, after "
+        "allocation and saturation [X, Y, Z, K, M, N] (zeros at k = 0)",
+        6,
+        bound=FORCE_BOUND,
+    )
+    final: bool = spec("bool", "true for the measurement after the last step")
     resent: bool | None = spec("bool", RESENT_DOC, required=False)
 
 
@@ -573,9 +644,12 @@ TRUTH = MessageType(TruthMessage, "truth", stepped=True, max_bytes=MAX_FIXED_PAY
 REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
 PLAN = MessageType(PlanMessage, "plan", stepped=True)
 THRUST = MessageType(ThrustMessage, "thrust", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
+MEASUREMENT = MessageType(
+    MeasurementMessage, "measurement", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES
+)
 EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
 PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
-TYPES = {m.name: m for m in (STATE, TRUTH, REFERENCE, PLAN, THRUST, EVENT, PATH)}
+TYPES = {m.name: m for m in (STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH)}
 
 
 def type_for_key(key: str) -> MessageType | None:

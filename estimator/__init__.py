@@ -1,0 +1,1 @@
+"""The state and disturbance estimator process (role ``estimator``)."""

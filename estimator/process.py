@@ -1,0 +1,158 @@
+"""The estimator process: the sensors' readings in, the state the controllers use out.
+
+It subscribes to ``measurement`` (the plant's sensors, every step, with the force the
+thrusters were commanded over the step before) and publishes ``state`` for every step:
+the EKF's estimate of the pose and velocity, its estimate of the disturbance force
+(``d_hat``) and their standard deviations (``estimator.core``). It never reads the truth.
+A measurement re-sent by the plant (it still waits for that step's plans) is answered
+with the same state again; a step whose measurement never came is predicted over without
+an update.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from common.bus.admission import receiver_max_bytes
+from common.bus.intake import Intake, check_seq, first_copy
+from common.bus.messages import EVENT, MEASUREMENT, STATE, StateMessage
+from common.bus.transport import Inbox, faults_from_args
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.model.sensors import KINDS, Sensors, ideal_suite, load_sensors
+from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
+
+from .core import DisturbanceEKF
+
+#: the plant's events after which no more measurements come
+END_KINDS = ("finished", "error", "stopped")
+
+
+def build_parser():
+    description = (
+        "The state and disturbance estimator (an EKF on the model): the sensors' readings in, "
+        "the state the controllers use out. It takes the run's settings as launch.py passes them."
+    )
+    return process_parser("estimator", description, ["estimator"])
+
+
+def run(config: ProcessConfig) -> int:
+    cfg = config.run
+    sensors = load_sensors(cfg.sensors, cfg.seed) or Sensors(ideal_suite(), name="ideal")
+    settings = cfg.mpc_settings()
+    t0 = time.perf_counter()
+    ekf = DisturbanceEKF(RobotParams(), DT, settings.substeps, sensors.suite)
+    took = time.perf_counter() - t0
+    names = ", ".join(s.name for s in sensors.suite)
+    log("estimator", f"EKF on {sensors.name} sensors ({names}) ready in {took:.1f} s")
+    inbox = Inbox()
+    faults = faults_from_args(config.args, "estimator")
+    with node_process("estimator", cfg.robot, config.zenoh, faults) as (node, stop):
+        stop.on_stop(inbox.close)
+        io = EstimatorIO(inbox, node)
+        node.subscribe(node.keys.measurement, io.on_measurement)
+        node.subscribe(node.keys.event, io.on_event)
+        node.publisher(node.keys.state)
+        node.declare_ready()
+        try:
+            Estimation(node, inbox, ekf, stop).run()
+            return 130 if stop else 0
+        finally:
+            io.intake.close()
+            inbox.close()
+
+
+class EstimatorIO:
+    """The callbacks of the estimator's subscriptions (Zenoh's threads)."""
+
+    def __init__(self, inbox: Inbox, node):
+        self.inbox = inbox
+        self.newest = -1
+        self._lock = threading.Lock()
+        self.intake = Intake(inbox, receiver_max_bytes(1), node, self._step)
+
+    def _step(self) -> tuple[int, float]:
+        step = max(self.newest, 0)
+        return step, step * DT
+
+    def on_measurement(self, sample) -> None:
+        self.intake.receive(sample, MEASUREMENT, self._file)
+
+    def _file(self, msg: dict) -> None:
+        seq = msg["seq"]
+        with self._lock:
+            check_seq("measurement", seq, self.newest)
+            if msg.get("resent"):
+                self.inbox.put(("resent", seq), msg)
+            if not first_copy(self.inbox.get(("m", seq)) is not None, msg, "measurement"):
+                return
+            self.newest = max(self.newest, seq)
+            self.inbox.put(("m", seq), msg)
+
+    def on_event(self, sample) -> None:
+        self.intake.receive(sample, EVENT, self._on_event)
+
+    def _on_event(self, msg: dict) -> None:
+        if msg["source"] == "plant" and msg["kind"] in END_KINDS:
+            self.inbox.close()
+
+
+class Estimation:
+    """The steps: each measurement in order through the filter, its state published."""
+
+    def __init__(self, node, inbox: Inbox, ekf: DisturbanceEKF, stop):
+        self.node, self.inbox, self.ekf, self.stop = node, inbox, ekf, stop
+        self.sent: dict | None = None  # the state of the step answered last
+        self.tau = np.zeros(6)
+
+    def run(self) -> None:
+        k = 0
+        while not self.stop:
+            newest = max([s for s in self.inbox.seqs("m") if s >= k], default=k)
+
+            def ready(k=k, newest=newest):
+                resent = self.sent is not None and self.inbox.get(("resent", k - 1)) is not None
+                return self.inbox.get(("m", newest)) or resent
+
+            got = self.inbox.wait_for(ready, 1.0)
+            if got is True:  # the plant re-sent the step answered: answer it again
+                self.inbox.pop(("resent", k - 1))
+                self.node.publish(self.node.keys.state, STATE, {**self.sent, "resent": True})
+                continue
+            if not got:
+                if self.inbox.closed:
+                    return
+                continue
+            for j in range(k, newest):  # behind, or a measurement lost (then: predict)
+                self.estimate(self.inbox.get(("m", j)))
+            msg = self.estimate(got)
+            if msg["final"]:
+                return
+            self.inbox.discard_before(newest - 1)
+            k = newest + 1
+
+    def estimate(self, m: dict | None) -> dict:
+        """One step of the filter on measurement ``m`` (None: predict only, nothing sent)."""
+        readings = {} if m is None else {n: m[n] for n in KINDS if n in m}
+        if m is not None:
+            self.tau = np.asarray(m["tau_cmd"], dtype=float)
+        if not self.ekf.started:
+            self.ekf.start(readings, INITIAL_STATE)
+            e = self.ekf.estimate()
+        else:
+            e = self.ekf.step(self.tau, readings)
+        if m is None:
+            return {}
+        state = StateMessage(
+            seq=m["seq"],
+            t=m["t"],
+            eta=e.x[:6].tolist(),
+            nu=e.x[6:].tolist(),
+            final=m["final"],
+            d_hat=e.d.tolist(),
+            sigma=e.sigma.tolist(),
+        )
+        self.sent = self.node.send(self.node.keys.state, state)
+        return self.sent

@@ -1,0 +1,193 @@
+"""Sensors, the state and disturbance estimator, and offset-free control: in process (the
+cores) and across processes (launch.py, read back from the recording)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from e2e import ROOT
+
+from agents.loop import run_loop
+from common.control.settings import MPCSettings
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.model.sensors import DEFAULT_SIGMA, KINDS, Sensors, default_suite, load_sensors
+from estimator.core import DisturbanceEKF
+from plant.core import PlantSimulator
+
+P = RobotParams()
+
+
+def test_the_default_sensors_noise_is_what_is_set_within_10_percent():
+    """2000 samples of a fixed state: each component's spread within 10 % of its sigma,
+    its mean within 4 standard errors of the truth; the heading comes wrapped."""
+    x = np.array([0.3, -0.2, 0.5, 0.1, -0.05, 3.0 + 2 * math.pi, 0.2, 0.0, -0.1, 0.0, 0.1, 0.3])
+    sensors = load_sensors("default", seed=7)
+    samples = [sensors.sample(k, x) for k in range(2000)]
+    for name, (indices, _, _) in KINDS.items():
+        y = np.array([s[name] for s in samples])
+        truth = x[list(indices)].copy()
+        if 5 in indices:  # the heading: wrapped to (-pi, pi]
+            truth[indices.index(5)] = math.remainder(truth[indices.index(5)], 2 * math.pi)
+            assert np.all(np.abs(y[:, indices.index(5)]) <= math.pi)
+        sigma = DEFAULT_SIGMA[name]
+        assert np.all(np.abs(y.std(axis=0) / sigma - 1) < 0.10), (name, y.std(axis=0))
+        assert np.all(np.abs(y.mean(axis=0) - truth) < 4 * sigma / math.sqrt(len(y))), name
+
+
+def test_a_sensors_file_sets_rates_noise_and_bias_and_leaves_sensors_out(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("[position]\nrate_hz = 5\nsigma = [0.01, 0.02]\nbias = [0.1, 0.0]\n[depth]\n")
+    s = load_sensors(str(f), seed=1)
+    assert [x.name for x in s.suite] == ["position", "depth"] and s.measured == (0, 1, 2)
+    x = np.zeros(12)
+    got = [s.sample(k, x) for k in range(400)]
+    assert all(("position" in g) == (k % 2 == 0) for k, g in enumerate(got))  # 5 Hz of 10
+    pos = np.array([g["position"] for g in got if "position" in g])
+    assert np.allclose(pos.mean(axis=0), [0.1, 0.0], atol=0.005)
+    assert np.allclose(pos.std(axis=0), [0.01, 0.02], rtol=0.15)
+    assert all("attitude" not in g for g in got)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[sonar]\nsigma = 1\n", "unknown sensor 'sonar'"),
+        ("[position]\nsigma = [0.1, 0.2, 0.3]\n", "sigma must be one number or a list of 2"),
+        ("[depth]\nsigma = -0.1\n", "sigma must be >= 0"),
+        ("[rates]\nrate_hz = 50\n", "rate_hz must be in (0, 10]"),
+        ("[velocity]\nnoise = 0.1\n", "unknown key 'noise'"),
+        ("[attitude\n", "not valid TOML"),
+        ("", "no sensor in it"),
+    ],
+)
+def test_a_bad_sensors_file_is_one_line_and_exit_2(tmp_path, text, message):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ValueError) as exc:
+        load_sensors(str(f))
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+    proc = subprocess.run(
+        [sys.executable, "launch.py", "--sensors", str(f), "--out", str(tmp_path / "run")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[-1], proc.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_estimator_none_with_noisy_sensors_is_refused(tmp_path):
+    cmd = [sys.executable, "launch.py", "--sensors", "default", "--estimator", "none"]
+    proc = subprocess.run(
+        cmd + ["--out", str(tmp_path / "r")], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2 and "--estimator none needs --sensors ideal" in proc.stderr
+
+
+def test_the_filter_error_is_consistent_with_its_covariance():
+    """A seeded run of the robot under a varying command and an unknown constant force,
+    default sensors: the normalised estimation error squared of pose and velocity averages
+    near its dimension (12; a filter that believed itself 2x better than it is would show
+    ~48), and the force estimate ends within 3 sigma of the truth."""
+    force = np.array([1.5, -0.8, 0.6, 0.0, 0.0, 0.0])
+    sim = PlantSimulator(P, INITIAL_STATE, DT, 10)
+    sim.disturbance = lambda t: force
+    sensors = Sensors(default_suite(), seed=3)
+    ekf = DisturbanceEKF(P, DT, 1, sensors.suite)
+    ekf.start(sensors.sample(0, sim.x), INITIAL_STATE)
+    nees, d_err = [], []
+    for k in range(1, 601):
+        t = k * DT
+        u = np.array(
+            [3 * math.sin(0.3 * t), 2 * math.cos(0.2 * t), 0.0, 0.0, 0.5 * math.sin(0.5 * t)]
+        )
+        res = sim.step(u, t)
+        e = ekf.step(res.tau_cmd, sensors.sample(k, sim.x))
+        if k >= 100:
+            err = e.x - sim.x
+            nees.append(float(err @ np.linalg.solve(ekf.P[:12, :12], err)))
+            d_err.append((e.d[:3] - force[:3]) / e.sigma[12:15])
+    assert 6 < np.mean(nees) < 24, np.mean(nees)
+    assert np.all(np.abs(d_err[-1]) < 3), d_err[-1]
+
+
+@pytest.fixture(scope="module")
+def helix20(tmp_path_factory):
+    from common.reference.path import load_path
+    from common.reference.run import build_run_reference, default_cache_dir
+
+    return build_run_reference(
+        P, load_path("helix"), INITIAL_STATE, DT, 20.0, 6, "feasible", str(default_cache_dir())
+    )
+
+
+@pytest.mark.parametrize("controller", ["dmpc", "cmpc"])
+def test_a_constant_unknown_force_leaves_no_steady_error_with_the_estimator(
+    controller, helix20, tmp_path
+):
+    """Offset-free: an unknown constant force on the nominal robot (a CSV the controllers
+    do not see), perfect sensors. Without the estimator the MPC keeps a steady error
+    (measured: DMPC 19 cm, CMPC 3.4 mm); with it, the mean error over the last 5 s is under
+    1 mm (measured 0.56 and 0.37 mm) and a fifth of that at most."""
+    csv = tmp_path / "force.csv"
+    csv.write_text("t,X,Y,Z,K,M,N\n0,3.0,1.0,2.0,0.1,0,0\n")
+    s = MPCSettings()
+    errs = {}
+    for est in (False, True):
+        r = run_loop(controller, P, s, helix20, disturbance=str(csv), estimator=est)
+        e = np.linalg.norm(r.x[:, :3] - helix20.eta_ref[: len(r.x), :3], axis=1)
+        errs[est] = float(np.mean(e[r.t >= r.t[-1] - 5]))
+    assert errs[False] > 0.002, errs  # the force does offset the plain MPC
+    assert errs[True] < 0.001 and errs[True] < 0.2 * errs[False], errs
+
+
+def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_truth(tmp_path):
+    """launch.py --sensors default: the plant publishes measurements (not the state), the
+    estimator the state with d_hat and its sigma, every step; the estimator and the
+    controllers subscribe to neither truth nor thrust (both hold the true disturbance)."""
+    import zenoh
+
+    from common.bus.keys import Keys, kind_of
+    from common.control.registry import SUBSYSTEM_NAMES
+    from common.recording.mcap_io import read_run
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "launch.py", "--sensors", "default", "--seed", "5"]
+    cmd += ["--duration", "3", "--quiet", "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["config"]["sensors"] == "default" and s["config"]["seed"] == 5
+    msgs = read_run(out).messages(valid_only=True)
+    by = {}
+    for m in msgs:
+        by.setdefault(kind_of(m.topic), []).append(m.data)
+    # one per step (and copies marked resent, should the plant have waited long)
+    assert sorted(m["seq"] for m in by["measurement"] if not m.get("resent")) == list(range(31))
+    states = {m["seq"]: m for m in by["state"]}
+    truth = {m["seq"]: m for m in by["truth"]}
+    assert sorted(states) == list(range(31))
+    assert all(len(st["d_hat"]) == 6 and len(st["sigma"]) == 18 for st in states.values())
+    # an estimate, not the truth: off by about the sensors' noise, not more
+    dpos = [np.linalg.norm(np.subtract(states[k]["eta"][:3], truth[k]["eta"][:3])) for k in truth]
+    assert 0 < np.median(dpos) < 0.02
+    events = by["event"]
+    ready = {e["source"]: e["data"]["subscriptions"] for e in events if e["kind"] == "ready"}
+    assert set(ready) == {"plant", "recorder", "estimator", *SUBSYSTEM_NAMES}
+    keys = Keys()
+    for k in (keys.truth, keys.thrust):
+        readers = {
+            r
+            for r, subs in ready.items()
+            if any(zenoh.KeyExpr(x).intersects(zenoh.KeyExpr(k)) for x in subs)
+        }
+        assert readers <= {"recorder"} | ({"plant"} if k == keys.thrust else set()), (k, readers)
+    started = next(e for e in events if e["kind"] == "started")
+    assert started["data"]["estimator"] == "ekf" and started["data"]["sensors"] == "default"
