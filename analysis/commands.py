@@ -75,8 +75,8 @@ def run_one(ctrl: str, dist: str, N: int, duration: float, run_dir: Path) -> tup
     """One recorded run; (exit code, 'ok' or the reason)."""
     cmd = [sys.executable, str(ROOT / "launch.py"), "--controller", ctrl]
     cmd += ["--disturbance", dist, "--horizon", str(N), "--duration", str(duration)]
-    # the paper's conditions: perfect state, no estimator (docs/conditions.md has the rest)
-    cmd += ["--estimator", "none", "--out", str(run_dir), "--quiet"]
+    # sensors ideal; with the disturbance, the estimator runs (--estimator auto)
+    cmd += ["--out", str(run_dir), "--quiet"]
     proc = subprocess.run(
         cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )

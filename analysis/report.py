@@ -440,7 +440,8 @@ def _controller_differences(base: list[Run], dist: list[Run]) -> list[str]:
         if r.controller in ("dmpc", "cmpc") and tracked(r):
             diffs.append(
                 f"- With the paper's disturbance {r.controller.upper()} stays at "
-                f"{_cm(r.summary['rms_position_error_m'])} RMS (no disturbance estimator)."
+                f"{_cm(r.summary['rms_position_error_m'])} RMS "
+                "(sensors ideal, the disturbance estimator on)."
             )
     return diffs
 
