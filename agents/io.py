@@ -22,7 +22,7 @@ import numpy as np
 
 from common.bus import messages as M
 from common.bus.admission import receiver_max_bytes
-from common.bus.intake import Intake, check_seq, first_copy
+from common.bus.intake import Intake, check_seq, ends_run, file_step_input, first_copy
 from common.bus.keys import parse_key
 from common.bus.messages import EVENT, PLAN, REFERENCE, STATE, MessageError, number_array
 from common.bus.transport import Inbox
@@ -30,9 +30,6 @@ from common.control import registry
 from common.model.params import DT
 
 from .core import PeerPlan, RefWindow
-
-#: the plant's events after which no more states come
-END_KINDS = ("finished", "error", "stopped")
 
 
 class AgentIO:
@@ -71,12 +68,10 @@ class AgentIO:
 
     def _file_state(self, msg: dict, recv: int) -> None:
         seq = msg["seq"]
+        msg["_recv_ns"] = recv
         with self._lock:
-            check_seq("state", seq, self.newest)
-            msg["_recv_ns"] = recv
-            if msg.get("resent"):  # the plant still waits for step seq: our plan may be lost
-                self.inbox.put(("resent", seq), msg)
-            if not first_copy(self.inbox.get(("state", seq)) is not None, msg, "state"):
+            # a re-sent state: the plant still waits for step seq, our plan may be lost
+            if not file_step_input(self.inbox, "state", msg, self.newest):
                 return
             self.newest = max(self.newest, seq)
             if msg["final"]:
@@ -123,7 +118,7 @@ class AgentIO:
         self.intake.receive(sample, EVENT, self._on_event)
 
     def _on_event(self, msg: dict) -> None:
-        if msg["source"] == "plant" and msg["kind"] in END_KINDS:
+        if ends_run(msg):
             self.final_report()
             self.inbox.close()
 

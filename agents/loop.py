@@ -13,7 +13,7 @@ from common.control.registry import inputs_of
 from common.control.settings import MPCSettings
 from common.model.params import INITIAL_STATE, RobotParams
 from common.model.plant_params import PlantParams
-from common.model.sensors import Sensors, ideal_suite
+from common.model.sensors import Sensors, fed_sensors
 from common.reference.run import RunReference
 from plant.core import Coverage, PlantSimulator
 
@@ -60,7 +60,7 @@ def run_loop(
     ctrls = registry.scheme(controller)
     cores = {c.name: c.build(params, settings) for c in ctrls}
     cover = Coverage(params, inputs_of(cores))
-    suite = sensors or Sensors(ideal_suite(), name="ideal")
+    suite = sensors or fed_sensors("ideal")
     ekf = DisturbanceEKF(params, settings.dt, settings.substeps, suite.suite) if estimator else None
     K = ref.steps
     xs, us, est, dh, sg = [sim.x.copy()], [], [], [], []

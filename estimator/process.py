@@ -16,18 +16,14 @@ import time
 
 import numpy as np
 
-from common.bus.admission import receiver_max_bytes
-from common.bus.intake import Intake, check_seq, first_copy
+from common.bus.intake import Intake, ends_run, file_step_input
 from common.bus.messages import EVENT, MEASUREMENT, STATE, StateMessage
 from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
-from common.model.sensors import KINDS, Sensors, ideal_suite, load_sensors
+from common.model.sensors import KINDS, fed_sensors
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
 from .core import DisturbanceEKF
-
-#: the plant's events after which no more measurements come
-END_KINDS = ("finished", "error", "stopped")
 
 
 def build_parser():
@@ -40,7 +36,7 @@ def build_parser():
 
 def run(config: ProcessConfig) -> int:
     cfg = config.run
-    sensors = load_sensors(cfg.sensors, cfg.seed) or Sensors(ideal_suite(), name="ideal")
+    sensors = fed_sensors(cfg.sensors, cfg.seed)
     settings = cfg.mpc_settings()
     t0 = time.perf_counter()
     ekf = DisturbanceEKF(RobotParams(), DT, settings.substeps, sensors.suite)
@@ -71,7 +67,7 @@ class EstimatorIO:
         self.inbox = inbox
         self.newest = -1
         self._lock = threading.Lock()
-        self.intake = Intake(inbox, receiver_max_bytes(1), node, self._step)
+        self.intake = Intake(inbox, None, node, self._step)  # each type's own cap
 
     def _step(self) -> tuple[int, float]:
         step = max(self.newest, 0)
@@ -83,19 +79,16 @@ class EstimatorIO:
     def _file(self, msg: dict) -> None:
         seq = msg["seq"]
         with self._lock:
-            check_seq("measurement", seq, self.newest)
-            if msg.get("resent"):
-                self.inbox.put(("resent", seq), msg)
-            if not first_copy(self.inbox.get(("m", seq)) is not None, msg, "measurement"):
+            if not file_step_input(self.inbox, "measurement", msg, self.newest):
                 return
             self.newest = max(self.newest, seq)
-            self.inbox.put(("m", seq), msg)
+            self.inbox.put(("measurement", seq), msg)
 
     def on_event(self, sample) -> None:
         self.intake.receive(sample, EVENT, self._on_event)
 
     def _on_event(self, msg: dict) -> None:
-        if msg["source"] == "plant" and msg["kind"] in END_KINDS:
+        if ends_run(msg):
             self.inbox.close()
 
 
@@ -110,11 +103,11 @@ class Estimation:
     def run(self) -> None:
         k = 0
         while not self.stop:
-            newest = max([s for s in self.inbox.seqs("m") if s >= k], default=k)
+            newest = max([s for s in self.inbox.seqs("measurement") if s >= k], default=k)
 
             def ready(k=k, newest=newest):
                 resent = self.sent is not None and self.inbox.get(("resent", k - 1)) is not None
-                return self.inbox.get(("m", newest)) or resent
+                return self.inbox.get(("measurement", newest)) or resent
 
             got = self.inbox.wait_for(ready, 1.0)
             if got is True:  # the plant re-sent the step answered: answer it again
@@ -126,7 +119,7 @@ class Estimation:
                     return
                 continue
             for j in range(k, newest):  # behind, or a measurement lost (then: predict)
-                self.estimate(self.inbox.get(("m", j)))
+                self.estimate(self.inbox.get(("measurement", j)))
             msg = self.estimate(got)
             if msg["final"]:
                 return

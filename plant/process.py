@@ -31,7 +31,7 @@ from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.plant_params import load_plant_params
-from common.model.sensors import Sensors, ideal_suite, load_sensors
+from common.model.sensors import fed_sensors
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import load_path
 from common.reference.run import build_run_reference, default_cache_dir
@@ -120,7 +120,7 @@ class Stepper:
         self.misses = 0
         # with an estimator the plant gives it the sensors' readings; else the true state
         if cfg.estimating:
-            self.sensors = load_sensors(cfg.sensors, cfg.seed) or Sensors(ideal_suite())
+            self.sensors = fed_sensors(cfg.sensors, cfg.seed)
             self.input_key = (self.keys.measurement, MEASUREMENT)
         else:
             self.sensors = None

@@ -58,6 +58,27 @@ def check_seq(what: str, seq: int, step: int, ahead: int | None = None) -> None:
         raise MessageError(f"{what}: seq {seq} is ahead of step {step + ahead}", M.FUTURE_SEQ)
 
 
+#: the plant's events after which no more inputs of a step come
+END_KINDS = ("finished", "error", "stopped")
+
+
+def ends_run(event: dict) -> bool:
+    """Whether an event is the plant's end of the run."""
+    return event["source"] == "plant" and event["kind"] in END_KINDS
+
+
+def file_step_input(inbox, kind: str, msg: dict, newest: int) -> bool:
+    """The rule for a step's input (a state, a measurement): not older than the step
+    before ``newest``, a re-sent copy noted under ("resent", seq) (its sender still waits
+    for that step), only the first copy filed. True when the caller should file it under
+    (kind, seq); raises MessageError (stale, duplicate)."""
+    seq = msg["seq"]
+    check_seq(kind, seq, newest)
+    if msg.get("resent"):
+        inbox.put(("resent", seq), msg)
+    return first_copy(inbox.get((kind, seq)) is not None, msg, kind)
+
+
 def first_copy(filled: bool, msg: dict, what: str) -> bool:
     """Whether ``msg`` is the first for its slot (``filled``: the slot has one already):
     True to file it; False for the sender's flagged re-send (ignored); else a duplicate."""

@@ -181,6 +181,12 @@ def _per_component(v, key: str, n: int) -> tuple:
     return (_number(v, key),) * n
 
 
+def fed_sensors(spec: str, seed: int = 0) -> Sensors:
+    """The sensors whose readings an estimator gets for ``--sensors spec``: the suite, or
+    for ``ideal`` every sensor without noise."""
+    return load_sensors(spec, seed) or Sensors(ideal_suite(), seed, "ideal")
+
+
 def check_sensors(spec: str) -> str:
     """``--sensors``'s parser: the spec, once it loads."""
     load_sensors(spec)
