@@ -42,6 +42,70 @@ def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
     }
 
 
+#: the window of the "last" figures: the mean error over the run's last this many seconds
+LAST_WINDOW_S = 10.0
+
+
+def _window_stats(t: np.ndarray, e: np.ndarray) -> dict:
+    """RMS, max and mean of the errors ``e`` (m) at times ``t``, per window: ``whole`` (the
+    run), ``settled`` (t >= SETTLE_TIME_S) and ``last`` (the final LAST_WINDOW_S, mean)."""
+
+    def stats(mask):
+        if not mask.any():
+            return {"rms_m": None, "max_m": None, "mean_m": None}
+        v = e[mask]
+        return {
+            "rms_m": float(np.sqrt(np.mean(v**2))),
+            "max_m": float(v.max()),
+            "mean_m": float(v.mean()),
+        }
+
+    return {
+        "whole": stats(np.ones_like(t, dtype=bool)),
+        "settled": stats(t >= SETTLE_TIME_S - 1e-9),
+        "last": stats(t >= t[-1] - LAST_WINDOW_S - 1e-9) if t.size else stats(t > 0),
+    }
+
+
+def tracking_report(truths: list[dict], path: dict | None) -> dict:
+    """``tracking`` of summary.json, from the ground truth: the true position's error
+    against the user's path (``path``) and against the controllers' target (``target``,
+    the path message's target points), each over every window (``_window_stats``), and the
+    target's own deviation from the path (``target_vs_path``)."""
+    if not truths:
+        return {}
+    t = np.array([d["t"] for d in truths])
+    pos = np.array([d["eta"][:3] for d in truths])
+    ref = np.array([d["eta_ref"][:3] for d in truths])
+    out = {"path": _window_stats(t, np.linalg.norm(pos - ref, axis=1))}
+    target = np.asarray((path or {}).get("target_points") or [], dtype=float)
+    seqs = np.array([d["seq"] for d in truths])
+    if target.ndim == 2 and target.shape[1] == 3 and len(target) > seqs.max():
+        tgt = target[seqs]
+        out["target"] = _window_stats(t, np.linalg.norm(pos - tgt, axis=1))
+        out["target_vs_path"] = _window_stats(t, np.linalg.norm(tgt - ref, axis=1))
+    return out
+
+
+def estimation_report(states: list[dict], truths: list[dict]) -> dict:
+    """``estimation`` of summary.json: how far what the controllers used was from the truth,
+    over t >= SETTLE_TIME_S: the position's RMS error (m) and, when the state holds the
+    estimator's ``d_hat``, the disturbance estimate's RMS error per component (N, N m)
+    against the true disturbance force (a current is not in it: d_hat takes a current's
+    effect, the truth holds none, so this figure is then the current's equivalent force)."""
+    truth = {d["seq"]: d for d in truths}
+    pairs = [(s, truth[s["seq"]]) for s in states if s["seq"] in truth]
+    pairs = [(s, d) for s, d in pairs if d["t"] >= SETTLE_TIME_S - 1e-9]
+    if not pairs:
+        return {}
+    dpos = [np.linalg.norm(np.subtract(s["eta"][:3], d["eta"][:3])) for s, d in pairs]
+    out = {"position_rms_m": float(np.sqrt(np.mean(np.square(dpos))))}
+    dd = [np.subtract(s["d_hat"], d["disturbance"]) for s, d in pairs if "d_hat" in s]
+    if dd:
+        out["disturbance_rms"] = np.sqrt(np.mean(np.square(dd), axis=0)).tolist()
+    return out
+
+
 def hop_latencies(states, plans, thrusts) -> dict:
     """Per-hop latencies (ms) from the stamps in the messages.
 
@@ -91,10 +155,11 @@ def hop_latencies(states, plans, thrusts) -> dict:
     return out
 
 
-def _by_kind(records) -> tuple[list, list, list, list, list, dict]:
+def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
     """Sort records into states, truths, thrusts, events and plans (the first copy of each
-    step's state, truth, thrust or plan only) and the solve times by controller."""
-    states, truths, thrusts, events, plans = [], [], [], [], []
+    step's state, truth, thrust or plan only), the solve times by controller and the path
+    (the first one)."""
+    states, truths, thrusts, events, plans, paths = [], [], [], [], [], []
     solve = defaultdict(list)
     seen = set()
     for topic, _log_ns, _pub_ns, msg in records:
@@ -117,14 +182,16 @@ def _by_kind(records) -> tuple[list, list, list, list, list, dict]:
         elif kind == "plan":
             plans.append(msg)
             solve[msg.get("controller", parse_key(topic)[1])].append(msg.get("solve_ms"))
-    return states, truths, thrusts, events, plans, solve
+        elif kind == "path":
+            paths.append(msg)
+    return states, truths, thrusts, events, plans, solve, paths[:1]
 
 
 def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
     """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
     copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
     on the bus) the first recorded counts, as the receivers take the first."""
-    states, truths, thrusts, events, plans, solve = _by_kind(records)
+    states, truths, thrusts, events, plans, solve, path = _by_kind(records)
     states.sort(key=lambda s: s["seq"])
     truths.sort(key=lambda s: s["seq"])
     latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
@@ -137,6 +204,8 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "steps": len(thrusts),
         # the tracking errors from the ground truth (recordings from before it: the state)
         **tracking_errors(truths or states),
+        "tracking": tracking_report(truths, path[0] if path else None),
+        "estimation": estimation_report(states, truths),
         "solve_ms": {name: percentiles(v) for name, v in sorted(solve.items())},
         "step_latency_ms": percentiles(latency),
         "latency_ms": {name: percentiles(v) for name, v in hops.items()},
@@ -252,6 +321,34 @@ def _fault_lines(summary: dict) -> list[str]:
     return lines
 
 
+def _tracking_lines(summary: dict) -> list[str]:
+    """format_table's error table: against the path and the target, per window, the
+    target's deviation from the path, and the estimation error."""
+    tr, lines = summary.get("tracking") or {}, []
+    if tr:
+        head = f"settled t >= {SETTLE_TIME_S:g} s"
+        lines.append(f"error (cm)        {'whole run':<22}{head:<22}last {LAST_WINDOW_S:g} s")
+        names = {"path": "vs path", "target": "vs target", "target_vs_path": "target vs path"}
+        for key, name in names.items():
+            w = tr.get(key)
+            if not w:
+                continue
+            cells = [
+                f"RMS {_fmt(w['whole']['rms_m'], 100)} max {_fmt(w['whole']['max_m'], 100)}",
+                f"RMS {_fmt(w['settled']['rms_m'], 100)} max {_fmt(w['settled']['max_m'], 100)}",
+                f"mean {_fmt(w['last']['mean_m'], 100)}",
+            ]
+            lines.append(f"  {name:<16}{cells[0]:<22}{cells[1]:<22}{cells[2]}")
+    est = summary.get("estimation") or {}
+    if est.get("disturbance_rms") is not None:
+        d = ", ".join(f"{v:.2g}" for v in est["disturbance_rms"])
+        lines.append(
+            f"estimation err    position RMS {_fmt(est['position_rms_m'], 100, ' cm')}, "
+            f"disturbance RMS [{d}] N, N m (t >= {SETTLE_TIME_S:g} s)"
+        )
+    return lines
+
+
 def format_table(summary: dict) -> str:
     """A human-readable table of the summary."""
     f = _fmt
@@ -261,6 +358,7 @@ def format_table(summary: dict) -> str:
         f"RMS position err  {f(summary['rms_position_error_m'], 100, ' cm')}   "
         f"(t >= {SETTLE_TIME_S:g} s, against the reference path)",
         f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
+        *_tracking_lines(summary),
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  "
         f"p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  "
         f"max {f(summary['step_latency_ms']['max'], 1, ' ms')}",

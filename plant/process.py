@@ -103,6 +103,10 @@ def run(config: ProcessConfig) -> int:
             inbox.close()
 
 
+#: a target further than this from the user's path somewhere is a warning, m
+TARGET_DEVIATION_M = 0.01
+
+
 class Stepper:
     """The run's steps, from the path to the finished event."""
 
@@ -186,6 +190,28 @@ class Stepper:
         }
         text = f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(names)}"
         self.node.event("started", text, data=data)
+        self.warn_target_deviation()
+
+    def warn_target_deviation(self) -> None:
+        """A ``target_deviation`` warning when the controllers' target leaves the user's
+        path by more than ``TARGET_DEVIATION_M`` anywhere: tracking the target is then not
+        tracking the path (the summary's ``tracking.target_vs_path`` has the figures)."""
+        ref, K = self.ref, self.ref.steps
+        dev = np.linalg.norm(ref.x_target[: K + 1, :3] - ref.eta_ref[: K + 1, :3], axis=1)
+        off = np.flatnonzero(dev > TARGET_DEVIATION_M)
+        if off.size == 0:
+            return
+        data = {
+            "max_m": float(dev.max()),
+            "t_from": float(off[0] * DT),
+            "t_to": float(off[-1] * DT),
+        }
+        text = (
+            f"the controllers' target leaves the path by up to {100 * dev.max():.2f} cm "
+            f"(beyond {100 * TARGET_DEVIATION_M:g} cm from t = {data['t_from']:.1f} to "
+            f"{data['t_to']:.1f} s)"
+        )
+        self.node.event("target_deviation", text, "warning", data=data)
 
     def stopped(self, k: int) -> int:
         self.node.event("stopped", f"stopped by signal at step {k}", "warning", k, k * DT)

@@ -191,3 +191,51 @@ def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_t
         assert readers <= {"recorder"} | ({"plant"} if k == keys.thrust else set()), (k, readers)
     started = next(e for e in events if e["kind"] == "started")
     assert started["data"]["estimator"] == "ekf" and started["data"]["sensors"] == "default"
+    # the summary's errors: from the truth, per window, against the path and the target
+    tr = s["tracking"]
+    assert tr["path"]["whole"]["max_m"] == pytest.approx(max(dpos_path(truth)), rel=1e-12)
+    assert tr["path"]["settled"]["rms_m"] is None  # a 3 s run never settles (t >= 10 s)
+    assert s["rms_position_error_m"] is None
+    # the helix's target starts off the path (it starts at the robot): warned once
+    dev = [e for e in events if e["kind"] == "target_deviation"]
+    assert len(dev) == 1 and dev[0]["level"] == "warning"
+    assert dev[0]["data"]["max_m"] == pytest.approx(tr["target_vs_path"]["whole"]["max_m"])
+    est = s["estimation"]
+    assert est == {} or len(est["disturbance_rms"]) == 6  # t >= 10 s only: none in 3 s
+
+
+def dpos_path(truth: dict) -> list:
+    return [np.linalg.norm(np.subtract(d["eta"][:3], d["eta_ref"][:3])) for d in truth.values()]
+
+
+def test_the_summary_windows_and_the_estimation_error_are_what_the_records_say():
+    """tracking and estimation of summary.json on a synthetic record: 30 s, the true
+    position 2 cm off the path until t = 10 s and 1 cm after, the target 1 cm off the path
+    throughout on the other side, the estimate 3 mm off the truth, d_hat 0.5 N off."""
+    from analysis.summary import summarise
+
+    recs = []
+    for k in range(301):
+        t = k * DT
+        off = 0.02 if t < 10 - 1e-9 else 0.01
+        truth = {"seq": k, "t": t, "eta": [off, 0, 0, 0, 0, 0], "nu": [0.0] * 6}
+        truth.update(eta_ref=[0.0] * 6, nu_ref=[0.0] * 6, disturbance=[1.0, 0, 0, 0, 0, 0])
+        state = {"seq": k, "t": t, "eta": [off, 0.003, 0, 0, 0, 0], "nu": [0.0] * 6}
+        state.update(final=k == 300, d_hat=[1.5, 0, 0, 0, 0, 0])
+        recs += [("dmpc/rov0/truth", 0, 0, truth), ("dmpc/rov0/state", 0, 0, state)]
+    path = {"seq": 0, "t": 0.0, "points": [[0, 0, 0]] * 301, "dt": DT}
+    path["target_points"] = [[-0.01, 0, 0]] * 301
+    recs.insert(0, ("dmpc/rov0/path", 0, 0, path))
+    s = summarise(recs, "dmpc", "x")
+    tr = s["tracking"]
+    assert tr["path"]["settled"] == pytest.approx({"rms_m": 0.01, "max_m": 0.01, "mean_m": 0.01})
+    assert tr["path"]["whole"]["max_m"] == pytest.approx(0.02)
+    assert tr["path"]["whole"]["mean_m"] == pytest.approx((100 * 0.02 + 201 * 0.01) / 301)
+    assert tr["path"]["last"]["mean_m"] == pytest.approx(0.01)
+    assert tr["target"]["settled"]["rms_m"] == pytest.approx(0.02)
+    assert tr["target_vs_path"]["whole"] == pytest.approx(
+        {"rms_m": 0.01, "max_m": 0.01, "mean_m": 0.01}
+    )
+    assert s["rms_position_error_m"] == pytest.approx(0.01)
+    assert s["estimation"]["position_rms_m"] == pytest.approx(0.003)
+    assert s["estimation"]["disturbance_rms"] == pytest.approx([0.5, 0, 0, 0, 0, 0])
