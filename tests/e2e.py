@@ -90,3 +90,20 @@ def agent_pid(port: int, name: str) -> int | None:
         if f"tcp/127.0.0.1:{port}" in cmd and f" -m agents {name} " in cmd:
             return pid
     return None
+
+
+def first_copies(entries):
+    """The entries without the copies marked ``resent`` (a lockstep plant re-sends a step's
+    state when it has waited long for its plans, an agent its plan in answer: a copy with
+    its own stamp); each copy is checked to be its first but for the stamp."""
+    first, out = {}, []
+    for e in entries:
+        d = e.data
+        slot = (d["seq"], d.get("round"), d.get("controller"))
+        if d.get("resent"):
+            strip = {k: v for k, v in d.items() if k not in ("stamp_ns", "resent")}
+            assert strip == {k: v for k, v in first[slot].data.items() if k != "stamp_ns"}
+            continue
+        first[slot] = e
+        out.append(e)
+    return out

@@ -7,7 +7,7 @@ the speed targets live in bench/."""
 
 import numpy as np
 import pytest
-from e2e import load_summary, run_launch, wait_no_processes
+from e2e import first_copies, load_summary, run_launch, wait_no_processes
 
 from analysis.summary import hop_latencies
 from common.recording.mcap_io import read_recording
@@ -18,9 +18,9 @@ pytestmark = pytest.mark.latency
 def topics(rec, robot="rov0"):
     by = rec.by_topic()
     root = f"dmpc/{robot}/"
-    states = {e.data["seq"]: e for e in by[root + "state"]}
+    states = {e.data["seq"]: e for e in first_copies(by[root + "state"])}
     thrusts = [e.data for e in by[root + "thrust"]]
-    plans = [e for t, es in by.items() if t.startswith(root + "plan/") for e in es]
+    plans = [e for t, es in by.items() if t.startswith(root + "plan/") for e in first_copies(es)]
     events = [e.data for e in by[root + "event"]]
     return states, thrusts, plans, events
 

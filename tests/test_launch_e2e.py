@@ -13,6 +13,7 @@ import pytest
 from e2e import (
     ROOT,
     agent_pid,
+    first_copies,
     free_port,
     launch_cmd,
     load_summary,
@@ -61,7 +62,7 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
         assert schemas[root + t] == want
     for t in FOXGLOVE_TOPICS:
         assert schemas[root + t].startswith("foxglove.")
-    states = [e.data for e in by_topic[root + "state"]]
+    states = [e.data for e in first_copies(by_topic[root + "state"])]
     assert [s["seq"] for s in states] == list(range(steps + 1)), "state seq has gaps"
     assert states[-1]["final"] and not any(s["final"] for s in states[:-1])
     for e in by_topic[root + "state"]:
