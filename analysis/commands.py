@@ -11,7 +11,7 @@ from pathlib import Path
 
 from common.config import RunConfig
 from common.process import priority
-from common.process.cli import Parser, positive_float
+from common.process.cli import Parser, int_in, positive_float
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the paper's experiments: (scheme, disturbance, horizon)
@@ -38,6 +38,25 @@ def study_parser() -> Parser:
     ap.add_argument("study", choices=["study"])
     ap.add_argument("--out", default=None, help="study directory (default runs/study-<timestamp>)")
     ap.add_argument(
+        "--robustness",
+        action="store_true",
+        help="instead: the robustness study, DMPC, CMPC and BSC over random model errors of "
+        "0-30 %%, ideal and default sensors, no disturbance and the paper's (in process, "
+        "analysis/robustness.py; about 15 min here at 10 seeds)",
+    )
+    ap.add_argument(
+        "--seeds",
+        type=int_in(1, 1000),
+        default=10,
+        help="robustness: runs per cell, each its own model error and noise (default 10)",
+    )
+    ap.add_argument(
+        "--jobs",
+        type=int_in(1, 64),
+        default=2,
+        help="robustness: runs at a time (default 2)",
+    )
+    ap.add_argument(
         "--duration",
         type=positive_float,
         default=RunConfig.duration,
@@ -51,6 +70,12 @@ def study(args) -> int:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else ROOT / "runs" / f"study-{stamp}"
     out.mkdir(parents=True, exist_ok=True)
+    if args.robustness:
+        from analysis.robustness import run_study
+
+        run_study(out, args.seeds, args.duration, args.jobs)
+        print(f"robustness: {out / 'robustness.md'}", flush=True)
+        return 0
     mcaps, t0 = [], time.monotonic()
     for i, (ctrl, dist, N) in enumerate(STUDY, 1):
         name = f"{ctrl}-{dist}-N{N}"
