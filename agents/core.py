@@ -29,12 +29,13 @@ import numpy as np
 
 from common.control import registry
 from common.control.settings import MPCSettings
+from common.model.disturbance import DisturbanceEstimate
 from common.model.dynamics import (
     NTAU,
     NU,
     NX,
+    current_dynamics_function,
     disturbed_dynamics,
-    dynamics_function,
     expand_actuated,
     rk4,
 )
@@ -130,10 +131,14 @@ class ProblemBuilder:
     """Builds the residual functions r(z, p) of every MPC problem of one run.
 
     The parameter vector is the same for all: ``p = [x0 (12), U_assumed (5N), X_ref
-    (12(N+1)), U_ref (5N), d (6)]``, matrices stored column-major (one column per sample).
-    ``d`` is the estimated generalised disturbance force (body frame; the estimator's
-    ``d_hat``), held over the horizon and added to the inputs in every prediction: with it
-    a constant unknown force or a model error leaves no steady offset (offset-free MPC).
+    (12(N+1)), U_ref (5N), d (6), d_rate (6), vc (3)]``, matrices stored column-major
+    (one column per sample). The last 15 are the estimator's ``DisturbanceEstimate``:
+    ``d`` the generalised disturbance force (body frame), ``d_rate`` its rate of change,
+    ``vc`` a uniform world-frame current. Sample k of the horizon predicts with the force
+    ``d + (k + 1/2) dt d_rate`` (extrapolated to the sample's middle) added to the inputs,
+    in the current vc. With them a constant unknown force or a model error leaves no steady
+    offset (offset-free MPC), a force that changes is met where it will be rather than
+    where it was, and a current acts as it does, through the velocity relative to the oil.
     """
 
     def __init__(self, params: RobotParams, settings: MPCSettings):
@@ -142,7 +147,7 @@ class ProblemBuilder:
         N = settings.horizon
         self.N = N
         self.Fd = disturbed_dynamics(params, settings.dt, settings.substeps)
-        self.np = NX + NU * N + NX * (N + 1) + NU * N + NTAU
+        self.np = NX + NU * N + NX * (N + 1) + NU * N + DisturbanceEstimate.SIZE
         self.sym = ca.MX.sym  # calls of the SX model F keep the graph (and generated C) small
         self.p = self.sym("p", self.np)
         i = 0
@@ -155,28 +160,38 @@ class ProblemBuilder:
         self.Ur = ca.reshape(self.p[i : i + NU * N], NU, N)
         i += NU * N
         self.d = self.p[i : i + NTAU]
+        self.d_rate = self.p[i + NTAU : i + 2 * NTAU]
+        self.vc = self.p[i + 2 * NTAU : i + 2 * NTAU + 3]
         w = settings.weights
         self.sQ = np.sqrt(np.asarray(w.Q, dtype=float))
         self.sP = np.sqrt(np.asarray(w.P, dtype=float))
         self.sR = np.sqrt(np.asarray(w.R, dtype=float))
         self.umax = np.asarray(params.tau_max, dtype=float)
 
-    def pack(self, x0, U_assumed, window: RefWindow, d=None) -> np.ndarray:
-        """The parameter vector p (see the class docstring); ``d`` None: no disturbance."""
+    def pack(
+        self, x0, U_assumed, window: RefWindow, disturbance: DisturbanceEstimate | None = None
+    ) -> np.ndarray:
+        """The parameter vector p (see the class docstring); ``disturbance`` None: none."""
+        disturbance = disturbance or DisturbanceEstimate.of()
         return np.concatenate(
             [
                 np.asarray(x0, dtype=float),
                 np.asarray(U_assumed, dtype=float).ravel(order="C"),  # (N,5) rows = samples
                 np.asarray(window.x_ref, dtype=float).ravel(order="C"),
                 np.asarray(window.u_ref, dtype=float).ravel(order="C"),
-                np.zeros(NTAU) if d is None else np.asarray(d, dtype=float).ravel(),
+                disturbance.vector(),
             ]
         )
+
+    def disturbance_at(self, k: int):
+        """The disturbance force the prediction uses over sample k: extrapolated to the
+        sample's middle."""
+        return self.d + (k + 0.5) * self.s.dt * self.d_rate
 
     def _rollout(self, U):
         xs = [self.x0]
         for k in range(self.N):
-            xs.append(self.Fd(xs[-1], U[:, k], self.d))
+            xs.append(self.Fd(xs[-1], U[:, k], self.disturbance_at(k), self.vc))
         return xs
 
     def _input_residual(self, U, rows):
@@ -231,22 +246,27 @@ class ProblemBuilder:
         """
         z = self.sym("z", self.N)
         i, vi = sub.input_index, sub.velocity_index
-        f = dynamics_function(self.params)
+        fc = current_dynamics_function(self.params)
+
+        def f(x, tau):
+            return fc(x, tau, self.vc)
+
         rows = list(range(6)) + [6 + vi]
         tau_idx = (0, 2, 3, 4, 5)[i]
 
         def f_aug(y, inputs):
-            uk, zk = inputs
+            uk, zk, dk = inputs
             x_full, xi = y[0:NX], y[NX:]
             nu = ca.vertcat(*[xi[6] if j == vi else x_full[6 + j] for j in range(6)])
             tau = ca.vertcat(*[zk if j == tau_idx else 0 for j in range(6)])
-            xdot = f(ca.vertcat(xi[0:6], nu), tau + self.d)
-            return ca.vertcat(f(x_full, expand_actuated(uk) + self.d), xdot[0:6], xdot[6 + vi])
+            xdot = f(ca.vertcat(xi[0:6], nu), tau + dk)
+            return ca.vertcat(f(x_full, expand_actuated(uk) + dk), xdot[0:6], xdot[6 + vi])
 
         y = ca.vertcat(self.x0, self.x0[rows])
         res, poses = [], [None]
         for k in range(self.N):
-            y = rk4(f_aug, y, (self.Ua[:, k], z[k]), self.s.dt, self.s.substeps)
+            inputs = (self.Ua[:, k], z[k], self.disturbance_at(k))
+            y = rk4(f_aug, y, inputs, self.s.dt, self.s.substeps)
             sw = self.sQ if k + 1 < self.N else self.sP
             res.append(sw[rows] * (y[NX:] - self.Xr[rows, k + 1]))
             poses.append(y[NX : NX + 6])
@@ -308,33 +328,34 @@ class CentralisedMPC:
         self._last: tuple[int, np.ndarray] | None = None
 
     def solve(
-        self, x0, window: RefWindow, U_guess=None, d_hat=None
+        self, x0, window: RefWindow, U_guess=None, disturbance=None
     ) -> tuple[np.ndarray, SolveResult]:
         """Optimal inputs (N, 5) from x0 (and the disturbance estimate) and the solver's
         result."""
         U_guess = window.u_ref if U_guess is None else U_guess
-        p = self.b.pack(x0, U_guess, window, d_hat)
+        p = self.b.pack(x0, U_guess, window, disturbance)
         res = self.solver.solve(np.asarray(U_guess, dtype=float).ravel(), p)
         return res.z.reshape(self.N, NU), res
 
-    def predict(self, x0, U, window: RefWindow, d_hat=None) -> np.ndarray:
-        p = self.b.pack(x0, U, window, d_hat)
+    def predict(self, x0, U, window: RefWindow, disturbance=None) -> np.ndarray:
+        p = self.b.pack(x0, U, window, disturbance)
         return np.asarray(self._rollout(p, np.asarray(U, dtype=float).T)).T
 
-    def plan(self, seq: int, x0, window: RefWindow, d_hat=None) -> Plan:
+    def plan(self, seq: int, x0, window: RefWindow, disturbance=None) -> Plan:
         """The centralised controller's plan for step ``seq``, warm-started from its
-        previous plan shifted (from the target's inputs at the first step); ``d_hat`` the
-        estimated disturbance force (6, body frame) it predicts with."""
+        previous plan shifted (from the target's inputs at the first step); ``disturbance``
+        the estimate it predicts with (None: none)."""
         x0 = np.asarray(x0, dtype=float)
         window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
         guess = None if self._last is None else shift_plan(self._last[1], seq - self._last[0])
-        U, res = self.solve(x0, window, guess, d_hat)
+        U, res = self.solve(x0, window, guess, disturbance)
         status = res.status
         if not res.usable:  # apply the previous plan shifted (or the target's inputs)
             U = np.clip(window.u_ref if guess is None else guess, -self.b.umax, self.b.umax)
             status = f"fallback({res.status})"
         self._last = (seq, U)
-        x_pred, status = finite_prediction(self.predict(x0, U, window, d_hat), x0, status)
+        x_pred = self.predict(x0, U, window, disturbance)
+        x_pred, status = finite_prediction(x_pred, x0, status)
         return Plan(self.name, seq, 0, U, x_pred, res.solve_ms, status, res.iterations)
 
 
@@ -367,11 +388,11 @@ class SubsystemAgent:
         self.peers_initial: dict[str, np.ndarray] = {}
 
     # -- Algorithm 1, line 2 -------------------------------------------------------------
-    def initialise(self, x0, window: RefWindow, d_hat=None) -> None:
+    def initialise(self, x0, window: RefWindow, disturbance=None) -> None:
         """Solve the centralised problem at t = 0; its rows are every agent's first plans."""
         if self._central is None:
             self._central = CentralisedMPC(self.params, self.s, self.b)
-        U, _ = self._central.solve(x0, window, d_hat=d_hat)
+        U, _ = self._central.solve(x0, window, disturbance=disturbance)
         self.peers_initial = {n: U[:, s.input_index].copy() for n, s in SUBSYSTEMS.items()}
 
     def assumed_controls(
@@ -408,14 +429,14 @@ class SubsystemAgent:
         x0,
         window: RefWindow,
         peers: dict[str, PeerPlan],
-        d_hat=None,
+        disturbance: DisturbanceEstimate | None = None,
     ) -> Plan:
-        """This subsystem's plan for step ``seq``, round ``round_``; ``d_hat`` the
-        estimated disturbance force (6, body frame) it predicts with (None: none)."""
+        """This subsystem's plan for step ``seq``, round ``round_``; ``disturbance`` the
+        estimate it predicts with (None: none)."""
         x0 = np.asarray(x0, dtype=float)
         window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
         if seq == 0 and round_ == 0 and not self.peers_initial:
-            self.initialise(x0, window, d_hat)
+            self.initialise(x0, window, disturbance)
         # own previous plan: this step's previous round, or the previous step's shifted
         i = self.sub.input_index
         if self.own is None:
@@ -432,7 +453,7 @@ class SubsystemAgent:
         else:
             own_prev = shift_plan(self.own.u, seq - self.own.seq)
         U, used, stale = self.assumed_controls(seq, peers, own_prev, window.u_ref)
-        p = self.b.pack(x0, U, window, d_hat)
+        p = self.b.pack(x0, U, window, disturbance)
         res = self.solver.solve(own_prev, p)
         status = res.status
         if res.usable:

@@ -31,7 +31,9 @@ class LoopResult:
     held_steps: int = 0  #: steps on which the safe hold gave some input (outage)
     x_est: np.ndarray | None = None  #: (K+1, 12) what the controllers used (an estimator's)
     d_hat: np.ndarray | None = None  #: (K+1, 6) the estimated disturbance force
-    sigma: np.ndarray | None = None  #: (K+1, 18) the estimate's standard deviations
+    d_rate: np.ndarray | None = None  #: (K+1, 6) its estimated rate of change
+    current: np.ndarray | None = None  #: (K+1, 3) the estimated current
+    sigma: np.ndarray | None = None  #: (K+1, 24) the estimate's standard deviations
     saturated: int = 0  #: steps on which a thruster was at its limit
     extra: dict = field(default_factory=dict)
 
@@ -63,14 +65,15 @@ def run_loop(
     suite = sensors or fed_sensors("ideal")
     ekf = DisturbanceEKF(params, settings.dt, settings.substeps, suite.suite) if estimator else None
     K = ref.steps
-    xs, us, est, dh, sg = [sim.x.copy()], [], [], [], []
+    xs, us, est, sg = [sim.x.copy()], [], [], []
+    dh, dr, vc = [], [], []
     solve_ms = {n: [] for n in cores}
     statuses = {n: {} for n in cores}
     latest: dict[str, PeerPlan] = {}
     tau_cmd, saturated = np.zeros(6), 0
     for k in range(K + 1):
         x_true = sim.x.copy()
-        d_hat = None
+        disturbance = None
         if ekf is None:
             x = x_true
         else:
@@ -80,15 +83,18 @@ def run_loop(
                 e = ekf.estimate()
             else:
                 e = ekf.step(tau_cmd, readings)
-            x, d_hat = e.x, e.d
+            x, disturbance = e.x, e.disturbance
             dh.append(e.d)
+            dr.append(e.d_rate)
+            vc.append(e.current)
             sg.append(e.sigma)
         est.append(np.asarray(x, dtype=float).copy())
         if k == K:
             break
         window = RefWindow(*ref.window(k))
         if all(c.exchanges for c in ctrls):
-            for plans in exchange_rounds(cores, k, x, window, settings.rounds, latest, d_hat):
+            rounds = exchange_rounds(cores, k, x, window, settings.rounds, latest, disturbance)
+            for plans in rounds:
                 for n, p in plans.items():
                     solve_ms[n].append(p.solve_ms)
                     statuses[n][p.status] = statuses[n].get(p.status, 0) + 1
@@ -96,7 +102,7 @@ def run_loop(
         else:
             samples = {}
             for c in ctrls:
-                p = cores[c.name].plan(k, x, window, d_hat=d_hat)
+                p = cores[c.name].plan(k, x, window, disturbance=disturbance)
                 solve_ms[c.name].append(p.solve_ms)
                 statuses[c.name][p.status] = statuses[c.name].get(p.status, 0) + 1
                 samples[c.name] = c.samples(p.u.tolist())
@@ -114,6 +120,8 @@ def run_loop(
         statuses,
         x_est=np.array(est),
         d_hat=np.array(dh) if dh else None,
+        d_rate=np.array(dr) if dr else None,
+        current=np.array(vc) if vc else None,
         sigma=np.array(sg) if sg else None,
         saturated=saturated,
     )
@@ -167,7 +175,13 @@ def run_dmpc(
 
 
 def exchange_rounds(
-    agents: dict, k: int, x, window: RefWindow, rounds: int, latest: dict, d_hat=None
+    agents: dict,
+    k: int,
+    x,
+    window: RefWindow,
+    rounds: int,
+    latest: dict,
+    disturbance=None,
 ):
     """Yield every agent's plans of each round of step k, each agent given the peer plans
     the processes give it (``agents.rounds.wanted``; a plan not made, e.g. in an outage,
@@ -181,7 +195,7 @@ def exchange_rounds(
                 pp = made.get(w) or latest.get(w[2])
                 if pp is not None:
                     peers[w[2]] = pp
-            plans[n] = agent.plan(k, r, x, window, peers, d_hat=d_hat)
+            plans[n] = agent.plan(k, r, x, window, peers, disturbance=disturbance)
         for n, p in plans.items():
             made[(k, r, n)] = latest[n] = PeerPlan(p.seq, p.round, p.u)
         yield plans

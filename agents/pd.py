@@ -37,6 +37,7 @@ class PDController:
 
     def __init__(self, params: RobotParams, name: str = "pd", omega=OMEGA):
         self.name = name
+        self.params = params
         m = np.asarray(params.mass_diag)[[0, 2, 3, 4, 5]]  # X, Z, K, M, N axes
         w = np.asarray(omega, dtype=float)
         self.kp, self.kd = m * w**2, 2.0 * m * w
@@ -57,9 +58,10 @@ class PDController:
             u = u - np.asarray(d_hat, dtype=float)[list(ACTUATED_INDEX)]
         return np.clip(np.nan_to_num(u), -self.umax, self.umax)
 
-    def plan(self, seq: int, x0, window, d_hat=None) -> Plan:
+    def plan(self, seq: int, x0, window, disturbance=None) -> Plan:
         t0 = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
+        d_hat = None if disturbance is None else disturbance.force_at(self.params, x0)
         u = self.control(x0, window.x_ref[0], window.u_ref[0], d_hat)
         ms = (time.perf_counter() - t0) * 1e3
         return Plan(self.name, seq, 0, u, x0[None, :], ms, "ok", 0)

@@ -15,6 +15,7 @@ import numpy as np
 from common.bus.messages import PLAN, PlanMessage
 from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
+from common.model.disturbance import DisturbanceEstimate
 from common.model.params import RobotParams
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
@@ -60,7 +61,8 @@ def run(config: ProcessConfig) -> int:
                 else:
                     ready_ns = time.time_ns()
                     x0 = state["eta"] + state["nu"]
-                    plan = core.plan(k, x0, window, d_hat=state.get("d_hat"))
+                    d = DisturbanceEstimate.from_state(state)
+                    plan = core.plan(k, x0, window, disturbance=d)
                     node.send(node.keys.plan(name), plan_message(plan, state, ready_ns))
             return 130 if stop else 0  # stopped by a signal, not by the run's end
         finally:
@@ -101,7 +103,8 @@ class Exchange:
                 return
             peer_plans, late = self._collect(k, r, want, state)
             ready_ns = time.time_ns()
-            plan = self.core.plan(k, r, x0, window, peer_plans, d_hat=state.get("d_hat"))
+            d = DisturbanceEstimate.from_state(state)
+            plan = self.core.plan(k, r, x0, window, peer_plans, disturbance=d)
             final = r == self.rounds - 1
             if final and self.slow and k % self.slow[1] == 0:
                 time.sleep(self.slow[0] / 1e3)  # testing aid: a deliberately late plan

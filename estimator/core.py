@@ -1,10 +1,18 @@
 """The state and disturbance estimator: an extended Kalman filter on the nominal model.
 
-The filter's state is ``s = [x (12), d (6)]``: the robot's pose and body velocity, and a
-generalised disturbance force d (body frame, N and N m) added to the thrusters' force in
-the model, ``M nu_dot + C nu + D nu + g = tau + d``. d is a random walk: it absorbs what
-the model lacks, a force from the oil and the model's own error alike (a heavier robot,
-other damping, a lagging thruster), which is what offset-free MPC needs to know.
+The filter's state is ``s = [x (12), d (6), d_rate (6), vc (3)]``: the robot's pose and
+body velocity, a generalised disturbance force d (body frame, N and N m) added to the
+thrusters' force in the model, ``M nu_dot + C nu + D nu + g = tau + d``, its rate of
+change, and a uniform world-frame current vc (m/s) through which the robot moves
+(``common.model.dynamics.derivative_in_current``).
+
+d absorbs what the model lacks, a force from the oil and the model's own error alike (a
+heavier robot, other damping, a lagging thruster), which is what offset-free MPC needs to
+know. d moves with its rate and by a random walk of its own; the rate is a random walk: a
+local linear trend, which follows a force that changes (a periodic push) with less lag
+than a constant's estimate, and which the controllers extrapolate over their horizon. The
+current is a slow random walk: a current seen from a turning robot is a force that turns
+with it, which d alone follows only with lag, while as a current it is one constant.
 
 Each step (``step``): predict over DT with the model (RK4, the controllers' integrator)
 and the force commanded over the step, then update with whatever sensors sampled. The
@@ -19,12 +27,16 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
-from common.model.dynamics import NTAU, NX, dynamics_function, rk4
+from common.model.disturbance import DisturbanceEstimate
+from common.model.dynamics import NTAU, NX, current_dynamics_function, rk4
 from common.model.params import RobotParams
 from common.model.sensors import HEADING, Sensor, wrap_angle
 
-NS = NX + NTAU  #: the filter's state dimension
+NS = NX + 2 * NTAU + 3  #: the filter's state dimension
+#: where d, d_rate and the current are in s
+D, RATE, CURRENT = slice(NX, NX + NTAU), slice(NX + NTAU, NX + 2 * NTAU), slice(NS - 3, NS)
 
 #: the model's process noise is a generalised force acting with the thrusters' (its
 #: effect on pose and velocity, and their correlation, through the model's Jacobian
@@ -38,49 +50,80 @@ FORCE_NOISE = (0.5, 0.5, 0.5, 0.05, 0.05, 0.05)
 MODEL_UNCERTAINTY = 0.3
 #: and a small floor of each state's own, pose (m, rad) and velocity (m/s, rad/s), per step
 Q_STD_X = (1e-5,) * 6 + (1e-4,) * 6
-#: how fast d_hat follows a changing force, rad/s, per component [X, Y, Z, K, M, N]: with
-#: exact velocities the disturbance's random walk of standard deviation
-#: ``bandwidth * sigma_nu * m_jj`` per step gives d_hat about this bandwidth (less with
-#: noisy sensors). Forces are followed fast (the paper's 5 N at 1 rad/s with a small lag);
-#: moments slowly: the roll, pitch and yaw loops are fast and their inertias uncertain,
-#: and a moment estimate as fast as them turns an inertia error (a force proportional to
-#: the acceleration) into a destabilising feedback; a slow one takes the steady part.
-D_BANDWIDTH = (2.0, 2.0, 2.0, 1.0, 1.0, 1.0)
+#: how fast d_hat follows a changing force, and its trend, rad/s. Each is a random walk:
+#: of d with standard deviation ``bandwidth * FORCE_NOISE * DT`` per step (with exact
+#: velocities d_hat then follows at about this bandwidth), of d_rate with
+#: ``trend**2 * FORCE_NOISE * DT`` (the second-order filter of a trend tracks at about
+#: this bandwidth; 0: no trend, d_rate stays 0). The forces' pair is the fastest of
+#: ``AGILITY`` whose noise fits ``NOISE_BUDGET`` (``choose_agility``): the sensors decide
+#: how fast d_hat can follow before it passes their noise on to the controllers. The
+#: moments are followed slowly and without a trend: the roll, pitch and yaw loops are fast
+#: and their inertias uncertain, and a moment estimate as fast as them turns an inertia
+#: error (a force proportional to the acceleration) into a destabilising feedback; a slow
+#: one takes the steady part.
+AGILITY = ((4.0, 4.0), (2.0, 2.0), (2.0, 1.0), (2.0, 0.0))
+MOMENT_BANDWIDTH = 1.0
+#: the most sensor noise d_hat may carry, N (standard deviation of each force component,
+#: at rest in steady state): half the force floor the model itself is uncertain by
+NOISE_BUDGET = 0.25
 #: the initial uncertainty of what no sensor gives at the first step (pose, m and rad;
 #: velocity, m/s and rad/s), and of d (N, N m)
 P0_UNMEASURED = (0.1,) * 3 + (0.05,) * 3 + (0.05,) * 6
 P0_D = (1.0,) * 3 + (0.02,) * 3
+P0_RATE = (0.5,) * 3 + (0.01,) * 3
+#: the current: its initial uncertainty (m/s, per world axis) and its random walk per
+#: step (m/s): slow, so that the current takes what turns with the robot, d the rest
+P0_CURRENT = 0.1
+Q_CURRENT = 1e-5
 #: the smallest measurement noise the filter assumes, per unit: an ideal (noise-free)
 #: sensor still gets a positive variance
-SIGMA_FLOOR = 1e-5
+SIGMA_FLOOR = 1e-3
 
 
 @dataclass
 class Estimate:
     x: np.ndarray  #: (12,) pose and body velocity
     d: np.ndarray  #: (6,) generalised disturbance force, body frame
-    sigma: np.ndarray  #: (18,) standard deviations of x and d
+    sigma: np.ndarray  #: (27,) standard deviations of x, d, d_rate and the current
+    d_rate: np.ndarray  #: (6,) the disturbance force's rate of change, N/s and N m/s
+    current: np.ndarray  #: (3,) the current, world frame, m/s
+
+    @property
+    def disturbance(self) -> DisturbanceEstimate:
+        """What the controllers predict with."""
+        return DisturbanceEstimate(self.d, self.d_rate, self.current)
 
 
 class DisturbanceEKF:
-    """EKF over [x, d] with the nominal model ``params`` (see the module docstring)."""
+    """EKF over [x, d, d_rate, vc] with the nominal model ``params`` (module docstring);
+    ``agility`` the forces' (bandwidth, trend), rad/s (None: ``choose_agility``)."""
 
-    def __init__(self, params: RobotParams, dt: float, substeps: int, sensors: tuple[Sensor, ...]):
+    def __init__(
+        self,
+        params: RobotParams,
+        dt: float,
+        substeps: int,
+        sensors: tuple[Sensor, ...],
+        agility: tuple[float, float] | None = None,
+    ):
         self.sensors = {s.name: s for s in sensors}
-        f = dynamics_function(params)
+        if agility is None:
+            agility = choose_agility(params, dt, substeps, sensors)
+        self.agility = tuple(float(a) for a in agility)
+        self._trend = np.array([1.0] * 3 + [0.0] * 3) * (self.agility[1] > 0)
+        fc = current_dynamics_function(params)
         s = ca.SX.sym("s", NS)
         tau = ca.SX.sym("tau", NTAU)
-        xn = rk4(lambda xx, tt: f(xx, tt), s[:NX], tau + s[NX:], dt, substeps)
-        sn = ca.vertcat(xn, s[NX:])
+        # over the step the force at its middle, as the controllers predict it
+        d_mid = s[D] + 0.5 * dt * s[RATE]
+        xn = rk4(lambda xx, tt: fc(xx, tt, s[CURRENT]), s[:NX], tau + d_mid, dt, substeps)
+        rate = s[RATE] * ca.DM(self._trend)
+        sn = ca.vertcat(xn, s[D] + dt * rate, rate, s[CURRENT])
         jac = [ca.jacobian(sn, s), ca.jacobian(xn, tau)]
         self._f = ca.Function("ekf_predict", [s, tau], [sn, *jac])
         self.mass = np.asarray(params.mass_diag, dtype=float)
         self.dt = dt
-        # the disturbance's random walk: its bandwidth against the velocity noise that
-        # the force floor makes (module docstring)
-        sigma_nu = np.asarray(FORCE_NOISE) * dt / self.mass
-        q_d = np.asarray(D_BANDWIDTH) * sigma_nu * self.mass
-        self.Q = np.diag(np.square(np.concatenate([Q_STD_X, q_d])))
+        self.Q = np.diag(np.square(process_std(*self.agility, dt)))
         self.s: np.ndarray | None = None
         self.P: np.ndarray | None = None
 
@@ -90,9 +133,11 @@ class DisturbanceEKF:
 
     def start(self, readings: dict, prior_x) -> None:
         """Start from the first readings; what they do not give from ``prior_x``."""
-        self.s = np.concatenate([np.asarray(prior_x, dtype=float), np.zeros(NTAU)])
+        self.s = np.concatenate([np.asarray(prior_x, dtype=float), np.zeros(NS - NX)])
         # every state starts uncertain; the measured ones at their sensor's noise
-        var = np.square(np.concatenate([P0_UNMEASURED, P0_D]))
+        p0_rate = np.asarray(P0_RATE) * self._trend
+        p0 = [P0_UNMEASURED, P0_D, p0_rate, np.full(3, P0_CURRENT)]
+        var = np.square(np.concatenate(p0))
         for name, y in readings.items():
             sensor = self.sensors[name]
             for j, i in enumerate(sensor.indices):
@@ -145,4 +190,57 @@ class DisturbanceEKF:
 
     def estimate(self) -> Estimate:
         sigma = np.sqrt(np.maximum(np.diag(self.P), 0.0))
-        return Estimate(self.s[:NX].copy(), self.s[NX:].copy(), sigma)
+        s = self.s
+        return Estimate(s[:NX].copy(), s[D].copy(), sigma, s[RATE].copy(), s[CURRENT].copy())
+
+    def steady_noise(self) -> np.ndarray:
+        """The standard deviation of the sensors' noise in d_hat's forces (3, N) at rest in
+        steady state: the stationary filter's error driven by the measurement noise alone
+        (a sensor slower than the filter counted as every step with its variance scaled
+        up by its period; the current held known)."""
+        s0 = np.zeros(NS)
+        _, A, G = self._f(s0, np.zeros(NTAU))
+        A, G = np.asarray(A, dtype=float), np.asarray(G, dtype=float)
+        Q = self.Q.copy()
+        Q[:NX, :NX] += (G * np.square(FORCE_NOISE)) @ G.T
+        rows, var = [], []
+        for sensor in self.sensors.values():
+            rows += list(sensor.indices)
+            var += list(np.square(np.maximum(sensor.sigma, SIGMA_FLOOR)) * sensor.every)
+        C = np.zeros((len(rows), NS))
+        C[np.arange(len(rows)), rows] = 1.0
+        # states with no noise stay put; the current is left out: at rest it is one force
+        # with d (they part only as the robot turns)
+        keep = [i for i in range(NX + 2 * NTAU) if Q[i, i] > 0]
+        A, C, Q = A[np.ix_(keep, keep)], C[:, keep], Q[np.ix_(keep, keep)]
+        R = np.diag(var)
+        P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        F = (np.eye(len(keep)) - K @ C) @ A
+        S = scipy.linalg.solve_discrete_lyapunov(F, K @ R @ K.T)
+        where = [keep.index(i) for i in range(NX, NX + 3)]
+        return np.sqrt(np.diag(S)[where])
+
+
+def process_std(bandwidth: float, trend: float, dt: float) -> np.ndarray:
+    """The process noise's standard deviation per step of every state but the model's
+    force (which ``DisturbanceEKF.step`` adds through the Jacobian): the pose and velocity
+    floor, d's random walk, d_rate's, the current's."""
+    force = np.asarray(FORCE_NOISE, dtype=float)
+    bw = np.array([bandwidth] * 3 + [MOMENT_BANDWIDTH] * 3)
+    tr = np.array([trend] * 3 + [0.0] * 3)
+    return np.concatenate([Q_STD_X, bw * force * dt, tr**2 * force * dt, np.full(3, Q_CURRENT)])
+
+
+def choose_agility(params, dt: float, substeps: int, sensors) -> tuple[float, float]:
+    """The fastest (bandwidth, trend) of ``AGILITY`` whose steady sensor noise in d_hat
+    fits ``NOISE_BUDGET``; the slowest if none does (or if the sensors leave d
+    unobservable, so that no steady state exists)."""
+    for agility in AGILITY:
+        ekf = DisturbanceEKF(params, dt, substeps, sensors, agility)
+        try:
+            if np.all(ekf.steady_noise() <= NOISE_BUDGET):
+                return agility
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+    return AGILITY[-1]

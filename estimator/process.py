@@ -42,7 +42,12 @@ def run(config: ProcessConfig) -> int:
     ekf = DisturbanceEKF(RobotParams(), DT, settings.substeps, sensors.suite)
     took = time.perf_counter() - t0
     names = ", ".join(s.name for s in sensors.suite)
-    log("estimator", f"EKF on {sensors.name} sensors ({names}) ready in {took:.1f} s")
+    bw, trend = ekf.agility
+    log(
+        "estimator",
+        f"EKF on {sensors.name} sensors ({names}) ready in {took:.1f} s; the force estimate "
+        f"follows at {bw:g} rad/s, its trend at {trend:g} rad/s",
+    )
     inbox = Inbox()
     faults = faults_from_args(config.args, "estimator")
     with node_process("estimator", cfg.robot, config.zenoh, faults) as (node, stop):
@@ -145,6 +150,8 @@ class Estimation:
             nu=e.x[6:].tolist(),
             final=m["final"],
             d_hat=e.d.tolist(),
+            d_rate=e.d_rate.tolist(),
+            current=e.current.tolist(),
             sigma=e.sigma.tolist(),
         )
         self.sent = self.node.send(self.node.keys.state, state)

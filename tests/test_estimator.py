@@ -174,7 +174,10 @@ def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_t
     states = {m["seq"]: m for m in by["state"]}
     truth = {m["seq"]: m for m in by["truth"]}
     assert sorted(states) == list(range(31))
-    assert all(len(st["d_hat"]) == 6 and len(st["sigma"]) == 18 for st in states.values())
+    assert all(
+        len(st["d_hat"]) == 6 and len(st["sigma"]) == 27 and len(st["current"]) == 3
+        for st in states.values()
+    )
     # an estimate, not the truth: off by about the sensors' noise, not more
     dpos = [np.linalg.norm(np.subtract(states[k]["eta"][:3], truth[k]["eta"][:3])) for k in truth]
     assert 0 < np.median(dpos) < 0.02
@@ -239,3 +242,95 @@ def test_the_summary_windows_and_the_estimation_error_are_what_the_records_say()
     assert s["rms_position_error_m"] == pytest.approx(0.01)
     assert s["estimation"]["position_rms_m"] == pytest.approx(0.003)
     assert s["estimation"]["disturbance_rms"] == pytest.approx([0.5, 0, 0, 0, 0, 0])
+
+
+def test_the_model_in_a_current_is_the_plants():
+    """The controllers' and the estimator's model of a current (the robot's own velocity,
+    the forces on the velocity relative to the oil) integrates to what the plant's does
+    (which integrates the relative velocity itself), and is the still-oil model at vc = 0."""
+    import casadi as ca
+
+    from common.model.dynamics import current_dynamics_function, dynamics_function, rk4
+    from plant.core import step
+
+    rng = np.random.default_rng(1)
+    fc, f = current_dynamics_function(P), dynamics_function(P)
+    spread = [0.1] * 3 + [0.3] * 3 + [0.2] * 3 + [0.5] * 3
+    for _ in range(5):
+        x = np.asarray(INITIAL_STATE) + rng.normal(0, spread)
+        tau, vc = rng.normal(0, 3, 6), rng.normal(0, 0.1, 3)
+        want = step(P, x, tau, 0.0, DT, 40, current=vc)
+        got = rk4(lambda xx, tt, vc=vc: fc(xx, tt, vc), ca.DM(x), ca.DM(tau), DT, 40)
+        assert np.allclose(np.asarray(got).ravel(), want, atol=1e-9)
+        still = np.asarray(fc(x, tau, np.zeros(3))).ravel()
+        assert np.allclose(still, np.asarray(f(x, tau)).ravel(), atol=1e-12)
+
+
+def test_the_sensors_decide_how_fast_the_force_estimate_follows():
+    """Exact sensors allow the fastest force model (with a trend), the default suite a
+    slower one, slow positioning the slowest; each choice keeps the sensors' noise in
+    d_hat within the budget, and the next faster one would not."""
+    from common.model.sensors import fed_sensors
+    from estimator.core import AGILITY, NOISE_BUDGET, choose_agility
+
+    slow = load_sensors(str(ROOT / "docs/examples/sensors_slow_positioning.toml"), 0)
+    chosen = {}
+    for name, suite in [
+        ("ideal", fed_sensors("ideal").suite),
+        ("default", default_suite()),
+        ("slow", slow.suite),
+    ]:
+        a = choose_agility(P, DT, 1, suite)
+        chosen[name] = AGILITY.index(a)
+        assert np.all(DisturbanceEKF(P, DT, 1, suite, a).steady_noise() <= NOISE_BUDGET)
+        if chosen[name] > 0:
+            faster = DisturbanceEKF(P, DT, 1, suite, AGILITY[chosen[name] - 1])
+            assert np.any(faster.steady_noise() > NOISE_BUDGET), name
+    assert chosen["ideal"] < chosen["default"] < chosen["slow"], chosen
+
+
+def test_a_current_is_estimated_as_a_current(helix20):
+    """A uniform current (not a force: it acts through the velocity relative to the oil,
+    and turns with the robot in its body frame) on the nominal robot, default sensors: the
+    estimate converges to it, what is left in d_hat is small, and the robot tracks."""
+    from common.model.sensors import load_sensors as load
+
+    vc = np.array([0.05, -0.05, 0.02])
+    r = run_loop(
+        "dmpc",
+        P,
+        MPCSettings(),
+        helix20,
+        disturbance="current:" + ",".join(str(v) for v in vc),
+        sensors=load("default", 0),
+        estimator=True,
+    )
+    late = r.t >= 10
+    err_vc = np.abs(r.current[late].mean(axis=0) - vc)
+    e = np.linalg.norm(r.x[:, :3] - helix20.eta_ref[: len(r.x), :3], axis=1)
+    rms = float(np.sqrt(np.mean(e[late] ** 2)))
+    assert np.all(err_vc < 0.003), err_vc
+    assert np.all(np.abs(r.d_hat[late, :3]).mean(axis=0) < 0.5)
+    assert rms < 0.011, rms
+
+
+def test_a_ramp_force_is_followed_with_its_trend(helix20, tmp_path, monkeypatch):
+    """A force that grows steadily (0.25 N/s in surge, sway and heave), exact sensors: the
+    estimated rate of change finds the slope, and the estimate does not lag the force as a
+    constant's estimate does (about slope / bandwidth: 0.12 N at 2 rad/s)."""
+    import estimator.core as ec
+
+    csv = tmp_path / "ramp.csv"
+    csv.write_text("t,X,Y,Z,K,M,N\n0,0,0,0,0,0,0\n20,5,-5,5,0,0,0\n")
+    slope = np.array([0.25, -0.25, 0.25])
+    lag = {}
+    for agility in (None, (2.0, 0.0)):
+        if agility:
+            monkeypatch.setattr(ec, "AGILITY", (agility,))
+        r = run_loop("cmpc", P, MPCSettings(), helix20, disturbance=str(csv), estimator=True)
+        late = r.t >= 10
+        lag[agility] = np.abs((r.d_hat[late, :3] - np.outer(r.t[late], slope)).mean(axis=0))
+        if agility is None:
+            assert np.allclose(r.d_rate[late, :3].mean(axis=0), slope, rtol=0.1), r.d_rate
+    assert np.all(lag[None] < 0.05), lag
+    assert np.all(lag[(2.0, 0.0)] > 0.08), lag

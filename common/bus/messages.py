@@ -439,10 +439,27 @@ class StateMessage(Message):
         bound=FORCE_BOUND,
         required=False,
     )
+    d_rate: list | None = spec(
+        "vector",
+        "the estimated rate of change of d_hat (N/s, N m/s); the MPCs extrapolate d_hat "
+        "with it over their horizon",
+        6,
+        bound=FORCE_BOUND,
+        required=False,
+    )
+    current: list | None = spec(
+        "vector",
+        "the estimated uniform current of the oil [vx, vy, vz], world frame (m/s, NED); the "
+        "MPCs predict with it",
+        3,
+        bound=STATE_BOUND[6:9],
+        required=False,
+    )
     sigma: list | None = spec(
         "vector",
-        "the estimate's standard deviations: the 12 states, then the 6 of d_hat",
-        18,
+        "the estimate's standard deviations: the 12 states, the 6 of d_hat, the 6 of d_rate, "
+        "the 3 of current",
+        27,
         bound=FORCE_BOUND,
         required=False,
     )
