@@ -136,7 +136,7 @@ class BacksteppingAgent:
 
         t0 = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        d_hat = None if disturbance is None else disturbance.force_at(self.params, x0)
+        d_hat = None if disturbance is None else disturbance.force
         tau = self.ctrl.control(x0, window.x_ref[0], d_hat)
         ms = (time.perf_counter() - t0) * 1e3
         return Plan(self.name, seq, 0, tau, x0[None, :], ms, "ok", 0)

@@ -11,8 +11,12 @@ Two formulations (``MPCSettings.formulation``):
   by rolling the full model forward from x(k) with the peers' previous plans, shifted (the
   paper's assumed controls); cost on the matching rows of Q and P; one exchange per step.
 * ``coop`` -- cooperative: subsystem i predicts with the full 12-state model, the peers'
-  inputs fixed at their latest plans, and minimises the whole cost over its own input; K
-  exchange rounds per step, each new plan ``alpha * solution + (1 - alpha) * previous``.
+  inputs fixed at their latest plans, and minimises the whole cost over its own input and
+  those of its ``neighbours`` nearest partners (the registry's ``partners``), of which it
+  applies only its own; K exchange rounds per step, each new plan ``alpha * solution +
+  (1 - alpha) * previous``. The neighbourhood lets an agent see what its input does
+  together with a partner's (a sway force met by yaw and surge together), which a
+  one-input best response to fixed peers does not.
 
 At t = 0 every agent solves the centralised problem (Algorithm 1, line 2) from the same data,
 so all agents start from the same first plans without an extra process.
@@ -34,8 +38,8 @@ from common.model.dynamics import (
     NTAU,
     NU,
     NX,
-    current_dynamics_function,
     disturbed_dynamics,
+    dynamics_function,
     expand_actuated,
     rk4,
 )
@@ -131,14 +135,13 @@ class ProblemBuilder:
     """Builds the residual functions r(z, p) of every MPC problem of one run.
 
     The parameter vector is the same for all: ``p = [x0 (12), U_assumed (5N), X_ref
-    (12(N+1)), U_ref (5N), d (6), d_rate (6), vc (3)]``, matrices stored column-major
-    (one column per sample). The last 15 are the estimator's ``DisturbanceEstimate``:
-    ``d`` the generalised disturbance force (body frame), ``d_rate`` its rate of change,
-    ``vc`` a uniform world-frame current. Sample k of the horizon predicts with the force
-    ``d + (k + 1/2) dt d_rate`` (extrapolated to the sample's middle) added to the inputs,
-    in the current vc. With them a constant unknown force or a model error leaves no steady
-    offset (offset-free MPC), a force that changes is met where it will be rather than
-    where it was, and a current acts as it does, through the velocity relative to the oil.
+    (12(N+1)), U_ref (5N), d (6), d_rate (6)]``, matrices stored column-major
+    (one column per sample). The last 12 are the estimator's ``DisturbanceEstimate``:
+    ``d`` the generalised disturbance force (body frame) and ``d_rate`` its rate of change.
+    Sample k of the horizon predicts with the force ``d + (k + 1/2) dt d_rate``
+    (extrapolated to the sample's middle) added to the inputs. With them a constant unknown
+    force or a model error leaves no steady offset (offset-free MPC), and a force that
+    changes is met where it will be rather than where it was.
     """
 
     def __init__(self, params: RobotParams, settings: MPCSettings):
@@ -161,7 +164,6 @@ class ProblemBuilder:
         i += NU * N
         self.d = self.p[i : i + NTAU]
         self.d_rate = self.p[i + NTAU : i + 2 * NTAU]
-        self.vc = self.p[i + 2 * NTAU : i + 2 * NTAU + 3]
         w = settings.weights
         self.sQ = np.sqrt(np.asarray(w.Q, dtype=float))
         self.sP = np.sqrt(np.asarray(w.P, dtype=float))
@@ -191,7 +193,7 @@ class ProblemBuilder:
     def _rollout(self, U):
         xs = [self.x0]
         for k in range(self.N):
-            xs.append(self.Fd(xs[-1], U[:, k], self.disturbance_at(k), self.vc))
+            xs.append(self.Fd(xs[-1], U[:, k], self.disturbance_at(k)))
         return xs
 
     def _input_residual(self, U, rows):
@@ -219,21 +221,29 @@ class ProblemBuilder:
                 res.append(ATTITUDE_WEIGHT * ca.fmax(0, ca.fabs(x[j]) - ATTITUDE_SOFT_MAX))
         return ca.vertcat(*res)
 
-    def with_own(self, i: int, z):
-        """U_assumed with row i (subsystem i's input) replaced by the decision z."""
-        rows = [self.Ua[j, :] if j != i else ca.reshape(z, 1, self.N) for j in range(NU)]
-        return ca.vertcat(*rows)
+    def with_own(self, i, z):
+        """U_assumed with the rows ``i`` (an input index, or a list of them: a subsystem's
+        own and its partners') replaced by the decision z (N per row, in that order)."""
+        rows = [i] if isinstance(i, int) else list(i)
+        U = [self.Ua[j, :] for j in range(NU)]
+        for m, j in enumerate(rows):
+            U[j] = ca.reshape(z[m * self.N : (m + 1) * self.N], 1, self.N)
+        return ca.vertcat(*U)
 
-    def coop_residual(self, i: int) -> ca.Function:
-        z = self.sym("z", self.N)
-        U = self.with_own(i, z)
+    def coop_residual(self, inputs) -> ca.Function:
+        """The cooperative subproblem over ``inputs`` (its own input first, then its
+        partners'; one int: its own alone), the others' fixed at their assumed plans, on
+        the whole cost."""
+        rows = [inputs] if isinstance(inputs, int) else list(inputs)
+        z = self.sym("z", self.N * len(rows))
+        U = self.with_own(rows, z)
         xs = self._rollout(U)
         r = ca.vertcat(
             self._state_residual(xs, list(range(NX))),
-            self._input_residual(U, [i]),
+            self._input_residual(U, rows),
             self._attitude_residual(xs),
         )
-        return ca.Function(f"r_coop_{i}", [z, self.p], [r])
+        return ca.Function(f"r_coop_{'_'.join(map(str, rows))}", [z, self.p], [r])
 
     def paper_residual(self, sub: Subsystem) -> ca.Function:
         """Section 4: state xi = [eta, nu_own]; the other velocities are fixed coefficients
@@ -246,11 +256,7 @@ class ProblemBuilder:
         """
         z = self.sym("z", self.N)
         i, vi = sub.input_index, sub.velocity_index
-        fc = current_dynamics_function(self.params)
-
-        def f(x, tau):
-            return fc(x, tau, self.vc)
-
+        f = dynamics_function(self.params)
         rows = list(range(6)) + [6 + vi]
         tau_idx = (0, 2, 3, 4, 5)[i]
 
@@ -372,14 +378,16 @@ class SubsystemAgent:
         self.b = ProblemBuilder(params, settings)
         self.N = self.b.N
         i = self.sub.input_index
-        umax = self.b.umax[i]
+        #: the inputs it optimises: its own, then its partners' (the cooperative scheme)
+        self.rows = [i]
         if settings.formulation == "paper":
             residual = self.b.paper_residual(self.sub)
         else:
-            residual = self.b.coop_residual(i)
-        self.solver = _make_solver(
-            settings, residual, np.full(self.N, -umax), np.full(self.N, umax), compiled=True
-        )
+            partners = registry.controller(name).partners[: settings.neighbours]
+            self.rows += [SUBSYSTEMS[q].input_index for q in partners]
+            residual = self.b.coop_residual(self.rows)
+        ub = np.concatenate([np.full(self.N, self.b.umax[j]) for j in self.rows])
+        self.solver = _make_solver(settings, residual, -ub, ub, compiled=True)
         rollout = self.b.rollout_function()
         cache = jit_cache_dir() if (settings.jit and settings.solver == "sqp") else None
         self._rollout = compile_functions(f"rollout_N{self.N}", [rollout], cache)[0]
@@ -454,11 +462,12 @@ class SubsystemAgent:
             own_prev = shift_plan(self.own.u, seq - self.own.seq)
         U, used, stale = self.assumed_controls(seq, peers, own_prev, window.u_ref)
         p = self.b.pack(x0, U, window, disturbance)
-        res = self.solver.solve(own_prev, p)
+        # from its own previous plan and its partners' assumed ones; it applies its own
+        res = self.solver.solve(U[:, self.rows].T.ravel(), p)
         status = res.status
         if res.usable:
             alpha = self.s.mixing
-            u_new = alpha * res.z + (1.0 - alpha) * own_prev
+            u_new = alpha * res.z[: self.N] + (1.0 - alpha) * own_prev
         else:  # the solver failed: keep the previous plan (shifted), say so
             u_new = own_prev
             status = f"fallback({res.status})"

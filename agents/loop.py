@@ -32,7 +32,6 @@ class LoopResult:
     x_est: np.ndarray | None = None  #: (K+1, 12) what the controllers used (an estimator's)
     d_hat: np.ndarray | None = None  #: (K+1, 6) the estimated disturbance force
     d_rate: np.ndarray | None = None  #: (K+1, 6) its estimated rate of change
-    current: np.ndarray | None = None  #: (K+1, 3) the estimated current
     sigma: np.ndarray | None = None  #: (K+1, 24) the estimate's standard deviations
     saturated: int = 0  #: steps on which a thruster was at its limit
     extra: dict = field(default_factory=dict)
@@ -66,7 +65,7 @@ def run_loop(
     ekf = DisturbanceEKF(params, settings.dt, settings.substeps, suite.suite) if estimator else None
     K = ref.steps
     xs, us, est, sg = [sim.x.copy()], [], [], []
-    dh, dr, vc = [], [], []
+    dh, dr = [], []
     solve_ms = {n: [] for n in cores}
     statuses = {n: {} for n in cores}
     latest: dict[str, PeerPlan] = {}
@@ -86,7 +85,6 @@ def run_loop(
             x, disturbance = e.x, e.disturbance
             dh.append(e.d)
             dr.append(e.d_rate)
-            vc.append(e.current)
             sg.append(e.sigma)
         est.append(np.asarray(x, dtype=float).copy())
         if k == K:
@@ -121,7 +119,6 @@ def run_loop(
         x_est=np.array(est),
         d_hat=np.array(dh) if dh else None,
         d_rate=np.array(dr) if dr else None,
-        current=np.array(vc) if vc else None,
         sigma=np.array(sg) if sg else None,
         saturated=saturated,
     )

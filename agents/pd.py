@@ -61,7 +61,7 @@ class PDController:
     def plan(self, seq: int, x0, window, disturbance=None) -> Plan:
         t0 = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        d_hat = None if disturbance is None else disturbance.force_at(self.params, x0)
+        d_hat = None if disturbance is None else disturbance.force
         u = self.control(x0, window.x_ref[0], window.u_ref[0], d_hat)
         ms = (time.perf_counter() - t0) * 1e3
         return Plan(self.name, seq, 0, u, x0[None, :], ms, "ok", 0)

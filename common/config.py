@@ -62,6 +62,12 @@ class RunConfig:
         "coop, 1 paper)",
         parse=fraction,
     )
+    neighbours: int = setting(
+        _MPC.neighbours,
+        "coop: partners' inputs each subsystem optimises with its own (applying only its "
+        "own); 0: its own alone",
+        parse=int_in(0, 4),
+    )
     weights: str = setting("tuned", "MPC weight set", choices=tuple(sorted(WEIGHT_SETS)))
     target: str = setting(
         _MPC.target,
@@ -210,6 +216,7 @@ class RunConfig:
             formulation=self.dmpc,
             rounds=self.exchange_rounds,
             mixing=self.mixing_alpha,
+            neighbours=self.neighbours,
             weights=WEIGHT_SETS[self.weights],
             target=self.target,
             solver=self.solver,

@@ -1,24 +1,22 @@
 """The state and disturbance estimator: an extended Kalman filter on the nominal model.
 
-The filter's state is ``s = [x (12), d (6), d_rate (6), vc (3)]``: the robot's pose and
-body velocity, a generalised disturbance force d (body frame, N and N m) added to the
-thrusters' force in the model, ``M nu_dot + C nu + D nu + g = tau + d``, its rate of
-change, and a uniform world-frame current vc (m/s) through which the robot moves
-(``common.model.dynamics.derivative_in_current``).
+The filter's state is ``s = [x (12), d (6), d_rate (6)]``: the robot's pose and body
+velocity, a generalised disturbance force d (body frame, N and N m) added to the
+thrusters' force in the model, ``M nu_dot + C nu + D nu + g = tau + d``, and its rate of
+change.
 
 d absorbs what the model lacks, a force from the oil and the model's own error alike (a
 heavier robot, other damping, a lagging thruster), which is what offset-free MPC needs to
 know. d moves with its rate and by a random walk of its own; the rate is a random walk: a
 local linear trend, which follows a force that changes (a periodic push) with less lag
-than a constant's estimate, and which the controllers extrapolate over their horizon. The
-current is a slow random walk: a current seen from a turning robot is a force that turns
-with it, which d alone follows only with lag, while as a current it is one constant.
+than a constant's estimate, and which the controllers extrapolate over their horizon.
 
-Each step (``step``): predict over DT with the model (RK4, the controllers' integrator)
-and the force commanded over the step, then update with whatever sensors sampled. The
-Jacobian of the prediction is CasADi's, exact. With the pose and all body velocities
-measured (the default suite), all six components of d are observable; with fewer
-sensors, fewer (docs/conditions.md).
+A uniform current is taken as part of d (a force that turns with the robot as it turns).
+Two models of it apart from d were tried and dropped: the current as a velocity (the drag
+and Coriolis forces of the velocity relative to the oil), and a force constant in the
+world frame. Each tracked a current better, but each shares with d a direction that only
+the robot's turning tells apart, and on the paper's periodic force at other phases the
+filter traded one against the other and rolled the robot over (docs/conditions.md).
 """
 
 from __future__ import annotations
@@ -30,13 +28,12 @@ import numpy as np
 import scipy.linalg
 
 from common.model.disturbance import DisturbanceEstimate
-from common.model.dynamics import NTAU, NX, current_dynamics_function, rk4
+from common.model.dynamics import NTAU, NX, dynamics_function, rk4
 from common.model.params import RobotParams
 from common.model.sensors import HEADING, Sensor, wrap_angle
 
-NS = NX + 2 * NTAU + 3  #: the filter's state dimension
-#: where d, d_rate and the current are in s
-D, RATE, CURRENT = slice(NX, NX + NTAU), slice(NX + NTAU, NX + 2 * NTAU), slice(NS - 3, NS)
+NS = NX + 2 * NTAU  #: the filter's state dimension
+D, RATE = slice(NX, NX + NTAU), slice(NX + NTAU, NS)  #: where d and d_rate are in s
 
 #: the model's process noise is a generalised force acting with the thrusters' (its
 #: effect on pose and velocity, and their correlation, through the model's Jacobian
@@ -71,10 +68,6 @@ NOISE_BUDGET = 0.25
 P0_UNMEASURED = (0.1,) * 3 + (0.05,) * 3 + (0.05,) * 6
 P0_D = (1.0,) * 3 + (0.02,) * 3
 P0_RATE = (0.5,) * 3 + (0.01,) * 3
-#: the current: its initial uncertainty (m/s, per world axis) and its random walk per
-#: step (m/s): slow, so that the current takes what turns with the robot, d the rest
-P0_CURRENT = 0.1
-Q_CURRENT = 1e-5
 #: the smallest measurement noise the filter assumes, per unit: an ideal (noise-free)
 #: sensor still gets a positive variance
 SIGMA_FLOOR = 1e-3
@@ -84,18 +77,17 @@ SIGMA_FLOOR = 1e-3
 class Estimate:
     x: np.ndarray  #: (12,) pose and body velocity
     d: np.ndarray  #: (6,) generalised disturbance force, body frame
-    sigma: np.ndarray  #: (27,) standard deviations of x, d, d_rate and the current
+    sigma: np.ndarray  #: (24,) standard deviations of x, d and d_rate
     d_rate: np.ndarray  #: (6,) the disturbance force's rate of change, N/s and N m/s
-    current: np.ndarray  #: (3,) the current, world frame, m/s
 
     @property
     def disturbance(self) -> DisturbanceEstimate:
         """What the controllers predict with."""
-        return DisturbanceEstimate(self.d, self.d_rate, self.current)
+        return DisturbanceEstimate(self.d, self.d_rate)
 
 
 class DisturbanceEKF:
-    """EKF over [x, d, d_rate, vc] with the nominal model ``params`` (module docstring);
+    """EKF over [x, d, d_rate] with the nominal model ``params`` (module docstring);
     ``agility`` the forces' (bandwidth, trend), rad/s (None: ``choose_agility``)."""
 
     def __init__(
@@ -111,14 +103,14 @@ class DisturbanceEKF:
             agility = choose_agility(params, dt, substeps, sensors)
         self.agility = tuple(float(a) for a in agility)
         self._trend = np.array([1.0] * 3 + [0.0] * 3) * (self.agility[1] > 0)
-        fc = current_dynamics_function(params)
+        f = dynamics_function(params)
         s = ca.SX.sym("s", NS)
         tau = ca.SX.sym("tau", NTAU)
         # over the step the force at its middle, as the controllers predict it
         d_mid = s[D] + 0.5 * dt * s[RATE]
-        xn = rk4(lambda xx, tt: fc(xx, tt, s[CURRENT]), s[:NX], tau + d_mid, dt, substeps)
+        xn = rk4(lambda xx, tt: f(xx, tt), s[:NX], tau + d_mid, dt, substeps)
         rate = s[RATE] * ca.DM(self._trend)
-        sn = ca.vertcat(xn, s[D] + dt * rate, rate, s[CURRENT])
+        sn = ca.vertcat(xn, s[D] + dt * rate, rate)
         jac = [ca.jacobian(sn, s), ca.jacobian(xn, tau)]
         self._f = ca.Function("ekf_predict", [s, tau], [sn, *jac])
         self.mass = np.asarray(params.mass_diag, dtype=float)
@@ -136,7 +128,7 @@ class DisturbanceEKF:
         self.s = np.concatenate([np.asarray(prior_x, dtype=float), np.zeros(NS - NX)])
         # every state starts uncertain; the measured ones at their sensor's noise
         p0_rate = np.asarray(P0_RATE) * self._trend
-        p0 = [P0_UNMEASURED, P0_D, p0_rate, np.full(3, P0_CURRENT)]
+        p0 = [P0_UNMEASURED, P0_D, p0_rate]
         var = np.square(np.concatenate(p0))
         for name, y in readings.items():
             sensor = self.sensors[name]
@@ -191,13 +183,13 @@ class DisturbanceEKF:
     def estimate(self) -> Estimate:
         sigma = np.sqrt(np.maximum(np.diag(self.P), 0.0))
         s = self.s
-        return Estimate(s[:NX].copy(), s[D].copy(), sigma, s[RATE].copy(), s[CURRENT].copy())
+        return Estimate(s[:NX].copy(), s[D].copy(), sigma, s[RATE].copy())
 
     def steady_noise(self) -> np.ndarray:
         """The standard deviation of the sensors' noise in d_hat's forces (3, N) at rest in
         steady state: the stationary filter's error driven by the measurement noise alone
         (a sensor slower than the filter counted as every step with its variance scaled
-        up by its period; the current held known)."""
+        up by its period)."""
         s0 = np.zeros(NS)
         _, A, G = self._f(s0, np.zeros(NTAU))
         A, G = np.asarray(A, dtype=float), np.asarray(G, dtype=float)
@@ -209,9 +201,7 @@ class DisturbanceEKF:
             var += list(np.square(np.maximum(sensor.sigma, SIGMA_FLOOR)) * sensor.every)
         C = np.zeros((len(rows), NS))
         C[np.arange(len(rows)), rows] = 1.0
-        # states with no noise stay put; the current is left out: at rest it is one force
-        # with d (they part only as the robot turns)
-        keep = [i for i in range(NX + 2 * NTAU) if Q[i, i] > 0]
+        keep = [i for i in range(NS) if Q[i, i] > 0]  # states with no noise stay put
         A, C, Q = A[np.ix_(keep, keep)], C[:, keep], Q[np.ix_(keep, keep)]
         R = np.diag(var)
         P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
@@ -225,11 +215,11 @@ class DisturbanceEKF:
 def process_std(bandwidth: float, trend: float, dt: float) -> np.ndarray:
     """The process noise's standard deviation per step of every state but the model's
     force (which ``DisturbanceEKF.step`` adds through the Jacobian): the pose and velocity
-    floor, d's random walk, d_rate's, the current's."""
+    floor, d's random walk, d_rate's."""
     force = np.asarray(FORCE_NOISE, dtype=float)
     bw = np.array([bandwidth] * 3 + [MOMENT_BANDWIDTH] * 3)
     tr = np.array([trend] * 3 + [0.0] * 3)
-    return np.concatenate([Q_STD_X, bw * force * dt, tr**2 * force * dt, np.full(3, Q_CURRENT)])
+    return np.concatenate([Q_STD_X, bw * force * dt, tr**2 * force * dt])
 
 
 def choose_agility(params, dt: float, substeps: int, sensors) -> tuple[float, float]:

@@ -151,7 +151,6 @@ class Estimation:
             final=m["final"],
             d_hat=e.d.tolist(),
             d_rate=e.d_rate.tolist(),
-            current=e.current.tolist(),
             sigma=e.sigma.tolist(),
         )
         self.sent = self.node.send(self.node.keys.state, state)

@@ -447,19 +447,10 @@ class StateMessage(Message):
         bound=FORCE_BOUND,
         required=False,
     )
-    current: list | None = spec(
-        "vector",
-        "the estimated uniform current of the oil [vx, vy, vz], world frame (m/s, NED); the "
-        "MPCs predict with it",
-        3,
-        bound=STATE_BOUND[6:9],
-        required=False,
-    )
     sigma: list | None = spec(
         "vector",
-        "the estimate's standard deviations: the 12 states, the 6 of d_hat, the 6 of d_rate, "
-        "the 3 of current",
-        27,
+        "the estimate's standard deviations: the 12 states, the 6 of d_hat, the 6 of d_rate",
+        24,
         bound=FORCE_BOUND,
         required=False,
     )

@@ -39,6 +39,10 @@ class Controller:
     doc: str
     velocity: int | None = None  #: the body velocity (index into nu) it owns, if any
     exchanges: bool = False  #: exchanges plans with its scheme's peers every round
+    #: the peers whose inputs it optimises with its own (its neighbourhood, nearest first;
+    #: it applies only its own): the inputs that act with its own against what neither
+    #: can meet alone
+    partners: tuple = ()
 
     def plan_shape(self, horizon: int) -> tuple:
         """The shape of a plan's ``u`` in a run of horizon N."""
@@ -57,12 +61,34 @@ class Controller:
 
 
 _SUB = "agents.core:subsystem_agent"
+#: The subsystems' neighbourhoods follow the robot's geometry. Nothing pushes sideways: a
+#: sway force is met by turning into it and pushing with surge (yaw and surge), or by
+#: rolling and pushing with heave (roll and heave); depth at a pitch angle is heave's and
+#: pitch's together.
 CONTROLLERS = (
-    Controller("surge", "dmpc", (0,), HORIZON, _SUB, "surge force X, velocity u", 0, True),
-    Controller("heave", "dmpc", (1,), HORIZON, _SUB, "heave force Z, velocity w", 2, True),
-    Controller("roll", "dmpc", (2,), HORIZON, _SUB, "roll moment K, rate p", 3, True),
-    Controller("pitch", "dmpc", (3,), HORIZON, _SUB, "pitch moment M, rate q", 4, True),
-    Controller("yaw", "dmpc", (4,), HORIZON, _SUB, "yaw moment N, rate r", 5, True),
+    Controller(
+        "surge", "dmpc", (0,), HORIZON, _SUB, "surge force X, velocity u", 0, True, ("yaw", "pitch")
+    ),
+    Controller(
+        "heave",
+        "dmpc",
+        (1,),
+        HORIZON,
+        _SUB,
+        "heave force Z, velocity w",
+        2,
+        True,
+        ("roll", "pitch"),
+    ),
+    Controller(
+        "roll", "dmpc", (2,), HORIZON, _SUB, "roll moment K, rate p", 3, True, ("heave", "yaw")
+    ),
+    Controller(
+        "pitch", "dmpc", (3,), HORIZON, _SUB, "pitch moment M, rate q", 4, True, ("heave", "surge")
+    ),
+    Controller(
+        "yaw", "dmpc", (4,), HORIZON, _SUB, "yaw moment N, rate r", 5, True, ("surge", "roll")
+    ),
     Controller(
         "cmpc", "cmpc", ALL_INPUTS, HORIZON, "agents.core:centralised_mpc", "centralised NMPC"
     ),

@@ -62,6 +62,9 @@ class MPCSettings:
     mixing: float | None = (
         None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
     )
+    #: coop: how many partners' inputs each subsystem optimises with its own (it applies
+    #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
+    neighbours: int = 1
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
@@ -86,6 +89,8 @@ class MPCSettings:
             raise ValueError(f"rounds must be in 1..50, got {self.rounds}")
         if not (0.0 < self.mixing <= 1.0):
             raise ValueError(f"mixing must be in (0, 1], got {self.mixing}")
+        if not (0 <= self.neighbours <= 4):
+            raise ValueError(f"neighbours must be in 0..4, got {self.neighbours}")
         if self.target not in ("feasible", "kinematic"):
             raise ValueError(f"target must be 'feasible' or 'kinematic', got {self.target!r}")
         if self.solver not in ("sqp", "ipopt"):

@@ -43,43 +43,32 @@ class Disturbance:
 class DisturbanceEstimate:
     """What an estimator knows of the disturbance, as the controllers predict with it: a
     generalised force (6, body frame, N and N m: the disturbance and the model's error
-    together), its rate of change (6, per second) and a uniform world-frame current (3,
-    m/s NED)."""
+    together) and its rate of change (6, per second)."""
 
     force: np.ndarray
     rate: np.ndarray
-    current: np.ndarray
 
-    SIZE = 15  #: the length of ``vector()``
+    SIZE = 12  #: the length of ``vector()``
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([self.force, self.rate, self.current]).astype(float)
+        return np.concatenate([self.force, self.rate]).astype(float)
 
     @classmethod
-    def of(cls, force=None, rate=None, current=None) -> DisturbanceEstimate:
+    def of(cls, force=None, rate=None) -> DisturbanceEstimate:
         """An estimate from optional parts (None: zero)."""
 
-        def vec(v, n):
-            return np.zeros(n) if v is None else np.asarray(v, dtype=float).ravel()
+        def vec(v):
+            return np.zeros(6) if v is None else np.asarray(v, dtype=float).ravel()
 
-        return cls(vec(force, 6), vec(rate, 6), vec(current, 3))
-
-    def force_at(self, params, x) -> np.ndarray:
-        """The whole estimated force (6) on the robot in state x now: the force and the
-        current's (for controllers that cancel a force instead of predicting)."""
-        from common.model.dynamics import current_force
-
-        if not np.any(self.current):
-            return self.force.copy()
-        return self.force + current_force(params, x, self.current)
+        return cls(vec(force), vec(rate))
 
     @classmethod
     def from_state(cls, state: dict) -> DisturbanceEstimate | None:
-        """The estimate a state message carries (its ``d_hat``, ``d_rate``, ``current``);
-        None if it carries none (the truth, with no estimator)."""
+        """The estimate a state message carries (its ``d_hat`` and ``d_rate``); None if it
+        carries none (the truth, with no estimator)."""
         if state.get("d_hat") is None:
             return None
-        return cls.of(state["d_hat"], state.get("d_rate"), state.get("current"))
+        return cls.of(state["d_hat"], state.get("d_rate"))
 
 
 def make_disturbance(spec: str | None) -> Disturbance:

@@ -142,57 +142,17 @@ def discrete_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
     return ca.Function("F", [x, u], [xn], ["x", "u"], ["x_next"])
 
 
-def derivative_in_current(p: RobotParams, x, tau, vc):
-    """x_dot of the 12-state x (pose and the robot's own body velocity, as the sensors and
-    the controllers see it) in a uniform, irrotational world-frame current vc (3, m/s):
-    the forces act on the velocity relative to the oil, nu_r = nu - [R^T vc; 0] (Fossen,
-    2011, Section 10.3), the pose moves with nu, and R^T vc turns with the robot
-    (d/dt R^T vc = -omega x R^T vc). With vc = 0 it is ``state_derivative``."""
-    eta, nu = x[0:6], x[6:12]
-    nu_c = rotation_J1(eta[3], eta[4], eta[5]).T @ vc
-    rel = ca.vertcat(eta, nu[0:3] - nu_c, nu[3:6])
-    xd = state_derivative(p, rel, tau)
-    return ca.vertcat(kinematics(eta, nu), xd[6:9] - ca.cross(nu[3:6], nu_c), xd[9:12])
-
-
-@cache
-def current_dynamics_function(p: RobotParams) -> ca.Function:
-    """CasADi Function ``fc(x[12], tau[6], vc[3]) -> x_dot[12]`` (``derivative_in_current``)."""
-    x = ca.SX.sym("x", NX)
-    tau = ca.SX.sym("tau", NTAU)
-    vc = ca.SX.sym("vc", 3)
-    xd = derivative_in_current(p, x, tau, vc)
-    return ca.Function("fc", [x, tau, vc], [xd], ["x", "tau", "vc"], ["x_dot"])
-
-
-@cache
-def _current_force_function(p: RobotParams) -> ca.Function:
-    x = ca.SX.sym("x", NX)
-    vc = ca.SX.sym("vc", 3)
-    zero = ca.DM.zeros(NTAU)
-    gap = derivative_in_current(p, x, zero, vc)[6:] - state_derivative(p, x, zero)[6:]
-    return ca.Function("current_force", [x, vc], [gap * ca.DM(list(p.mass_diag))])
-
-
-def current_force(p: RobotParams, x, vc) -> np.ndarray:
-    """The generalised force (6, body frame) that a current vc does to the robot in state x:
-    what a controller that cancels forces, rather than predicting, must cancel."""
-    return np.asarray(_current_force_function(p)(x, vc), dtype=float).ravel()
-
-
 @cache
 def disturbed_dynamics(p: RobotParams, dt: float, substeps: int) -> ca.Function:
-    """``Fd(x[12], u[5], d[6], vc[3]) -> x_next``: ``discrete_dynamics`` with a generalised
-    disturbance force d (body frame, held over dt) added to the actuated forces, in a
-    uniform world-frame current vc (``derivative_in_current``): the prediction model of
-    offset-free control, d and vc the estimator's."""
-    f = current_dynamics_function(p)
+    """``Fd(x[12], u[5], d[6]) -> x_next``: ``discrete_dynamics`` with a generalised
+    disturbance force d (body frame, held over dt) added to the actuated forces: the
+    prediction model of offset-free control, d the estimator's."""
+    f = dynamics_function(p)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     d = ca.SX.sym("d", NTAU)
-    vc = ca.SX.sym("vc", 3)
-    xn = rk4(lambda xx, tt: f(xx, tt, vc), x, expand_actuated(u) + d, dt, substeps)
-    return ca.Function("Fd", [x, u, d, vc], [xn], ["x", "u", "d", "vc"], ["x_next"])
+    xn = rk4(lambda xx, tt: f(xx, tt), x, expand_actuated(u) + d, dt, substeps)
+    return ca.Function("Fd", [x, u, d], [xn], ["x", "u", "d"], ["x_next"])
 
 
 @cache
