@@ -91,8 +91,8 @@ def estimation_report(states: list[dict], truths: list[dict]) -> dict:
     """``estimation`` of summary.json: how far what the controllers used was from the truth,
     over t >= SETTLE_TIME_S: the position's RMS error (m) and, when the state holds the
     estimator's ``d_hat``, the disturbance estimate's RMS error per component (N, N m)
-    against the true disturbance force (a current is not in it: the estimator takes a
-    current apart, as ``current``, and what of it d_hat still holds counts here)."""
+    against the true disturbance force (a current is not in it: d_hat takes a current's
+    effect, the truth holds none, so this figure is then the current's equivalent force)."""
     truth = {d["seq"]: d for d in truths}
     pairs = [(s, truth[s["seq"]]) for s in states if s["seq"] in truth]
     pairs = [(s, d) for s, d in pairs if d["t"] >= SETTLE_TIME_S - 1e-9]
