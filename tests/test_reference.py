@@ -80,3 +80,68 @@ def test_path_away_from_start_or_too_short_is_an_error(tmp_path):
     with pytest.raises(PathError, match="ends at 10 s"):
         check_path(short, INITIAL_STATE[:3], 20.0)
     check_path(HelixPath(), INITIAL_STATE[:3], 1000.0)  # the helix has no end
+
+
+_SOLVE_INTO = """
+import sys
+from common.model.params import INITIAL_STATE, RobotParams
+from common.reference.feasible import solve_feasible_reference
+from common.reference.path import HelixPath
+fr = solve_feasible_reference(RobotParams(), HelixPath(), INITIAL_STATE, 0.1, 30,
+                              cache_dir=sys.argv[1])
+print(fr.status)
+"""
+
+
+def test_two_runs_writing_the_cache_at_once_leave_one_whole_file(tmp_path):
+    """Two processes solving the same target into one cache directory at once: both
+    succeed, one whole file is left under the key, no temporary file beside it, and a
+    third run reads it."""
+    import subprocess
+    import sys
+
+    from e2e import ROOT
+
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _SOLVE_INTO, str(tmp_path)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    files = sorted(f.name for f in tmp_path.iterdir())
+    assert len(files) == 1 and files[0].endswith(".npz"), files
+    third = subprocess.run(
+        [sys.executable, "-c", _SOLVE_INTO, str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert third.stdout.strip() == "cached", third
+
+
+def test_a_cache_file_cut_short_is_a_miss_not_an_error(tmp_path):
+    """A cached target that is not whole (a crash mid-write with an older writer, a full
+    disk) is solved again and rewritten, not loaded."""
+    from common.model.params import INITIAL_STATE, RobotParams
+    from common.reference.feasible import (
+        FeasibleSettings,
+        _cache_file,
+        solve_feasible_reference,
+    )
+    from common.reference.path import HelixPath
+
+    P, path, fs = RobotParams(), HelixPath(), FeasibleSettings()
+    pos = path.derivatives(np.arange(31) * 0.1)[0]
+    key = _cache_file(P, pos, INITIAL_STATE, 0.1, fs, tmp_path)
+    key.write_bytes(b"PK\x03\x04 cut short")
+    fr = solve_feasible_reference(P, path, INITIAL_STATE, 0.1, 30, fs, cache_dir=tmp_path)
+    assert fr.status == "Solve_Succeeded"
+    again = solve_feasible_reference(P, path, INITIAL_STATE, 0.1, 30, fs, cache_dir=tmp_path)
+    assert again.status == "cached" and np.allclose(again.x, fr.x)

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -57,9 +59,11 @@ class FeasibleReference:
 def _cache_file(
     params: RobotParams, pos_ref, x0, dt: float, settings: FeasibleSettings, cache_dir
 ) -> Path:
-    """Where the answer for these inputs is cached: the key covers the inputs and the code
-    that computes the answer (the model and this file), so a change to either misses."""
+    """Where the answer for these inputs is cached: the key covers the inputs, the code
+    that computes the answer (the model and this file) and the CasADi that solves it
+    (IPOPT with it), so a change to any of them misses."""
     code = b"".join(Path(f).read_bytes() for f in (dynamics.__file__, __file__))
+    code += ca.__version__.encode()
     blob = (
         json.dumps(
             [
@@ -174,9 +178,9 @@ def solve_feasible_reference(
     key = None
     if cache_dir is not None:
         key = _cache_file(params, pos_ref, x0, dt, settings, cache_dir)
-        if key.is_file():
-            data = np.load(key)
-            return FeasibleReference(t, data["x"], data["u"], 0.0, "cached")
+        cached = _read_cache(key, steps)
+        if cached is not None:
+            return FeasibleReference(t, *cached, 0.0, "cached")
     z, cost, g = _collocation_problem(params, path, t, pos_ref, dt, steps, settings)
     lbz, ubz = _bounds(params, x0, steps, settings)
     z0 = _initial_guess(path, t, x0, steps)
@@ -191,7 +195,32 @@ def solve_feasible_reference(
     us = zs[nxs + NX * steps :].reshape(steps, NU)
     if not solver.stats()["success"]:
         raise RuntimeError(f"feasible reference optimisation failed: {status}")
-    if key is not None:
-        key.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(key, x=xs, u=us)
+    if key is not None and status == "Solve_Succeeded":  # never an "acceptable" answer
+        _write_cache(key, xs, us)
     return FeasibleReference(t, xs, us, elapsed, status)
+
+
+def _read_cache(key: Path, steps: int):
+    """The cached (x, u) of ``key``, or None if there is none or it is not whole (a file
+    cut short, or of another shape, is a miss, not an error)."""
+    try:
+        with np.load(key) as data:
+            xs, us = data["x"], data["u"]
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+    if xs.shape != (steps + 1, NX) or us.shape != (steps, NU):
+        return None
+    return xs, us
+
+
+def _write_cache(key: Path, xs, us) -> None:
+    """Write the answer under a temporary name, then rename it into place: a reader never
+    sees half a file, and two runs writing the same key at once both leave a whole one."""
+    key.parent.mkdir(parents=True, exist_ok=True)
+    part = key.with_name(f"{key.name}.{os.getpid()}.part")
+    try:
+        with open(part, "wb") as f:
+            np.savez(f, x=xs, u=us)
+        os.replace(part, key)
+    finally:
+        part.unlink(missing_ok=True)
