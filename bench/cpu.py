@@ -244,7 +244,9 @@ def _serve_subscriber(endpoint: str, n: int) -> None:
 
 def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
     """Child: publishes n messages of size bytes at rate Hz (as a run: BLOCK, express);
-    prints the CPU of the puts (the same paced loop without puts subtracted)."""
+    prints the CPU of the puts: the same paced loop without puts subtracted, the lesser
+    of that loop's CPU before and after (before, the session's start-up threads may still
+    be busy: on a loaded machine that made the difference negative)."""
     import zenoh
 
     period, payload = 1.0 / rate, b"x" * size
@@ -266,6 +268,7 @@ def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
             print("ready", flush=True)
             sys.stdin.readline()  # 'go'
             busy = paced(lambda: pub.put(payload))
+            idle = min(idle, paced(lambda: None))
             print(json.dumps({"cpu_s": busy - idle}), flush=True)
             time.sleep(0.3)  # let the last messages leave before the session closes
         finally:
@@ -300,10 +303,10 @@ def message_cost(
         pub.stdin.write("go\n")
         pub.stdin.flush()
         got_sub = json.loads(_line(sub, timeout))
-        got_pub = json.loads(_line(pub, timeout))
-        router.stdin.write("stop\n")
+        router.stdin.write("stop\n")  # every message through: the router's part is done
         router.stdin.flush()
         got_router = json.loads(_line(router, timeout))
+        got_pub = json.loads(_line(pub, timeout))
     finally:
         for p in procs:
             if p.poll() is None:

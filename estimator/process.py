@@ -58,7 +58,7 @@ def run(config: ProcessConfig) -> int:
         node.publisher(node.keys.state)
         node.declare_ready()
         try:
-            Estimation(node, inbox, ekf, stop).run()
+            Estimation(node, inbox, ekf, stop, io.ended).run()
             return 130 if stop else 0
         finally:
             io.intake.close()
@@ -73,6 +73,7 @@ class EstimatorIO:
         self.newest = -1
         self._lock = threading.Lock()
         self.intake = Intake(inbox, None, node, self._step)  # each type's own cap
+        self.ended = threading.Event()  #: the plant's end of the run has come
 
     def _step(self) -> tuple[int, float]:
         step = max(self.newest, 0)
@@ -93,15 +94,18 @@ class EstimatorIO:
         self.intake.receive(sample, EVENT, self._on_event)
 
     def _on_event(self, msg: dict) -> None:
+        # the plant's end follows its final measurement, but on another key: the two may
+        # arrive in either order, so the end only stops a wait that finds nothing more
         if ends_run(msg):
-            self.inbox.close()
+            self.ended.set()
 
 
 class Estimation:
     """The steps: each measurement in order through the filter, its state published."""
 
-    def __init__(self, node, inbox: Inbox, ekf: DisturbanceEKF, stop):
+    def __init__(self, node, inbox: Inbox, ekf: DisturbanceEKF, stop, ended=None):
         self.node, self.inbox, self.ekf, self.stop = node, inbox, ekf, stop
+        self.ended = ended or threading.Event()
         self.sent: dict | None = None  # the state of the step answered last
         self.tau = np.zeros(6)
 
@@ -120,7 +124,7 @@ class Estimation:
                 self.node.publish(self.node.keys.state, STATE, {**self.sent, "resent": True})
                 continue
             if not got:
-                if self.inbox.closed:
+                if self.inbox.closed or self.ended.is_set():
                     return
                 continue
             for j in range(k, newest):  # behind, or a measurement lost (then: predict)

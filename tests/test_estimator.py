@@ -340,3 +340,42 @@ def test_partners_meet_a_sway_force_that_one_input_agents_do_not(tmp_path):
     print(rms)
     assert np.median(rms[1]) < 0.5 * np.median(rms[0]), rms
     assert max(rms[1]) < 0.02, rms
+
+
+def test_the_final_measurement_is_answered_when_the_end_of_the_run_comes_first():
+    """The plant's end event and its final measurement travel on different keys and may
+    arrive in either order: with the end already in, the estimator still answers the final
+    measurement (the recording's final state), then stops."""
+    import threading
+
+    from common.bus.transport import Inbox
+    from common.model.sensors import fed_sensors
+    from estimator.process import Estimation
+
+    class Node:  # what Estimation uses of a node: a key and a send
+        class keys:
+            state = "dmpc/test/state"
+
+        def __init__(self):
+            self.sent = []
+
+        def send(self, key, msg):
+            self.sent.append(msg)
+            return msg.__dict__ if hasattr(msg, "__dict__") else msg
+
+    suite = fed_sensors("ideal")
+    inbox, node, ended = Inbox(), Node(), threading.Event()
+    ekf = DisturbanceEKF(P, DT, 1, suite.suite)
+
+    def measurement(k, final):
+        m = {"seq": k, "t": k * DT, "final": final, "tau_cmd": [0.0] * 6}
+        m.update({n: list(v) for n, v in suite.sample(k, INITIAL_STATE).items()})
+        return m
+
+    inbox.put(("measurement", 0), measurement(0, False))
+    ended.set()  # the end first ...
+    late = threading.Timer(0.2, lambda: inbox.put(("measurement", 1), measurement(1, True)))
+    late.start()  # ... the final measurement after it
+    Estimation(node, inbox, ekf, [], ended).run()
+    late.join()
+    assert [m.seq for m in node.sent] == [0, 1] and node.sent[-1].final
