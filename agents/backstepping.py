@@ -126,7 +126,6 @@ class BacksteppingAgent:
         name: str = "bsc",
     ):
         self.name = name
-        self.params = params
         self.ctrl = BacksteppingController(params, dt, gains)
 
     def plan(self, seq: int, x0, window, disturbance=None):

@@ -37,7 +37,6 @@ class PDController:
 
     def __init__(self, params: RobotParams, name: str = "pd", omega=OMEGA):
         self.name = name
-        self.params = params
         m = np.asarray(params.mass_diag)[[0, 2, 3, 4, 5]]  # X, Z, K, M, N axes
         w = np.asarray(omega, dtype=float)
         self.kp, self.kd = m * w**2, 2.0 * m * w
