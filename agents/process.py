@@ -94,6 +94,7 @@ class Exchange:
 
     def step(self, k: int, state: dict, window) -> None:
         x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
+        d = DisturbanceEstimate.from_state(state)
         for r in range(self.rounds):
             want = wanted(k, r, self.rounds, self.peers)
             wait_on = self.late.to_wait_for(k, r, want)
@@ -103,7 +104,6 @@ class Exchange:
                 return
             peer_plans, late = self._collect(k, r, want, state)
             ready_ns = time.time_ns()
-            d = DisturbanceEstimate.from_state(state)
             plan = self.core.plan(k, r, x0, window, peer_plans, disturbance=d)
             final = r == self.rounds - 1
             if final and self.slow and k % self.slow[1] == 0:

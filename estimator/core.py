@@ -68,8 +68,10 @@ NOISE_BUDGET = 0.25
 P0_UNMEASURED = (0.1,) * 3 + (0.05,) * 3 + (0.05,) * 6
 P0_D = (1.0,) * 3 + (0.02,) * 3
 P0_RATE = (0.5,) * 3 + (0.01,) * 3
-#: the smallest measurement noise the filter assumes, per unit: an ideal (noise-free)
-#: sensor still gets a positive variance
+#: the smallest measurement noise the filter assumes, per unit (m, rad, m/s, rad/s): an
+#: ideal (noise-free) sensor still gets a positive variance. A filter that believed exact
+#: sensors exactly (1e-5) took the linearisation's error in the violent first steps for a
+#: force of about 15 N
 SIGMA_FLOOR = 1e-3
 
 
@@ -102,7 +104,10 @@ class DisturbanceEKF:
         if agility is None:
             agility = choose_agility(params, dt, substeps, sensors)
         self.agility = tuple(float(a) for a in agility)
-        self._trend = np.array([1.0] * 3 + [0.0] * 3) * (self.agility[1] > 0)
+        q = process_std(*self.agility, dt)
+        self.Q = np.diag(np.square(q))
+        # the components with a trend: those whose rate has noise to move it
+        self._trend = (q[RATE] > 0).astype(float)
         f = dynamics_function(params)
         s = ca.SX.sym("s", NS)
         tau = ca.SX.sym("tau", NTAU)
@@ -115,7 +120,6 @@ class DisturbanceEKF:
         self._f = ca.Function("ekf_predict", [s, tau], [sn, *jac])
         self.mass = np.asarray(params.mass_diag, dtype=float)
         self.dt = dt
-        self.Q = np.diag(np.square(process_std(*self.agility, dt)))
         self.s: np.ndarray | None = None
         self.P: np.ndarray | None = None
 
