@@ -1,9 +1,11 @@
 """The recorder process: subscribe to ``dmpc/<robot>/**`` and write it all to one MCAP.
 
 It declares its liveliness token once it records, finishes the file and exits 0 on the
-plant's ``finished`` event (recording ``LINGER_S`` longer for the others' last words),
-on SIGINT and on SIGTERM. The recording's ``dmpc.run`` metadata holds the robot and the
-run's settings (``common.config.RunConfig``), as launch.py passed them.
+plant's ``finished`` event, on SIGINT and on SIGTERM. After the plant's end it records on
+until every other process of the run has left (its liveliness token gone: what it
+published is in), at most ``LAST_WORDS_S``, then ``LINGER_S`` more. The recording's
+``dmpc.run`` metadata holds the robot and the run's settings (``common.config.RunConfig``),
+as launch.py passed them.
 """
 
 from __future__ import annotations
@@ -19,8 +21,12 @@ from common.recording.mcap_io import McapRecorderWriter
 
 from .core import ROLE, Recorder
 
-#: seconds recorded after the plant's finished event (the other processes' last events)
-LINGER_S = 1.0
+#: seconds recorded after the plant's finished event at most, waiting for the others to
+#: leave: the estimator's final state and everyone's final counts follow the plant's end
+#: by milliseconds on an idle machine, by more than a second on a loaded one
+LAST_WORDS_S = 15.0
+#: seconds recorded once they have left (or the wait timed out), for messages in flight
+LINGER_S = 0.3
 
 
 def build_parser():
@@ -72,9 +78,12 @@ def run(config: ProcessConfig) -> int:
             log(ROLE, f"recording {node.keys.all} to {out}")
             while not (stop or recorder.finished.wait(0.1)):
                 pass
-            # the others' last words (final counts, faults injected) follow the plant's
-            # finished event within milliseconds: record a moment longer for them
+            # the others' last words (the final state, final counts, faults injected)
+            # follow the plant's finished event: record until they have left
             if not stop:
+                staying = node.wait_left({ROLE}, LAST_WORDS_S, abort=lambda: bool(stop))
+                if staying:
+                    log(ROLE, f"still running {LAST_WORDS_S:g} s after the end: {sorted(staying)}")
                 stop.wait(LINGER_S)
             why = f"on {stop.signal_name}" if stop else "on the plant's finished event"
     finally:

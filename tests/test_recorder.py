@@ -197,6 +197,22 @@ def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
     ]
 
 
+def test_a_process_still_running_after_the_finished_event_is_recorded_until_it_leaves(tmp_path):
+    """The estimator's final state follows the plant's end on another key; on a loaded
+    machine by more than a second. The recorder records until the others have left."""
+    with recording_session(tmp_path) as (session, proc, out):
+        token = session.liveliness().declare_token(KEYS.alive("estimator"))
+        session.put(KEYS.event, event_payload("finished"), congestion_control=BLOCK)
+        time.sleep(2.5)  # well past the moment the recorder lingers once all have left
+        late = state_payload(30)
+        session.put(KEYS.state, late, congestion_control=BLOCK)
+        token.undeclare()
+        _, err = proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 0, err
+    raws = [e.raw for e in read_recording(str(out)).entries]
+    assert late in raws
+
+
 @pytest.mark.parametrize(
     "args,message",
     [

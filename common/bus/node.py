@@ -61,6 +61,16 @@ class Node:
                 self._alive_cv.wait(0.1)
             return roles - self._alive
 
+    def wait_left(self, staying, timeout: float, abort=lambda: False) -> set[str]:
+        """Wait until no role but those in ``staying`` holds a token; return the rest."""
+        deadline = time.monotonic() + timeout
+        with self._alive_cv:
+            while time.monotonic() < deadline and not abort():
+                if self._alive <= set(staying):
+                    break
+                self._alive_cv.wait(0.1)
+            return self._alive - set(staying)
+
     def declare_ready(self) -> None:
         """Declare this process's liveliness token: it is ready to take part in the run.
         First it takes the control tier that launch.py gave it for then (it warmed up at a
