@@ -34,6 +34,7 @@ class LoopResult:
     d_rate: np.ndarray | None = None  #: (K+1, 6) its estimated rate of change
     sigma: np.ndarray | None = None  #: (K+1, 24) the estimate's standard deviations
     saturated: int = 0  #: steps on which a thruster was at its limit
+    #: what else a run measured: "chance", (K+1, models) each estimator model's chance
     extra: dict = field(default_factory=dict)
 
 
@@ -52,7 +53,7 @@ def run_loop(
     """One run of scheme ``controller`` (``common.control.registry``) on the plant
     ``plant`` (None: the model), with ``sensors`` (None: ideal) and, with ``estimator``,
     the EKF between them and the controllers (``estimator.core``), as the processes do."""
-    from estimator.core import DisturbanceEKF
+    from estimator.core import make_estimator
 
     true = plant or PlantParams(params, 0.0)
     sim = PlantSimulator(
@@ -62,10 +63,10 @@ def run_loop(
     cores = {c.name: c.build(params, settings) for c in ctrls}
     cover = Coverage(params, inputs_of(cores))
     suite = sensors or fed_sensors("ideal")
-    ekf = DisturbanceEKF(params, settings.dt, settings.substeps, suite.suite) if estimator else None
+    ekf = make_estimator(params, settings.dt, settings.substeps, suite.suite) if estimator else None
     K = ref.steps
     xs, us, est, sg = [sim.x.copy()], [], [], []
-    dh, dr = [], []
+    dh, dr, chance = [], [], []
     solve_ms = {n: [] for n in cores}
     statuses = {n: {} for n in cores}
     latest: dict[str, PeerPlan] = {}
@@ -86,6 +87,7 @@ def run_loop(
             dh.append(e.d)
             dr.append(e.d_rate)
             sg.append(e.sigma)
+            chance.append(ekf.chance.copy())
         est.append(np.asarray(x, dtype=float).copy())
         if k == K:
             break
@@ -121,6 +123,7 @@ def run_loop(
         d_rate=np.array(dr) if dr else None,
         sigma=np.array(sg) if sg else None,
         saturated=saturated,
+        extra={"chance": np.array(chance)} if chance else {},
     )
 
 

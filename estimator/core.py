@@ -122,6 +122,7 @@ class DisturbanceEKF:
         self.dt = dt
         self.s: np.ndarray | None = None
         self.P: np.ndarray | None = None
+        self.loglik = 0.0  #: log-likelihood of the last step's readings under this filter
 
     @property
     def started(self) -> bool:
@@ -162,6 +163,7 @@ class DisturbanceEKF:
         return self.estimate()
 
     def update(self, readings: dict) -> None:
+        self.loglik = 0.0
         for name, y in readings.items():
             sensor = self.sensors.get(name)
             if sensor is not None:
@@ -177,6 +179,8 @@ class DisturbanceEKF:
         S = self.P[np.ix_(idx, idx)] + R
         PHt = self.P[:, idx]
         K = np.linalg.solve(S, PHt.T).T
+        _, logdet = np.linalg.slogdet(S)
+        self.loglik -= 0.5 * (innov @ np.linalg.solve(S, innov) + logdet)
         self.s = self.s + K @ innov
         # Joseph form: P stays symmetric and positive definite
         IKH = np.eye(NS)
@@ -238,3 +242,111 @@ def choose_agility(params, dt: float, substeps: int, sensors) -> tuple[float, fl
         except (np.linalg.LinAlgError, ValueError):
             continue
     return AGILITY[-1]
+
+
+#: the chance per step that the force's agility changes from one model to the other (the
+#: interacting multiple-model filter's switching: 0.05 at 10 Hz, a regime lasts ~2 s)
+SWITCH_PER_STEP = 0.002
+
+
+class AdaptiveEKF:
+    """Two ``DisturbanceEKF`` of different agility, run as an interacting multiple-model
+    filter: a calm one (the agility ``choose_agility`` gives the sensors) and an agile one
+    (the fastest of ``AGILITY``). Each step the two are mixed by their chances of being
+    the right model, each predicts and updates, and its chance is weighed by how well it
+    explained the readings; the estimate is the chance-weighted mixture. A force that
+    changes makes the calm filter lag and its innovations grow, so the mixture follows
+    the agile one; at rest the calm one's lower noise wins. With sensors whose noise lets
+    the agile filter through ``choose_agility`` the two are one, and this is that filter.
+    ``agilities``: the models' (bandwidth, trend), calm first (None: as above).
+    """
+
+    def __init__(self, params, dt: float, substeps: int, sensors, agilities=None):
+        if agilities is None:
+            calm = choose_agility(params, dt, substeps, sensors)
+            agilities = dict.fromkeys([tuple(calm), tuple(AGILITY[0])])
+        self.models = [DisturbanceEKF(params, dt, substeps, sensors, a) for a in agilities]
+        self.chance = np.full(len(self.models), 1.0 / len(self.models))
+        n = len(self.models)
+        stay = 1.0 - SWITCH_PER_STEP * (n > 1)
+        self._switch = np.full((n, n), (1.0 - stay) / max(n - 1, 1))
+        np.fill_diagonal(self._switch, stay)
+
+    @property
+    def agility(self) -> tuple[float, float]:
+        """The calm model's (bandwidth, trend)."""
+        return self.models[0].agility
+
+    @property
+    def agilities(self) -> list[tuple[float, float]]:
+        return [m.agility for m in self.models]
+
+    @property
+    def started(self) -> bool:
+        return self.models[0].started
+
+    @property
+    def s(self) -> np.ndarray:
+        return self._mixture()[0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._mixture()[1]
+
+    def start(self, readings: dict, prior_x) -> None:
+        for m in self.models:
+            m.start(readings, prior_x)
+
+    def step(self, tau, readings: dict) -> Estimate:
+        if len(self.models) > 1:
+            self._mix()
+        for m in self.models:
+            m.step(tau, readings)
+        if len(self.models) > 1:
+            ll = np.array([m.loglik for m in self.models])
+            prior = self._switch.T @ self.chance
+            w = prior * np.exp(ll - ll.max())
+            total = w.sum()
+            if np.isfinite(total) and total > 0:
+                # a floor: neither model's chance vanishes, so either can take over
+                self.chance = np.maximum(w / total, 1e-6)
+                self.chance /= self.chance.sum()
+        return self.estimate()
+
+    def _mix(self) -> None:
+        """The interaction: each model starts its step from the mixture of all, weighed by
+        the chance that the robot was in each before and switched to it."""
+        prior = self._switch.T @ self.chance  # the chance of each model after switching
+        given = self._switch * self.chance[:, None] / prior[None, :]  # [from, to]
+        states = [m.s.copy() for m in self.models]
+        covs = [m.P.copy() for m in self.models]
+        for j, m in enumerate(self.models):
+            s0 = sum(given[i, j] * states[i] for i in range(len(states)))
+            P0 = sum(
+                given[i, j] * (covs[i] + np.outer(states[i] - s0, states[i] - s0))
+                for i in range(len(states))
+            )
+            # a model without a trend keeps none
+            s0 = s0.copy()
+            s0[RATE] *= m._trend
+            m.s, m.P = s0, 0.5 * (P0 + P0.T)
+            m.P[RATE, :] *= m._trend[:, None]
+            m.P[:, RATE] *= m._trend[None, :]
+
+    def _mixture(self) -> tuple[np.ndarray, np.ndarray]:
+        s = sum(c * m.s for c, m in zip(self.chance, self.models, strict=True))
+        P = sum(
+            c * (m.P + np.outer(m.s - s, m.s - s))
+            for c, m in zip(self.chance, self.models, strict=True)
+        )
+        return s, P
+
+    def estimate(self) -> Estimate:
+        s, P = self._mixture()
+        sigma = np.sqrt(np.maximum(np.diag(P), 0.0))
+        return Estimate(s[:NX].copy(), s[D].copy(), sigma, s[RATE].copy())
+
+
+def make_estimator(params, dt: float, substeps: int, sensors) -> AdaptiveEKF:
+    """The estimator of a run: the multiple-model filter over the sensors' agilities."""
+    return AdaptiveEKF(params, dt, substeps, sensors)

@@ -23,7 +23,7 @@ from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.sensors import KINDS, fed_sensors
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
-from .core import DisturbanceEKF
+from .core import AdaptiveEKF, make_estimator
 
 
 def build_parser():
@@ -39,14 +39,14 @@ def run(config: ProcessConfig) -> int:
     sensors = fed_sensors(cfg.sensors, cfg.seed)
     settings = cfg.mpc_settings()
     t0 = time.perf_counter()
-    ekf = DisturbanceEKF(RobotParams(), DT, settings.substeps, sensors.suite)
+    ekf = make_estimator(RobotParams(), DT, settings.substeps, sensors.suite)
     took = time.perf_counter() - t0
     names = ", ".join(s.name for s in sensors.suite)
-    bw, trend = ekf.agility
+    models = " and ".join(f"({bw:g}, {trend:g})" for bw, trend in ekf.agilities)
     log(
         "estimator",
         f"EKF on {sensors.name} sensors ({names}) ready in {took:.1f} s; the force estimate "
-        f"follows at {bw:g} rad/s, its trend at {trend:g} rad/s",
+        f"follows at (bandwidth, trend) {models} rad/s",
     )
     inbox = Inbox()
     faults = faults_from_args(config.args, "estimator")
@@ -103,7 +103,7 @@ class EstimatorIO:
 class Estimation:
     """The steps: each measurement in order through the filter, its state published."""
 
-    def __init__(self, node, inbox: Inbox, ekf: DisturbanceEKF, stop, ended=None):
+    def __init__(self, node, inbox: Inbox, ekf: AdaptiveEKF, stop, ended=None):
         self.node, self.inbox, self.ekf, self.stop = node, inbox, ekf, stop
         self.ended = ended or threading.Event()
         self.sent: dict | None = None  # the state of the step answered last

@@ -267,6 +267,44 @@ def test_the_sensors_decide_how_fast_the_force_estimate_follows():
     assert chosen["ideal"] < chosen["default"] < chosen["slow"], chosen
 
 
+def test_the_estimator_is_calm_at_rest_and_agile_under_a_changing_force(helix20):
+    """Default sensors allow a calm force model, and the fastest one only at more noise:
+    the estimator runs both as one multiple-model filter. At rest the calm one's chance
+    wins, under the paper's periodic force the agile one's, and the robot (CMPC, nominal,
+    20 s) tracks in each case about as well as with the better of the two alone and
+    clearly better than with the worse."""
+    import estimator.core as ec
+    from common.model.sensors import load_sensors as load
+
+    calm = ec.choose_agility(P, DT, 1, default_suite())
+    assert calm != ec.AGILITY[0]
+    rms, agile_chance = {}, {}
+    for dist in ("none", "paper"):
+        for model in ("adaptive", "calm", "agile"):
+            est = ec.make_estimator
+            if model != "adaptive":
+                fixed = [calm if model == "calm" else ec.AGILITY[0]]
+                ec.make_estimator = lambda p, dt, n, s, a=fixed: ec.AdaptiveEKF(p, dt, n, s, a)
+            try:
+                r = run_loop(
+                    "cmpc", P, MPCSettings(), helix20, disturbance=dist,
+                    sensors=load("default", 0), estimator=True,
+                )  # fmt: skip
+            finally:
+                ec.make_estimator = est
+            late = r.t >= 10
+            e = np.linalg.norm(r.x[:, :3] - helix20.eta_ref[: len(r.x), :3], axis=1)
+            rms[dist, model] = float(np.sqrt(np.mean(e[late] ** 2)))
+            if model == "adaptive":
+                agile_chance[dist] = float(r.extra["chance"][late, 1].mean())
+    print(rms, agile_chance)
+    assert agile_chance["none"] < 0.2 and agile_chance["paper"] > 0.8, agile_chance
+    for dist in ("none", "paper"):
+        best = min(rms[dist, "calm"], rms[dist, "agile"])
+        worst = max(rms[dist, "calm"], rms[dist, "agile"])
+        assert rms[dist, "adaptive"] < 1.1 * best and rms[dist, "adaptive"] < 0.85 * worst, rms
+
+
 def test_a_current_is_followed_as_a_turning_force(helix20):
     """A uniform current (it acts through the velocity relative to the oil, and turns with
     the robot in its body frame) on the nominal robot, default sensors: d_hat, with its
