@@ -128,7 +128,13 @@ class GaussNewtonSQP:
         self._A = np.zeros((0, len(self.lb)))
 
     def solve(self, z0, p) -> SolveResult:
-        """Minimise 1/2 |r(z, p)|^2 on the box from z0 (clipped into it)."""
+        """Minimise 1/2 |r(z, p)|^2 on the box from z0 (clipped into it). A state far out
+        of the model's domain (a robot rolling over) can overflow the cost: that is no
+        warning on stderr but what the status and the caller's checks already report."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._solve(z0, p)
+
+    def _solve(self, z0, p) -> SolveResult:
         t0 = time.perf_counter()
         lb, ub = self.lb, self.ub
         z = np.clip(np.asarray(z0, dtype=float), lb, ub)
