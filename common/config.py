@@ -58,8 +58,8 @@ class RunConfig:
     )
     mixing: float | None = setting(
         None,
-        "alpha: new plan = alpha solution + (1 - alpha) previous (unset: coop min(0.7, "
-        "4.2/N) with partners, min(0.5, 3/N) without; paper 1)",
+        "alpha: new plan = alpha solution + (1 - alpha) previous (unset: min(0.5, 3/N) "
+        "coop, 1 paper)",
         parse=fraction,
     )
     neighbours: int = setting(
@@ -194,7 +194,7 @@ class RunConfig:
 
     @property
     def mixing_alpha(self) -> float:
-        return self.mixing or default_mixing(self.dmpc, self.horizon, self.neighbours)
+        return self.mixing or default_mixing(self.dmpc, self.horizon)
 
     @property
     def peer_wait_s(self) -> float:

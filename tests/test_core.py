@@ -272,25 +272,22 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
 
 def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     """alpha = 0.5 fails at N = 20 for agents that optimise their own input alone (the
-    Jacobi iteration of five agents loses stability on long horizons); their default,
-    min(0.5, 3/N), tracks, and so do alpha = 0.5 and the default min(0.7, 4.2/N) for agents
-    that optimise with a partner (the default neighbourhood)."""
+    Jacobi iteration of five agents loses stability on long horizons); the default,
+    min(0.5, 3/N), tracks, and so does alpha = 0.5 for agents that optimise with a partner
+    (the default neighbourhood)."""
     ref = build_run_reference(
         P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c")
     )
-    s = MPCSettings(horizon=20, jit=False, neighbours=0)
+    s = MPCSettings(horizon=20, jit=False)
     assert s.mixing == pytest.approx(0.15)
-    assert MPCSettings(horizon=20).mixing == pytest.approx(0.21)  # with partners
     res = run_dmpc(P, s, ref)
     assert np.all(np.isfinite(res.u))
     # it follows the target (which itself banks up to 1.2 rad in the start-up)
     assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
     # alpha = 0.5 used to roll the robot over here; the MPC's soft attitude bound now
     # keeps it in the model's domain, but it still leaves the target
-    bad = run_dmpc(P, s.with_(mixing=0.5), ref)
+    bad = run_dmpc(P, s.with_(mixing=0.5, neighbours=0), ref)
     assert np.linalg.norm(bad.x[-1, :3] - ref.x_target[ref.steps, :3]) > 0.05
     assert np.abs(bad.x[:, 3:5]).max() < 1.45
-    paired = run_dmpc(P, s.with_(mixing=0.5, neighbours=1), ref)
-    assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
-    paired = run_dmpc(P, s.with_(mixing=None, neighbours=1), ref)  # the default with them
+    paired = run_dmpc(P, s.with_(mixing=0.5), ref)
     assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01

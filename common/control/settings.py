@@ -75,8 +75,7 @@ class MPCSettings:
         if self.rounds is None:
             object.__setattr__(self, "rounds", default_rounds(self.formulation))
         if self.mixing is None:
-            alpha = default_mixing(self.formulation, self.horizon, self.neighbours)
-            object.__setattr__(self, "mixing", alpha)
+            object.__setattr__(self, "mixing", default_mixing(self.formulation, self.horizon))
 
     def validate(self) -> MPCSettings:
         """Raise ValueError with a one-line reason if a setting is out of range."""
@@ -114,19 +113,13 @@ def default_rounds(formulation: str) -> int:
     return 1 if formulation == "paper" else 3
 
 
-def default_mixing(formulation: str, horizon: int, neighbours: int = 1) -> float:
+def default_mixing(formulation: str, horizon: int) -> float:
     """The default alpha. The paper's scheme does not mix (1). The cooperative scheme is a
     Jacobi iteration between five agents whose coupling grows with the horizon: measured
-    on the helix, for agents that optimise their own input alone alpha = 0.5 is stable up
-    to N = 10 and rolls the robot over from N = 15, while 0.2-0.3 is stable to N = 30 but
-    rejects the paper's disturbance less well (4.7 cm against 3.2 cm RMS at N = 6). Hence
-    min(0.5, 3 / N) for them. Agents that optimise with a partner stay stable at 0.5 and
-    N = 20, and at N = 6 track the paper's force better at 0.7 than at 0.5 (on the robot
-    20 % heavier than its model, exact sensors: 1.46 against 2.14 cm RMS): min(0.7, 4.2 / N).
-    """
-    if formulation == "paper":
-        return 1.0
-    return min(0.7, 4.2 / horizon) if neighbours > 0 else min(0.5, 3.0 / horizon)
+    on the helix, alpha = 0.5 is stable up to N = 10 and rolls the robot over from N = 15,
+    while 0.2-0.3 is stable to N = 30 but rejects the paper's disturbance less well
+    (4.7 cm against 3.2 cm RMS at N = 6). Hence min(0.5, 3 / N)."""
+    return 1.0 if formulation == "paper" else min(0.5, 3.0 / horizon)
 
 
 def paper_settings(**kw) -> MPCSettings:
