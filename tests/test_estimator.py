@@ -16,7 +16,7 @@ from agents.loop import run_loop
 from common.control.settings import MPCSettings
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.sensors import DEFAULT_SIGMA, KINDS, Sensors, default_suite, load_sensors
-from estimator.core import DisturbanceEKF
+from estimator.core import DisturbanceEKF, make_estimator
 from plant.core import PlantSimulator
 
 P = RobotParams()
@@ -178,6 +178,8 @@ def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_t
         len(st["d_hat"]) == 6 and len(st["sigma"]) == 24 and len(st["d_rate"]) == 6
         for st in states.values()
     )
+    # the default sensors' calm and agile force models: the agile one's chance, each step
+    assert all(0 <= st["agile_chance"] <= 1 for st in states.values())
     # an estimate, not the truth: off by about the sensors' noise, not more
     dpos = [np.linalg.norm(np.subtract(states[k]["eta"][:3], truth[k]["eta"][:3])) for k in truth]
     assert 0 < np.median(dpos) < 0.02
@@ -403,7 +405,7 @@ def test_the_final_measurement_is_answered_when_the_end_of_the_run_comes_first()
 
     suite = fed_sensors("ideal")
     inbox, node, ended = Inbox(), Node(), threading.Event()
-    ekf = DisturbanceEKF(P, DT, 1, suite.suite)
+    ekf = make_estimator(P, DT, 1, suite.suite)
 
     def measurement(k, final):
         m = {"seq": k, "t": k * DT, "final": final, "tau_cmd": [0.0] * 6}

@@ -454,6 +454,13 @@ class StateMessage(Message):
         bound=FORCE_BOUND,
         required=False,
     )
+    agile_chance: float | None = spec(
+        "number",
+        "the chance of the estimator's agile force model against its calm one, 0..1 (absent "
+        "when the sensors let the two be one)",
+        bound=1.0,
+        required=False,
+    )
 
 
 #: the measured components of each sensor, their bounds (the measurement's bounds: the
