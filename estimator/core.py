@@ -273,25 +273,12 @@ class AdaptiveEKF:
         np.fill_diagonal(self._switch, stay)
 
     @property
-    def agility(self) -> tuple[float, float]:
-        """The calm model's (bandwidth, trend)."""
-        return self.models[0].agility
-
-    @property
     def agilities(self) -> list[tuple[float, float]]:
         return [m.agility for m in self.models]
 
     @property
     def started(self) -> bool:
         return self.models[0].started
-
-    @property
-    def s(self) -> np.ndarray:
-        return self._mixture()[0]
-
-    @property
-    def P(self) -> np.ndarray:
-        return self._mixture()[1]
 
     def start(self, readings: dict, prior_x) -> None:
         for m in self.models:
