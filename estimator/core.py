@@ -245,7 +245,8 @@ def choose_agility(params, dt: float, substeps: int, sensors) -> tuple[float, fl
 
 
 #: the chance per step that the force's agility changes from one model to the other (the
-#: interacting multiple-model filter's switching: 0.05 at 10 Hz, a regime lasts ~2 s)
+#: interacting multiple-model filter's switching: at 10 Hz a regime lasts ~50 s; 0.05,
+#: 0.01 and 0.005 let the agile model's noise in at rest more often)
 SWITCH_PER_STEP = 0.002
 
 
@@ -275,6 +276,11 @@ class AdaptiveEKF:
     @property
     def agilities(self) -> list[tuple[float, float]]:
         return [m.agility for m in self.models]
+
+    @property
+    def agile_chance(self) -> float | None:
+        """The agile model's chance (None when there is one model)."""
+        return float(self.chance[-1]) if len(self.models) > 1 else None
 
     @property
     def started(self) -> bool:
@@ -314,7 +320,6 @@ class AdaptiveEKF:
                 for i in range(len(states))
             )
             # a model without a trend keeps none
-            s0 = s0.copy()
             s0[RATE] *= m._trend
             m.s, m.P = s0, 0.5 * (P0 + P0.T)
             m.P[RATE, :] *= m._trend[:, None]

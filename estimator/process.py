@@ -156,7 +156,7 @@ class Estimation:
             d_hat=e.d.tolist(),
             d_rate=e.d_rate.tolist(),
             sigma=e.sigma.tolist(),
-            agile_chance=float(self.ekf.chance[-1]) if len(self.ekf.models) > 1 else None,
+            agile_chance=self.ekf.agile_chance,
         )
         self.sent = self.node.send(self.node.keys.state, state)
         return self.sent

@@ -269,7 +269,7 @@ def test_the_sensors_decide_how_fast_the_force_estimate_follows():
     assert chosen["ideal"] < chosen["default"] < chosen["slow"], chosen
 
 
-def test_the_estimator_is_calm_at_rest_and_agile_under_a_changing_force(helix20):
+def test_the_estimator_is_calm_at_rest_and_agile_under_a_changing_force(helix20, monkeypatch):
     """Default sensors allow a calm force model, and the fastest one only at more noise:
     the estimator runs both as one multiple-model filter. At rest the calm one's chance
     wins, under the paper's periodic force the agile one's, and the robot (CMPC, nominal,
@@ -283,17 +283,18 @@ def test_the_estimator_is_calm_at_rest_and_agile_under_a_changing_force(helix20)
     rms, agile_chance = {}, {}
     for dist in ("none", "paper"):
         for model in ("adaptive", "calm", "agile"):
-            est = ec.make_estimator
-            if model != "adaptive":
-                fixed = [calm if model == "calm" else ec.AGILITY[0]]
-                ec.make_estimator = lambda p, dt, n, s, a=fixed: ec.AdaptiveEKF(p, dt, n, s, a)
-            try:
+            with monkeypatch.context() as m:
+                if model != "adaptive":  # that model alone
+                    fixed = [calm if model == "calm" else ec.AGILITY[0]]
+                    m.setattr(
+                        ec,
+                        "make_estimator",
+                        lambda p, dt, n, s, a=fixed: ec.AdaptiveEKF(p, dt, n, s, a),
+                    )
                 r = run_loop(
                     "cmpc", P, MPCSettings(), helix20, disturbance=dist,
                     sensors=load("default", 0), estimator=True,
                 )  # fmt: skip
-            finally:
-                ec.make_estimator = est
             late = r.t >= 10
             e = np.linalg.norm(r.x[:, :3] - helix20.eta_ref[: len(r.x), :3], axis=1)
             rms[dist, model] = float(np.sqrt(np.mean(e[late] ** 2)))

@@ -55,21 +55,20 @@ class Node:
     def wait_alive(self, roles, timeout: float, abort=lambda: False) -> set[str]:
         """Wait until every role in ``roles`` has declared its token; return the missing."""
         roles = set(roles)
-        deadline = time.monotonic() + timeout
-        with self._alive_cv:
-            while not roles <= self._alive and time.monotonic() < deadline and not abort():
-                self._alive_cv.wait(0.1)
-            return roles - self._alive
+        self._wait_alive_set(lambda alive: roles <= alive, timeout, abort)
+        return roles - self.alive()
 
     def wait_left(self, staying, timeout: float, abort=lambda: False) -> set[str]:
         """Wait until no role but those in ``staying`` holds a token; return the rest."""
+        staying = set(staying)
+        self._wait_alive_set(lambda alive: alive <= staying, timeout, abort)
+        return self.alive() - staying
+
+    def _wait_alive_set(self, done, timeout: float, abort) -> None:
         deadline = time.monotonic() + timeout
         with self._alive_cv:
-            while time.monotonic() < deadline and not abort():
-                if self._alive <= set(staying):
-                    break
+            while not done(self._alive) and time.monotonic() < deadline and not abort():
                 self._alive_cv.wait(0.1)
-            return self._alive - set(staying)
 
     def declare_ready(self) -> None:
         """Declare this process's liveliness token: it is ready to take part in the run.
