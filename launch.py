@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""Start a whole run: the plant, the scheme's controllers and the recorder, each a process.
+"""Start a whole run: planner, plant, the scheme's controllers and recorder, each a process.
 
     python launch.py                      # DMPC on the paper's helix, 40 s, lockstep clock
     python launch.py --reference path.csv --duration 60 --out runs/mine
     python launch.py study --out DIR      # the paper's experiments and their report
     python launch.py report RUN ... --out DIR
+    python launch.py goto --connect ENDPOINT path.csv   # a new path for a running run
 
 Every setting is declared once, in ``common.config.RunConfig``; the run itself is
 ``supervisor.run``.
@@ -26,11 +27,12 @@ from supervisor.run import LaunchConfig, run
 def build_parser() -> Parser:
     ap = Parser(
         prog="launch.py",
-        description="Run the transformer inspection robot under distributed MPC: plant, "
-        "five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
+        description="Run the transformer inspection robot under distributed MPC: planner, "
+        "plant, five subsystem agents and an MCAP recorder, as OS processes over Zenoh.",
         epilog="Also: 'python launch.py study --out DIR' runs the paper's experiments and "
         "writes the report; 'python launch.py report RUN.mcap ... --out DIR' draws the "
-        "paper's figures from recordings.",
+        "paper's figures from recordings; 'python launch.py goto --connect ENDPOINT "
+        "FILE.csv' gives a running run a new path.",
     )
     config.add_arguments(ap)
     add_zenoh_args(ap, mode_default="router")
@@ -49,5 +51,9 @@ if __name__ == "__main__":
         run_entry_point("launch.py study", commands.study_parser(), commands.study)
     elif sys.argv[1:2] == ["report"]:
         run_entry_point("launch.py report", commands.report_parser(), commands.report)
+    elif sys.argv[1:2] == ["goto"]:
+        from planner import goto
+
+        run_entry_point("launch.py goto", goto.goto_parser(), goto.goto)
     else:
         run_entry_point("launch.py", build_parser(), run, launch_config)

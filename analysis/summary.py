@@ -67,21 +67,21 @@ def _window_stats(t: np.ndarray, e: np.ndarray) -> dict:
     }
 
 
-def tracking_report(truths: list[dict], path: dict | None) -> dict:
+def tracking_report(truths: list[dict], targets: dict | None) -> dict:
     """``tracking`` of summary.json, from the ground truth: the true position's error
-    against the user's path (``path``) and against the controllers' target (``target``,
-    the path message's target points), each over every window (``_window_stats``), and the
-    target's own deviation from the path (``target_vs_path``)."""
+    against the user's path (``path``) and against the controllers' target (``target``:
+    ``targets``, seq -> the target's position at that step), each over every window
+    (``_window_stats``), and the target's own deviation from the path (``target_vs_path``)."""
     if not truths:
         return {}
     t = np.array([d["t"] for d in truths])
     pos = np.array([d["eta"][:3] for d in truths])
     ref = np.array([d["eta_ref"][:3] for d in truths])
     out = {"path": _window_stats(t, np.linalg.norm(pos - ref, axis=1))}
-    target = np.asarray((path or {}).get("target_points") or [], dtype=float)
-    seqs = np.array([d["seq"] for d in truths])
-    if target.ndim == 2 and target.shape[1] == 3 and len(target) > seqs.max():
-        tgt = target[seqs]
+    have = np.array([d["seq"] in (targets or {}) for d in truths])
+    if have.any():  # every step but the last (after it, no target is sent)
+        tgt = np.array([targets[d["seq"]] for d in truths if d["seq"] in targets], dtype=float)
+        pos, ref, t = pos[have], ref[have], t[have]
         out["target"] = _window_stats(t, np.linalg.norm(pos - tgt, axis=1))
         out["target_vs_path"] = _window_stats(t, np.linalg.norm(tgt - ref, axis=1))
     return out
@@ -157,9 +157,11 @@ def hop_latencies(states, plans, thrusts) -> dict:
 
 def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
     """Sort records into states, truths, thrusts, events and plans (the first copy of each
-    step's state, truth, thrust or plan only), the solve times by controller and the path
-    (the first one)."""
+    step's state, truth, thrust or plan only), the solve times by controller and the
+    target's position at each step (seq -> [x, y, z]: from each step's ``reference``; from
+    the ``path`` message's target points in a recording that has no reference)."""
     states, truths, thrusts, events, plans, paths = [], [], [], [], [], []
+    targets = {}
     solve = defaultdict(list)
     seen = set()
     for topic, _log_ns, _pub_ns, msg in records:
@@ -182,16 +184,20 @@ def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
         elif kind == "plan":
             plans.append(msg)
             solve[msg.get("controller", parse_key(topic)[1])].append(msg.get("solve_ms"))
-        elif kind == "path":
+        elif kind == "path" and parse_key(topic)[1] is None:  # not a path/request
             paths.append(msg)
-    return states, truths, thrusts, events, plans, solve, paths[:1]
+        elif kind == "reference" and msg.get("x_ref"):
+            targets.setdefault(msg.get("seq"), msg["x_ref"][0][:3])
+    if not targets and paths:
+        targets = dict(enumerate(paths[0].get("target_points") or []))
+    return states, truths, thrusts, events, plans, solve, targets
 
 
 def summarise(records, controller: str, mcap_path: str, extra: dict | None = None) -> dict:
     """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
     copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
     on the bus) the first recorded counts, as the receivers take the first."""
-    states, truths, thrusts, events, plans, solve, path = _by_kind(records)
+    states, truths, thrusts, events, plans, solve, targets = _by_kind(records)
     states.sort(key=lambda s: s["seq"])
     truths.sort(key=lambda s: s["seq"])
     latency = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
@@ -204,7 +210,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "steps": len(thrusts),
         # the tracking errors from the ground truth (recordings from before it: the state)
         **tracking_errors(truths or states),
-        "tracking": tracking_report(truths, path[0] if path else None),
+        "tracking": tracking_report(truths, targets),
         "estimation": estimation_report(states, truths),
         "solve_ms": {name: percentiles(v) for name, v in sorted(solve.items())},
         "step_latency_ms": percentiles(latency),
@@ -215,11 +221,31 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "rejected_messages": rejected,
         "errors": [e["text"] for e in events if e.get("level") == "error"],
         **fault_fields(events, thrusts, plans),
+        "planner": planner_report(events),
         "mcap": mcap_path,
     }
     if extra:
         out.update(extra)
     return out
+
+
+def planner_report(events) -> dict:
+    """``planner`` of summary.json, from the planner's events: ``failed_windows`` (windows
+    replaced by their best continuation), ``replans`` (windows planned from the robot's
+    state), ``path_requests`` (accepted and rejected), ``path_infeasible`` (the run's path
+    asks for more force than the thrusters give: the ratio, else None)."""
+    mine = [e for e in events if e.get("source") == "planner"]
+
+    def count(kind):
+        return sum(1 for e in mine if e.get("kind") == kind)
+
+    infeasible = [e for e in mine if e.get("kind") == "path_infeasible"]
+    return {
+        "failed_windows": count("window_failed"),
+        "replans": count("replan"),
+        "path_requests": {"accepted": count("path_accepted"), "rejected": count("path_rejected")},
+        "path_infeasible": (infeasible[0].get("data") or {}).get("ratio") if infeasible else None,
+    }
 
 
 def fault_fields(events, thrusts, plans) -> dict:

@@ -24,7 +24,7 @@ from common.control import registry
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 #: the subsystem whose solve is the speed reference (heave: the second input, Z)
 REFERENCE_SUBSYSTEM = registry.SUBSYSTEM_NAMES[1]
-ROLES = ("plant", *registry.NAMES, "recorder")
+ROLES = ("plant", "planner", *registry.NAMES, "recorder")
 
 
 # -- how fast this machine is today ---------------------------------------------------------

@@ -16,12 +16,14 @@ import time
 
 import numpy as np
 
+from common.bus.intake import Intake
 from common.bus.messages import (
+    EVENT,
     MEASUREMENT,
     REFERENCE,
     STATE,
+    TARGET,
     MeasurementMessage,
-    PathMessage,
     ReferenceMessage,
     StateMessage,
     ThrustMessage,
@@ -32,13 +34,12 @@ from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.plant_params import load_plant_params
 from common.model.sensors import fed_sensors
-from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
-from common.reference.path import load_path
-from common.reference.run import build_run_reference, default_cache_dir
+from common.process.lifecycle import ProcessConfig, node_process, process_parser
 
 from .book import PlanBook
 from .clock import LockstepClock, RealtimeClock
 from .core import Coverage, PlantError, PlantSimulator
+from .targets import TargetBook
 
 
 def build_parser():
@@ -59,22 +60,16 @@ def build_parser():
 
 
 def run(config: ProcessConfig) -> int:
-    """Build the reference, wait for the run's processes, step the clock to the end."""
+    """Wait for the run's processes and the planner's first window, step the clock to the
+    end."""
     cfg = config.run
     params = RobotParams()
-    path = load_path(cfg.reference)
-    t0 = time.perf_counter()
-    cache = cfg.cache_dir or str(default_cache_dir())
-    ref = build_run_reference(
-        params, path, INITIAL_STATE, DT, cfg.duration, cfg.horizon, cfg.target, cache
-    )
-    took = time.perf_counter() - t0
-    log("plant", f"reference '{path.name}' ({cfg.target}) ready in {took:.1f} s, {ref.steps} steps")
     true = load_plant_params(cfg.plant_params)  # the robot simulated; the controllers' is params
     sim = PlantSimulator(
         true.robot, INITIAL_STATE, DT, cfg.substeps, cfg.disturbance, true.time_constant
     )
     waits = set(cfg.controllers) | {r for r in config.args.wait_for.split(",") if r}
+    waits.add("planner")
     if cfg.estimating:
         waits.add("estimator")
     with node_process("plant", cfg.robot, config.zenoh, faults_from_args(config.args, "plant")) as (
@@ -83,11 +78,22 @@ def run(config: ProcessConfig) -> int:
     ):
         inbox = Inbox()
         book = PlanBook(inbox, cfg.controllers, cfg.horizon, params.tau_max, node)
+        targets = TargetBook(cfg.horizon)
+        intake = Intake(inbox, None, None)
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
+            node.subscribe(
+                node.keys.target, lambda sample: intake.receive(sample, TARGET, targets.add)
+            )
+            node.subscribe(
+                node.keys.event,
+                lambda sample: intake.receive(
+                    sample, EVENT, lambda m: on_planner_event(targets, m)
+                ),
+            )
             keys = node.keys
             outputs = (keys.truth, keys.state, keys.measurement, keys.reference, keys.thrust)
-            for key in (*outputs, keys.path):
+            for key in outputs:
                 node.publisher(key)
             node.declare_ready()
             missing = node.wait_alive(waits, cfg.startup_timeout, lambda: bool(stop))
@@ -97,22 +103,38 @@ def run(config: ProcessConfig) -> int:
                 text = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
                 node.event("error", text, "error")
                 return 1
-            return Stepper(cfg, node, inbox, book, sim, ref, stop, params).run()
+            steps = int(round(cfg.duration / DT))
+            return Stepper(cfg, node, inbox, book, sim, targets, steps, stop, params).run()
         finally:
             book.close()  # the final rejection counts, before the session closes
             inbox.close()
 
 
-#: a target further than this from the user's path somewhere is a warning, m
-TARGET_DEVIATION_M = 0.01
+def on_planner_event(targets: TargetBook, msg: dict) -> None:
+    """The planner's ``target_pending``: a window it is planning from a step on."""
+    data = msg.get("data")
+    if msg["source"] != "planner" or msg["kind"] != "target_pending" or not isinstance(data, dict):
+        return
+    window, start = data.get("window"), data.get("from_step")
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (window, start)):
+        return
+    if start == -1 and 0 <= window < 10**9:  # withdrawn: it will not come
+        targets.withdraw(window)
+    elif 0 <= window < 10**9 and 0 <= start < 10**9:
+        targets.announce(window, start)
 
 
 class Stepper:
     """The run's steps, from the path to the finished event."""
 
-    def __init__(self, cfg, node, inbox, book: PlanBook, sim: PlantSimulator, ref, stop, params):
+    def __init__(
+        self, cfg, node, inbox, book: PlanBook, sim: PlantSimulator, targets: TargetBook,
+        steps: int, stop, params,
+    ):  # fmt: skip
         self.cfg, self.node, self.inbox, self.book = cfg, node, inbox, book
-        self.sim, self.ref, self.stop, self.keys = sim, ref, stop, node.keys
+        self.sim, self.targets, self.steps = sim, targets, steps
+        self.stop, self.keys = stop, node.keys
+        self.target_late = False
         if cfg.clock == "realtime":
             self.clock = RealtimeClock(inbox, stop, cfg.plan_timeout, cfg.deadline)
         else:
@@ -134,12 +156,25 @@ class Stepper:
         self.late: set[str] = set()  # controllers in a run of deadline misses
 
     def run(self) -> int:
-        K = self.ref.steps
+        K = self.steps
+        if not self.wait_target(0, self.cfg.startup_timeout):
+            return self.stopped(0) if self.stop else self.no_target(0)
         self.announce()
         for k in range(K + 1):
             self.clock.tick(k, self.node)
             if self.stop:
                 return self.stopped(k)
+            if not self.wait_target(k, 0.0 if self.clock.timed(k) else self.cfg.plan_timeout):
+                if self.stop:
+                    return self.stopped(k)
+                if self.targets.covers(k):  # an announced window that never came
+                    self.targets.forget_pending()
+                    text = f"a window the planner announced did not come by step {k}"
+                    self.node.event("target_late", text, "warning", k, k * DT)
+                elif not self.clock.timed(k):
+                    return self.no_target(k)
+                else:
+                    self.late_target(k)
             if k == K:
                 self.publish_inputs(k, final=True)
                 break
@@ -162,24 +197,42 @@ class Stepper:
         self.node.event("finished", text, seq=K, t=K * DT, data=data)
         return 0
 
+    def wait_target(self, k: int, timeout: float) -> bool:
+        """Wait (at most ``timeout`` s) until the planner's windows cover step k's horizon
+        and, in lockstep, a window the planner announced from step k or before is here."""
+        t_end = time.monotonic() + timeout
+        here = self.targets.covers if self.clock.timed(k) else self.targets.ready
+        while not here(k):
+            left = t_end - time.monotonic()
+            if self.stop or left <= 0:
+                return False
+            self.targets.changed.wait(min(left, 0.1))
+            self.targets.changed.clear()
+        return True
+
+    def no_target(self, k: int) -> int:
+        text = f"no target from the planner for step {k} (its horizon) in time"
+        self.node.event("error", text, "error", k, k * DT)
+        return 1
+
+    def late_target(self, k: int) -> None:
+        """Realtime: the planner is behind; the horizon holds its last sample (once said)."""
+        if self.target_late:
+            return
+        self.target_late = True
+        text = f"the planner's target does not reach step {k}'s horizon: its last sample held"
+        self.node.event("target_late", text, "warning", k, k * DT)
+
     def announce(self) -> None:
-        """The whole path (for display), then the started event."""
-        ref, K, cfg = self.ref, self.ref.steps, self.cfg
-        path = PathMessage(
-            seq=0,
-            t=0.0,
-            points=ref.eta_ref[: K + 1, :3].tolist(),
-            target_points=ref.x_target[: K + 1, :3].tolist(),
-            dt=DT,
-        )
-        self.node.send(self.keys.path, path)
+        """The started event."""
+        K, cfg = self.steps, self.cfg
         names = self.book.controllers
         data = {
             "steps": K,
             "clock": cfg.clock,
             "disturbance": cfg.disturbance,
             "horizon": cfg.horizon,
-            "target": ref.target,
+            "target": cfg.target,
             "reference": cfg.reference,
             "controllers": names,
             "plant_params": cfg.plant_params,
@@ -190,28 +243,6 @@ class Stepper:
         }
         text = f"{K} steps of {DT:g} s, {cfg.clock} clock, controllers {','.join(names)}"
         self.node.event("started", text, data=data)
-        self.warn_target_deviation()
-
-    def warn_target_deviation(self) -> None:
-        """A ``target_deviation`` warning when the controllers' target leaves the user's
-        path by more than ``TARGET_DEVIATION_M`` anywhere: tracking the target is then not
-        tracking the path (the summary's ``tracking.target_vs_path`` has the figures)."""
-        ref, K = self.ref, self.ref.steps
-        dev = np.linalg.norm(ref.x_target[: K + 1, :3] - ref.eta_ref[: K + 1, :3], axis=1)
-        off = np.flatnonzero(dev > TARGET_DEVIATION_M)
-        if off.size == 0:
-            return
-        data = {
-            "max_m": float(dev.max()),
-            "t_from": float(off[0] * DT),
-            "t_to": float(off[-1] * DT),
-        }
-        text = (
-            f"the controllers' target leaves the path by up to {100 * dev.max():.2f} cm "
-            f"(beyond {100 * TARGET_DEVIATION_M:g} cm from t = {data['t_from']:.1f} to "
-            f"{data['t_to']:.1f} s)"
-        )
-        self.node.event("target_deviation", text, "warning", data=data)
 
     def stopped(self, k: int) -> int:
         self.node.event("stopped", f"stopped by signal at step {k}", "warning", k, k * DT)
@@ -220,16 +251,15 @@ class Stepper:
     def publish_inputs(self, k: int, final: bool = False) -> tuple[dict | None, dict]:
         """The reference window (not after the last step), the truth, and the state or the
         measurement of step k (the one sent of the two)."""
-        t, x, ref = k * DT, self.sim.x, self.ref
+        t, x = k * DT, self.sim.x
         window = None
+        xr, ur, eta_ref, nu_ref, target = self.targets.window(k)
         if not final:
-            xr, ur = ref.window(k)
-            msg = ReferenceMessage(
-                seq=k, t=t, target=ref.target, x_ref=xr.tolist(), u_ref=ur.tolist()
-            )
+            msg = ReferenceMessage(seq=k, t=t, target=target, x_ref=xr.tolist(), u_ref=ur.tolist())
             window = self.node.send(self.keys.reference, msg)
+            self.targets.forget_before(k)
         now = dict(seq=k, t=t, eta=x[:6].tolist(), nu=x[6:].tolist())
-        now.update(eta_ref=ref.eta_ref[k].tolist(), nu_ref=ref.nu_ref[k].tolist())
+        now.update(eta_ref=eta_ref.tolist(), nu_ref=nu_ref.tolist())
         w = np.asarray(self.sim.disturbance(t), dtype=float)
         self.node.send(self.keys.truth, TruthMessage(**now, disturbance=w.tolist()))
         if self.sensors is not None:  # the estimator's input

@@ -22,9 +22,9 @@ def connect_endpoint(listen: str) -> str:
 
 
 def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
-    """The recorder, the estimator (if any), the scheme's controllers and the plant, each
-    given the run's
-    settings (``common.config.child_argv``) and the router to connect to."""
+    """The recorder, the planner, the estimator (if any), the scheme's controllers and the
+    plant, each given the run's settings (``common.config.child_argv``) and the router to
+    connect to."""
     settings = child_argv(cfg)
     zen = ["--connect", connect, "--mode", "client"]
 
@@ -33,6 +33,9 @@ def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
 
     recorder = cmd("recorder", "recorder", "--out", str(mcap))
     specs = [ProcSpec("recorder", recorder, restartable=True, tier="record")]
+    # below the loop (a window of 0.4 s CPU is due every 10 s); not restarted: a new
+    # planner would start the target over from the run's start
+    specs.append(ProcSpec("planner", cmd("planner", "planner"), tier="record"))
     if cfg.estimating:  # restarted, it starts over from the next measurement
         specs.append(ProcSpec("estimator", cmd("estimator", "estimator"), restartable=True))
     for name in cfg.controllers:

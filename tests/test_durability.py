@@ -489,3 +489,40 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
         {"path": str(run.out / "run.mcap"), "finished": True, "messages": len(rec.entries)}
     ]
     assert s["recording_finished"] is True and s["recording_gaps"] == []
+
+
+def test_an_hour_long_mission_starts_as_fast_as_a_short_one_and_stops_on_ctrl_c(tmp_path):
+    """--duration 3600: the planner plans the target a window at a time, so the run starts
+    stepping in seconds (one optimisation of the whole hour took minutes); Ctrl-C after a
+    few windows writes the summary, the recording has the planner's windows in order, each
+    one's first state the previous one's, and nothing is left running."""
+    t0 = time.monotonic()
+    run = LaunchRun(tmp_path, "--duration", "3600")
+    try:
+        run.subscribe()
+        run.wait_states(1, timeout=120)
+        to_step0 = time.monotonic() - t0
+        run.wait_states(260)  # into the third window
+        run.popen.send_signal(signal.SIGINT)
+        code = run.popen.wait(STOP_WITHIN_S + 10)
+        assert wait_for(lambda: not run.left(), STOP_WITHIN_S + 5, 0.05), run.left()
+    finally:
+        run.close()
+    print(f"\n3600 s mission: step 0 after {to_step0:.1f} s")
+    # measured 4.5 s to ready on this 2-core machine (bench.mission); the whole-run
+    # optimisation took 38 s for 200 s and grew with the mission
+    assert to_step0 < 60, to_step0
+    assert code == 130 and "Traceback" not in run.stderr()
+    summary = json.loads((run.out / "summary.json").read_text())
+    assert summary["steps"] >= 250 and summary["rms_position_error_m"] < 0.001
+    rec = read_recording(str(run.out / "run.mcap"))
+    targets = [e.data for e in rec.by_topic()["dmpc/rov0/target"]]
+    first = {}
+    for w in targets:
+        first.setdefault(w["window"], w)
+    windows = [first[i] for i in sorted(first)]
+    assert [w["window"] for w in windows] == list(range(len(windows))) and len(windows) >= 3
+    assert [w["seq"] for w in windows] == [100 * i for i in range(len(windows))]
+    for prev, nxt in zip(windows, windows[1:], strict=False):
+        assert nxt["x"][0] == prev["x"][nxt["seq"] - prev["seq"]]
+        assert prev["reason"] in ("start", "ahead") and prev["status"] == "Solve_Succeeded"

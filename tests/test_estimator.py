@@ -185,7 +185,7 @@ def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_t
     assert 0 < np.median(dpos) < 0.02
     events = by["event"]
     ready = {e["source"]: e["data"]["subscriptions"] for e in events if e["kind"] == "ready"}
-    assert set(ready) == {"plant", "recorder", "estimator", *SUBSYSTEM_NAMES}
+    assert set(ready) == {"plant", "recorder", "estimator", "planner", *SUBSYSTEM_NAMES}
     keys = Keys()
     for k in (keys.truth, keys.thrust):
         readers = {

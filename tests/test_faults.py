@@ -392,3 +392,62 @@ def test_a_late_peer_is_waited_for_again_soon_then_every_few_seconds():
         b - a <= READMIT_EVERY for a, b in zip(due, due[1:], strict=False)
     )
     assert len(due) == 14 and not readmission_due(0) and not readmission_due(3)
+
+
+AGENTS = ("surge", "heave", "roll", "pitch", "yaw")
+
+
+def stop_every_agent_for_2s(run) -> None:
+    assert run.ready(), run.stderr()[-2000:]
+    time.sleep(12.0)
+    pids = [agent_pid(run.port, name) for name in AGENTS]
+    assert all(pids)
+    run.stopped_at = time.monotonic()
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    time.sleep(2.0)
+    for pid in pids:
+        os.kill(pid, signal.SIGCONT)
+
+
+scenario(
+    "outage",
+    ["--duration", "40", "--clock", "realtime"],
+    stop_every_agent_for_2s,
+    users=("test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot",),
+    exclusive=True,
+)
+
+
+def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(background):
+    """Realtime, every agent SIGSTOPped for 2 s and continued: the plant's safe hold holds
+    the robot while the old target runs on; the planner sees the robot far from it and
+    plans the target from the robot's state, so the controllers do not chase a point
+    half a metre away; tracking is back within 2 cm of the path within 10 s."""
+    run = background["outage"].result()
+    assert run.returncode == 0, run.stderr()[-3000:]
+    msgs = read_run(run.out).messages(valid_only=True)
+    thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda x: x["seq"])
+    held = [th["seq"] for th in thrusts if th.get("fallback")]
+    assert held, "the safe hold never took over"
+    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    replans = [e for e in events if e["kind"] == "replan"]
+    assert replans and replans[0]["seq"] >= held[0] - 10, (replans[:2], held[:2])
+    truth = {m.data["seq"]: m.data for m in msgs if m.topic.endswith("/truth")}
+    targets = [m.data for m in msgs if m.topic.endswith("/target")]
+    replanned = [w for w in targets if w["reason"] == "replan"]
+    assert replanned
+    for w in replanned:  # each starts at the robot (its state one step before), not the target
+        robot = np.asarray(truth[w["seq"] - 1]["eta"][:3])
+        assert np.linalg.norm(np.asarray(w["x"][0][:3]) - robot) < 0.05
+    back = held[-1] * DT  # the agents plan again
+    t = np.array([truth[k]["t"] for k in sorted(truth)])
+    e = np.array([np.linalg.norm(np.subtract(truth[k]["eta"][:3], truth[k]["eta_ref"][:3]))
+                  for k in sorted(truth)])  # fmt: skip
+    gap = e[(t >= held[0] * DT) & (t <= back)].max()
+    after = t >= back + 10.0
+    print(f"\noutage: safe hold {len(held)} steps, robot up to {100 * gap:.1f} cm off the path; "
+          f"{len(replans)} replans; max {100 * e[after].max():.2f} cm 10 s after")  # fmt: skip
+    assert gap > 0.1  # the outage took it off (else this tests nothing)
+    assert load_summary(run.out)["planner"]["replans"] == len(replans)
+    assert after.sum() >= 50 and e[after].max() < 0.02

@@ -155,6 +155,33 @@ def path() -> dict:
     }
 
 
+def target(k: int) -> dict:
+    return {
+        "seq": k,
+        "t": k * DT,
+        "stamp_ns": STAMP,
+        "window": 1,
+        "reason": "ahead",
+        "status": "Solve_Succeeded",
+        "target": "feasible",
+        "kept": 2,
+        "x": [[0.5] + [0.0] * 11] * 3,
+        "u": [[0.0] * 5] * 2,
+        "eta_ref": [[0.5] + [0.0] * 5] * 3,
+        "nu_ref": [[0.0] * 6] * 3,
+        "solve_ms": 400.0,
+    }
+
+
+def path_request() -> dict:
+    return {
+        "seq": 1,
+        "t": 0.0,
+        "stamp_ns": STAMP,
+        "points": [[0.0, 0.5, 0, 0], [0.1, 0.5, 0.01, 0], [0.2, 0.5, 0.02, 0], [0.3, 0.5, 0.03, 0]],
+    }
+
+
 VALID = {
     "state": state(3),
     "reference": reference(3),
@@ -162,6 +189,8 @@ VALID = {
     "thrust": thrust(3),
     "event": event(),
     "path": path(),
+    "target": target(3),
+    "path_request": path_request(),
 }
 KEY_OF = {
     "state": KEYS.state,
@@ -172,6 +201,8 @@ KEY_OF = {
     "thrust": KEYS.thrust,
     "event": KEYS.event,
     "path": KEYS.path,
+    "target": KEYS.target,
+    "path_request": KEYS.path_request,
 }
 
 json_values = st.recursive(
@@ -982,7 +1013,9 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     context = {M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE}
     content = lambda p: sum(n for r, n in p["by_reason"].items() if r not in context)  # noqa: E731
     plan_keys = [k for k in invalid if k.startswith(KEYS.root + "/plan/")]
-    assert content(procs["plant"]) == sum(invalid[k] for k in plan_keys)
+    # the plant reads plans, the planner's windows and its events (target_pending)
+    plant_keys = plan_keys + [k for k in (KEYS.event, KEYS.target) if k in invalid]
+    assert content(procs["plant"]) == sum(invalid[k] for k in plant_keys)
     assert procs["plant"]["total"] - content(procs["plant"]) >= sum(
         copies.get(k, 0) for k in plan_keys
     )

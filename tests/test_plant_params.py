@@ -132,7 +132,7 @@ def test_a_heavier_robot_than_the_model_is_what_the_plant_simulates(tmp_path):
         truth[k]["eta"] == state[k]["eta"] and truth[k]["nu"] == state[k]["nu"] for k in truth
     )
     ready = {e["source"]: e["data"]["subscriptions"] for e in events if e["kind"] == "ready"}
-    assert set(ready) == {"plant", "recorder", *SUBSYSTEM_NAMES}
+    assert set(ready) == {"plant", "recorder", "planner", *SUBSYSTEM_NAMES}
     key = zenoh.KeyExpr(Keys().truth)
     readers = {
         r for r, subs in ready.items() if any(zenoh.KeyExpr(k).intersects(key) for k in subs)

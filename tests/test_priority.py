@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from e2e import launch_cmd, load_summary, processes_of_run, wait_for, wait_no_processes
@@ -67,6 +68,16 @@ def test_thread_nice_values_are_read_from_proc():
     assert priority.nice_of_threads(2**22 + 12345) == []
 
 
+def zenoh_watchdog(pid: int, tid: int) -> bool:
+    """Whether thread ``tid`` is one of Zenoh's shared-memory watchdogs ("Watchdog
+    Confirmator", "Watchdog Validator"), which Zenoh starts itself, lazily, at the first
+    large payload, under SCHED_FIFO 1: in no tier of the run, and too small to matter."""
+    try:
+        return Path(f"/proc/{pid}/task/{tid}/comm").read_text().startswith("Watchdog")
+    except OSError:
+        return False
+
+
 def roles_of_run(port: int) -> dict[str, int]:
     """role -> pid of the processes of the run on ``port`` (launch.py included)."""
     out = {}
@@ -121,8 +132,9 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
             "yaw",
         }, roles
         for role, pid in roles.items():
-            nices = set(priority.nice_of_threads(pid))
-            policies = {os.sched_getscheduler(t) for t in priority.threads_of(pid)}
+            ours = [t for t in priority.threads_of(pid) if not zenoh_watchdog(pid, t)]
+            nices = set(priority.nice_of_threads(pid, ours))
+            policies = {os.sched_getscheduler(t) for t in ours}
             if role == "recorder":
                 assert nices == {priority.RECORD_NICE} and policies == {os.SCHED_OTHER}, (
                     role,
@@ -131,9 +143,7 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
                 )
             elif rt:
                 assert policies == {os.SCHED_FIFO}, (role, policies)
-                assert {os.sched_getparam(t).sched_priority for t in priority.threads_of(pid)} == {
-                    rt
-                }
+                assert {os.sched_getparam(t).sched_priority for t in ours} == {rt}
             else:
                 assert nices == {priority.CONTROL_NICE} and policies == {os.SCHED_OTHER}, (
                     role,

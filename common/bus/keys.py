@@ -8,7 +8,7 @@ from common.control.registry import NAMES as CONTROLLERS
 
 PREFIX = "dmpc"
 
-ROLES = ("plant", "recorder", "estimator") + CONTROLLERS
+ROLES = ("plant", "recorder", "estimator", "planner") + CONTROLLERS
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
@@ -35,7 +35,12 @@ class Keys:
         #: reads it; the summaries' tracking errors are computed from it)
         self.truth = f"{self.root}/truth"
         self.reference = f"{self.root}/reference"  #: plant -> controllers, target over the horizon
-        self.path = f"{self.root}/path"  #: plant -> all, once: the whole reference path
+        #: planner -> all, with each window: the user's path and the target over it
+        self.path = f"{self.root}/path"
+        #: planner -> plant: the target, a window of it ahead of the plant at a time
+        self.target = f"{self.root}/target"
+        #: anyone (``launch.py goto``) -> planner: a new path for the rest of the run
+        self.path_request = f"{self.root}/path/request"
         self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step
         self.event = f"{self.root}/event"  #: anyone -> all: lifecycle, warnings, errors
         self.plan_any = f"{self.root}/plan/*"

@@ -50,6 +50,7 @@ DUPLICATE = "duplicate"  #: a second message for a slot already filled (the firs
 RATE_LIMITED = (
     "rate_limited"  #: beyond its publisher's budget: dropped undecoded (common.bus.admission)
 )
+BAD_PATH = "bad_path"  #: a path request the planner cannot follow (too few samples, ...)
 REASONS = (
     OVERSIZE,
     JSON,
@@ -65,6 +66,7 @@ REASONS = (
     FUTURE_SEQ,
     DUPLICATE,
     RATE_LIMITED,
+    BAD_PATH,
 )
 
 #: largest payload of a plan or a reference, bytes: the largest legitimate ones, at the
@@ -654,6 +656,69 @@ class PathMessage(Message):
     dt: float = spec("number", "sampling period, s", bound=3600.0)
 
 
+@dataclass(frozen=True, kw_only=True)
+class TargetMessage(Message):
+    """A window of the controllers' target from the planner, from step ``seq`` on: the
+    plant takes each step's horizon of it (the newest window covering a step wins) and
+    publishes it as ``reference``. Its first ``kept`` samples are final; the rest, as far
+    as the horizon looks, is overtaken by the next window."""
+
+    window: int = spec("int", "the window's number in the run (0, 1, ...)", bound=(0, MAX_SEQ))
+    reason: str = spec(
+        "string",
+        "why it was planned: start, ahead (continuing the target), replan (from the "
+        "robot's state, far from the target) or path (a new path requested)",
+    )
+    status: str = spec(
+        "string", "the optimisation's status, or fallback(...) for the best continuation"
+    )
+    target: str = spec("string", "'feasible' (trajectory optimisation) or 'kinematic'")
+    kept: int = spec("int", "samples of it that are final", bound=(1, 10000))
+    x: list = spec("matrix", "target states from step seq, rows of 12", cols=12, bound=STATE_BOUND)
+    u: list = spec(
+        "matrix", "target actuated forces [X, Z, K, M, N], rows of 5", cols=5, bound=FORCE_BOUND
+    )
+    eta_ref: list = spec(
+        "matrix", "the user's reference pose on the same steps", cols=6, bound=STATE_BOUND[:6]
+    )
+    nu_ref: list = spec(
+        "matrix", "the user's reference velocity on the same steps", cols=6, bound=STATE_BOUND[6:]
+    )
+    solve_ms: float = spec("number", "wall time of its optimisation, ms")
+
+
+#: bounds of a requested path's rows: t (s, within a year) and x, y, z
+PATH_POINT_BOUND = (3.2e7,) + STATE_BOUND[:3]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathRequestMessage(Message):
+    """A new path for the rest of the run (``seq``: the request's number, the sender's
+    own; ``t``: 0), either ``points`` or ``waypoints`` with a ``speed``. The planner joins
+    it from the current target and answers with a ``path_accepted`` or ``path_rejected``
+    event carrying the request's number (and a reason code when rejected)."""
+
+    points: list | None = spec(
+        "matrix",
+        "the path's samples [t, x, y, z]: t (s) from 0 at the request's receipt, strictly "
+        "increasing, at least 10 Hz; x, y, z (m, NED)",
+        cols=4,
+        bound=PATH_POINT_BOUND,
+        required=False,
+    )
+    waypoints: list | None = spec(
+        "matrix",
+        "waypoints [x, y, z] (m, NED), flown in straight legs from the target's position",
+        cols=3,
+        bound=STATE_BOUND[:3],
+        required=False,
+    )
+    speed: float | None = spec(
+        "number", "the speed along the waypoints, m/s (with waypoints)", bound=10.0, required=False
+    )
+    name: str | None = spec("string", "a name for the path (shown in events)", required=False)
+
+
 STATE = MessageType(StateMessage, "state", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 TRUTH = MessageType(TruthMessage, "truth", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
@@ -664,7 +729,12 @@ MEASUREMENT = MessageType(
 )
 EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
 PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
-TYPES = {m.name: m for m in (STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH)}
+TARGET = MessageType(TargetMessage, "target", stepped=True)
+PATH_REQUEST = MessageType(PathRequestMessage, "path_request", max_bytes=MAX_PATH_PAYLOAD_BYTES)
+TYPES = {
+    m.name: m
+    for m in (STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, PATH_REQUEST)
+}
 
 
 def type_for_key(key: str) -> MessageType | None:
@@ -672,6 +742,8 @@ def type_for_key(key: str) -> MessageType | None:
     kind, name = parse_key(key)
     if kind == "plan":
         return PLAN if name else None
+    if kind == "path" and name == "request":
+        return PATH_REQUEST
     return TYPES.get(kind) if name is None else None
 
 

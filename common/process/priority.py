@@ -15,7 +15,8 @@ warmup     a controller or the plant from its start until nice ``WARMUP_NICE`` (
            build): a restart does not starve the running
            loop; it is promoted to control as it declares
            its liveliness token
-record     the recorder                                   nice ``RECORD_NICE`` (0)
+record     the recorder, the planner (its windows are     nice ``RECORD_NICE`` (0)
+           due seconds ahead)
 background ``launch.py report``, anything that only reads nice ``BACKGROUND_NICE`` (10)
 ========== ============================================== ==========================
 
@@ -28,7 +29,11 @@ and the background go no lower than that, and the warm-up tier equals the contro
 (a process cannot be given back a priority it gave up): ``Tiers.permitted`` says which,
 and summary.json records it (``priorities``). Linux keeps a nice value per thread, so a
 tier is applied to every thread of a process (``apply``); threads started later inherit
-it from the thread that starts them.
+it from the thread that starts them. The exception: Zenoh's shared-memory watchdogs
+(threads "Watchdog Confirmator" and "Watchdog Validator"), which Zenoh starts lazily at
+the first large payload (a planner window) under SCHED_FIFO 1 of its own accord. They are
+left so: shared memory is what keeps a flood of large payloads cheap for the loop
+(measured: 8 deadline misses under ``bench.fuzz --heavy-rate 120`` with it, 116 without).
 """
 
 from __future__ import annotations
@@ -127,10 +132,11 @@ def apply(pid: int, tier: Tier) -> None:
             continue
 
 
-def nice_of_threads(pid: int) -> list[int]:
-    """The nice value of every thread of ``pid`` (from /proc; for tests and checks)."""
+def nice_of_threads(pid: int, tids=None) -> list[int]:
+    """The nice value of every thread of ``pid`` (or of its threads ``tids``; from /proc;
+    for tests and checks)."""
     out = []
-    for tid in threads_of(pid):
+    for tid in threads_of(pid) if tids is None else tids:
         try:
             stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
         except OSError:

@@ -63,15 +63,15 @@ class HelixPath(Path3D):
         return pos, vel, acc
 
 
-class CsvPath(Path3D):
-    """A path read from a CSV file with header ``t,x,y,z`` (s, m, NED), interpolated by a
-    C2 cubic spline. Sampling must be at least 10 Hz and times strictly increasing, from 0."""
+class SampledPath(Path3D):
+    """A path of samples ``t`` (s, strictly increasing from 0, at least 10 Hz) and ``xyz``
+    (m, NED), interpolated by a C2 cubic spline (``check_samples`` validates them)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, t, xyz, name: str = "samples"):
         from scipy.interpolate import CubicSpline
 
-        self.name = str(path)
-        t, xyz = read_path_csv(path)
+        self.name = name
+        t, xyz = np.asarray(t, dtype=float), np.asarray(xyz, dtype=float)
         self._spline = CubicSpline(t, xyz, axis=0, bc_type="not-a-knot")
         self.start_time = float(t[0])
         self.end_time = float(t[-1])
@@ -80,6 +80,47 @@ class CsvPath(Path3D):
         t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.start_time, self.end_time)
         s = self._spline
         return s(t), s(t, 1), s(t, 2)
+
+
+class CsvPath(SampledPath):
+    """A path read from a CSV file with header ``t,x,y,z`` (s, m, NED) (``read_path_csv``)."""
+
+    def __init__(self, path: str | Path):
+        super().__init__(*read_path_csv(path), name=str(path))
+
+
+def waypoint_path(start, waypoints, speed: float, name: str = "waypoints") -> SampledPath:
+    """Straight legs from ``start`` through ``waypoints`` (m, NED) at ``speed`` (m/s),
+    sampled at 10 Hz along their length, then splined (the corners rounded, a little)."""
+    pts = np.vstack([np.asarray(start, dtype=float)[None, :3], np.asarray(waypoints, float)])
+    legs = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s_knots = np.concatenate([[0.0], np.cumsum(legs)])
+    total = float(s_knots[-1])
+    if not speed > 0 or total <= 0:
+        raise PathError("waypoints: a positive speed and at least one waypoint away from the start")
+    n = max(4, int(math.ceil(total / speed * MIN_RATE_HZ)) + 1)
+    t = np.linspace(0.0, total / speed, n)
+    xyz = np.stack([np.interp(t * speed, s_knots, pts[:, i]) for i in range(3)], axis=1)
+    return SampledPath(t, xyz, name)
+
+
+def check_samples(t, xyz, where: str) -> None:
+    """Samples of a path: at least 4, times strictly increasing from 0, at least
+    ``MIN_RATE_HZ``, finite. Raises PathError with a one-line reason naming ``where``."""
+    t, xyz = np.asarray(t, dtype=float), np.asarray(xyz, dtype=float)
+    if len(t) < 4:
+        raise PathError(f"{where}: need at least 4 samples, got {len(t)}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(xyz))):
+        raise PathError(f"{where}: non-finite value")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        raise PathError(
+            f"{where}: time is not strictly increasing (sample {int(np.argmax(dt <= 0)) + 2})"
+        )
+    if abs(t[0]) > 1e-9:
+        raise PathError(f"{where}: time must start at 0, starts at {t[0]:g} s")
+    if dt.max() > 1.0 / MIN_RATE_HZ + 1e-9:
+        raise PathError(f"{where}: sampled below {MIN_RATE_HZ:g} Hz (largest step {dt.max():g} s)")
 
 
 def read_path_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

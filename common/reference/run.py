@@ -53,8 +53,12 @@ def build_run_reference(
     target: str = "feasible",
     cache_dir: str | Path | None = None,
     feasible: FeasibleSettings = FeasibleSettings(),
+    windowed: bool = True,
 ) -> RunReference:
-    """Validate the path against the run and build the reference arrays."""
+    """Validate the path against the run and build the reference arrays. The feasible
+    target is planned window by window as the planner process does
+    (``common.reference.windows``); ``windowed=False``: one optimisation of the whole run
+    (``common.reference.feasible``, cached in ``cache_dir``), the windows' yardstick."""
     check_path(path, np.asarray(x0)[:3], duration)
     steps = int(round(duration / dt))
     n = steps + horizon
@@ -68,9 +72,13 @@ def build_run_reference(
             [actuated(inverse_dynamics(params, eta[k], nu[k], nu_dot[k])) for k in range(n)]
         )
         u_target = np.clip(u_target, -np.asarray(params.tau_max), np.asarray(params.tau_max))
-    elif target == "feasible":
+    elif target == "feasible" and not windowed:
         fr = solve_feasible_reference(params, path, x0, dt, n, feasible, cache_dir=cache_dir)
         x_target, u_target = fr.x, fr.u
+    elif target == "feasible":  # as the planner process plans it, window by window
+        from common.reference.windows import planned_target
+
+        x_target, u_target, *_ = planned_target(params, path, x0, dt, n, horizon, target)
     else:
         raise ValueError(f"unknown target {target!r}")
     return RunReference(t, eta, nu, x_target, u_target, steps, horizon, target)

@@ -1,0 +1,1 @@
+"""The online planner: the controllers' target, a window ahead of the plant at a time."""

@@ -1,0 +1,356 @@
+"""The planner process: the controllers' target, computed a window ahead of the plant.
+
+It subscribes to ``state`` (what the controllers use: it never reads the truth), to
+``event`` (the plant's ``fallback`` and ``recovered``: whether its safe hold has some
+controller's inputs; the run's end) and to ``path/request``, and publishes ``target``
+windows (``common.reference.windows``) and, with each, ``path`` (the user's path and the
+target over the window, for display).
+Before the plant steps it sends the first two windows, again every second until the
+first state comes (a window sent before the plant subscribed is not lost). Then, whenever
+the plant has entered the newest window's kept part, it plans the next one, so one window
+always lies ahead. When the state is further than ``REPLAN_M`` from the target and no
+controller is under the safe hold, the next window starts from the state (at most one
+every ``REPLAN_EVERY_S``; a replan that does not succeed leaves the target as it was).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from common.bus import messages as M
+from common.bus.intake import Intake, ends_run
+from common.bus.messages import EVENT, PATH_REQUEST, STATE, PathMessage, TargetMessage
+from common.bus.transport import Inbox, faults_from_args
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
+from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
+from common.reference.windows import Planner, Window, thrust_demand
+
+#: the state further than this from the target (position) starts a window from the state, m
+REPLAN_M = 0.10
+#: after a replan, the next one waits at least this long: the replanned target joins the
+#: path over the ramp (5 s) and the controllers close the gap meanwhile, s
+REPLAN_EVERY_S = 5.0
+#: a target further than this from the user's path somewhere is a warning, m
+TARGET_DEVIATION_M = 0.01
+
+
+def build_parser():
+    description = (
+        "The online planner: the controllers' target, a window of it ahead of the plant at a "
+        "time, re-planned from the robot's state when the robot is far from it. It takes the "
+        "run's settings as launch.py passes them."
+    )
+    return process_parser("planner", description, ["planner"])
+
+
+def run(config: ProcessConfig) -> int:
+    cfg = config.run
+    t0 = time.perf_counter()
+    planner = make_planner(cfg)
+    first = planner.first(INITIAL_STATE)
+    second = planner.ahead()
+    took = time.perf_counter() - t0
+    log(
+        "planner",
+        f"target '{cfg.reference}' ({cfg.target}): first windows ready in {took:.1f} s "
+        f"({planner.commit * DT:g} s kept of {planner.steps * DT:g} s solved each)",
+    )
+    demand = thrust_demand(RobotParams(), planner.segments[0].path, cfg.duration, DT)
+    if demand.worst > 1:
+        log("planner", f"warning: '{cfg.reference}': {demand.text()}")
+    inbox = Inbox()
+    faults = faults_from_args(config.args, "planner")
+    with node_process("planner", cfg.robot, config.zenoh, faults) as (node, stop):
+        stop.on_stop(inbox.close)
+        io = PlannerIO(inbox, node)
+        node.subscribe(node.keys.state, io.on_state)
+        node.subscribe(node.keys.event, io.on_event)
+        node.subscribe(node.keys.path_request, io.on_request)
+        for key in (node.keys.target, node.keys.path):
+            node.publisher(key)
+        node.declare_ready()
+        if demand.worst > 1:
+            data = {"ratio": demand.worst, "horizontal": demand.horizontal,
+                    "vertical": demand.vertical}  # fmt: skip
+            node.event("path_infeasible", demand.text(), "warning", data=data, stderr=False)
+        try:
+            Planning(node, io, planner, stop, cfg.target, [first, second]).run()
+            return 130 if stop else 0
+        finally:
+            io.intake.close()
+            inbox.close()
+
+
+def make_planner(cfg) -> Planner:
+    """The run's planner (feasible or kinematic windows of the run's path)."""
+    return Planner(RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target)
+
+
+#: path requests waiting at most; more are rejected as rate_limited
+MAX_PENDING_REQUESTS = 4
+
+
+class PlannerIO:
+    """The callbacks of the planner's subscriptions (Zenoh's threads): the newest state,
+    the path requests not yet taken."""
+
+    def __init__(self, inbox: Inbox, node):
+        self.inbox = inbox
+        self.newest: dict | None = None
+        self.requests: list[dict] = []
+        self.request_key = node.keys.path_request
+        self.arrivals: deque = deque(maxlen=50)  # (seq, monotonic s) of the newest states
+        #: the controllers whose inputs the plant's safe hold has (its fallback and
+        #: recovered events say so)
+        self.held: set[str] = set()
+        self.changed = threading.Event()
+        self.ended = threading.Event()
+        self._lock = threading.Lock()
+        self.intake = Intake(inbox, None, node, self._step)
+
+    def _step(self) -> tuple[int, float]:
+        k = self.newest["seq"] if self.newest else 0
+        return k, k * DT
+
+    def on_state(self, sample) -> None:
+        self.intake.receive(sample, STATE, self._file)
+
+    def _file(self, msg: dict) -> None:
+        with self._lock:
+            if self.newest is None or msg["seq"] > self.newest["seq"]:
+                self.newest = msg
+                self.arrivals.append((msg["seq"], time.monotonic()))
+        self.changed.set()
+
+    @property
+    def holding(self) -> bool:
+        with self._lock:
+            return bool(self.held)
+
+    def on_request(self, sample) -> None:
+        self.intake.receive(sample, PATH_REQUEST, self._file_request)
+
+    def _file_request(self, msg: dict) -> None:
+        with self._lock:
+            if len(self.requests) >= MAX_PENDING_REQUESTS:
+                self.inbox.reject(M.RATE_LIMITED, self.request_key)
+                return
+            self.requests.append(msg)
+        self.changed.set()
+
+    def take_requests(self) -> list[dict]:
+        with self._lock:
+            out, self.requests = self.requests, []
+            return out
+
+    def on_event(self, sample) -> None:
+        self.intake.receive(sample, EVENT, self._on_event)
+
+    def _on_event(self, msg: dict) -> None:
+        data = msg.get("data")
+        if msg["source"] == "plant" and msg["kind"] in ("fallback", "recovered"):
+            who = data.get("controller") if isinstance(data, dict) else None
+            if isinstance(who, str):
+                with self._lock:
+                    if msg["kind"] == "fallback" and len(self.held) < 16:
+                        self.held.add(who)
+                    else:
+                        self.held.discard(who)
+        if ends_run(msg):
+            self.ended.set()
+            self.changed.set()
+
+    def state(self) -> dict | None:
+        with self._lock:
+            return self.newest
+
+    def steps_per_s(self) -> float:
+        """How fast the plant steps (over the newest states; lockstep runs ahead of the
+        wall clock), steps/s; 1 / DT until it has stepped a while."""
+        with self._lock:
+            if len(self.arrivals) < 2:
+                return 1.0 / DT
+            (k0, t0), (k1, t1) = self.arrivals[0], self.arrivals[-1]
+        return (k1 - k0) / (t1 - t0) if t1 > t0 else 1.0 / DT
+
+
+class Planning:
+    """The planner's loop: windows ahead of the plant, and re-plans."""
+
+    def __init__(self, node, io: PlannerIO, planner: Planner, stop, target: str, first):
+        self.node, self.io, self.planner, self.stop = node, io, planner, stop
+        self.target = target
+        self.sent: list[Window] = []
+        self.deviating = False
+        self.last_replan = -(10**9)
+        for w in first:
+            self.send(w)
+
+    def run(self) -> None:
+        resend_at = time.monotonic() + 1.0
+        while not self.stop and not self.io.ended.is_set():
+            self.io.changed.wait(0.2)
+            self.io.changed.clear()
+            state = self.io.state()
+            if state is None:  # the plant has not stepped: the first windows again
+                if time.monotonic() >= resend_at:
+                    for w in self.sent[-2:]:
+                        self.send(w, again=True)
+                    resend_at = time.monotonic() + 1.0
+                continue
+            if state.get("final"):
+                return
+            k = state["seq"]
+            for req in self.io.take_requests():
+                self.request(self.join_step(k), req)
+            x = np.concatenate([state["eta"], state["nu"]])
+            if self.far(k, x):
+                self.last_replan = k
+                self.announce(k + 1)
+                w = self.planner.replan(k + 1, x)
+                if w is not None:
+                    self.send(w)
+                else:  # the announced window will not come: the plant stops waiting for it
+                    text = f"the replan from step {k + 1} did not succeed: the target stays"
+                    self.node.event("replan_failed", text, "warning", k, k * DT)
+                    self.withdraw(self.planner.count)
+            if k >= self.planner.last.k0:  # the plant is in the newest window: the next
+                self.send(self.planner.ahead())
+
+    def join_step(self, k: int) -> int:
+        """The step a new path starts at, the state being at step k: as far ahead as the
+        plant steps while a window is solved (three times the slowest of the last two, a
+        join being harder, and 0.5 s for the bus), so that the window is there before the
+        plant (a realtime plant that gets it later switches when it comes)."""
+        solve_s = max([w.solve_s for w in self.sent] + [0.5])
+        lead = math.ceil(self.io.steps_per_s() * (3 * solve_s + 0.5)) + 1
+        while k + lead > self.planner.last.end:  # the target planned that far first
+            self.send(self.planner.ahead())
+        return k + lead
+
+    def request(self, k0: int, req: dict) -> None:
+        """A path request: the rest of the run follows its path from step k0, joined from
+        the target there; answered with ``path_accepted`` or ``path_rejected``."""
+        n = req["seq"]
+        name = req.get("name") or f"request {n}"
+        try:
+            path = requested_path(req, self.planner.target_at(k0)[:3], name)
+            demand = thrust_demand(self.planner.params, path, path.end_time, DT)
+            if demand.worst > 1:
+                raise PathError(demand.text())
+        except PathError as exc:
+            self.io.inbox.reject(M.BAD_PATH, self.node.keys.path_request)
+            data = {"request": n, "reason": M.BAD_PATH, "text": str(exc)}
+            self.node.event("path_rejected", f"{name}: {exc}", "warning", k0, k0 * DT, data=data)
+            return
+        self.announce(k0)
+        text = f"{name}: followed from step {k0} (t = {k0 * DT:.1f} s), joined from the target"
+        data = {"request": n, "from_step": k0, "end_s": path.end_time}
+        self.node.event("path_accepted", text, "info", k0, k0 * DT, data=data)
+        self.send(self.planner.new_path(k0, path))
+
+    def withdraw(self, window: int) -> None:
+        """``target_pending`` withdrawn: the window announced will not come."""
+        data = {"window": window, "from_step": -1}
+        text = f"window {window} will not come"
+        self.node.event("target_pending", text, "info", data=data, stderr=False)
+
+    def announce(self, k0: int) -> None:
+        """``target_pending``: the next window, from step k0, is being planned (a lockstep
+        plant waits for it there; a realtime one goes on)."""
+        data = {"window": self.planner.count, "from_step": k0}
+        text = f"window {self.planner.count} from step {k0} is being planned"
+        self.node.event("target_pending", text, "info", k0, k0 * DT, data=data, stderr=False)
+
+    def far(self, k: int, x: np.ndarray) -> bool:
+        """Whether the state at step k is far enough from the target to plan from it."""
+        w = self.planner.covering(k)
+        if w is None or k - self.last_replan < REPLAN_EVERY_S / DT or self.io.holding:
+            return False  # (under the safe hold the robot is held: plan once it is free)
+        gap = float(np.linalg.norm(x[:3] - w.x[k - w.k0, :3]))
+        if gap <= REPLAN_M:
+            return False
+        text = (
+            f"the robot is {100 * gap:.1f} cm from its target at step {k}; the target is "
+            f"planned again from its state (beyond {100 * REPLAN_M:g} cm)"
+        )
+        self.node.event("replan", text, "warning", k, k * DT, data={"gap_m": gap})
+        return True
+
+    def send(self, w: Window, again: bool = False) -> None:
+        msg = TargetMessage(
+            seq=w.k0,
+            t=w.k0 * DT,
+            window=w.index,
+            reason=w.reason,
+            status=w.status,
+            target=self.target,
+            kept=min(self.planner.commit, len(w.u)),
+            x=w.x.tolist(),
+            u=w.u.tolist(),
+            eta_ref=w.eta_ref.tolist(),
+            nu_ref=w.nu_ref.tolist(),
+            solve_ms=1000 * w.solve_s,
+        )
+        self.node.send(self.node.keys.target, msg)
+        path = PathMessage(
+            seq=w.k0,
+            t=w.k0 * DT,
+            points=w.eta_ref[:, :3].tolist(),
+            target_points=w.x[:, :3].tolist(),
+            dt=DT,
+        )
+        self.node.send(self.node.keys.path, path)
+        if again:
+            return
+        self.sent = (self.sent + [w])[-2:]
+        if not w.ok:
+            text = f"window {w.index} from step {w.k0}: {w.status}; the best continuation is used"
+            self.node.event("window_failed", text, "warning", w.k0, w.k0 * DT,
+                            data={"window": w.index, "status": w.status})  # fmt: skip
+        self.check_deviation(w)
+
+    def check_deviation(self, w: Window) -> None:
+        """A ``target_deviation`` warning when the kept part of a window leaves the user's
+        path by more than ``TARGET_DEVIATION_M`` somewhere (once for windows in a row that
+        do): tracking the target is then not tracking the path. The start, where the
+        target joins the path from the robot at rest, is such a place."""
+        keep = min(self.planner.commit, len(w.u)) + 1
+        dev = w.deviation()[:keep]
+        off = np.flatnonzero(dev > TARGET_DEVIATION_M)
+        if off.size == 0:
+            self.deviating = False
+            return
+        if self.deviating:
+            return
+        self.deviating = True
+        data = {"max_m": float(dev.max()), "t_from": float((w.k0 + off[0]) * DT)}
+        text = (
+            f"the controllers' target leaves the path by up to {100 * dev.max():.2f} cm "
+            f"(beyond {100 * TARGET_DEVIATION_M:g} cm from t = {data['t_from']:.1f} s)"
+        )
+        self.node.event("target_deviation", text, "warning", w.k0, w.k0 * DT, data=data)
+
+
+def requested_path(req: dict, start, name: str):
+    """The path of a (decoded) path request: its ``points`` (t from its receipt), or its
+    ``waypoints`` at ``speed`` from ``start`` (the target's position). PathError with a
+    one-line reason if it has neither or both, or its samples are not a path."""
+    points, waypoints, speed = req.get("points"), req.get("waypoints"), req.get("speed")
+    if (points is None) == (waypoints is None):
+        raise PathError("a path request has points or waypoints (with a speed), not both")
+    if points is not None:
+        arr = np.asarray(points, dtype=float).reshape(-1, 4)
+        check_samples(arr[:, 0], arr[:, 1:], "path request")
+        return SampledPath(arr[:, 0], arr[:, 1:], name)
+    if speed is None or not speed > 0:
+        raise PathError("path request: waypoints need a positive speed (m/s)")
+    if len(waypoints) < 1:
+        raise PathError("path request: no waypoints")
+    return waypoint_path(start, waypoints, speed, name)

@@ -1,0 +1,312 @@
+"""The online planner's windows (common.reference.windows), in process: how they join, how
+they compare with one optimisation of the whole run, a failed window, a replan."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from background import scenario
+
+from common.model.dynamics import discrete_dynamics
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.reference.path import HelixPath
+from common.reference.run import build_run_reference
+from common.reference.windows import Planner, continuity, planned_target
+
+P = RobotParams()
+N = 6
+
+
+@pytest.fixture(scope="module")
+def helix40():
+    samples = 400 + N
+    return planned_target(P, HelixPath(), INITIAL_STATE, DT, samples, N, "feasible")
+
+
+def test_windows_join_continuously_in_state_and_input(helix40):
+    *_, windows = helix40
+    assert len(windows) >= 4 and all(w.ok for w in windows)
+    for prev, nxt in zip(windows, windows[1:], strict=False):
+        assert nxt.k0 == prev.k0 + 100
+        dx, du = continuity(prev, nxt)
+        assert dx == 0.0  # the next window starts in the previous one's state
+        # its first input steps from the previous one's by a thousandth of the limits at
+        # most (measured 3e-4 N m; a thruster's step in one sample can be the limit)
+        assert np.all(np.abs(du) <= 1e-3 * np.asarray(P.tau_max)), du
+
+
+def test_the_windows_track_the_path_as_closely_as_one_optimisation_of_the_whole_run(
+    helix40, tmp_path
+):
+    x, u, eta, nu, _ = helix40
+    whole = build_run_reference(
+        P, HelixPath(), INITIAL_STATE, DT, 40.0, N, "feasible", tmp_path, windowed=False
+    )
+    late = whole.t >= 10
+    dev_w = np.linalg.norm(x[:, :3] - whole.eta_ref[:, :3], axis=1)[late]
+    dev_o = np.linalg.norm(whole.x_target[:, :3] - whole.eta_ref[:, :3], axis=1)[late]
+    rms_w, rms_o = np.sqrt(np.mean(dev_w**2)), np.sqrt(np.mean(dev_o**2))
+    print(f"target vs path RMS t >= 10 s: windows {rms_w:.2e} m, whole run {rms_o:.2e} m")
+    # measured 1.9e-4 m against 4.4e-4 m (the whole run's target strays at its end)
+    assert rms_w <= rms_o
+    assert dev_w.max() < 5e-4
+    # the user's reference is the same, its heading continuous across the windows
+    assert np.allclose(eta, whole.eta_ref) and np.allclose(nu, whole.nu_ref)
+    # and the target obeys the model between its samples as closely as the whole run's
+    # (both collocated; against RK4 steps: 2.9e-3 at most, in the start-up)
+    F = discrete_dynamics(P, DT, 4)
+
+    def defect(x, u):
+        return max(np.abs(np.asarray(F(x[k], u[k])).ravel() - x[k + 1]).max() for k in range(400))
+
+    assert defect(x, u) <= 1.1 * defect(whole.x_target, whole.u_target)
+
+
+def test_a_window_the_solver_does_not_finish_falls_back_to_a_feasible_continuation():
+    """IPOPT given 3 iterations does not solve the second window: the best continuation
+    (the previous solution's inputs from the window's state, integrated by the model) is
+    used, says so, and the next window plans normally again."""
+    good = Planner(P, HelixPath(), DT, N)
+    first = good.first(INITIAL_STATE)
+    bad = Planner(P, HelixPath(), DT, N, max_iter=3)
+    bad.kept, bad._solution, bad.count = good.kept, good._solution, good.count
+    w = bad.ahead()
+    assert w.status.startswith("fallback(") and not w.ok
+    assert np.array_equal(w.x[0], first.x[100])  # it starts where the target is
+    F = discrete_dynamics(P, DT, 4)
+    for k in range(len(w.u)):
+        assert np.allclose(np.asarray(F(w.x[k], w.u[k])).ravel(), w.x[k + 1], atol=1e-9)
+    # it continues the previous window's inputs
+    assert np.allclose(w.u[:60], good._solution[2][100:160])
+    good.kept, good._solution, good.count = bad.kept, bad._solution, bad.count
+    nxt = good.ahead()
+    assert nxt.ok and nxt.k0 == 200
+
+
+def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
+    planner = Planner(P, HelixPath(), DT, N)
+    planner.first(INITIAL_STATE)
+    planner.ahead()
+    k0 = 150
+    x = planner.last.x[k0 - planner.last.k0].copy()
+    x[:3] += [0.3, -0.2, 0.1]  # 37 cm off, e.g. after an outage
+    w = planner.replan(k0, x)
+    assert w.ok and w.reason == "replan" and w.k0 == k0
+    assert np.array_equal(w.x[0], x)
+    dev = w.deviation()
+    assert dev[0] == pytest.approx(np.linalg.norm([0.3, -0.2, 0.1]), abs=0.01)
+    # back on the path within the ramp (5 s) and a little more
+    assert dev[70:].max() < 0.01, dev[70:].max()
+
+
+# -- across processes: a new path mid-run -------------------------------------------------
+def _circle_csv(path, t_len: float = 45.0) -> None:
+    """A circle of 0.35 m about (-0.1, -0.1) descending at 5 cm/s, starting near where
+    the helix is at t = 20 s: a new path for the rest of the run."""
+    t = np.arange(0.0, t_len + 1e-9, 0.1)
+    a = 10.0 + 0.5 * t
+    rows = np.stack([t, -0.1 + 0.35 * np.cos(a), -0.1 + 0.35 * np.sin(a), 2.0 + 0.05 * t], 1)
+    lines = ["t,x,y,z"] + [",".join(f"{v:.6f}" for v in r) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def send_paths_at_15_and_20_s(run) -> None:
+    """The driver of the ``path`` run: at t = 15 s two requests the planner must reject,
+    at t = 20 s ``launch.py goto`` with a new path (realtime: wall time is run time)."""
+    import math
+    import subprocess
+    import sys
+    import time
+
+    import zenoh
+    from e2e import ROOT
+
+    from common.bus.keys import Keys
+    from common.bus.messages import PATH_REQUEST
+    from common.bus.transport import make_config
+
+    csv = run.tmp / "circle.csv"
+    _circle_csv(csv, 45.0)
+    assert run.ready(), run.stderr()[-2000:]
+    time.sleep(15.0)
+    endpoint = f"tcp/127.0.0.1:{run.port}"
+    bad = {
+        "seq": 7,
+        "t": 0.0,
+        "points": [[0, 0, 0, 1], [0.1, 0, 0, 1], [0.1, 0, 0, 1], [0.2, 0, 0, 1]],
+    }
+    # and one it could follow but the robot cannot fly: r = 0.3 m at 0.3 m/s
+    t = [0.1 * i for i in range(200)]
+    fast = {
+        "seq": 6,
+        "t": 0.0,
+        "points": [[v, 0.3 * math.cos(v), 0.3 * math.sin(v), 2.0] for v in t],
+    }
+    with zenoh.open(make_config(connect=[endpoint], mode="client")) as s:
+        s.put(Keys().path_request, PATH_REQUEST.encode(bad))
+        s.put(Keys().path_request, PATH_REQUEST.encode(fast))
+    time.sleep(5.0)
+    goto = subprocess.run(
+        [sys.executable, str(ROOT / "launch.py"), "goto", str(csv), "--connect", endpoint,
+         "--request-id", "8"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    run.data.update(csv=csv, goto=goto)
+
+
+scenario(
+    "path",
+    ["--duration", "60", "--clock", "realtime"],
+    send_paths_at_15_and_20_s,
+    users=("test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing",),
+)
+
+
+@pytest.mark.realtime  # on the wall clock, so that t = 20 s is when the request goes
+def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(background):
+    """A 60 s realtime run: at t = 15 s two requests it cannot follow (time not increasing;
+    a circle too tight for the thrusters) are rejected (bad_path) and change nothing; at
+    t = 20 s ``launch.py goto`` sends a new path (a smaller circle), which the planner joins
+    from the target: the plant's eta_ref follows it from the step it is joined at, and the
+    robot is on it within 10 s and within 2 cm of it after that (measured against the new
+    path from its start)."""
+    import json
+    import re
+
+    from common.recording.mcap_io import read_recording
+
+    run = background["path"].result()
+    assert run.returncode == 0, run.stderr()[-3000:]
+    assert run.left == []
+    goto, csv = run.data["goto"], run.data["csv"]
+    assert goto.returncode == 0, goto.stdout + goto.stderr
+    assert "followed from step" in goto.stdout
+    by = read_recording(str(run.out / "run.mcap")).by_topic()
+    events = [e.data for e in by["dmpc/rov0/event"]]
+    rejected = [e for e in events if e["kind"] == "path_rejected"]
+    accepted = [e for e in events if e["kind"] == "path_accepted"]
+    assert sorted(e["data"]["request"] for e in rejected) == [6, 7]
+    assert all(e["data"]["reason"] == "bad_path" for e in rejected)
+    too_fast = next(e for e in rejected if e["data"]["request"] == 6)
+    ratio = float(re.search(r"asks for ([0-9.]+) times the horizontal", too_fast["text"])[1])
+    assert 1.15 < ratio < 1.25, too_fast["text"]  # the helix of the same size: 1.205
+    summary = json.loads((run.out / "summary.json").read_text())
+    assert summary["planner"]["path_requests"] == {"accepted": 1, "rejected": 2}
+    assert len(accepted) == 1 and accepted[0]["data"]["request"] == 8
+    k0 = accepted[0]["data"]["from_step"]
+    # joined as far ahead of the plant as a window takes to plan (goto's start-up, about
+    # 2 s, then three times the slowest window, 1 to 3 s under load)
+    assert 200 <= k0 <= 350, k0
+    truth = sorted((e.data for e in by["dmpc/rov0/truth"]), key=lambda d: d["seq"])
+    helix = HelixPath()
+    t = np.array([d["t"] for d in truth])
+    ref = np.array([d["eta_ref"][:3] for d in truth])
+    pos = np.array([d["eta"][:3] for d in truth])
+    # eta_ref is the helix up to the new path's start (the bad requests changed nothing),
+    # the new path from there on: from k0, or, if the window came after the plant passed
+    # k0 (realtime does not wait), from when it came, within a second
+    rows = np.loadtxt(csv, delimiter=",", skiprows=1)
+    t_new = t - k0 * DT
+    new = np.stack([np.interp(t_new, rows[:, 0], rows[:, i]) for i in (1, 2, 3)], axis=1)
+    on_new = np.linalg.norm(ref - new, axis=1) < 1e-3  # the spline through the samples
+    switch = int(np.argmax(on_new & (t >= k0 * DT - 1e-9)))
+    print(f"\njoined at step {k0}, the plant switched at step {int(round(t[switch] / DT))}")
+    assert t[switch] - k0 * DT <= 1.0 + 1e-9 and on_new[switch:].all()
+    before = np.arange(len(t)) < switch
+    assert np.allclose(ref[before], helix.position(t[before]), atol=1e-9)
+    err = np.linalg.norm(pos - ref, axis=1)
+    settled = t >= k0 * DT + 10.0
+    print(f"\nnew path from step {k0}: max error {100 * err[settled].max():.2f} cm after 10 s, "
+          f"RMS {100 * np.sqrt(np.mean(err[settled] ** 2)):.3f} cm")  # fmt: skip
+    assert settled.sum() >= 50 and err[settled].max() < 0.02
+
+
+# -- the plant's book of windows ------------------------------------------------------------
+def _msg(index: int, k0: int, n: int = 10, level: float = 0.0) -> dict:
+    return {
+        "window": index, "seq": k0, "reason": "ahead", "status": "ok", "target": "feasible",
+        "x": [[level] * 12] * (n + 1), "u": [[level] * 5] * n,
+        "eta_ref": [[level] * 6] * (n + 1), "nu_ref": [[0.0] * 6] * (n + 1),
+    }  # fmt: skip
+
+
+def test_the_plants_book_takes_the_newest_window_and_forgets_the_old_ones():
+    from plant.targets import TargetBook
+
+    book = TargetBook(horizon=3)
+    assert not book.covers(0)
+    assert book.add(_msg(0, 0, level=1.0)) and not book.add(_msg(0, 0, level=9.0))  # a copy
+    assert book.covers(7) and not book.covers(8)  # x[k..k+3] within 0..10
+    assert book.add(_msg(1, 5, level=2.0))
+    x, u, eta, nu, _ = book.window(4)
+    assert x[0, 0] == 1.0  # window 1 starts after step 4
+    x, u, eta, nu, _ = book.window(6)
+    assert x.shape == (4, 12) and u.shape == (3, 5) and x[0, 0] == 2.0 and eta[0] == 2.0
+    assert book.add(_msg(2, 3, level=3.0))  # a replan from step 3 supersedes both
+    assert book.window(6)[0][0, 0] == 3.0
+    book.forget_before(6)
+    assert [w.index for w in book.windows] == [2]  # nothing kept that cannot be used again
+    # a window past its end: the horizon holds its last sample (the planner is behind)
+    x, u, *_ = book.window(13)
+    assert x.shape == (4, 12) and np.all(x == 3.0)
+    assert np.all(book.window(20)[0] == 3.0) and not book.covers(20)
+    with pytest.raises(KeyError):
+        TargetBook(horizon=3).window(0)
+
+
+def test_a_lockstep_plant_waits_for_a_window_the_planner_announced():
+    from plant.targets import TargetBook
+
+    book = TargetBook(horizon=3)
+    book.add(_msg(0, 0, n=50))
+    book.announce(1, 20)  # window 1 from step 20 is being planned
+    assert book.ready(19) and not book.ready(20) and book.covers(20)
+    book.add(_msg(1, 20, n=50, level=5.0))
+    assert book.ready(20) and book.window(20)[0][0, 0] == 5.0
+    book.announce(1, 30)  # an announcement of a window already here changes nothing
+    assert book.ready(30)
+
+
+def test_the_force_a_path_asks_for_says_which_paths_cannot_be_flown():
+    """The helix asks for 0.65 of the horizontal force the planner may use; the same
+    helix at r = 0.3 m and 0.3 m/s for 1.20 of it: it cannot be flown."""
+    from common.reference.windows import thrust_demand
+
+    ok = thrust_demand(P, HelixPath(), 40.0)
+    tight = thrust_demand(P, HelixPath(radius=0.3, omega=1.0), 40.0)
+    assert ok.worst == pytest.approx(0.653, abs=0.005) and ok.worst < 1
+    assert tight.horizontal == pytest.approx(1.205, abs=0.005) and tight.worst > 1
+    assert "1.20 times the horizontal force" in tight.text()
+
+
+def test_a_replan_from_a_robot_banked_beyond_the_bound_is_a_target_not_a_crash():
+    """From a state rolled 1.35 rad (beyond the planner's 1.2 rad bound; it happens after
+    an outage) the window's bound closes in on the state at 0.5 rad/s instead of making
+    the problem infeasible; a replan that does not succeed leaves the target as it was;
+    and when no solve helps another window, the hover fallback is still a target within
+    the messages' bounds."""
+    planner = Planner(P, HelixPath(), DT, N)
+    planner.first(INITIAL_STATE)
+    x = planner.target_at(50).copy()
+    x[3], x[9] = 1.35, 0.8  # banked, and rolling further
+    w = planner.replan(50, x)
+    assert w.ok, w.status
+    assert np.all(np.abs(w.x[:, 3]) <= 1.35 + 1e-6) and np.all(np.abs(w.x[10:, 3]) <= 1.2 + 1e-6)
+    bad = Planner(P, HelixPath(), DT, N, max_iter=1)
+    bad.kept, bad._solution, bad.count = list(planner.kept), planner._solution, planner.count
+    x[9] = 5.0  # spinning: the previous inputs from here run away
+    # a replan that does not succeed is not sent: the target stays as it was
+    kept = [w.k0 for w in bad.kept]
+    assert bad.replan(60, x) is None and [w.k0 for w in bad.kept] == kept
+    assert bad.count == planner.count and bad.failed_replans == 1
+    # any other window from there: the hover, still a target within the messages' bounds
+    w = bad._window(60, x, None, "path")
+    assert w.status == "fallback(Maximum_Iterations_Exceeded, hover)", w.status
+    assert np.allclose(w.x[1:, :3], x[:3]) and np.all(w.x[1:, 6:] == 0)
+    from common.bus.messages import TARGET
+
+    msg = {"seq": w.k0, "t": w.k0 * DT, "window": w.index, "reason": w.reason,
+           "status": w.status, "target": "feasible", "kept": 100, "x": w.x.tolist(),
+           "u": w.u.tolist(), "eta_ref": w.eta_ref.tolist(), "nu_ref": w.nu_ref.tolist(),
+           "solve_ms": 1.0}  # fmt: skip
+    TARGET.encode(msg)  # within every bound of the message
