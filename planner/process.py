@@ -29,7 +29,7 @@ from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
-from common.reference.windows import Planner, Window, thrust_demand
+from common.reference.windows import FALLBACK_KEEP, Planner, Window, thrust_demand
 
 #: the state further than this from the target (position) starts a window from the state, m
 REPLAN_M = 0.10
@@ -291,7 +291,7 @@ class Planning:
             reason=w.reason,
             status=w.status,
             target=self.target,
-            kept=min(self.planner.commit, len(w.u)),
+            kept=min(self.planner.commit if w.ok else FALLBACK_KEEP, len(w.u)),
             x=w.x.tolist(),
             u=w.u.tolist(),
             eta_ref=w.eta_ref.tolist(),

@@ -65,7 +65,8 @@ def test_the_windows_track_the_path_as_closely_as_one_optimisation_of_the_whole_
 def test_a_window_the_solver_does_not_finish_falls_back_to_a_feasible_continuation():
     """IPOPT given 3 iterations does not solve the second window: the best continuation
     (the previous solution's inputs from the window's state, integrated by the model) is
-    used, says so, and the next window plans normally again."""
+    used, says so, only its first second is kept, and the next window, from there, plans
+    normally again."""
     good = Planner(P, HelixPath(), DT, N)
     first = good.first(INITIAL_STATE)
     bad = Planner(P, HelixPath(), DT, N, max_iter=3)
@@ -79,8 +80,8 @@ def test_a_window_the_solver_does_not_finish_falls_back_to_a_feasible_continuati
     # it continues the previous window's inputs
     assert np.allclose(w.u[:60], good._solution[2][100:160])
     good.kept, good._solution, good.count = bad.kept, bad._solution, bad.count
-    nxt = good.ahead()
-    assert nxt.ok and nxt.k0 == 200
+    nxt = good.ahead()  # tried again a second later, not ten
+    assert nxt.ok and nxt.k0 == 110
 
 
 def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
@@ -100,12 +101,13 @@ def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
 
 
 # -- across processes: a new path mid-run -------------------------------------------------
-def _circle_csv(path, t_len: float = 45.0) -> None:
-    """A circle of 0.35 m about (-0.1, -0.1) descending at 5 cm/s, starting near where
-    the helix is at t = 20 s: a new path for the rest of the run."""
+def _inner_helix_csv(path, t0: float, t_len: float = 45.0) -> None:
+    """The helix's own motion on a radius of 0.4 m instead of 0.5 (its phase and depth
+    those of time ``t0 + t``, t from the request's receipt): a new path 10 cm inside the
+    old one wherever the robot is when it is joined."""
     t = np.arange(0.0, t_len + 1e-9, 0.1)
-    a = 10.0 + 0.5 * t
-    rows = np.stack([t, -0.1 + 0.35 * np.cos(a), -0.1 + 0.35 * np.sin(a), 2.0 + 0.05 * t], 1)
+    a = 0.5 * (t0 + t)
+    rows = np.stack([t, 0.4 * np.cos(a), 0.4 * np.sin(a), 0.1 * (t0 + t)], 1)
     lines = ["t,x,y,z"] + [",".join(f"{v:.6f}" for v in r) for r in rows]
     path.write_text("\n".join(lines) + "\n")
 
@@ -125,9 +127,9 @@ def send_paths_at_15_and_20_s(run) -> None:
     from common.bus.messages import PATH_REQUEST
     from common.bus.transport import make_config
 
-    csv = run.tmp / "circle.csv"
-    _circle_csv(csv, 45.0)
+    csv = run.tmp / "inner.csv"
     assert run.ready(), run.stderr()[-2000:]
+    t_ready = time.monotonic()
     time.sleep(15.0)
     endpoint = f"tcp/127.0.0.1:{run.port}"
     bad = {
@@ -146,6 +148,8 @@ def send_paths_at_15_and_20_s(run) -> None:
         s.put(Keys().path_request, PATH_REQUEST.encode(bad))
         s.put(Keys().path_request, PATH_REQUEST.encode(fast))
     time.sleep(5.0)
+    # its phase that of the run's time when it arrives (goto starts in about a second)
+    _inner_helix_csv(csv, time.monotonic() - t_ready + 1.0)
     goto = subprocess.run(
         [sys.executable, str(ROOT / "launch.py"), "goto", str(csv), "--connect", endpoint,
          "--request-id", "8"],
@@ -166,7 +170,7 @@ scenario(
 def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(background):
     """A 60 s realtime run: at t = 15 s two requests it cannot follow (time not increasing;
     a circle too tight for the thrusters) are rejected (bad_path) and change nothing; at
-    t = 20 s ``launch.py goto`` sends a new path (a smaller circle), which the planner joins
+    t = 20 s ``launch.py goto`` sends a new path (the helix 10 cm inside), which the planner joins
     from the target: the plant's eta_ref follows it from the step it is joined at, and the
     robot is on it within 10 s and within 2 cm of it after that (measured against the new
     path from its start)."""

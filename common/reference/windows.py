@@ -65,6 +65,8 @@ WINDOW_WALL_S = 4.0
 #: the largest body velocities a window may ask for [u, v, w] m/s and [p, q, r] rad/s:
 #: well beyond the helix's (0.27 m/s, 0.5 rad/s) and what the thrusters reach
 SPEED_MAX = (1.5, 1.5, 1.5, 3.0, 3.0, 3.0)
+#: samples kept of a window that did not succeed (1 s): the next one tries again from there
+FALLBACK_KEEP = 10
 #: how fast the attitude bound closes in on a window that starts beyond it, rad/s
 ATTITUDE_RECOVERY = 0.5
 #: a window's states beyond these are not a target (roll and pitch: the plant's model ends
@@ -355,15 +357,33 @@ class Planner:
         return w.x[i].copy(), u_prev
 
     def _keep(self, w: Window) -> None:
-        """``w``'s kept part becomes the newest; windows starting after it are superseded."""
-        self.kept = [v for v in self.kept if v.k0 < w.k0][-2:] + [self._cut(w, self.commit)]
+        """``w``'s kept part becomes the newest; windows starting after it are superseded.
+        Of a window that did not succeed only ``FALLBACK_KEEP`` samples are kept, so that
+        the next one (planned as soon as the plant is in it) tries again a second later
+        instead of ten."""
+        keep = self.commit if w.ok else min(self.commit, FALLBACK_KEEP)
+        self.kept = [v for v in self.kept if v.k0 < w.k0][-2:] + [self._cut(w, keep)]
 
-    def _guess(self, k0: int, x0, eta_k: np.ndarray, nu_k: np.ndarray) -> np.ndarray:
+    def _guess(
+        self, k0: int, x0, eta_k: np.ndarray, nu_k: np.ndarray, reason: str = "ahead"
+    ) -> np.ndarray:
         """Warm start: the last solution shifted to k0 where it reaches, the kinematic
-        reference beyond (its heading continued from the solution's), zero inputs there."""
+        reference beyond (its heading continued from the solution's), zero inputs there.
+        For a new path: its kinematic reference, the offset from x0 fading out over the
+        ramp (the old solution follows the old path: measured on a join of 0.8 m, 3.0 s
+        against 6.2 s for IPOPT)."""
         n = self.steps
         X = np.hstack([eta_k, nu_k])
         U = np.zeros((n, NU))
+        if reason == "path":
+            if self._solution is not None:
+                U[:] = self._solution[2][-1]
+            X[:, 5] += 2 * np.pi * np.round((x0[5] - X[0, 5]) / (2 * np.pi))
+            ramp = max(1, int(round(self.settings.ramp_s / self.dt)))
+            fade = np.maximum(0.0, 1.0 - np.arange(n + 1) / ramp)[:, None]
+            X = X + fade * (np.asarray(x0, dtype=float) - X[0])
+            X[0] = x0
+            return self.problem.pack(X, U)
         if self._solution is not None:
             s0, Xs, Us = self._solution
             off = k0 - s0
@@ -393,7 +413,7 @@ class Planner:
         eta_k[:, 5] += 2 * np.pi * np.round((x0[5] - eta[0, 5]) / (2 * np.pi))
         t0 = time.perf_counter()
         X, U, status, defect = self.problem.solve(
-            x0, u_prev, pos, weight, self._guess(k0, x0, eta_k, nu)
+            x0, u_prev, pos, weight, self._guess(k0, x0, eta_k, nu, reason)
         )
         took = time.perf_counter() - t0
         if status == "Solve_Succeeded" and not sane(X):
