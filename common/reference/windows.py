@@ -61,7 +61,7 @@ COMMIT = 100
 SOLVE = 160
 #: the most wall time one window's optimisation may take, s (a window is due 10 s ahead;
 #: one IPOPT cannot finish, on a loaded machine, falls back: see ``Planner._fallback``)
-WINDOW_WALL_S = 4.0
+WINDOW_WALL_S = 8.0
 #: the largest body velocities a window may ask for [u, v, w] m/s and [p, q, r] rad/s:
 #: well beyond the helix's (0.27 m/s, 0.5 rad/s) and what the thrusters reach
 SPEED_MAX = (1.5, 1.5, 1.5, 3.0, 3.0, 3.0)
@@ -375,7 +375,10 @@ class Planner:
         n = self.steps
         X = np.hstack([eta_k, nu_k])
         U = np.zeros((n, NU))
-        if reason == "path":
+        # a solution of the old path is no guess for a new one (until a window of the new
+        # one succeeds, every window is guessed so)
+        stale = self._solution is not None and self._solution[0] < self.segment_at(k0).from_k
+        if reason == "path" or stale:
             if self._solution is not None:
                 U[:] = self._solution[2][-1]
             X[:, 5] += 2 * np.pi * np.round((x0[5] - X[0, 5]) / (2 * np.pi))
