@@ -61,7 +61,7 @@ COMMIT = 100
 SOLVE = 160
 #: the most wall time one window's optimisation may take, s (a window is due 10 s ahead;
 #: one IPOPT cannot finish, on a loaded machine, falls back: see ``Planner._fallback``)
-WINDOW_WALL_S = 8.0
+WINDOW_WALL_S = 4.0
 #: the largest body velocities a window may ask for [u, v, w] m/s and [p, q, r] rad/s:
 #: well beyond the helix's (0.27 m/s, 0.5 rad/s) and what the thrusters reach
 SPEED_MAX = (1.5, 1.5, 1.5, 3.0, 3.0, 3.0)
