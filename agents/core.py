@@ -300,13 +300,16 @@ class ProblemBuilder:
 def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub, compiled: bool = False):
     cls = SOLVERS[settings.solver]
     if cls is GaussNewtonSQP:
-        cache = jit_cache_dir() if (compiled and settings.jit) else None
+        cache = jit_cache_dir(settings) if (compiled and settings.jit) else None
         return cls(residual, lb, ub, max_iter=settings.max_iter, cache_dir=cache)
     return cls(residual, lb, ub)
 
 
-def jit_cache_dir() -> Path:
-    """Where compiled MPC code is kept between runs ($DMPC_JIT_CACHE, else the user cache)."""
+def jit_cache_dir(settings: MPCSettings | None = None) -> Path:
+    """Where compiled MPC code is kept between runs: the settings' ``jit_cache``, else
+    $DMPC_JIT_CACHE, else the user cache."""
+    if settings is not None and settings.jit_cache:
+        return Path(settings.jit_cache)
     env = os.environ.get("DMPC_JIT_CACHE")
     return Path(env) if env else default_cache_dir() / "jit"
 
@@ -389,7 +392,7 @@ class SubsystemAgent:
         ub = np.concatenate([np.full(self.N, self.b.umax[j]) for j in self.rows])
         self.solver = _make_solver(settings, residual, -ub, ub, compiled=True)
         rollout = self.b.rollout_function()
-        cache = jit_cache_dir() if (settings.jit and settings.solver == "sqp") else None
+        cache = jit_cache_dir(settings) if (settings.jit and settings.solver == "sqp") else None
         self._rollout = compile_functions(f"rollout_N{self.N}", [rollout], cache)[0]
         self._central = None
         self.own: PeerPlan | None = None  # own latest plan (after mixing)

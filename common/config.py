@@ -142,7 +142,9 @@ class RunConfig:
         10, "the plant's RK4 sub-steps per control period", parse=int_in(1, 1000)
     )
     cache_dir: str | None = setting(
-        None, "cache of feasible references and compiled solvers (unset: the user cache)"
+        None,
+        "where compiled controller code is kept between runs (unset: $DMPC_JIT_CACHE, else "
+        "~/.cache/transformer-dmpc/jit)",
     )
     flush_interval: float = setting(
         0.5,
@@ -220,6 +222,7 @@ class RunConfig:
             weights=WEIGHT_SETS[self.weights],
             target=self.target,
             solver=self.solver,
+            jit_cache=self.cache_dir,
         ).validate()
 
     def slow_plan(self) -> tuple | None:

@@ -154,6 +154,25 @@ def test_paper_formulation_runs_across_processes(tmp_path):
     assert rms <= 0.02
 
 
+def test_a_cold_cache_compiles_into_cache_dir_within_the_startup_timeout(tmp_path):
+    """--cache-dir pointing at an empty directory: every agent compiles its problem to C
+    there (about 22 s of start-up on the 2-core machine, against 5 s warm) and the run
+    still starts within half the default start-up timeout; no temporary file is left."""
+    cache = tmp_path / "cold"
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    proc, _ = run_launch(
+        out, "--duration", "3", "--cache-dir", str(cache), "--startup-timeout", "90"
+    )
+    wall = time.monotonic() - t0
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    names = sorted(f.name for f in cache.iterdir())
+    assert not [n for n in names if n.endswith(".part")], names
+    assert sum(n.startswith("r_coop_") for n in names) == len(SUBSYSTEM_NAMES), names
+    assert any(n.startswith("rollout_") for n in names), names
+    assert load_summary(out)["completed"] and wall < 150  # loose sanity bound only
+
+
 # Ctrl-C (SIGINT to launch.py alone and to its process group, both clocks): tests/test_durability.py
 
 

@@ -70,6 +70,8 @@ class MPCSettings:
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
     max_iter: int = 8  #: SQP iterations per solve
     jit: bool = True  #: compile the subsystem problems to C (cached between runs)
+    #: where the compiled code is kept (None: $DMPC_JIT_CACHE, else the user cache)
+    jit_cache: str | None = None
 
     def __post_init__(self):
         if self.rounds is None:
