@@ -9,6 +9,7 @@ calls the core once per exchange round and publishes each plan.
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from common.bus.transport import Inbox, faults_from_args
 from common.control import registry
 from common.model.disturbance import DisturbanceEstimate
 from common.model.params import RobotParams
+from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
 from .io import AgentIO, step_inputs, window_of
@@ -30,6 +32,10 @@ def build_parser():
         "deciding all five inputs. It takes the run's settings as launch.py passes them."
     )
     return process_parser("agents", description, registry.NAMES)
+
+
+#: how long the first step may keep an agent's loop from beating, s
+FIRST_STEP_BUSY_S = 30.0
 
 
 def run(config: ProcessConfig) -> int:
@@ -56,14 +62,17 @@ def run(config: ProcessConfig) -> int:
         try:
             loop = Exchange(node, inbox, stop, core, cfg) if ctrl.exchanges else None
             for k, state, window in steps(inbox, stop, node, loop and loop.resend):
-                if loop is not None:
-                    loop.step(k, state, window)
-                else:
-                    ready_ns = time.time_ns()
-                    x0 = state["eta"] + state["nu"]
-                    d = DisturbanceEstimate.from_state(state)
-                    plan = core.plan(k, x0, window, disturbance=d)
-                    node.send(node.keys.plan(name), plan_message(plan, state, ready_ns))
+                # the first step may initialise (the paper's scheme solves the centralised
+                # problem at t = 0): the loop says it is busy for that long
+                with heartbeat.busy(FIRST_STEP_BUSY_S) if k == 0 else nullcontext():
+                    if loop is not None:
+                        loop.step(k, state, window)
+                    else:
+                        ready_ns = time.time_ns()
+                        x0 = state["eta"] + state["nu"]
+                        d = DisturbanceEstimate.from_state(state)
+                        plan = core.plan(k, x0, window, disturbance=d)
+                        node.send(node.keys.plan(name), plan_message(plan, state, ready_ns))
             return 130 if stop else 0  # stopped by a signal, not by the run's end
         finally:
             io.final_report()
@@ -172,6 +181,7 @@ def steps(inbox: Inbox, stop, node, on_resend=None):
         state, ref = got
         if state["final"]:
             return
+        heartbeat.step(state["t"])
         yield k, state, window_of(ref)
         inbox.discard_before(k - 1)
         k += 1

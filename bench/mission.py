@@ -58,6 +58,16 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def second_half(samples: list) -> float:
+    """Growth over the second half of the sampled time, MB: a process that only warms up
+    (allocator pools, caches filled once) grows in the first half, one that leaks in both."""
+    if len(samples) < 2:
+        return 0.0
+    mid = samples[-1][0] / 2
+    at_mid = min(samples, key=lambda s: abs(s[0] - mid))[1]
+    return samples[-1][1] - at_mid
+
+
 def measure(duration: float, minutes: float, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -70,6 +80,7 @@ def measure(duration: float, minutes: float, out: Path) -> dict:
     ready_s = step0_s = None
     first: dict[str, float] = {}
     last: dict[str, float] = {}
+    samples: dict[str, list] = {}  # role -> [(s since step 0, MB)]
     steps = 0
     try:
         end = None
@@ -89,6 +100,7 @@ def measure(duration: float, minutes: float, out: Path) -> dict:
                     if mb is not None:
                         first.setdefault(role, mb)
                         last[role] = mb
+                        samples.setdefault(role, []).append((time.monotonic() - t0 - step0_s, mb))
             if end is not None and time.monotonic() >= end:
                 p.send_signal(signal.SIGINT)
                 break
@@ -107,12 +119,22 @@ def measure(duration: float, minutes: float, out: Path) -> dict:
         "steps_done": steps,
         "exit_code": rc,
         "summary_written": summary.is_file(),
+        "rms_position_error_m": None,
         "rss_mb": {
-            r: {"first": first[r], "last": last.get(r), "growth": last[r] - first[r]}
+            r: {
+                "first": first[r],
+                "last": last.get(r),
+                "growth": last[r] - first[r],
+                "second_half_growth": second_half(samples[r]),
+            }
             for r in sorted(first)
             if r in last
         },  # fmt: skip
     }
+    if summary.is_file():  # the progress line comes every 10 %: the summary counts the steps
+        done = json.loads(summary.read_text())
+        res["steps_done"] = done.get("steps", steps)
+        res["rms_position_error_m"] = done.get("rms_position_error_m")
     (out / "mission.json").write_text(json.dumps(res, indent=1))
     return res
 
@@ -140,9 +162,16 @@ def main(argv=None) -> int:
         f"{step0:.1f} s; {r['steps_done']} steps in {r['minutes']:g} min; "
         f"exit {r['exit_code']}, summary {written}"
     )
-    print(f"{'role':10s} {'RSS first MB':>12s} {'last MB':>8s} {'growth MB':>9s}")
+    if r["rms_position_error_m"] is not None:
+        print(f"RMS position error (t >= 10 s) {r['rms_position_error_m'] * 100:.4f} cm")
+    print(
+        f"{'role':10s} {'RSS first MB':>12s} {'last MB':>8s} {'growth MB':>9s} {'2nd half MB':>11s}"
+    )
     for role, m in r["rss_mb"].items():
-        print(f"{role:10s} {m['first']:12.1f} {m['last']:8.1f} {m['growth']:9.1f}")
+        print(
+            f"{role:10s} {m['first']:12.1f} {m['last']:8.1f} {m['growth']:9.1f} "
+            f"{m['second_half_growth']:11.1f}"
+        )
     return 0
 
 

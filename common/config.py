@@ -164,6 +164,12 @@ class RunConfig:
         "testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step",
         metavar="CONTROLLER:MS:EVERY",
     )
+    freeze: str | None = setting(
+        None,
+        "testing aid: the main loop of ROLE blocks for good at sim time T while its Zenoh "
+        "session runs (a deadlock; its first attempt only)",
+        metavar="ROLE@T",
+    )
     out: str | None = setting(
         None, "run directory (unset: runs/<timestamp>)", scope=LAUNCH, metavar="DIR"
     )
@@ -225,6 +231,13 @@ class RunConfig:
             jit_cache=self.cache_dir,
         ).validate()
 
+    def freeze_plan(self) -> tuple | None:
+        """``freeze`` as (role, t), or None; ValueError on a bad spec."""
+        from common.bus.keys import ROLES
+        from common.process.heartbeat import parse_freeze
+
+        return parse_freeze(self.freeze, ROLES)
+
     def slow_plan(self) -> tuple | None:
         """``slow`` as (controller, ms, every), or None; ValueError on a bad spec."""
         return parse_slow(self.slow)
@@ -245,6 +258,7 @@ class RunConfig:
                 "--estimator none needs --sensors ideal (the controllers would read the truth)"
             )
         self.slow_plan()
+        self.freeze_plan()
         parse_faults(self.faults)
         load_plant_params(self.plant_params)
         if self.rt_priority and self.priorities == "off":

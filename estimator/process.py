@@ -21,6 +21,7 @@ from common.bus.messages import EVENT, MEASUREMENT, STATE, StateMessage
 from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.sensors import KINDS, fed_sensors
+from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
 from .core import AdaptiveEKF, make_estimator
@@ -127,6 +128,7 @@ class Estimation:
                 if self.inbox.closed or self.ended.is_set():
                     return
                 continue
+            heartbeat.step(got["t"])
             for j in range(k, newest):  # behind, or a measurement lost (then: predict)
                 self.estimate(self.inbox.get(("measurement", j)))
             msg = self.estimate(got)

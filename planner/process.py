@@ -27,15 +27,25 @@ from common.bus.intake import Intake, ends_run
 from common.bus.messages import EVENT, PATH_REQUEST, STATE, PathMessage, TargetMessage
 from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
-from common.reference.windows import FALLBACK_KEEP, Planner, Window, thrust_demand
+from common.reference.windows import (
+    FALLBACK_KEEP,
+    WINDOW_WALL_S,
+    Planner,
+    Window,
+    thrust_demand,
+)
 
 #: the state further than this from the target (position) starts a window from the state, m
 REPLAN_M = 0.10
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
+#: how long one window's solve may keep the loop from beating: IPOPT's wall limit, and
+#: the setting up of the window around it, s
+SOLVE_BUSY_S = WINDOW_WALL_S + 2.0
 #: a target further than this from the user's path somewhere is a warning, m
 TARGET_DEVIATION_M = 0.01
 
@@ -195,6 +205,7 @@ class Planning:
     def run(self) -> None:
         resend_at = time.monotonic() + 1.0
         while not self.stop and not self.io.ended.is_set():
+            heartbeat.beat()
             self.io.changed.wait(0.2)
             self.io.changed.clear()
             state = self.io.state()
@@ -207,13 +218,15 @@ class Planning:
             if state.get("final"):
                 return
             k = state["seq"]
+            heartbeat.step(state["t"])
             for req in self.io.take_requests():
                 self.request(self.join_step(k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
                 self.last_replan = k
                 self.announce(k + 1)
-                w = self.planner.replan(k + 1, x)
+                with heartbeat.busy(SOLVE_BUSY_S):
+                    w = self.planner.replan(k + 1, x)
                 if w is not None:
                     self.send(w)
                 else:  # the announced window will not come: the plant stops waiting for it
@@ -221,7 +234,7 @@ class Planning:
                     self.node.event("replan_failed", text, "warning", k, k * DT)
                     self.withdraw(self.planner.count)
             if k >= self.planner.last.k0:  # the plant is in the newest window: the next
-                self.send(self.planner.ahead())
+                self.send(self.ahead())
 
     def join_step(self, k: int) -> int:
         """The step a new path starts at, the state being at step k: as far ahead as the
@@ -231,7 +244,7 @@ class Planning:
         solve_s = max([w.solve_s for w in self.sent] + [0.5])
         lead = math.ceil(self.io.steps_per_s() * (3 * solve_s + 0.5)) + 1
         while k + lead > self.planner.last.end:  # the target planned that far first
-            self.send(self.planner.ahead())
+            self.send(self.ahead())
         return k + lead
 
     def request(self, k0: int, req: dict) -> None:
@@ -253,7 +266,14 @@ class Planning:
         text = f"{name}: followed from step {k0} (t = {k0 * DT:.1f} s), joined from the target"
         data = {"request": n, "from_step": k0, "end_s": path.end_time}
         self.node.event("path_accepted", text, "info", k0, k0 * DT, data=data)
-        self.send(self.planner.new_path(k0, path))
+        with heartbeat.busy(SOLVE_BUSY_S):
+            w = self.planner.new_path(k0, path)
+        self.send(w)
+
+    def ahead(self) -> Window:
+        """The next window, continuing the target (one solve: the loop says it is busy)."""
+        with heartbeat.busy(SOLVE_BUSY_S):
+            return self.planner.ahead()
 
     def withdraw(self, window: int) -> None:
         """``target_pending`` withdrawn: the window announced will not come."""

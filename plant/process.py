@@ -34,6 +34,7 @@ from common.control import registry
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.model.plant_params import load_plant_params
 from common.model.sensors import fed_sensors
+from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, node_process, process_parser
 
 from .book import PlanBook
@@ -162,6 +163,7 @@ class Stepper:
         self.announce()
         for k in range(K + 1):
             self.clock.tick(k, self.node)
+            heartbeat.step(k * DT)
             if self.stop:
                 return self.stopped(k)
             if not self.wait_target(k, 0.0 if self.clock.timed(k) else self.cfg.plan_timeout):
@@ -206,6 +208,7 @@ class Stepper:
             left = t_end - time.monotonic()
             if self.stop or left <= 0:
                 return False
+            heartbeat.beat()
             self.targets.changed.wait(min(left, 0.1))
             self.targets.changed.clear()
         return True

@@ -58,6 +58,7 @@ from common.bus.rejections import EVENT_KIND as REJECTED_KIND
 from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
 from common.bus.rejections import RejectionCounts
 from common.config import RunConfig
+from common.process import heartbeat
 from common.recording.foxglove import FoxgloveDeriver
 from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
 
@@ -183,10 +184,14 @@ class Recorder:
         first_unflushed = None  # monotonic time the oldest unflushed message was written
         try:
             while True:
+                heartbeat.beat()  # the writer is the recorder's loop
                 wait = (
-                    None
+                    heartbeat.PERIOD_S
                     if first_unflushed is None
-                    else max(0.0, first_unflushed + self.flush_interval_s - time.monotonic())
+                    else min(
+                        heartbeat.PERIOD_S,
+                        max(0.0, first_unflushed + self.flush_interval_s - time.monotonic()),
+                    )
                 )
                 try:
                     item = self._queue.get(timeout=wait)

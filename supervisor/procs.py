@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.process import priority
+from common.process import heartbeat, priority
 
 HERE = Path(__file__).resolve().parents[1]
 
@@ -50,6 +50,7 @@ class Supervisor:
         env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
         env.pop(priority.READY_ENV, None)
+        env[heartbeat.ATTEMPT_ENV] = str(attempt)
         tiers = self.tiers
         warm = spec.tier == "control" and tiers.enabled and tiers.permitted
         if warm:

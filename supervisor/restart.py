@@ -11,6 +11,7 @@ from pathlib import Path
 from common.bus.node import Node
 from common.model.params import DT
 
+from .heartbeats import Heartbeats
 from .procs import Supervisor
 
 #: a process still running this long after its liveliness token went is hung (a process
@@ -19,19 +20,27 @@ HANG_GRACE_S = 3.0
 
 
 class Restarter:
-    """Bounded restarts of the run's restartable processes (the controllers and the
-    recorder). A process that fails (exits non-zero, or is killed) before the plant has
-    finished is restarted with the same command line (the recorder into the run's next
-    segment, run-<n>.mcap); one whose liveliness token is gone while the process still
-    runs ``HANG_GRACE_S`` later (hung: its Zenoh lease expired) is killed first. A clean
-    exit (code 0) is not restarted. Each restart is an ``event`` (kind ``restart``) on the
-    bus, published once the new process is ready for the recorder, so that the recording
-    says so."""
+    """Bounded restarts of the run's restartable processes (the controllers, the
+    recorder, the estimator). A process that fails (exits non-zero, or is killed) before
+    the plant has finished is restarted with the same command line (the recorder into the
+    run's next segment, run-<n>.mcap). A hung one is killed first: its main loop stopped
+    (no heartbeat for ``heartbeat.MISSED_S`` while it runs and is not stopped by a signal),
+    or its liveliness token is gone while it still runs ``HANG_GRACE_S`` later (its Zenoh
+    lease expired: the whole process stopped). A clean exit (code 0) is not restarted; a
+    hung process that cannot be restarted (the plant, the planner) fails the run, and so
+    does a restarted one not ready within ``ready_timeout``. Each restart is an ``event``
+    (kind ``restart``) on the bus, published once the new process is ready for the
+    recorder, so that the recording says so."""
 
-    def __init__(self, sup: Supervisor, node: Node, limit: int, out: Path):
+    def __init__(
+        self, sup: Supervisor, node: Node, limit: int, out: Path, ready_timeout: float = 180.0
+    ):
         self.sup, self.node, self.limit, self.out = sup, node, limit, out
+        self.ready_timeout = ready_timeout
+        self.heartbeats = Heartbeats(node)
         self.count: dict[str, int] = {}
         self.ready: set[str] = set()  # roles seen alive since their last (re)start
+        self.ready_at: dict[str, float] = {}  # role -> when it was seen ready (monotonic)
         self.pending: dict[str, dict] = {}  # role -> restart event waiting for it to be ready
         self.missing_since: dict[str, float] = {}  # role -> when its token went while it runs
         # restarted roles whose token has not been seen absent since: the token there may
@@ -47,10 +56,21 @@ class Restarter:
             if role not in alive:
                 self.old_token.discard(role)
             elif role not in self.old_token:  # the token is this process's, not a dead one's
+                if role not in self.ready:
+                    self.ready_at[role] = time.monotonic()
                 self.ready.add(role)
         for role, proc in list(self.sup.procs.items()):
-            if not proc.spec.restartable or not restart:
+            if not restart:
                 continue
+            if not proc.spec.restartable:
+                stuck = self.loop_hung(role, proc)
+                if stuck:
+                    self.sup.kill(role)
+                    return f"{role} {stuck}; it cannot be restarted"
+                continue
+            late = self.not_ready(role)
+            if late:
+                return late
             reason = self.failure(role, proc, alive)
             if reason is None:
                 continue
@@ -66,6 +86,10 @@ class Restarter:
         """Why ``role`` needs a restart (a hung one is killed first), or None: running and
         alive, or ended cleanly (code 0: it saw the run's end, or was told to stop)."""
         code = proc.popen.poll()
+        stuck = self.loop_hung(role, proc)
+        if stuck:
+            self.sup.kill(role)
+            return stuck
         gone = code is None and role in self.ready and role not in alive
         if not gone:
             self.missing_since.pop(role, None)
@@ -79,6 +103,28 @@ class Restarter:
         if code < 0 and -code in signal.valid_signals():
             return f"killed by {signal.Signals(-code).name}"
         return f"exited with code {code}"
+
+    def loop_hung(self, role: str, proc) -> str | None:
+        """Why a running, ready process's main loop is taken as hung (no heartbeat), or None."""
+        if proc.popen.poll() is not None or role not in self.ready:
+            return None
+        silent = self.heartbeats.hung(role, proc.popen.pid, self.ready_at[role])
+        if silent is None:
+            return None
+        return f"hung (its main loop stopped: no heartbeat for {silent:.1f} s)"
+
+    def not_ready(self, role: str) -> str | None:
+        """The one-line failure of a restarted process not ready within the timeout."""
+        d = self.pending.get(role)
+        if d is None or role in self.ready:
+            return None
+        waited = (time.time_ns() - d["wall_ns"]) / 1e9
+        if waited <= self.ready_timeout:
+            return None
+        return (
+            f"{role}, restarted at step {d['step']} ({d['reason']}), was not ready within "
+            f"{self.ready_timeout:g} s: {self.sup.tail(role) or 'no output'}"
+        )
 
     def restart(self, role: str, spec, n: int, reason: str) -> None:
         """Start attempt ``n`` of ``role`` (the recorder into the run's next segment: the

@@ -114,7 +114,7 @@ class Watch:
 
     def __init__(self, cfg: RunConfig, node, sup: Supervisor, out: Path):
         self.cfg, self.node, self.sup = cfg, node, sup
-        self.restarter = Restarter(sup, node, cfg.restarts, out)
+        self.restarter = Restarter(sup, node, cfg.restarts, out, cfg.startup_timeout)
         self.progress = Progress(cfg.steps, cfg.quiet)
         self.error: str | None = None
         self.finished = False

@@ -191,6 +191,7 @@ VALID = {
     "path": path(),
     "target": target(3),
     "path_request": path_request(),
+    "heartbeat": {"seq": 5, "t": 0.0, "stamp_ns": STAMP, "role": "surge", "loop_age_s": 0.1},
 }
 KEY_OF = {
     "state": KEYS.state,
@@ -203,6 +204,7 @@ KEY_OF = {
     "path": KEYS.path,
     "target": KEYS.target,
     "path_request": KEYS.path_request,
+    "heartbeat": KEYS.heartbeat("surge"),
 }
 
 json_values = st.recursive(

@@ -45,6 +45,8 @@ class Keys:
         self.event = f"{self.root}/event"  #: anyone -> all: lifecycle, warnings, errors
         self.plan_any = f"{self.root}/plan/*"
         self.alive_any = f"{self.root}/alive/*"
+        #: every process -> its supervisor, 4 Hz while its main loop runs
+        self.heartbeat_any = f"{self.root}/heartbeat/*"
 
         self.foxglove = FoxgloveTopics(self.root)  #: topics the recorder derives for Foxglove
 
@@ -54,6 +56,10 @@ class Keys:
     def alive(self, role: str) -> str:
         """Liveliness token of a process (declared once it is ready)."""
         return f"{self.root}/alive/{role}"
+
+    def heartbeat(self, role: str) -> str:
+        """A process's heartbeat (``common.process.heartbeat``)."""
+        return f"{self.root}/heartbeat/{role}"
 
     def role_of_alive(self, key: str) -> str:
         return parse_key(key)[1] or ""

@@ -719,6 +719,16 @@ class PathRequestMessage(Message):
     name: str | None = spec("string", "a name for the path (shown in events)", required=False)
 
 
+@dataclass(frozen=True, kw_only=True)
+class HeartbeatMessage(Message):
+    """A process's main loop is alive (``seq``: the beat's number since the process was
+    ready; ``t``: 0). Sent every 0.25 s while the loop runs, on ``heartbeat/<role>``;
+    none while it is stuck (``common.process.heartbeat``)."""
+
+    role: str = spec("string", "the role of the process that beats")
+    loop_age_s: float = spec("number", "seconds since its main loop's last beat", bound=3600.0)
+
+
 STATE = MessageType(StateMessage, "state", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 TRUTH = MessageType(TruthMessage, "truth", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
@@ -731,10 +741,14 @@ EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
 PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 TARGET = MessageType(TargetMessage, "target", stepped=True)
 PATH_REQUEST = MessageType(PathRequestMessage, "path_request", max_bytes=MAX_PATH_PAYLOAD_BYTES)
+HEARTBEAT = MessageType(HeartbeatMessage, "heartbeat", max_bytes=1024)
 TYPES = {
     m.name: m
-    for m in (STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, PATH_REQUEST)
-}
+    for m in (
+        STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, PATH_REQUEST,
+        HEARTBEAT,
+    )
+}  # fmt: skip
 
 
 def type_for_key(key: str) -> MessageType | None:
@@ -744,6 +758,8 @@ def type_for_key(key: str) -> MessageType | None:
         return PLAN if name else None
     if kind == "path" and name == "request":
         return PATH_REQUEST
+    if kind == "heartbeat":
+        return HEARTBEAT if name else None
     return TYPES.get(kind) if name is None else None
 
 

@@ -13,7 +13,14 @@ import zenoh
 
 from common.bus.faults import FaultInjector
 from common.bus.keys import Keys
-from common.bus.messages import EventMessage, Message, MessageError, MessageType
+from common.bus.messages import (
+    EventMessage,
+    HeartbeatMessage,
+    Message,
+    MessageError,
+    MessageType,
+)
+from common.process import heartbeat
 from common.process.lifecycle import log
 from common.process.priority import become_ready
 
@@ -30,6 +37,7 @@ class Node:
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
         self._token = None
+        self._pulse: heartbeat.Pulse | None = None
         self._subs = []
         self._keys: set[str] = set()  #: the key expressions it subscribed to
         self._subs.append(
@@ -81,6 +89,15 @@ class Node:
         # before its token, so that whoever sees it ready has this event ahead of its own
         self.event("ready", f"{self.role} ready", data={"subscriptions": sorted(self._keys)})
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role))
+        if self._pulse is None:
+            self._pulse = heartbeat.Pulse(self._beat).start()
+
+    def _beat(self, n: int) -> None:
+        """Publish heartbeat number ``n`` (from the heartbeat thread)."""
+        msg = HeartbeatMessage(
+            seq=n, t=0.0, role=self.role, loop_age_s=min(heartbeat.loop_age_s(), 3600.0)
+        )
+        self.send(self.keys.heartbeat(self.role), msg)
 
     # -- publishing -----------------------------------------------------------------------
     def publisher(self, key: str) -> zenoh.Publisher:
@@ -148,6 +165,8 @@ class Node:
         """Undeclare everything before the session closes (a process that still has a
         callback subscriber declared hangs at exit); first report what the fault injector
         did, if there is one."""
+        if self._pulse is not None:
+            self._pulse.stop()
         if self.faults is not None:
             for key, payload in self.faults.flush():  # held back, never dropped
                 try:

@@ -17,6 +17,7 @@ import time
 import zenoh
 
 from common.bus.rejections import RejectionCounts
+from common.process import heartbeat
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -178,13 +179,14 @@ class Inbox:
         deadline = time.monotonic() + timeout
         with self._cv:
             while True:
+                heartbeat.beat()  # a loop that waits is alive
                 v = predicate()
                 if v or self.closed:
                     return v
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
-                self._cv.wait(min(left, 0.5))
+                self._cv.wait(min(left, heartbeat.PERIOD_S))
 
     def close(self) -> None:
         with self._cv:

@@ -78,8 +78,10 @@ def process_parser(prog: str, description: str, roles) -> argparse.ArgumentParse
 def process_config(args: argparse.Namespace) -> ProcessConfig:
     """The ProcessConfig of parsed flags; ValueError (one line) on a bad combination."""
     from common.config import RUN, from_args
+    from common.process import heartbeat
 
     run = from_args(args, scopes=(RUN,)).validate()
+    heartbeat.configure(args.role, run.freeze_plan())
     return ProcessConfig(args.role, run, config_from_args(args), args)
 
 

@@ -1,0 +1,168 @@
+"""The heartbeat: a main loop that stops while its Zenoh session runs is found and restarted
+(or, for a process that cannot be restarted, fails the run in one line). In-process checks
+of the beat and the pulse first, then real processes over Zenoh (``--freeze``)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from e2e import ROOT, load_summary, run_launch, wait_no_processes
+
+from common.process import heartbeat
+from common.recording.mcap_io import read_run
+from common.reference.path import HelixPath
+
+
+def test_the_pulse_beats_only_while_the_loop_does():
+    """A loop that beats keeps the pulse going; one silent past STALL_S stops it, unless it
+    said it is busy for longer; it resumes with the loop's next beat."""
+    sent: list[int] = []
+    pulse = heartbeat.Pulse(sent.append).start()
+    try:
+        for _ in range(8):  # a loop beating every 0.1 s for 0.8 s
+            heartbeat.beat()
+            time.sleep(0.1)
+        beating = len(sent)
+        assert beating >= 2  # 0.8 s at 4 Hz, on a busy machine too
+        time.sleep(heartbeat.STALL_S + 3 * heartbeat.PERIOD_S)  # the loop stops
+        stalled = len(sent)
+        time.sleep(4 * heartbeat.PERIOD_S)
+        assert len(sent) == stalled  # no heartbeat while it is stuck
+        assert stalled - beating <= round(heartbeat.STALL_S / heartbeat.PERIOD_S) + 1
+        with heartbeat.busy(3.0):  # a long solve, said first
+            time.sleep(1.5)
+            assert len(sent) >= stalled + 3
+        heartbeat.beat()
+        time.sleep(3 * heartbeat.PERIOD_S)
+        assert len(sent) > stalled + 3
+    finally:
+        pulse.stop()
+
+
+def test_freeze_specs_are_checked():
+    roles = ("plant", "surge")
+    assert heartbeat.parse_freeze(None, roles) is None
+    assert heartbeat.parse_freeze("surge@8.5", roles) == ("surge", 8.5)
+    for bad in ("surge", "sway@1", "surge@-1", "surge@x", "surge@nan", "@3"):
+        with pytest.raises(ValueError, match="invalid --freeze"):
+            heartbeat.parse_freeze(bad, roles)
+
+
+def test_a_bad_freeze_flag_is_one_line_and_exit_2(tmp_path):
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "launch.py"), "--freeze", "sway@3", "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "invalid --freeze 'sway@3'" in p.stderr.strip().splitlines()[-1]
+
+
+def test_a_frozen_process_blocks_only_its_loop():
+    """--freeze blocks the loop at its first step at or after T, in the first attempt
+    only; other threads of the process run on."""
+    heartbeat.configure("surge", ("surge", 1.0))
+    try:
+        loop = threading.Thread(
+            target=lambda: [heartbeat.step(k * 0.1) for k in range(20)], daemon=True
+        )
+        loop.start()
+        loop.join(1.0)
+        assert loop.is_alive()  # blocked at t = 1.0 s, for good
+        assert heartbeat.loop_age_s() > 0.5 or not heartbeat.loop_alive()
+    finally:
+        heartbeat.configure("surge", None)
+
+
+def hang_to_restart_s(run, role: str) -> tuple[float, float]:
+    """(s from the frozen process's last plan to its restart, s to its successor's ready)
+    from the recording alone: the restart event's data and the plans' stamps."""
+    msgs = run.messages(valid_only=True)
+    restart = [m.data for m in msgs if m.topic.endswith("/event") and m.data["kind"] == "restart"]
+    assert len(restart) == 1, restart
+    d = restart[0]["data"]
+    plans = [m.data for m in msgs if m.topic.endswith(f"/plan/{role}")]
+    before = max(p["stamp_ns"] for p in plans if p["stamp_ns"] < d["wall_ns"])
+    return (d["wall_ns"] - before) / 1e9, (restart[0]["stamp_ns"] - before) / 1e9
+
+
+def test_a_deadlocked_agent_loop_is_restarted_within_seconds(tmp_path):
+    """--freeze surge@8 (lockstep): surge's loop blocks while its session runs (its
+    liveliness token stays); launch.py finds it by its heartbeat within 2 s, kills and
+    restarts it, and the run completes and tracks. Every process's heartbeat is recorded."""
+    out = tmp_path / "run"
+    proc, port = run_launch(out, "--duration", "20", "--freeze", "surge@8")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert wait_no_processes(port) == []
+    s = load_summary(out)
+    assert s["completed"] and s["steps"] == 200
+    assert [(r["role"], r["reason"].split(":")[0]) for r in s["restarts"]] == [
+        ("surge", "hung (its main loop stopped")
+    ]
+    assert s["restarts"][0]["step"] == 80  # frozen at t = 8 s: its last plan was step 79
+    run = read_run(out)
+    found, back = hang_to_restart_s(run, "surge")
+    print(f"\nsurge's loop hung; restarted {found:.2f} s later, ready {back:.2f} s later")
+    # STALL_S + PERIOD_S + MISSED_S = 2 s by design, plus a supervisor pass (0.2 s)
+    assert found <= heartbeat.STALL_S + heartbeat.PERIOD_S + heartbeat.MISSED_S + 0.5
+    assert back <= 10.0  # loose sanity bound only: a warm start is ~3 s
+    topics = {m.topic for m in run.messages(valid_only=True)}
+    for role in ("plant", "planner", "recorder", "surge", "heave", "roll", "pitch", "yaw"):
+        assert f"dmpc/rov0/heartbeat/{role}" in topics, role
+    states = [m.data for m in run.messages(valid_only=True) if m.topic.endswith("/truth")]
+    t = np.array([x["t"] for x in states])
+    p = np.array([x["eta"][:3] for x in states])
+    e = np.linalg.norm(p - HelixPath().position(t), axis=1)[t >= 10.0]
+    assert float(np.sqrt(np.mean(e**2))) <= 0.001  # lockstep: the plant waited for it
+
+
+def test_a_deadlocked_plant_fails_the_run_in_one_line(tmp_path):
+    """The plant cannot be restarted: its hung loop ends the run with exit code 1, one
+    line naming it, a finished recording and no process left."""
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    proc, port = run_launch(out, "--duration", "30", "--freeze", "plant@5")
+    took = time.monotonic() - t0
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    last = [x for x in proc.stderr.splitlines() if x.startswith("launch.py: error")]
+    assert last and "plant hung (its main loop stopped" in last[-1], proc.stderr[-2000:]
+    assert "cannot be restarted" in last[-1] and "Traceback" not in proc.stderr
+    assert wait_no_processes(port) == []
+    assert read_run(out).finished and took < 120  # loose sanity bound only
+
+
+def test_a_restarted_process_not_ready_in_time_is_a_failure(tmp_path):
+    """A restart whose process has not declared its token within the timeout is one line
+    naming it, its restart and its last output."""
+    from common.bus.keys import Keys
+    from supervisor.restart import Restarter
+
+    class Node:
+        keys = Keys("rov0")
+
+        def subscribe(self, key, callback):
+            pass
+
+    class Sup:
+        def tail(self, role):
+            return "[surge] building"
+
+    r = Restarter(Sup(), Node(), 3, tmp_path, ready_timeout=5.0)
+    d = {"role": "surge", "attempt": 1, "limit": 3, "reason": "killed by SIGKILL", "step": 40}
+    r.pending["surge"] = {**d, "wall_ns": time.time_ns() - 4_000_000_000}
+    assert r.not_ready("surge") is None  # 4 s of 5
+    r.pending["surge"]["wall_ns"] = time.time_ns() - 6_000_000_000
+    text = r.not_ready("surge")
+    assert text == (
+        "surge, restarted at step 40 (killed by SIGKILL), was not ready within 5 s: "
+        "[surge] building"
+    )
+    r.ready.add("surge")
+    assert r.not_ready("surge") is None
