@@ -6,6 +6,7 @@
     python launch.py study --out DIR      # the paper's experiments and their report
     python launch.py report RUN ... --out DIR
     python launch.py goto --connect ENDPOINT path.csv   # a new path for a running run
+    python launch.py certs --out DIR      # certificates for --secure DIR
 
 Every setting is declared once, in ``common.config.RunConfig``; the run itself is
 ``supervisor.run``.
@@ -32,7 +33,8 @@ def build_parser() -> Parser:
         epilog="Also: 'python launch.py study --out DIR' runs the paper's experiments and "
         "writes the report; 'python launch.py report RUN.mcap ... --out DIR' draws the "
         "paper's figures from recordings; 'python launch.py goto --connect ENDPOINT "
-        "FILE.csv' gives a running run a new path.",
+        "FILE.csv' gives a running run a new path; 'python launch.py certs --out DIR' writes "
+        "the certificates of a --secure run.",
     )
     config.add_arguments(ap)
     add_zenoh_args(ap, mode_default="router")
@@ -51,6 +53,10 @@ if __name__ == "__main__":
         run_entry_point("launch.py study", commands.study_parser(), commands.study)
     elif sys.argv[1:2] == ["report"]:
         run_entry_point("launch.py report", commands.report_parser(), commands.report)
+    elif sys.argv[1:2] == ["certs"]:
+        from common.security import certs
+
+        run_entry_point("launch.py certs", certs.certs_parser(), certs.certs)
     elif sys.argv[1:2] == ["goto"]:
         from planner import goto
 

@@ -55,7 +55,7 @@ class AgentIO:
         node.subscribe(keys.reference, self.on_reference)
         if self.peers:
             node.subscribe(keys.plan_any, self.on_plan, remote_only=True)
-        node.subscribe(keys.event, self.on_event)
+        node.subscribe(keys.event_any, self.on_event)
 
     def final_report(self) -> None:
         """Publish the final rejection counts now (in the callback: the main loop may exit

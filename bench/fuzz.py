@@ -363,7 +363,7 @@ class Fuzzer:
             k.state: "state",
             k.reference: "reference",
             k.thrust: "thrust",
-            k.event: "event",
+            k.event("fuzz"): "event",
             k.path: "path",
             **{p: "plan" for p in self.plan_keys},
         }

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from dataclasses import dataclass, field
 
 from common.bus.faults import parse_faults
@@ -163,6 +164,13 @@ class RunConfig:
         None,
         "testing aid: CONTROLLER holds back its final plan by MS milliseconds every EVERY-th step",
         metavar="CONTROLLER:MS:EVERY",
+    )
+    secure: str | None = setting(
+        None,
+        "mutual TLS on every link and deny-by-default access rules at the router, with the "
+        "certificates in DIR ('launch.py certs --out DIR'; docs/deployment.md)",
+        metavar="DIR",
+        parse=lambda text: os.path.abspath(text),  # the children run in the project's folder
     )
     freeze: str | None = setting(
         None,

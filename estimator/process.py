@@ -55,7 +55,7 @@ def run(config: ProcessConfig) -> int:
         stop.on_stop(inbox.close)
         io = EstimatorIO(inbox, node)
         node.subscribe(node.keys.measurement, io.on_measurement)
-        node.subscribe(node.keys.event, io.on_event)
+        node.subscribe(node.keys.event_any, io.on_event)
         node.publisher(node.keys.state)
         node.declare_ready()
         try:

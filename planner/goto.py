@@ -19,6 +19,7 @@ from common.bus.messages import EVENT, PATH_REQUEST, PathRequestMessage
 from common.bus.transport import Inbox, add_zenoh_args, config_from_args, open_session
 from common.process.cli import Parser
 from common.reference.path import PathError, read_path_csv
+from common.security.tls import Secure
 
 #: how long to wait for the planner's answer, s (it answers at the plant's next step)
 ANSWER_TIMEOUT_S = 10.0
@@ -43,6 +44,11 @@ def goto_parser() -> Parser:
     ap.add_argument("--request-id", type=int, default=None, help="the request's number")
     ap.add_argument(
         "--timeout", type=float, default=ANSWER_TIMEOUT_S, help="seconds to wait for the answer"
+    )
+    ap.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="a secure run: connect with DIR/operator.pem (the operator's certificate)",
     )
     add_zenoh_args(ap)
     return ap
@@ -93,9 +99,10 @@ def goto(args) -> int:
             answer.update(msg_)
             got.set()
 
-    session = open_session(config_from_args(args))
+    secure = Secure(args.secure, "operator", args.robot) if args.secure else None
+    session = open_session(config_from_args(args, secure))
     try:
-        session.declare_subscriber(keys.event, lambda s: intake.receive(s, EVENT, on_event))
+        session.declare_subscriber(keys.event_any, lambda s: intake.receive(s, EVENT, on_event))
         pub = session.declare_publisher(keys.path_request)
         time.sleep(0.3)  # the subscription reaches the router before the answer can come
         pub.put(PATH_REQUEST.encode(msg.to_dict()))

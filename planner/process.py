@@ -80,7 +80,7 @@ def run(config: ProcessConfig) -> int:
         stop.on_stop(inbox.close)
         io = PlannerIO(inbox, node)
         node.subscribe(node.keys.state, io.on_state)
-        node.subscribe(node.keys.event, io.on_event)
+        node.subscribe(node.keys.event_any, io.on_event)
         node.subscribe(node.keys.path_request, io.on_request)
         for key in (node.keys.target, node.keys.path):
             node.publisher(key)

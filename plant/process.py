@@ -87,7 +87,7 @@ def run(config: ProcessConfig) -> int:
                 node.keys.target, lambda sample: intake.receive(sample, TARGET, targets.add)
             )
             node.subscribe(
-                node.keys.event,
+                node.keys.event_any,
                 lambda sample: intake.receive(
                     sample, EVENT, lambda m: on_planner_event(targets, m)
                 ),

@@ -329,7 +329,7 @@ class Recorder:
             data=data,
         )
         payload = EVENT.encode(msg.to_dict())
-        self.writer.write(self.keys.event, payload, now, now, dmpc_schema_name(EVENT.name))
+        self.writer.write(self.keys.event(ROLE), payload, now, now, dmpc_schema_name(EVENT.name))
 
     def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""

@@ -39,9 +39,7 @@ class Heartbeats:
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
         try:
-            msg = decode_on_key(key, sample.payload, HEARTBEAT)
-            if key.rsplit("/", 1)[-1] != msg["role"]:
-                raise MessageError("heartbeat: role is not its key's")
+            msg = decode_on_key(key, sample.payload, HEARTBEAT)  # its role is its key's
         except MessageError:
             self.rejected += 1
             return

@@ -29,7 +29,7 @@ from common.reference.path import check_path, load_path
 from .procs import HERE, Supervisor
 from .progress import Progress
 from .restart import Restarter
-from .specs import connect_endpoint, process_specs
+from .specs import connect_endpoint, process_roles, process_specs
 
 #: how long the recorder may take to finish after the plant, s
 RECORDER_FINISH_S = 30.0
@@ -53,6 +53,12 @@ class LaunchConfig:
         if self.zenoh_config and not Path(self.zenoh_config).is_file():
             raise ValueError(f"Zenoh config file not found: {self.zenoh_config}")
         check_path(load_path(self.run.reference), INITIAL_STATE[:3], self.run.duration)
+        if self.run.secure:  # every certificate there before a process starts
+            from common.security.tls import Secure, check_secure_endpoints
+
+            check_secure_endpoints(self.listen + self.connect)
+            for role in ("router", *process_roles(self.run)):
+                Secure(self.run.secure, role, self.run.robot).files()
         return self
 
 
@@ -63,8 +69,11 @@ def run(config: LaunchConfig) -> int:
     tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
     tiers.roles["launch"] = "control"
     out = run_directory(cfg.out)
-    listen = list(config.listen) or [f"tcp/127.0.0.1:{free_port()}"]
-    conf = make_config(listen, list(config.connect), config.zenoh_config, config.mode)
+    proto = "tls" if cfg.secure else "tcp"
+    listen = list(config.listen) or [f"{proto}/127.0.0.1:{free_port()}"]
+    conf = make_config(
+        listen, list(config.connect), config.zenoh_config, config.mode, *router_security(cfg)
+    )
     sup = Supervisor(out, tiers)
     t_start = time.monotonic()
     with node_process("launch", cfg.robot, conf) as (node, stop):
@@ -97,6 +106,32 @@ def run(config: LaunchConfig) -> int:
     return exit_code(watch.error, bool(stop), rec_code)
 
 
+def router_security(cfg: RunConfig) -> tuple:
+    """(Secure, access rules) of the run's router, or (None, None) for an open run; a
+    secure router logs Zenoh's warnings (a refused connection is a line there)."""
+    if not cfg.secure:
+        return None, None
+    import zenoh
+
+    from common.security.access import access_control
+    from common.security.tls import Secure
+
+    native_stdout_to_stderr()
+    zenoh.init_log_from_env_or("warn")
+    return Secure(cfg.secure, "router", cfg.robot), access_control([cfg.robot])
+
+
+def native_stdout_to_stderr() -> None:
+    """Zenoh's log (Rust) writes to file descriptor 1: make that stderr, where launch.py's
+    log is, and keep Python's ``sys.stdout`` (the summary) on the original stdout."""
+    import os
+
+    sys.stdout.flush()
+    original = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(original, "w", buffering=1)
+
+
 def run_directory(out: str | None) -> Path:
     """The run directory (created, with its logs/): ``out`` or runs/<timestamp>."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -120,7 +155,7 @@ class Watch:
         self.finished = False
         self.intake = Intake(Inbox(), None, node, self._step)
         node.subscribe(node.keys.state, self.on_state)
-        node.subscribe(node.keys.event, self.on_event)
+        node.subscribe(node.keys.event_any, self.on_event)
 
     def _step(self) -> tuple[int, float]:
         """The newest step seen (to stamp launch.py's rejection events with)."""

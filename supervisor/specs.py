@@ -21,6 +21,11 @@ def connect_endpoint(listen: str) -> str:
     return f"{proto}/{host}:{port}"
 
 
+def process_roles(cfg: RunConfig) -> list[str]:
+    """The roles of the run's processes, in the order they start."""
+    return [s.role for s in process_specs(cfg, "tcp/127.0.0.1:1", Path("run.mcap"))]
+
+
 def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
     """The recorder, the planner, the estimator (if any), the scheme's controllers and the
     plant, each given the run's settings (``common.config.child_argv``) and the router to

@@ -247,7 +247,8 @@ def test_a_payload_over_its_keys_cap_is_oversize_before_it_costs_any_budget():
     assert cap(KEYS.state) == cap(KEYS.thrust) == M.MAX_FIXED_PAYLOAD_BYTES
     assert cap(KEYS.plan("surge")) == cap(KEYS.reference) == M.horizon_max_bytes(N) < 16 * 1024
     assert (
-        cap(KEYS.event) == M.MAX_EVENT_PAYLOAD_BYTES and cap(KEYS.path) == M.MAX_PATH_PAYLOAD_BYTES
+        cap(KEYS.event("plant")) == M.MAX_EVENT_PAYLOAD_BYTES
+        and cap(KEYS.path) == M.MAX_PATH_PAYLOAD_BYTES
     )
     assert M.horizon_max_bytes(100) < M.MAX_PAYLOAD_BYTES
     inbox, count = counter()

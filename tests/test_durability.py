@@ -146,12 +146,12 @@ def test_recorder_flushes_after_its_interval_and_after_each_plant_event(tmp_path
         # a plant event is flushed at once, with what came before it
         rec.flush_interval_s = 60.0
         rec.enqueue(STATE_KEY, state_payload(1), time.time_ns())
-        rec.enqueue("dmpc/rov0/event", event_payload("started"), time.time_ns())
+        rec.enqueue("dmpc/rov0/event/plant", event_payload("started"), time.time_ns())
         assert wait_for(
             lambda: [d.get("kind", d.get("seq")) for d in _on_disk(path)] == [0, 1, "started"], 5.0
         )
         # another source's event waits for the interval like any message
-        rec.enqueue("dmpc/rov0/event", event_payload("stale", source="surge"), time.time_ns())
+        rec.enqueue("dmpc/rov0/event/surge", event_payload("stale", source="surge"), time.time_ns())
         time.sleep(0.5)
         assert len(_on_disk(path)) == 3
         assert rec.flushes == 2 and rec.max_flush_lag_s < 2.0
@@ -472,9 +472,7 @@ def test_ctrl_c_stops_everything_with_a_finished_recording(tmp_path, clock, targ
     assert rec.finished  # the indexed reader read it: no recovery needed
     states = _seqs(rec.entries)
     assert states == list(range(len(states))) and len(states) >= 25 and states[-1] >= seen
-    plant_events = [
-        e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("source") == "plant"
-    ]
+    plant_events = [e.data for e in rec.by_topic()["dmpc/rov0/event/plant"]]
     assert any(e["kind"] == "stopped" for e in plant_events), (
         "the plant's end is not in the recording"
     )

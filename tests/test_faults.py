@@ -128,7 +128,7 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
         ("heave", 1, "killed by SIGKILL")
     ]
     msgs = read_run(run.out).messages(valid_only=True)
-    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    events = [m.data for m in msgs if "/event/" in m.topic]
     assert any(e["kind"] == "restart" and e["source"] == "launch" for e in events)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
     assert [x["seq"] for x in states] == list(range(401))
@@ -270,7 +270,7 @@ def test_dropped_and_delayed_plans_in_realtime(background):
     assert s["completed"] and s["steps"] == 300
     assert s["rms_position_error_m"] <= 0.05
     msgs = read_run(run.out).messages(valid_only=True)
-    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    events = [m.data for m in msgs if "/event/" in m.topic]
     injected = {e["source"]: e["data"]["by_kind"] for e in events if e["kind"] == "faults_injected"}
     assert set(injected) == set(SUBSYSTEMS)  # every agent injected and said so
     sent = {c: sum(1 for m in msgs if m.topic.endswith(f"/plan/{c}")) for c in SUBSYSTEMS}
@@ -430,7 +430,7 @@ def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(backgr
     thrusts = sorted((m.data for m in msgs if m.topic.endswith("/thrust")), key=lambda x: x["seq"])
     held = [th["seq"] for th in thrusts if th.get("fallback")]
     assert held, "the safe hold never took over"
-    events = [m.data for m in msgs if m.topic.endswith("/event")]
+    events = [m.data for m in msgs if "/event/" in m.topic]
     replans = [e for e in events if e["kind"] == "replan"]
     assert replans and replans[0]["seq"] >= held[0] - 10, (replans[:2], held[:2])
     truth = {m.data["seq"]: m.data for m in msgs if m.topic.endswith("/truth")}

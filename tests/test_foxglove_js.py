@@ -76,7 +76,7 @@ def record_offline(path, steps: int = 30) -> None:
     samples += [
         (KEYS.state, b"not json"),
         (KEYS.thrust, b'{"seq": -1}'),
-        (KEYS.event, event_payload("finished")),
+        (KEYS.event("plant"), event_payload("finished")),
     ]
     for i, (key, payload) in enumerate(samples):
         rec.handle(key, payload, t + i * 1_000_000)
@@ -121,7 +121,7 @@ def test_recorder_process_output_reads_and_validates_in_node(tmp_path):
         session.put(KEYS.path, path_payload(), congestion_control=block)
         for k in range(15):
             session.put(KEYS.state, state_payload(k), congestion_control=block)
-        session.put(KEYS.event, event_payload("finished"), congestion_control=block)
+        session.put(KEYS.event("plant"), event_payload("finished"), congestion_control=block)
         _, err = proc.communicate(timeout=WAIT_S)
         assert proc.returncode == 0, err
     code, summary, err = run_check(out)

@@ -85,7 +85,7 @@ def hang_to_restart_s(run, role: str) -> tuple[float, float]:
     """(s from the frozen process's last plan to its restart, s to its successor's ready)
     from the recording alone: the restart event's data and the plans' stamps."""
     msgs = run.messages(valid_only=True)
-    restart = [m.data for m in msgs if m.topic.endswith("/event") and m.data["kind"] == "restart"]
+    restart = [m.data for m in msgs if "/event/" in m.topic and m.data["kind"] == "restart"]
     assert len(restart) == 1, restart
     d = restart[0]["data"]
     plans = [m.data for m in msgs if m.topic.endswith(f"/plan/{role}")]

@@ -200,7 +200,7 @@ KEY_OF = {
     "reference": KEYS.reference,
     "plan": KEYS.plan("heave"),
     "thrust": KEYS.thrust,
-    "event": KEYS.event,
+    "event": KEYS.event("plant"),
     "path": KEYS.path,
     "target": KEYS.target,
     "path_request": KEYS.path_request,
@@ -564,7 +564,7 @@ CALLBACKS = {
     "state": (KEYS.state, "on_state"),
     "reference": (KEYS.reference, "on_reference"),
     "plan": (KEYS.plan("heave"), "on_plan"),
-    "event": (KEYS.event, "on_event"),
+    "event": (KEYS.event("plant"), "on_event"),
 }
 
 
@@ -586,7 +586,7 @@ def test_agent_callbacks_never_raise_and_file_or_count_once(which, payload):
     if which == "event":  # events are not filed: valid ones are taken, the rest counted
         valid = True
         try:
-            EVENT.decode(payload)
+            decode_on_key(key, payload)  # an event's source is its key's
         except MessageError:
             valid = False
         assert counted == (0 if valid else 1)
@@ -654,6 +654,7 @@ def test_a_realtime_agent_that_skips_steps_keeps_taking_new_states():
 class FakeNode:
     def __init__(self):
         self.keys = KEYS
+        self.role = "surge"
         self.events = []
 
     def publisher(self, key):
@@ -743,7 +744,7 @@ def test_summary_takes_the_last_counts_of_each_process():
         "by_key": {"k/plan/a": 5},
     }
     assert r["by_process"]["surge"]["total"] == 1
-    s = summarise([("dmpc/rov0/event", 0, 0, e) for e in events], "dmpc", "x.mcap")
+    s = summarise([("dmpc/rov0/event/plant", 0, 0, e) for e in events], "dmpc", "x.mcap")
     assert s[
         "rejected_messages"
     ] == r and "rejected msgs     7: json 4, limit 1, stale_seq 2" in format_table(s)
@@ -773,7 +774,7 @@ def test_recorder_keeps_invalid_payloads_cuts_oversized_ones_and_counts_them(tmp
         for e in truncated
     )
     assert [e.raw for e in entries if e.topic == KEYS.state][1] == b"{broken"  # kept as it came
-    counts = [e.data for e in entries if e.topic == KEYS.event and e.data["source"] == "recorder"]
+    counts = [e.data for e in entries if e.topic == KEYS.event("recorder")]
     assert counts[-1]["kind"] == "rejected" and counts[-1]["data"]["total"] == 22
     assert counts[-1]["data"]["by_reason"] == {"json": 1, "oversize": 21}
     assert counts[-1]["data"]["by_key"] == {KEYS.state: 1, KEYS.plan("surge"): 20, KEYS.path: 1}
@@ -884,7 +885,7 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
     assert session is not None, "could not join the run"
     with session:
         sub = session.declare_subscriber(
-            KEYS.event,
+            KEYS.event_any,
             lambda s: (
                 started.append(1)
                 if b'"kind":"started"' in s.payload.to_bytes()
@@ -1016,7 +1017,7 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     content = lambda p: sum(n for r, n in p["by_reason"].items() if r not in context)  # noqa: E731
     plan_keys = [k for k in invalid if k.startswith(KEYS.root + "/plan/")]
     # the plant reads plans, the planner's windows and its events (target_pending)
-    plant_keys = plan_keys + [k for k in (KEYS.event, KEYS.target) if k in invalid]
+    plant_keys = plan_keys + [k for k in (KEYS.event("fuzz"), KEYS.target) if k in invalid]
     assert content(procs["plant"]) == sum(invalid[k] for k in plant_keys)
     assert procs["plant"]["total"] - content(procs["plant"]) >= sum(
         copies.get(k, 0) for k in plan_keys
@@ -1025,13 +1026,15 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
         p = procs[name]
         # ... and the copies of its own plans: from someone else under its name (not a peer)
         assert content(p) == sum(
-            invalid[k] for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event] if k in invalid
+            invalid[k]
+            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
+            if k in invalid
         ) + copies.get(KEYS.plan(name), 0), name
         for k in (KEYS.state, KEYS.reference):
             assert p["by_key"].get(k, 0) == invalid.get(k, 0) + copies.get(k, 0), (name, k)
         assert p["total"] >= sum(
             invalid.get(k, 0) + copies.get(k, 0)
-            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event]
+            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
         )
 
 

@@ -21,7 +21,7 @@ def topics(rec, robot="rov0"):
     states = {e.data["seq"]: e for e in first_copies(by[root + "state"])}
     thrusts = [e.data for e in by[root + "thrust"]]
     plans = [e for t, es in by.items() if t.startswith(root + "plan/") for e in first_copies(es)]
-    events = [e.data for e in by[root + "event"]]
+    events = [e.data for t, es in by.items() if t.startswith(root + "event/") for e in es]
     return states, thrusts, plans, events
 
 

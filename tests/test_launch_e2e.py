@@ -29,7 +29,7 @@ from common.recording.mcap_io import read_recording
 from common.reference.path import CsvPath, HelixPath
 
 P = RobotParams()
-RUN_TOPICS = ["state", "reference", "thrust", "event", "path"] + [
+RUN_TOPICS = ["state", "reference", "thrust", "event/plant", "event/planner", "path"] + [
     f"plan/{n}" for n in SUBSYSTEM_NAMES
 ]
 FOXGLOVE_TOPICS = [
@@ -58,7 +58,7 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     for t in RUN_TOPICS + FOXGLOVE_TOPICS:
         assert root + t in by_topic, f"missing topic {t}"
     for t in RUN_TOPICS:
-        want = "dmpc.plan" if t.startswith("plan/") else f"dmpc.{t}"
+        want = "dmpc." + t.split("/")[0]
         assert schemas[root + t] == want
     for t in FOXGLOVE_TOPICS:
         assert schemas[root + t].startswith("foxglove.")
@@ -241,7 +241,7 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     assert wait_no_processes(port) == []
     rec = read_recording(str(out / "run.mcap"))
     assert rec.finished
-    errors = [e.data for e in rec.by_topic()["dmpc/rov0/event"] if e.data.get("level") == "error"]
+    errors = [e.data for e in rec.by_topic()["dmpc/rov0/event/plant"] if e.data["level"] == "error"]
     assert errors and errors[0]["source"] == "plant"
 
 

@@ -17,7 +17,7 @@ from helpers_recorder import ROOT, WAIT_S, event_payload, plan_payload, state_pa
 from common.bus.messages import STATE, TYPES
 from common.recording.mcap_io import McapRecorderWriter, read_messages, read_recording, schema_data
 
-STATE_KEY, PLAN_KEY, EVENT_KEY = "dmpc/rov0/state", "dmpc/rov0/plan/surge", "dmpc/rov0/event"
+STATE_KEY, PLAN_KEY, EVENT_KEY = "dmpc/rov0/state", "dmpc/rov0/plan/surge", "dmpc/rov0/event/plant"
 T0 = 1_700_000_000_000_000_000  # ns since the Unix epoch
 
 

@@ -186,7 +186,7 @@ def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(backgro
     assert goto.returncode == 0, goto.stdout + goto.stderr
     assert "followed from step" in goto.stdout
     by = read_recording(str(run.out / "run.mcap")).by_topic()
-    events = [e.data for e in by["dmpc/rov0/event"]]
+    events = [e.data for e in by["dmpc/rov0/event/planner"]]
     rejected = [e for e in events if e["kind"] == "path_rejected"]
     accepted = [e for e in events if e["kind"] == "path_accepted"]
     assert sorted(e["data"]["request"] for e in rejected) == [6, 7]

@@ -35,9 +35,12 @@ KEYS = Keys("rov0")
 
 def from_bus(e) -> bool:
     """An entry that came from the bus: not a Foxglove topic derived by the recorder, nor its
-    own count of the invalid payloads it kept (an event of source recorder)."""
-    return "/foxglove/" not in e.topic and not (
-        isinstance(e.data, dict) and e.data.get("source") == "recorder"
+    own count of the invalid payloads it kept (an event of source recorder), nor its own
+    heartbeat."""
+    return (
+        "/foxglove/" not in e.topic
+        and "/heartbeat/" not in e.topic
+        and not (isinstance(e.data, dict) and e.data.get("source") == "recorder")
     )
 
 
@@ -56,7 +59,7 @@ def publish_run(session, steps: int = 12) -> list:
         session.put(key, payload, congestion_control=BLOCK)
         sent.append((key, payload, before, time.time_ns()))
 
-    put(KEYS.event, event_payload("started"))
+    put(KEYS.event("plant"), event_payload("started"))
     put(KEYS.path, path_payload())
     for k in range(steps):
         put(KEYS.state, state_payload(k))
@@ -69,7 +72,7 @@ def publish_run(session, steps: int = 12) -> list:
 
 
 def finish_and_wait(session, proc) -> tuple[int, str]:
-    session.put(KEYS.event, event_payload("finished"), congestion_control=BLOCK)
+    session.put(KEYS.event("plant"), event_payload("finished"), congestion_control=BLOCK)
     try:
         _, err = proc.communicate(timeout=WAIT_S)
     except subprocess.TimeoutExpired as exc:
@@ -113,7 +116,7 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     assert by_topic[KEYS.state] == "dmpc.state" and by_topic[KEYS.plan("yaw")] == "dmpc.plan"
     assert (
         by_topic[KEYS.thrust] == "dmpc.thrust"
-        and by_topic[KEYS.event] == "dmpc.event"
+        and by_topic[KEYS.event("plant")] == "dmpc.event"
         and by_topic[KEYS.path] == "dmpc.path"
     )
     assert by_topic[f"{KEYS.root}/debug/blob"] is None
@@ -183,11 +186,16 @@ def test_killed_recorder_leaves_the_flushed_messages(tmp_path):
 
 def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
     with recording_session(tmp_path) as (session, proc, out):
-        session.put(KEYS.event, event_payload("finished", source="surge"), congestion_control=BLOCK)
-        session.put(KEYS.event, event_payload("ready", source="plant"), congestion_control=BLOCK)
+        session.put(
+            KEYS.event("surge"), event_payload("finished", source="surge"), congestion_control=BLOCK
+        )
+        session.put(
+            KEYS.event("plant"), event_payload("ready", source="plant"), congestion_control=BLOCK
+        )
         code, err = finish_and_wait(session, proc)
     assert code == 0, err
-    kinds = [(e.data["source"], e.data["kind"]) for e in read_recording(str(out)).entries]
+    entries = read_recording(str(out)).entries
+    kinds = [(e.data["source"], e.data["kind"]) for e in entries if "/event/" in e.topic]
     # its own ready event first (with what it subscribes to), then the bus's in order
     assert kinds == [
         ("recorder", "ready"),
@@ -202,7 +210,7 @@ def test_a_process_still_running_after_the_finished_event_is_recorded_until_it_l
     machine by more than a second. The recorder records until the others have left."""
     with recording_session(tmp_path) as (session, proc, out):
         token = session.liveliness().declare_token(KEYS.alive("estimator"))
-        session.put(KEYS.event, event_payload("finished"), congestion_control=BLOCK)
+        session.put(KEYS.event("plant"), event_payload("finished"), congestion_control=BLOCK)
         time.sleep(2.5)  # well past the moment the recorder lingers once all have left
         late = state_payload(30)
         session.put(KEYS.state, late, congestion_control=BLOCK)

@@ -42,7 +42,8 @@ class Keys:
         #: anyone (``launch.py goto``) -> planner: a new path for the rest of the run
         self.path_request = f"{self.root}/path/request"
         self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step
-        self.event = f"{self.root}/event"  #: anyone -> all: lifecycle, warnings, errors
+        #: every process's events (``event/<role>``): lifecycle, warnings, errors
+        self.event_any = f"{self.root}/event/*"
         self.plan_any = f"{self.root}/plan/*"
         self.alive_any = f"{self.root}/alive/*"
         #: every process -> its supervisor, 4 Hz while its main loop runs
@@ -56,6 +57,11 @@ class Keys:
     def alive(self, role: str) -> str:
         """Liveliness token of a process (declared once it is ready)."""
         return f"{self.root}/alive/{role}"
+
+    def event(self, role: str) -> str:
+        """The events of a process: each role publishes on its own key (so access rules
+        can tell who sent one, and a receiver checks the ``source`` against it)."""
+        return f"{self.root}/event/{role}"
 
     def heartbeat(self, role: str) -> str:
         """A process's heartbeat (``common.process.heartbeat``)."""

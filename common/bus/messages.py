@@ -760,6 +760,8 @@ def type_for_key(key: str) -> MessageType | None:
         return PATH_REQUEST
     if kind == "heartbeat":
         return HEARTBEAT if name else None
+    if kind == "event":  # event/<role>; a bare event is a recording made before that
+        return EVENT
     return TYPES.get(kind) if name is None else None
 
 
@@ -786,16 +788,17 @@ def decode_on_key(key: str, payload, mtype: MessageType | None = None) -> dict:
     mtype = mtype or type_for_key(key)
     if mtype is None:
         raise MessageError(f"{key[:200]}: not a message key", SCHEMA)
-    on_key = parse_key(key)[1] if mtype is PLAN else None
-    if on_key is not None and on_key not in registry.BY_NAME:
+    on_key = parse_key(key)[1] if mtype in (PLAN, EVENT, HEARTBEAT) else None
+    if mtype is PLAN and on_key is not None and on_key not in registry.BY_NAME:
         raise MessageError(
             f"plan: on the key of an unknown controller {on_key[:64]!r}", UNKNOWN_CONTROLLER
         )
     msg = mtype.decode(payload)  # its size first, before it is copied or parsed
     if on_key is not None:
-        if on_key != msg["controller"]:
+        sender = msg["controller"] if mtype is PLAN else msg.get("source", msg.get("role"))
+        if on_key != sender:
             raise MessageError(
-                f"plan: from {msg['controller']!r} on the key of {on_key!r}", KEY_MISMATCH
+                f"{mtype.name}: from {sender[:64]!r} on the key of {on_key[:64]!r}", KEY_MISMATCH
             )
     return msg
 

@@ -146,7 +146,7 @@ class Node:
             seq=seq, t=t, source=self.role, level=level, kind=kind, text=text, data=data
         )
         try:
-            self.send(self.keys.event, msg)
+            self.send(self.keys.event(self.role), msg)
         except (MessageError, zenoh.ZError):
             pass
         if level != "info" and stderr:

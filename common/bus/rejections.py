@@ -81,7 +81,9 @@ class RejectionReporter:
         self._logged = False
         self._lock = threading.Lock()  # one publication at a time, in order of the counts
         self._stop = threading.Event()
-        node.publisher(node.keys.event)  # declared here (the caller's thread), not by the timer
+        node.publisher(
+            node.keys.event(node.role)
+        )  # declared here (the caller's thread), not by the timer
         self._thread = threading.Thread(target=self._run, name="rejections", daemon=True)
         self._thread.start()
 

@@ -80,9 +80,16 @@ def check_endpoint(ep: str) -> str:
 
 
 def make_config(
-    listen=(), connect=(), config_file: str | None = None, mode: str = "client"
+    listen=(),
+    connect=(),
+    config_file: str | None = None,
+    mode: str = "client",
+    secure=None,
+    access: dict | None = None,
 ) -> zenoh.Config:
-    """A Zenoh config: the file (if any), then mode, endpoints, no multicast, timestamps."""
+    """A Zenoh config: the file (if any), then mode, endpoints, no multicast, timestamps;
+    with ``secure`` (``common.security.tls.Secure``) mutual TLS on every link, and at a
+    router ``access`` (``common.security.access``)."""
     if config_file:
         try:
             conf = zenoh.Config.from_file(config_file)
@@ -99,11 +106,16 @@ def make_config(
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     conf.insert_json5("timestamping/enabled", "true")
+    if secure is not None:
+        from common.security.tls import check_secure_endpoints
+
+        check_secure_endpoints(list(listen) + list(connect))
+        secure.apply(conf, listening=bool(listen) and mode == "router", access=access)
     return conf
 
 
-def config_from_args(args) -> zenoh.Config:
-    return make_config(args.listen, args.connect, args.zenoh_config, args.mode)
+def config_from_args(args, secure=None) -> zenoh.Config:
+    return make_config(args.listen, args.connect, args.zenoh_config, args.mode, secure)
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:

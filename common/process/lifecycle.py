@@ -79,10 +79,12 @@ def process_config(args: argparse.Namespace) -> ProcessConfig:
     """The ProcessConfig of parsed flags; ValueError (one line) on a bad combination."""
     from common.config import RUN, from_args
     from common.process import heartbeat
+    from common.security.tls import Secure
 
     run = from_args(args, scopes=(RUN,)).validate()
     heartbeat.configure(args.role, run.freeze_plan())
-    return ProcessConfig(args.role, run, config_from_args(args), args)
+    secure = Secure(run.secure, args.role, run.robot) if run.secure else None
+    return ProcessConfig(args.role, run, config_from_args(args, secure), args)
 
 
 @contextmanager
