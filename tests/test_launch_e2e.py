@@ -69,7 +69,7 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
         assert e.publish_time == e.data["stamp_ns"] and e.log_time >= e.publish_time - 5_000_000
     umax = np.asarray(P.tau_max)
     for name in SUBSYSTEM_NAMES:
-        plans = [e.data for e in by_topic[root + f"plan/{name}"]]
+        plans = [e.data for e in first_copies(by_topic[root + f"plan/{name}"])]
         final = [p for p in plans if p["final"]]
         rounds = max(p["round"] for p in plans) + 1
         assert len(plans) == steps * rounds, "plans missing from the recording"

@@ -127,7 +127,7 @@ class WindowProblem:
 
     def __init__(
         self, params: RobotParams, dt: float, steps: int, settings: FeasibleSettings,
-        max_iter: int = 500,
+        max_iter: int = 500, wall_s: float | None = WINDOW_WALL_S,
     ):  # fmt: skip
         self.params, self.dt, self.steps, self.settings = params, dt, steps, settings
         n = steps
@@ -165,8 +165,10 @@ class WindowProblem:
                 "print_time": False,
                 "ipopt.sb": "yes",
                 "ipopt.max_iter": max_iter,
-                "ipopt.max_wall_time": WINDOW_WALL_S,
                 "ipopt.mu_strategy": "adaptive",
+                # the planner process's deadline; None: iterations only, the same answer
+                # however busy the machine (the in-process loop, tests)
+                **({"ipopt.max_wall_time": wall_s} if wall_s is not None else {}),
             },
         )
         umax = s.margin * np.asarray(params.tau_max)
@@ -251,6 +253,7 @@ class Planner:
         settings: FeasibleSettings = FeasibleSettings(),
         target: str = "feasible",
         max_iter: int = 500,
+        wall_s: float | None = WINDOW_WALL_S,
     ):
         if not 1 <= commit <= solve:
             raise ValueError(f"a window keeps 1..{solve} of its samples, got {commit}")
@@ -263,7 +266,9 @@ class Planner:
         self.target = target
         self.steps = solve
         self.problem = (
-            WindowProblem(params, dt, solve, settings, max_iter) if target == "feasible" else None
+            WindowProblem(params, dt, solve, settings, max_iter, wall_s)
+            if target == "feasible"
+            else None
         )
         self.segments = [PathSegment(path, 0)]
         self.failed_replans = 0  #: replans whose optimisation did not succeed (none sent)
@@ -522,8 +527,8 @@ def planned_target(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Window]]:
     """The target of a whole run as the planner process gives it, window after window:
     states (samples+1, 12), inputs (samples, 5), the user's reference (eta, nu) on the same
-    samples, and the windows."""
-    planner = Planner(params, path, dt, reach, target=target)
+    samples, and the windows. No wall-time limit: the same target however busy the machine."""
+    planner = Planner(params, path, dt, reach, target=target, wall_s=None)
     windows = [planner.first(x0)]
     while windows[-1].k0 + planner.commit < samples:
         windows.append(planner.ahead())
