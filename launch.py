@@ -7,6 +7,7 @@
     python launch.py report RUN ... --out DIR
     python launch.py goto --connect ENDPOINT path.csv   # a new path for a running run
     python launch.py certs --out DIR      # certificates for --secure DIR
+    python launch.py router --listen tls/0.0.0.0:7447 --secure DIR --robot rov0 --robot rov1
 
 Every setting is declared once, in ``common.config.RunConfig``; the run itself is
 ``supervisor.run``.
@@ -38,13 +39,19 @@ def build_parser() -> Parser:
     )
     config.add_arguments(ap)
     add_zenoh_args(ap, mode_default="router")
+    ap.add_argument(
+        "--router",
+        metavar="ENDPOINT",
+        help="run on a fleet's router ('launch.py router') at ENDPOINT instead of running "
+        "one: launch.py and every process of the run connect to it",
+    )
     return ap
 
 
 def launch_config(args: argparse.Namespace) -> LaunchConfig:
     """The run's configuration from launch.py's flags (ValueError: one line, exit 2)."""
     run_cfg = config.from_args(args)
-    zen = (tuple(args.listen), tuple(args.connect), args.zenoh_config, args.mode)
+    zen = (tuple(args.listen), tuple(args.connect), args.zenoh_config, args.mode, args.router)
     return LaunchConfig(run_cfg, *zen).validate()
 
 
@@ -57,6 +64,10 @@ if __name__ == "__main__":
         from common.security import certs
 
         run_entry_point("launch.py certs", certs.certs_parser(), certs.certs)
+    elif sys.argv[1:2] == ["router"]:
+        from supervisor import router
+
+        run_entry_point("launch.py router", router.router_parser(), router.router)
     elif sys.argv[1:2] == ["goto"]:
         from planner import goto
 

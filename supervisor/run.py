@@ -23,8 +23,9 @@ from common.bus.transport import Inbox, check_endpoint, free_port, make_config
 from common.config import RunConfig
 from common.model.params import DT, INITIAL_STATE
 from common.process import priority
-from common.process.lifecycle import log, node_process
+from common.process.lifecycle import log, native_stdout_to_stderr, node_process
 from common.reference.path import check_path, load_path
+from common.security.tls import Secure
 
 from .procs import HERE, Supervisor
 from .progress import Progress
@@ -37,27 +38,38 @@ RECORDER_FINISH_S = 30.0
 
 @dataclass(frozen=True)
 class LaunchConfig:
-    """A run's settings and where launch.py's router listens."""
+    """A run's settings and where launch.py's router listens (or, with ``router``, the
+    fleet's router the run uses instead of running its own)."""
 
     run: RunConfig
     listen: tuple
     connect: tuple
     zenoh_config: str | None
     mode: str
+    router: str | None = None
+
+    @property
+    def own_role(self) -> str:
+        """launch.py's role on the bus: the router, or a client of a fleet's router."""
+        return "launch" if self.router else "router"
 
     def validate(self) -> LaunchConfig:
         """Everything checkable before a process starts; ValueError with a one-line reason."""
         self.run.validate()
-        for ep in self.listen + self.connect:
+        for ep in self.listen + self.connect + ((self.router,) if self.router else ()):
             check_endpoint(ep)
+        if self.router and (self.listen or self.connect):
+            raise ValueError("--router: a run on a fleet's router neither listens nor connects")
         if self.zenoh_config and not Path(self.zenoh_config).is_file():
             raise ValueError(f"Zenoh config file not found: {self.zenoh_config}")
         check_path(load_path(self.run.reference), INITIAL_STATE[:3], self.run.duration)
         if self.run.secure:  # every certificate there before a process starts
-            from common.security.tls import Secure, check_secure_endpoints
+            from common.security.tls import check_secure_endpoints
 
-            check_secure_endpoints(self.listen + self.connect)
-            for role in ("router", *process_roles(self.run)):
+            check_secure_endpoints(
+                self.listen + self.connect + ((self.router,) if self.router else ())
+            )
+            for role in (self.own_role, *process_roles(self.run)):
                 Secure(self.run.secure, role, self.run.robot).files()
         return self
 
@@ -69,19 +81,27 @@ def run(config: LaunchConfig) -> int:
     tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
     tiers.roles["launch"] = "control"
     out = run_directory(cfg.out)
-    proto = "tls" if cfg.secure else "tcp"
-    listen = list(config.listen) or [f"{proto}/127.0.0.1:{free_port()}"]
-    conf = make_config(
-        listen, list(config.connect), config.zenoh_config, config.mode, *router_security(cfg)
-    )
+    if config.router:  # a fleet's router: launch.py is one of its clients
+        listen, where = [], f"the fleet's router at {config.router}"
+        secure = Secure(cfg.secure, "launch", cfg.robot) if cfg.secure else None
+        conf = make_config((), [config.router], config.zenoh_config, "client", secure)
+        children = config.router
+    else:
+        proto = "tls" if cfg.secure else "tcp"
+        listen = list(config.listen) or [f"{proto}/127.0.0.1:{free_port()}"]
+        where = f"Zenoh router on {', '.join(listen)}"
+        conf = make_config(
+            listen, list(config.connect), config.zenoh_config, config.mode, *router_security(cfg)
+        )
+        children = connect_endpoint(listen[0])
     sup = Supervisor(out, tiers)
     t_start = time.monotonic()
     with node_process("launch", cfg.robot, conf) as (node, stop):
         watch = Watch(cfg, node, sup, out)
         try:
-            log("launch", f"run directory {out}; Zenoh router on {', '.join(listen)}")
+            log("launch", f"run directory {out}; {where}")
             log("launch", f"priorities: {tiers.describe()}")
-            specs = process_specs(cfg, connect_endpoint(listen[0]), out / "run.mcap")
+            specs = process_specs(cfg, children, out / "run.mcap")
             # the recorder first, and ready before any other starts: it records every
             # process's start (its ready event lists what it reads) however fast that is
             recorder = [s for s in specs if s.role == "recorder"]
@@ -114,22 +134,10 @@ def router_security(cfg: RunConfig) -> tuple:
     import zenoh
 
     from common.security.access import access_control
-    from common.security.tls import Secure
 
     native_stdout_to_stderr()
-    zenoh.init_log_from_env_or("warn")
+    zenoh.init_log_from_env_or("warn")  # a refused connection: a line in launch.py's log
     return Secure(cfg.secure, "router", cfg.robot), access_control([cfg.robot])
-
-
-def native_stdout_to_stderr() -> None:
-    """Zenoh's log (Rust) writes to file descriptor 1: make that stderr, where launch.py's
-    log is, and keep Python's ``sys.stdout`` (the summary) on the original stdout."""
-    import os
-
-    sys.stdout.flush()
-    original = os.dup(1)
-    os.dup2(2, 1)
-    sys.stdout = os.fdopen(original, "w", buffering=1)
 
 
 def run_directory(out: str | None) -> Path:

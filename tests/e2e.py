@@ -64,17 +64,22 @@ def command_lines() -> dict[int, str]:
     return out
 
 
-def processes_of_run(port: int) -> list[str]:
+def processes_of_run(port: int, ignore: str | None = None) -> list[str]:
     """Command lines of live processes that belong to the run on ``port`` (launch.py
-    listens on it and all its children connect to tcp/127.0.0.1:<port>)."""
-    needle = f"tcp/127.0.0.1:{port}"
-    return [f"{pid} {cmd}" for pid, cmd in command_lines().items() if needle in cmd]
+    listens on it and all its children connect to tcp/ or tls/127.0.0.1:<port>), but those
+    whose command line holds ``ignore``."""
+    needle = f"127.0.0.1:{port}"
+    return [
+        f"{pid} {cmd}"
+        for pid, cmd in command_lines().items()
+        if needle in cmd and not (ignore and ignore in cmd)
+    ]
 
 
-def wait_no_processes(port: int, timeout: float = 10.0) -> list[str]:
+def wait_no_processes(port: int, timeout: float = 10.0, ignore: str | None = None) -> list[str]:
     deadline = time.monotonic() + timeout
     while True:
-        left = processes_of_run(port)
+        left = processes_of_run(port, ignore)
         if not left or time.monotonic() > deadline:
             return left
         time.sleep(0.1)

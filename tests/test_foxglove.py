@@ -165,10 +165,13 @@ def test_static_transform_and_scene_once_before_the_rest():
     assert first[0][2]["child_frame_id"] == "ned"
     assert first[0][2]["timestamp"] == fx.timestamp(STAMP - 1)
     later = d.on_state(state(0))
-    assert [m["child_frame_id"] for _, s, m in later if s == fx.FRAME_TRANSFORM] == ["base_link"]
+    assert [m["child_frame_id"] for _, s, m in later if s == fx.FRAME_TRANSFORM] == [
+        "rov0/base_link"
+    ]
     assert not [1 for _, s, _ in later if s == fx.SCENE_UPDATE]
     scene = first[1][2]
-    assert scene["entities"][0]["frame_id"] == "base_link" and scene["entities"][0]["frame_locked"]
+    assert scene["entities"][0]["frame_id"] == "rov0/base_link"
+    assert scene["entities"][0]["frame_locked"]
     assert scene["entities"][0]["cubes"][0]["size"] == {"x": 0.30, "y": 0.20, "z": 0.12}
 
 

@@ -135,7 +135,7 @@ def test_invalid_foxglove_message_fails_the_check(tmp_path):
     with McapRecorderWriter(str(path)) as w:
         w.write_json(
             FOX.tf,
-            {"parent_frame_id": "ned", "child_frame_id": "base_link"},
+            {"parent_frame_id": "ned", "child_frame_id": "rov0/base_link"},
             1,
             1,
             "foxglove.FrameTransform",

@@ -82,7 +82,9 @@ class FoxgloveTopics:
     def __init__(self, root: str):
         """``root`` is the run's key prefix, ``Keys(robot).root`` (``dmpc/<robot>``)."""
         base = f"{root}/foxglove"
-        self.tf = f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned->base_link
+        self.tf = (
+            f"{base}/tf"  #: foxglove.FrameTransform: world->ned (static), ned-><robot>/base_link
+        )
         self.pose = f"{base}/pose"  #: foxglove.PoseInFrame: robot pose in ned, every state
         self.path = (
             f"{base}/path"  #: foxglove.PosesInFrame: travelled path, every PATH_EVERY states
@@ -93,7 +95,7 @@ class FoxgloveTopics:
         self.target_path = (
             f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
         )
-        self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on base_link
+        self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on <robot>/base_link
 
 
 def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:

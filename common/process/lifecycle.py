@@ -122,6 +122,15 @@ def run_entry_point(prog: str, parser, run, configure=lambda args: args) -> None
         sys.exit(130)
 
 
+def native_stdout_to_stderr() -> None:
+    """Zenoh's log (Rust) writes to file descriptor 1: make that stderr, where the
+    process's log is, and keep Python's ``sys.stdout`` (a summary) on the original."""
+    sys.stdout.flush()
+    original = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(original, "w", buffering=1)
+
+
 def die_with_parent() -> None:
     """When started by launch.py (DMPC_SUPERVISED=1), ask Linux to SIGTERM this process if
     launch.py dies, so that not even a SIGKILL of the supervisor leaves orphans."""

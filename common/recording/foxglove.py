@@ -10,7 +10,7 @@ Frames (all right-handed, metres):
 - ``ned``: the run's inertial frame, x north, y east, z down. ``world -> ned`` is a static
   rotation of pi about x (quaternion x=1, y=0, z=0, w=0): north is world +x, east world -y,
   down world -z, so depth is shown below the surface.
-- ``base_link``: the robot's body frame (x forward, y starboard, z down), placed in ``ned``
+- ``<robot>/base_link``: the robot's body frame (x forward, y starboard, z down), placed in ``ned``
   by ``eta`` = [x, y, z, phi, theta, psi] (m, rad; ZYX Euler angles, Fossen's Rzyx).
 
 Timestamps are ``{sec, nsec}`` from the source message's ``stamp_ns`` (ns since the Unix
@@ -100,13 +100,20 @@ def ned_in_world_transform(stamp_ns: int) -> dict:
     }
 
 
-def base_link_transform(state: dict) -> dict:
-    """foxglove.FrameTransform ned -> base_link from a state message (``eta``, ``stamp_ns``)."""
+def body_frame(robot: str) -> str:
+    """The body frame of ``robot``: ``<robot>/base_link``, so that two robots' recordings
+    overlay in one 3D panel (they share ``world`` and ``ned``)."""
+    return f"{robot}/{BASE_LINK}"
+
+
+def base_link_transform(state: dict, frame: str = BASE_LINK) -> dict:
+    """foxglove.FrameTransform ned -> the body ``frame`` from a state message (``eta``,
+    ``stamp_ns``)."""
     pose = pose_of_eta(state["eta"])
     return {
         "timestamp": timestamp(state["stamp_ns"]),
         "parent_frame_id": NED,
-        "child_frame_id": BASE_LINK,
+        "child_frame_id": frame,
         "translation": pose["position"],
         "rotation": pose["orientation"],
     }
@@ -134,7 +141,7 @@ def points_path(stamp_ns: int, points) -> dict:
     )
 
 
-def body_scene(stamp_ns: int) -> dict:
+def body_scene(stamp_ns: int, frame: str = BASE_LINK) -> dict:
     """foxglove.SceneUpdate with one entity: a box of ``BODY_SIZE`` (m) centred on
     ``base_link`` and locked to it, so the 3D panel shows the robot's body."""
     cube = {
@@ -144,7 +151,7 @@ def body_scene(stamp_ns: int) -> dict:
     }
     entity = {
         "timestamp": timestamp(stamp_ns),
-        "frame_id": BASE_LINK,
+        "frame_id": frame,
         "id": "body",
         "lifetime": {"sec": 0, "nsec": 0},  # zero: until replaced
         "frame_locked": True,
@@ -222,6 +229,7 @@ class FoxgloveDeriver:
     def __init__(self, root: str, path_every: int = PATH_EVERY, max_poses: int = PATH_MAX_POSES):
         """``root``: the run's key prefix (``Keys(robot).root``)."""
         self.topics = FoxgloveTopics(root)
+        self.body = body_frame(root.split("/")[1])
         self.path_every = path_every
         self.travelled = TravelledPath(max_poses)
         self._static_sent = False
@@ -234,7 +242,7 @@ class FoxgloveDeriver:
         t = self.topics
         return [
             (t.tf, FRAME_TRANSFORM, ned_in_world_transform(stamp_ns)),
-            (t.scene, SCENE_UPDATE, body_scene(stamp_ns)),
+            (t.scene, SCENE_UPDATE, body_scene(stamp_ns, self.body)),
         ]
 
     def on_path(self, path: dict) -> list:
@@ -251,7 +259,7 @@ class FoxgloveDeriver:
         ``path_every`` states (and on the first)."""
         t = self.topics
         out = self._static(state["stamp_ns"])
-        out.append((t.tf, FRAME_TRANSFORM, base_link_transform(state)))
+        out.append((t.tf, FRAME_TRANSFORM, base_link_transform(state, self.body)))
         out.append((t.pose, POSE_IN_FRAME, pose_in_frame(state)))
         self.travelled.add(state)
         if (len(self.travelled) - 1) % self.path_every == 0:

@@ -26,9 +26,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from common.bus.keys import check_robot
 
 #: roles that hold a certificate beside the run's processes: the router (launch.py's
-#: session), a joining host's supervisor (``launch.py join``) and an operator's tools
-#: (``launch.py goto``)
-EXTRA_ROLES = ("router", "supervisor", "operator")
+#: session, or a fleet's ``launch.py router``), launch.py on a fleet's router, a joining
+#: host's supervisor (``launch.py join``) and an operator's tools (``launch.py goto``)
+EXTRA_ROLES = ("router", "launch", "supervisor", "operator")
 DEFAULT_ROBOT = "rov0"
 SUFFIX = "dmpc"
 
