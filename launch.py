@@ -7,6 +7,8 @@
     python launch.py report RUN ... --out DIR
     python launch.py goto --connect ENDPOINT path.csv   # a new path for a running run
     python launch.py certs --out DIR      # certificates for --secure DIR
+    python launch.py --remote pitch,yaw ... # and on the other host:
+    python launch.py join --roles pitch,yaw --connect tls/<this host>:7447 --secure DIR
     python launch.py router --listen tls/0.0.0.0:7447 --secure DIR --robot rov0 --robot rov1
 
 Every setting is declared once, in ``common.config.RunConfig``; the run itself is
@@ -64,6 +66,10 @@ if __name__ == "__main__":
         from common.security import certs
 
         run_entry_point("launch.py certs", certs.certs_parser(), certs.certs)
+    elif sys.argv[1:2] == ["join"]:
+        from supervisor import join
+
+        run_entry_point("launch.py join", join.join_parser(), join.join)
     elif sys.argv[1:2] == ["router"]:
         from supervisor import router
 

@@ -256,7 +256,7 @@ def fault_fields(events, thrusts, plans) -> dict:
     restarts = [
         {k: (e.get("data") or {}).get(k) for k in ("role", "attempt", "reason", "step")}
         for e in events
-        if e.get("source") == "launch" and e.get("kind") == "restart"
+        if e.get("source") in ("launch", "supervisor") and e.get("kind") == "restart"
     ]
     hold: dict[str, int] = defaultdict(int)
     for th in thrusts:

@@ -182,6 +182,13 @@ class RunConfig:
         None, "run directory (unset: runs/<timestamp>)", scope=LAUNCH, metavar="DIR"
     )
     quiet: bool = setting(False, "no progress bar", scope=LAUNCH)
+    remote: str | None = setting(
+        None,
+        "roles that run on other hosts ('launch.py join --roles ...' there): the run starts "
+        "without them and waits for them (controllers, the estimator, the planner)",
+        scope=LAUNCH,
+        metavar="ROLE[,ROLE...]",
+    )
     restarts: int = setting(
         3,
         "times a controller or the recorder that dies or hangs is restarted before the run fails",
@@ -239,6 +246,11 @@ class RunConfig:
             jit_cache=self.cache_dir,
         ).validate()
 
+    @property
+    def remote_roles(self) -> tuple[str, ...]:
+        """``remote`` as a tuple of roles (checked by ``validate``)."""
+        return tuple(r for r in (self.remote or "").split(",") if r)
+
     def freeze_plan(self) -> tuple | None:
         """``freeze`` as (role, t), or None; ValueError on a bad spec."""
         from common.bus.keys import ROLES
@@ -267,6 +279,16 @@ class RunConfig:
             )
         self.slow_plan()
         self.freeze_plan()
+        movable = (
+            set(self.controllers) | {"planner"} | ({"estimator"} if self.estimating else set())
+        )
+        stray = [r for r in self.remote_roles if r not in movable]
+        if stray or len(set(self.remote_roles)) != len(self.remote_roles):
+            raise ValueError(
+                f"invalid --remote {self.remote!r}: roles of this run that may run elsewhere "
+                f"are {', '.join(sorted(movable))}, each once (the plant and the recorder stay "
+                "with launch.py)"
+            )
         parse_faults(self.faults)
         load_plant_params(self.plant_params)
         if self.rt_priority and self.priorities == "off":

@@ -153,7 +153,9 @@ class Restarter:
     def announce_ready(self) -> None:
         """The restart events of the restarted processes that are ready (once the recorder
         is, so that the recording holds them)."""
-        for role in [r for r in self.pending if r in self.ready and "recorder" in self.ready]:
+        # (a joined host has no recorder of its own: the run's records its events)
+        recording = "recorder" in self.ready or "recorder" not in self.sup.procs
+        for role in [r for r in self.pending if r in self.ready and recording]:
             d = self.pending.pop(role)
             back = (time.time_ns() - d["wall_ns"]) / 1e9
             text = (

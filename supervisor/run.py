@@ -20,7 +20,7 @@ from pathlib import Path
 from common.bus.intake import Intake
 from common.bus.messages import EVENT, STATE
 from common.bus.transport import Inbox, check_endpoint, free_port, make_config
-from common.config import RunConfig
+from common.config import RUN, RunConfig
 from common.model.params import DT, INITIAL_STATE
 from common.process import priority
 from common.process.lifecycle import log, native_stdout_to_stderr, node_process
@@ -98,6 +98,7 @@ def run(config: LaunchConfig) -> int:
     t_start = time.monotonic()
     with node_process("launch", cfg.robot, conf) as (node, stop):
         watch = Watch(cfg, node, sup, out)
+        announcer = RunAnnouncer(node, cfg).start()
         try:
             log("launch", f"run directory {out}; {where}")
             log("launch", f"priorities: {tiers.describe()}")
@@ -107,15 +108,20 @@ def run(config: LaunchConfig) -> int:
             recorder = [s for s in specs if s.role == "recorder"]
             for spec in recorder:
                 sup.start(spec)
+            remote = set(cfg.remote_roles)
+            if remote:
+                log("launch", f"waiting for {', '.join(sorted(remote))} from other hosts")
             if watch.until_ready(stop, t_start, {s.role for s in recorder}):
                 for spec in specs:
-                    if spec.role != "recorder":
+                    if spec.role != "recorder" and spec.role not in remote:
                         sup.start(spec)
-                if watch.until_ready(stop, t_start, set(sup.procs)):
+                if watch.until_ready(stop, t_start, set(sup.procs) | remote):
                     took = time.monotonic() - t_start
-                    log("launch", f"all {len(sup.procs)} processes ready after {took:.1f} s")
+                    n = len(sup.procs) + len(remote)
+                    log("launch", f"all {n} processes ready after {took:.1f} s")
             watch.until_end(stop)
         finally:
+            announcer.stop()  # the joined hosts stop their roles
             # controllers and plant first, the recorder last so that it records their ends
             sup.stop([r for r in sup.procs if r != "recorder"])
             sup.stop(["recorder"], grace=10.0)
@@ -124,6 +130,54 @@ def run(config: LaunchConfig) -> int:
     rec_code = rec.popen.returncode if rec is not None else None
     summarise_run(cfg, out, sup, watch.error, bool(stop), time.monotonic() - t_start)
     return exit_code(watch.error, bool(stop), rec_code)
+
+
+class RunAnnouncer:
+    """The run's settings on ``run`` every second (``RunMessage``), for the hosts that
+    join it; at the end, ``ends`` (three times, a second's worth)."""
+
+    PERIOD_S = 1.0
+
+    def __init__(self, node, cfg: RunConfig):
+        import threading
+
+        self.node, self.cfg = node, cfg
+        self.n = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="announce", daemon=True)
+
+    def start(self) -> RunAnnouncer:
+        self._thread.start()
+        return self
+
+    def send(self, ends: bool) -> None:
+        from common.bus.messages import RunMessage
+
+        msg = RunMessage(
+            seq=self.n,
+            t=0.0,
+            config=self.cfg.as_dict(scopes=(RUN,)),
+            remote=list(self.cfg.remote_roles),
+            ends=ends,
+        )
+        self.n += 1
+        try:
+            self.node.send(self.node.keys.run, msg)
+        except Exception:  # a closing session: the joined hosts see the plant's end
+            pass
+
+    def _run(self) -> None:
+        while True:
+            self.send(False)
+            if self._stop.wait(self.PERIOD_S):
+                return
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2 * self.PERIOD_S)
+        for _ in range(3):
+            self.send(True)
+            time.sleep(0.05)
 
 
 def router_security(cfg: RunConfig) -> tuple:
@@ -180,7 +234,8 @@ class Watch:
         self.intake.receive(sample, EVENT, self._event)
 
     def _event(self, msg: dict) -> None:
-        if msg["source"] not in self.sup.procs:  # not one of this run's processes
+        if msg["source"] not in self.sup.procs and msg["source"] not in self.cfg.remote_roles:
+            # not one of this run's processes
             return
         if msg["level"] == "error" and self.error is None:
             self.error = f"{msg['source']}: {msg['text']}"

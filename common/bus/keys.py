@@ -46,6 +46,8 @@ class Keys:
         self.event_any = f"{self.root}/event/*"
         self.plan_any = f"{self.root}/plan/*"
         self.alive_any = f"{self.root}/alive/*"
+        #: launch.py -> the hosts that join the run: its settings, every second
+        self.run = f"{self.root}/run"
         #: every process -> its supervisor, 4 Hz while its main loop runs
         self.heartbeat_any = f"{self.root}/heartbeat/*"
 

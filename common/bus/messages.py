@@ -729,6 +729,17 @@ class HeartbeatMessage(Message):
     loop_age_s: float = spec("number", "seconds since its main loop's last beat", bound=3600.0)
 
 
+@dataclass(frozen=True, kw_only=True)
+class RunMessage(Message):
+    """The run's settings, from launch.py every second until the run ends, so that a host
+    that joins it (``launch.py join``) starts its roles with them (``seq`` counts the
+    messages; ``t``: 0)."""
+
+    config: object = spec("any", "the run's settings by name (common.config, run scope)")
+    remote: object = spec("any", "the roles the run waits for from other hosts")
+    ends: bool = spec("bool", "the run is ending: a joined host stops its roles")
+
+
 STATE = MessageType(StateMessage, "state", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 TRUTH = MessageType(TruthMessage, "truth", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 REFERENCE = MessageType(ReferenceMessage, "reference", stepped=True)
@@ -742,11 +753,12 @@ PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 TARGET = MessageType(TargetMessage, "target", stepped=True)
 PATH_REQUEST = MessageType(PathRequestMessage, "path_request", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 HEARTBEAT = MessageType(HeartbeatMessage, "heartbeat", max_bytes=1024)
+RUN = MessageType(RunMessage, "run", max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 TYPES = {
     m.name: m
     for m in (
         STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, PATH_REQUEST,
-        HEARTBEAT,
+        HEARTBEAT, RUN,
     )
 }  # fmt: skip
 

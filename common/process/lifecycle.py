@@ -106,6 +106,11 @@ def node_process(role: str, robot: str, zenoh_config, faults=None):
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if os.environ.get("DMPC_SUPERVISED") == "1":
+            # on its way out: a supervisor's SIGINT now would only turn the interpreter's
+            # shutdown into a KeyboardInterrupt traceback; SIGTERM ends it at once
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def run_entry_point(prog: str, parser, run, configure=lambda args: args) -> None:

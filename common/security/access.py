@@ -24,7 +24,7 @@ PUBLISHES: dict[str, tuple[str, ...]] = {
     "estimator": ("state",),
     "planner": ("target", "path"),
     "recorder": (),
-    "launch": (),  # launch.py on a fleet's router: its own events (restarts)
+    "launch": ("run",),  # launch.py on a fleet's router: the run's settings, its events
     "supervisor": (),  # a joining host's supervisor: its own events
     "operator": ("path/request",),  # launch.py goto
     **{c: (f"plan/{c}",) for c in CONTROLLERS},
@@ -36,7 +36,7 @@ SUBSCRIBES: dict[str, tuple[str, ...]] = {
     "planner": ("state", "path/request", "event/*"),
     "recorder": ("**",),
     "launch": ("state", "event/*", "heartbeat/*"),
-    "supervisor": ("state", "event/*", "heartbeat/*"),
+    "supervisor": ("state", "event/*", "heartbeat/*", "run"),
     "operator": ("event/*",),
     **{c: ("state", "reference", "plan/*", "event/*") for c in CONTROLLERS},
 }

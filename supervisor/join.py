@@ -1,0 +1,192 @@
+"""Roles of a run on this host, supervised here.
+
+    python launch.py --remote pitch,yaw --listen tls/0.0.0.0:7447 --secure certs ...  # host A
+    python launch.py join --roles pitch,yaw --connect tls/<host A>:7447 --secure certs  # host B
+
+``join`` waits for the run's settings (launch.py publishes them on ``run`` every second),
+starts the given roles' processes with them, connected to the run's router, and
+supervises them as launch.py does its own: a process that dies or hangs (its heartbeat,
+its lease) is restarted (``--restarts`` of the run), a restarted one not ready in time
+fails, each restart is an ``event`` of the run (source ``supervisor``). Their logs are in
+``--out``/logs. It ends when the run does (the plant's end, or launch.py's last ``run``
+message), or on Ctrl-C, stopping every process it started.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import sys
+import threading
+import time
+from pathlib import Path
+
+from common.bus.intake import Intake, ends_run
+from common.bus.keys import check_robot
+from common.bus.messages import EVENT, RUN, STATE
+from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, make_config
+from common.config import FIELDS, RunConfig
+from common.config import RUN as RUN_SCOPE
+from common.process import priority
+from common.process.cli import Parser, positive_float
+from common.process.lifecycle import log, node_process
+
+from .procs import HERE, Supervisor
+from .restart import Restarter
+from .specs import process_specs
+
+ROLE = "supervisor"
+#: the run is taken as gone when no ``run`` message came for this long, s
+RUN_SILENT_S = 30.0
+#: after the run's end, how long its roles have to end on their own before they are told, s
+OWN_END_S = 10.0
+
+
+def join_parser() -> Parser:
+    ap = Parser(
+        prog="launch.py join",
+        description="Run and supervise some roles of a run started elsewhere with "
+        "'launch.py --remote ROLE,...': the run's settings come from the run itself.",
+    )
+    ap.add_argument("join", choices=["join"])
+    ap.add_argument(
+        "--roles", required=True, metavar="ROLE[,ROLE...]", help="the roles to run here"
+    )
+    ap.add_argument("--robot", default="rov0", help="the run's robot (default rov0)")
+    ap.add_argument(
+        "--secure", metavar="DIR", help="a secure run: this host's certificates (and ca.pem)"
+    )
+    ap.add_argument("--out", metavar="DIR", help="logs here (default runs/join-<timestamp>)")
+    ap.add_argument(
+        "--timeout",
+        type=positive_float,
+        default=120.0,
+        help="seconds to wait for the run's settings (default 120)",
+    )
+    add_zenoh_args(ap)
+    return ap
+
+
+def run_config(config: dict, secure: str | None) -> RunConfig:
+    """The run's settings from its ``run`` message, with this host's certificates."""
+    import os
+
+    names = {f.name for f in FIELDS if f.metadata["scope"] == RUN_SCOPE}
+    kw = {k: v for k, v in config.items() if k in names}
+    if kw.get("secure") and not secure:
+        raise ValueError("the run is secure (--secure there): give --secure DIR here too")
+    kw["secure"] = os.path.abspath(secure) if secure else None
+    try:
+        return RunConfig(**kw).validate()
+    except TypeError as exc:
+        raise ValueError(f"the run's settings do not fit this version: {exc}") from None
+
+
+class Joined:
+    """What ``join`` hears of the run: its settings, and its end."""
+
+    def __init__(self, node):
+        self.settings: dict | None = None
+        self.seq = 0  #: the newest step seen (for the restart events)
+        self.last = time.monotonic()
+        self.ended = threading.Event()
+        self.got = threading.Event()
+        self.intake = Intake(Inbox(), None, node)
+        node.subscribe(node.keys.run, lambda s: self.intake.receive(s, RUN, self._run))
+        node.subscribe(node.keys.event_any, lambda s: self.intake.receive(s, EVENT, self._event))
+        node.subscribe(node.keys.state, lambda s: self.intake.receive(s, STATE, self._state))
+
+    def _state(self, msg: dict) -> None:
+        self.seq = max(self.seq, msg["seq"])
+
+    def _run(self, msg: dict) -> None:
+        self.last = time.monotonic()
+        if self.settings is None:
+            self.settings = msg
+            self.got.set()
+        if msg["ends"]:
+            self.ended.set()
+
+    def _event(self, msg: dict) -> None:
+        if ends_run(msg):
+            self.ended.set()
+
+
+def join(args) -> int:
+    roles = [r for r in args.roles.split(",") if r]
+    robot = check_robot(args.robot)
+    if not args.connect:
+        raise ValueError("give the run's router: --connect ENDPOINT")
+    for ep in args.connect:
+        check_endpoint(ep)
+    from common.security.tls import Secure
+
+    secure = Secure(args.secure, ROLE, robot) if args.secure else None
+    conf = make_config((), args.connect, args.zenoh_config, "client", secure)
+    # the run's router may not be up yet: keep trying to reach it for the whole --timeout
+    conf.insert_json5("connect/timeout_ms", str(int(args.timeout * 1000)))
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else HERE / "runs" / f"join-{stamp}"
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    with node_process(ROLE, robot, conf) as (node, stop):
+        joined = Joined(node)
+        stop.on_stop(joined.got.set)
+        if not joined.got.wait(args.timeout) or stop:
+            if stop:
+                return 130
+            raise ValueError(
+                f"no run of {robot} at {', '.join(args.connect)} in {args.timeout:g} s"
+            )
+        msg = joined.settings
+        cfg = run_config(msg["config"], args.secure)
+        expected = list(msg["remote"] or [])
+        stray = [r for r in roles if r not in expected]
+        if stray:
+            raise ValueError(
+                f"the run does not wait for {', '.join(stray)} from another host "
+                f"(its --remote: {', '.join(expected) or 'none'})"
+            )
+        specs = [
+            s for s in process_specs(cfg, args.connect[0], out / "unused.mcap") if s.role in roles
+        ]
+        tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
+        sup = Supervisor(out, tiers)
+        restarter = Restarter(sup, node, cfg.restarts, out, cfg.startup_timeout)
+        error = None
+        try:
+            for spec in specs:
+                sup.start(spec)
+            log(ROLE, f"joined the run of {robot} with {', '.join(roles)}; logs in {out / 'logs'}")
+            missing = node.wait_alive(
+                set(roles), cfg.startup_timeout, lambda: bool(stop) or bool(sup.failed())
+            )
+            if missing and not stop:
+                error = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
+            while error is None and not stop and not joined.ended.is_set():
+                if time.monotonic() - joined.last > RUN_SILENT_S:
+                    error = f"no word from the run for {RUN_SILENT_S:g} s"
+                    break
+                restarter.seq = joined.seq
+                error = restarter.check()
+                for r, c in sup.failed():
+                    if not sup.procs[r].spec.restartable and c != 0:
+                        error = f"{r} exited with code {c}: {sup.tail(r)}"
+                time.sleep(0.2)
+            restarter.flush_events()
+            if error is not None:
+                node.event("error", f"{ROLE}: {error}", "error")
+        finally:
+            if joined.ended.is_set():  # the roles end on their own at the run's end
+                deadline = time.monotonic() + OWN_END_S
+                while time.monotonic() < deadline and any(
+                    p.popen.poll() is None for p in sup.procs.values()
+                ):
+                    time.sleep(0.1)
+            sup.stop(list(sup.procs))
+    if stop:
+        print("launch.py join: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    if error:
+        print(f"launch.py join: error: {error}", file=sys.stderr)
+        return 1
+    log(ROLE, "the run ended; every process stopped")
+    return 0

@@ -1,0 +1,234 @@
+"""Roles on other hosts: launch.py --remote and launch.py join, with real processes over
+real Zenoh sessions, first on one host (loopback), then across network namespaces joined
+by veth links that the test creates (root only: elsewhere those tests skip)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from e2e import ROOT, command_lines, free_port, load_summary, wait_for
+
+from common.recording.mcap_io import read_recording
+from common.reference.path import HelixPath
+from common.security.certs import write_certs
+
+PY = sys.executable
+
+
+def launch(*args) -> list:
+    return [PY, str(ROOT / "launch.py"), *args]
+
+
+def start(cmd, log_path, netns: str | None = None) -> subprocess.Popen:
+    if netns is not None:
+        cmd = ["ip", "netns", "exec", netns, *cmd]
+    log = open(log_path, "w")
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_all(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def left_on(port: int, timeout: float = 10.0) -> list[str]:
+    """Command lines of processes still using the run's port."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = [c for c in command_lines().values() if f":{port}" in c and "pytest" not in c]
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.1)
+
+
+def rms_from_truth(mcap) -> float:
+    rec = read_recording(str(mcap))
+    truth = [e.data for e in rec.entries if e.topic.endswith("/truth")]
+    t = np.array([x["t"] for x in truth])
+    e = np.linalg.norm(np.array([x["eta"][:3] for x in truth]) - HelixPath().position(t), axis=1)
+    return float(np.sqrt(np.mean(e[t >= 10] ** 2)))
+
+
+def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_path):
+    """launch.py --remote pitch,yaw waits for them; launch.py join starts them with the
+    run's own settings (a non-default horizon and rounds it was not told), supervises them
+    (yaw SIGKILLed mid-run is restarted by join: an event of the run), and stops when the
+    run ends. The run tracks as one on one host does."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run = start(
+        launch("--remote", "pitch,yaw", "--listen", ep, "--duration", "25", "--horizon", "8",
+               "--rounds", "4", "--out", str(tmp_path / "run"), "--quiet"),
+        tmp_path / "launch.log",
+    )  # fmt: skip
+    join = start(
+        launch("join", "--roles", "pitch,yaw", "--connect", ep, "--out", str(tmp_path / "j")),
+        tmp_path / "join.log",
+    )
+    try:
+        assert wait_for(lambda: "processes ready" in (tmp_path / "launch.log").read_text(), 120)
+        text = (tmp_path / "launch.log").read_text()
+        assert "waiting for pitch, yaw from other hosts" in text and "all 8 processes" in text
+        yaw = [
+            pid
+            for pid, c in command_lines().items()
+            if "-m agents yaw" in c and ep in c and "--horizon 8" in c and "--rounds 4" in c
+        ]
+        assert len(yaw) == 1, "yaw not started with the run's settings"
+        time.sleep(2.0)
+        os.kill(yaw[0], signal.SIGKILL)
+        assert run.wait(180) == 0, (tmp_path / "launch.log").read_text()[-3000:]
+        assert join.wait(60) == 0, (tmp_path / "join.log").read_text()[-3000:]
+    finally:
+        stop_all([run, join])
+    assert left_on(port) == []
+    assert (tmp_path / "j" / "logs" / "yaw.log").is_file()
+    s = load_summary(tmp_path / "run")
+    assert s["completed"] and s["errors"] == []
+    assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("yaw", "killed by SIGKILL")]
+    assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
+
+
+def test_bad_remote_and_join_input_is_one_line(tmp_path):
+    bad = subprocess.run(
+        launch("--remote", "plant", "--out", str(tmp_path / "r")),
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "invalid --remote 'plant'" in bad.stderr.strip().splitlines()[-1]
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run = start(
+        launch("--remote", "pitch", "--listen", ep, "--duration", "5", "--startup-timeout", "20",
+               "--out", str(tmp_path / "run"), "--quiet"),
+        tmp_path / "launch.log",
+    )  # fmt: skip
+    try:
+        wrong = subprocess.run(
+            launch("join", "--roles", "surge", "--connect", ep, "--timeout", "30"),
+            cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert wrong.returncode == 2, wrong.stderr
+        assert "does not wait for surge" in wrong.stderr.strip().splitlines()[-1]
+        # nobody joins: the run fails after its start-up timeout, naming the missing role
+        assert run.wait(90) == 1
+    finally:
+        stop_all([run])
+    assert "not ready after 20 s: pitch" in (tmp_path / "launch.log").read_text()
+    nobody = subprocess.run(
+        launch("join", "--roles", "pitch", "--connect", ep, "--timeout", "2"),
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert nobody.returncode == 2 and "Traceback" not in nobody.stderr
+
+
+# -- across network namespaces ---------------------------------------------------------------
+
+
+def _ip(*args) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+def netns_available() -> str | None:
+    """None if network namespaces can be made here, else why not."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no 'ip' command (iproute2)"
+    try:
+        _ip("netns", "add", f"dmpcprobe{os.getpid()}")
+        _ip("netns", "del", f"dmpcprobe{os.getpid()}")
+    except (subprocess.SubprocessError, OSError) as exc:
+        return f"cannot create a network namespace: {exc}"
+    return None
+
+
+@pytest.fixture(scope="module")
+def three_hosts():
+    """Namespaces a (plant, router, recorder), b and c, with veth links a-b (10.77.1.0/24)
+    and a-c (10.77.2.0/24): a is 10.77.1.1 to b and 10.77.2.1 to c."""
+    why = netns_available()
+    if why:
+        pytest.skip(why)
+    tag = str(os.getpid() % 100000)
+    ns = {h: f"dmpc{tag}{h}" for h in "abc"}
+    links = {"b": (f"d{tag}ab", f"d{tag}ba", "10.77.1"), "c": (f"d{tag}ac", f"d{tag}ca", "10.77.2")}
+    try:
+        for n in ns.values():
+            _ip("netns", "add", n)
+            _ip("-n", n, "link", "set", "lo", "up")
+        for h, (a_end, h_end, net) in links.items():
+            _ip("link", "add", a_end, "type", "veth", "peer", "name", h_end)
+            _ip("link", "set", a_end, "netns", ns["a"])
+            _ip("link", "set", h_end, "netns", ns[h])
+            _ip("-n", ns["a"], "addr", "add", f"{net}.1/24", "dev", a_end)
+            _ip("-n", ns[h], "addr", "add", f"{net}.2/24", "dev", h_end)
+            _ip("-n", ns["a"], "link", "set", a_end, "up")
+            _ip("-n", ns[h], "link", "set", h_end, "up")
+        yield {"ns": ns, "links": links}
+    finally:
+        for n in ns.values():
+            subprocess.run(["ip", "netns", "del", n], capture_output=True, timeout=10)
+
+
+def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path, three_hosts):
+    """Plant, router and recorder in namespace a; surge, heave, roll joined from b; pitch,
+    yaw from c; every link mutual TLS with the access rules (--secure); lockstep, 30 s:
+    it tracks as on one host, and the summary has the per-hop latency across them."""
+    ns = three_hosts["ns"]
+    certs = tmp_path / "certs"
+    write_certs(certs, ["rov0"], hosts=["10.77.1.1", "10.77.2.1"])
+    port = free_port()
+    run = start(
+        launch("--secure", str(certs), "--listen", f"tls/0.0.0.0:{port}", "--remote",
+               "surge,heave,roll,pitch,yaw", "--duration", "30", "--out", str(tmp_path / "run"),
+               "--quiet"),
+        tmp_path / "launch.log", ns["a"],
+    )  # fmt: skip
+    joins = [
+        start(
+            launch(
+                "join",
+                "--roles",
+                roles,
+                "--connect",
+                f"tls/{net}.1:{port}",
+                "--secure",
+                str(certs),
+                "--out",
+                str(tmp_path / host),
+            ),
+            tmp_path / f"join-{host}.log",
+            ns[host],
+        )  # fmt: skip
+        for host, roles, net in (
+            ("b", "surge,heave,roll", "10.77.1"),
+            ("c", "pitch,yaw", "10.77.2"),
+        )
+    ]
+    try:
+        assert run.wait(240) == 0, (tmp_path / "launch.log").read_text()[-3000:]
+        for j, host in zip(joins, "bc", strict=True):
+            assert j.wait(60) == 0, (tmp_path / f"join-{host}.log").read_text()[-3000:]
+    finally:
+        stop_all([run, *joins])
+    assert left_on(port) == []
+    s = load_summary(tmp_path / "run")
+    assert s["completed"] and s["errors"] == [] and s["restarts"] == []
+    hops = s["latency_ms"]
+    assert hops["state_hop"] and hops["plan_hop"], hops
+    print(f"\nacross namespaces (TLS): state hop {hops['state_hop']}, plan hop {hops['plan_hop']}")
+    assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
