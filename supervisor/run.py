@@ -285,7 +285,10 @@ class Watch:
         for r, c in self.sup.failed():
             if r == "plant":
                 continue
-            if not procs[r].spec.restartable or (self.finished and c != 0):
+            # code 0: it saw the run's end (the final state), maybe before launch.py saw
+            # the plant's finished event; a non-zero code it cannot be restarted from, or
+            # one after the end, fails the run
+            if c != 0 and (not procs[r].spec.restartable or self.finished):
                 self.fail(f"{r} exited with code {c}: {self.sup.tail(r)}")
                 return
 

@@ -27,13 +27,17 @@ def wait_for(pred, timeout: float, every: float = 0.05):
 
 
 def launch_cmd(out: Path, port: int, *args) -> list:
+    """launch.py's command line listening on ``port``: over TLS for a ``--secure`` run, on
+    every address for one with ``--remote`` roles (other namespaces reach it)."""
+    proto = "tls" if "--secure" in args else "tcp"
+    host = "0.0.0.0" if "--remote" in args else "127.0.0.1"
     return [
         sys.executable,
         str(ROOT / "launch.py"),
         "--out",
         str(out),
         "--listen",
-        f"tcp/127.0.0.1:{port}",
+        f"{proto}/{host}:{port}",
         "--quiet",
         *args,
     ]

@@ -192,6 +192,14 @@ VALID = {
     "target": target(3),
     "path_request": path_request(),
     "heartbeat": {"seq": 5, "t": 0.0, "stamp_ns": STAMP, "role": "surge", "loop_age_s": 0.1},
+    "run": {
+        "seq": 2,
+        "t": 0.0,
+        "stamp_ns": STAMP,
+        "config": {"horizon": 6},
+        "remote": ["yaw"],
+        "ends": False,
+    },
 }
 KEY_OF = {
     "state": KEYS.state,
@@ -205,6 +213,7 @@ KEY_OF = {
     "target": KEYS.target,
     "path_request": KEYS.path_request,
     "heartbeat": KEYS.heartbeat("surge"),
+    "run": KEYS.run,
 }
 
 json_values = st.recursive(

@@ -5,7 +5,6 @@ by veth links that the test creates (root only: elsewhere those tests skip)."""
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +12,9 @@ import time
 
 import numpy as np
 import pytest
+from background import scenario
 from e2e import ROOT, command_lines, free_port, load_summary, wait_for
+from netns import NETS, hosts, in_ns, netns_available
 
 from common.recording.mcap_io import read_recording
 from common.reference.path import HelixPath
@@ -138,50 +139,14 @@ def test_bad_remote_and_join_input_is_one_line(tmp_path):
 # -- across network namespaces ---------------------------------------------------------------
 
 
-def _ip(*args) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-
-def netns_available() -> str | None:
-    """None if network namespaces can be made here, else why not."""
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    if shutil.which("ip") is None:
-        return "no 'ip' command (iproute2)"
-    try:
-        _ip("netns", "add", f"dmpcprobe{os.getpid()}")
-        _ip("netns", "del", f"dmpcprobe{os.getpid()}")
-    except (subprocess.SubprocessError, OSError) as exc:
-        return f"cannot create a network namespace: {exc}"
-    return None
-
-
 @pytest.fixture(scope="module")
 def three_hosts():
-    """Namespaces a (plant, router, recorder), b and c, with veth links a-b (10.77.1.0/24)
-    and a-c (10.77.2.0/24): a is 10.77.1.1 to b and 10.77.2.1 to c."""
+    """Namespaces a (plant, router, recorder), b and c, linked a-b and a-c (netns.py)."""
     why = netns_available()
     if why:
         pytest.skip(why)
-    tag = str(os.getpid() % 100000)
-    ns = {h: f"dmpc{tag}{h}" for h in "abc"}
-    links = {"b": (f"d{tag}ab", f"d{tag}ba", "10.77.1"), "c": (f"d{tag}ac", f"d{tag}ca", "10.77.2")}
-    try:
-        for n in ns.values():
-            _ip("netns", "add", n)
-            _ip("-n", n, "link", "set", "lo", "up")
-        for h, (a_end, h_end, net) in links.items():
-            _ip("link", "add", a_end, "type", "veth", "peer", "name", h_end)
-            _ip("link", "set", a_end, "netns", ns["a"])
-            _ip("link", "set", h_end, "netns", ns[h])
-            _ip("-n", ns["a"], "addr", "add", f"{net}.1/24", "dev", a_end)
-            _ip("-n", ns[h], "addr", "add", f"{net}.2/24", "dev", h_end)
-            _ip("-n", ns["a"], "link", "set", a_end, "up")
-            _ip("-n", ns[h], "link", "set", h_end, "up")
-        yield {"ns": ns, "links": links}
-    finally:
-        for n in ns.values():
-            subprocess.run(["ip", "netns", "del", n], capture_output=True, timeout=10)
+    with hosts() as h:
+        yield h
 
 
 def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path, three_hosts):
@@ -232,3 +197,88 @@ def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path
     assert hops["state_hop"] and hops["plan_hop"], hops
     print(f"\nacross namespaces (TLS): state hop {hops['state_hop']}, plan hop {hops['plan_hop']}")
     assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
+
+
+# -- the same in real time, beside the other realtime runs ---------------------------------
+
+
+def across_namespaces(run) -> None:
+    """The driver of the "hosts" run: namespaces b and c linked to this host's, the run's
+    certificates (naming the hub's addresses), a join in each; waits for the run's end."""
+    why = netns_available()
+    if why:
+        run.data["skip"] = why
+        return
+    with hosts(hub="root") as h:
+        joins = []
+        try:
+            for host, roles in (("b", "surge,heave,roll"), ("c", "pitch,yaw")):
+                cmd = launch("join", "--roles", roles, "--connect",
+                             f"tls/{h['hub'][host]}:{run.port}", "--secure", str(run.certs),
+                             "--out", str(run.tmp / host))  # fmt: skip
+                joins.append(start(in_ns(h, host, cmd), run.tmp / f"join-{host}.log"))
+            assert run.ready(), run.stderr()[-3000:]
+            run.popen.wait(run.timeout)
+            run.data["joins"] = [j.wait(60) for j in joins]
+        finally:
+            stop_all(joins)
+
+
+def _certs_dir() -> str:
+    """The certificates of the "hosts" run, written at import (a scenario's arguments are
+    fixed when it is declared): localhost, and the hub's addresses to b and c."""
+    import atexit
+    import shutil
+    import tempfile
+
+    d = tempfile.mkdtemp(prefix="dmpc-certs-")
+    atexit.register(shutil.rmtree, d, True)
+    write_certs(d, ["rov0"], hosts=[f"{NETS[h]}.1" for h in NETS])
+    return d
+
+
+CERTS = _certs_dir()
+
+
+def _drive(run) -> None:
+    run.certs = CERTS
+    across_namespaces(run)
+
+
+scenario(
+    "hosts",
+    [
+        "--clock",
+        "realtime",
+        "--duration",
+        "60",
+        "--secure",
+        CERTS,
+        "--remote",
+        "surge,heave,roll,pitch,yaw",
+    ],  # fmt: skip
+    _drive,
+    users=("test_a_realtime_secure_run_across_three_namespaces_keeps_its_deadlines",),
+    exclusive=True,  # its deadlines are what it checks
+)
+
+
+@pytest.mark.realtime
+def test_a_realtime_secure_run_across_three_namespaces_keeps_its_deadlines(background):
+    """--clock realtime, 60 s, --secure: plant, router and recorder on this host, surge,
+    heave and roll in a second namespace, pitch and yaw in a third: no deadline missed,
+    tracking as on one host, the per-hop latency across the namespaces in the summary."""
+    run = background["hosts"].result()
+    if "skip" in run.data:
+        pytest.skip(run.data["skip"])
+    assert run.returncode == 0, run.stderr()[-3000:]
+    assert run.data["joins"] == [0, 0], [
+        (run.tmp / f"join-{h}.log").read_text()[-1500:] for h in "bc"
+    ]
+    s = load_summary(run.out)
+    assert s["completed"] and s["errors"] == [] and s["restarts"] == []
+    hops = s["latency_ms"]
+    print(f"\nrealtime across namespaces (TLS): misses {s['deadline_misses']}; "
+          f"state hop {hops['state_hop']}; plan hop {hops['plan_hop']}")  # fmt: skip
+    assert s["deadline_misses"] == 0
+    assert rms_from_truth(run.out / "run.mcap") <= 0.001  # 0.1 cm, ideal

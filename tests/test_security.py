@@ -267,8 +267,10 @@ def test_certificate_files_absent_for_a_role_is_one_line(tmp_path, certs):
         timeout=60,
     )
     assert p.returncode == 2 and "pitch.key" in p.stderr.strip().splitlines()[-1]
+    tcp = launch_cmd(tmp_path / "run2", free_port(), "--secure", str(certs))
+    tcp[tcp.index("--listen") + 1] = tcp[tcp.index("--listen") + 1].replace("tls/", "tcp/")
     plain = subprocess.run(  # a secure run's endpoints are TLS
-        launch_cmd(tmp_path / "run2", free_port(), "--secure", str(certs)),
+        tcp,
         cwd=ROOT,
         capture_output=True,
         text=True,
