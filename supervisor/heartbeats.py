@@ -1,8 +1,8 @@
 """The heartbeats of a host's processes, as their supervisor hears them.
 
-A ready process's main loop is hung when no heartbeat of it has come for
-``heartbeat.MISSED_S`` (``common.process.heartbeat``), counted from the later of its last
-heartbeat and the moment it was seen ready, unless the process is stopped by a signal
+A ready process's main loop is hung when no beat of it has come for ``heartbeat.MISSED_S``
+(``common.process.heartbeat``), on its pipe or on the bus, counted from the later of its
+last beat and the moment it was seen ready, unless the process is stopped by a signal
 (SIGSTOP, a debugger): a paused process is the liveliness lease's to judge.
 """
 
@@ -29,9 +29,11 @@ def stopped_by_signal(pid: int) -> bool:
 class Heartbeats:
     """The newest heartbeat of each role (monotonic receipt time), fed by a subscriber."""
 
-    def __init__(self, node):
+    def __init__(self, node, local: dict | None = None):
+        """``local``: role -> the time of its last beat on its pipe (``Supervisor.beats``)."""
         self._lock = threading.Lock()
         self._last: dict[str, float] = {}
+        self._local = local if local is not None else {}
         self._paused: dict[str, float] = {}
         self.rejected = 0
         node.subscribe(node.keys.heartbeat_any, self._on_sample)
@@ -53,7 +55,12 @@ class Heartbeats:
         with self._lock:
             if stopped_by_signal(pid):
                 self._paused[role] = now
-            last = max(self._last.get(role, since), since, self._paused.get(role, since))
+            last = max(
+                self._last.get(role, since),
+                self._local.get(role, since),
+                since,
+                self._paused.get(role, since),
+            )
         return now - last
 
     def hung(self, role: str, pid: int, since: float) -> float | None:

@@ -31,7 +31,7 @@ from common.process.cli import Parser, positive_float
 from common.process.lifecycle import log, node_process
 
 from .procs import HERE, Supervisor
-from .restart import Restarter
+from .restart import LEASE_S, Restarter
 from .specs import process_specs
 
 ROLE = "supervisor"
@@ -150,7 +150,10 @@ def join(args) -> int:
         ]
         tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
         sup = Supervisor(out, tiers)
-        restarter = Restarter(sup, node, cfg.restarts, out, cfg.startup_timeout)
+        restarter = Restarter(
+            sup, node, cfg.restarts, out, cfg.startup_timeout,
+            reachable=lambda: "plant" in node.alive(),
+        )  # fmt: skip
         error = None
         try:
             for spec in specs:
@@ -162,7 +165,7 @@ def join(args) -> int:
             if missing and not stop:
                 error = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
             while error is None and not stop and not joined.ended.is_set():
-                if time.monotonic() - joined.last > RUN_SILENT_S:
+                if time.monotonic() - joined.last > RUN_SILENT_S + LEASE_S:
                     error = f"no word from the run for {RUN_SILENT_S:g} s"
                     break
                 restarter.seq = joined.seq

@@ -32,6 +32,7 @@ class Proc:
     spec: ProcSpec
     popen: subprocess.Popen
     lines: list = field(default_factory=list)
+    beat_fd: int | None = None  #: the read end of its heartbeat pipe
 
 
 class Supervisor:
@@ -42,6 +43,9 @@ class Supervisor:
         self.out_dir = out_dir
         self.tiers = tiers
         self.lock = threading.Lock()
+        #: role -> when its main loop's last beat came on its pipe (monotonic)
+        self.beats: dict[str, float] = {}
+        self._beat_reader: threading.Thread | None = None
 
     def start(self, spec: ProcSpec, attempt: int = 0) -> None:
         """Start (attempt 0) or restart (attempt n: its log is appended to) a process: a
@@ -51,6 +55,8 @@ class Supervisor:
         env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
         env.pop(priority.READY_ENV, None)
         env[heartbeat.ATTEMPT_ENV] = str(attempt)
+        beat_r, beat_w = os.pipe()  # its main loop's beats (common.process.heartbeat)
+        env[heartbeat.BEAT_FD_ENV] = str(beat_w)
         tiers = self.tiers
         warm = spec.tier == "control" and tiers.enabled and tiers.permitted
         if warm:
@@ -68,13 +74,50 @@ class Supervisor:
             start_new_session=True,
             text=True,
             bufsize=1,
+            pass_fds=(beat_w,),
         )
+        os.close(beat_w)
+        os.set_blocking(beat_r, False)
         if tiers.enabled:  # before it has started a thread of its own: they inherit it
             priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
             tiers.roles[spec.role] = "warmup, then control" if warm else spec.tier
-        proc = Proc(spec, p)
+        proc = Proc(spec, p, beat_fd=beat_r)
+        old = self.procs.get(spec.role)
         self.procs[spec.role] = proc
+        if old is not None and old.beat_fd is not None:
+            self._close_beats(old)
         threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
+        if self._beat_reader is None:
+            self._beat_reader = threading.Thread(target=self._read_beats, daemon=True)
+            self._beat_reader.start()
+
+    def _read_beats(self) -> None:
+        """Every 0.1 s, the beats waiting on each process's pipe (a few bytes)."""
+        while True:
+            for role, proc in list(self.procs.items()):
+                fd = proc.beat_fd
+                if fd is None:
+                    continue
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    data = b""
+                if data:
+                    self.beats[role] = time.monotonic()
+                elif proc.popen.poll() is not None:  # it has exited: no more beats
+                    self._close_beats(proc)
+            time.sleep(0.1)
+
+    @staticmethod
+    def _close_beats(proc: Proc) -> None:
+        fd, proc.beat_fd = proc.beat_fd, None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
     def _pump(self, proc: Proc, log) -> None:
         with log:

@@ -17,6 +17,9 @@ from .procs import Supervisor
 #: a process still running this long after its liveliness token went is hung (a process
 #: that ends normally undeclares its token and exits within a fraction of a second), s
 HANG_GRACE_S = 3.0
+#: the Zenoh lease (``transport/link/tx/lease``, 10 s by default): a host cut off from the
+#: run for longer has had its processes' tokens and subscriptions dropped by the router, s
+LEASE_S = 10.0
 
 
 class Restarter:
@@ -33,11 +36,24 @@ class Restarter:
     recorder, so that the recording says so."""
 
     def __init__(
-        self, sup: Supervisor, node: Node, limit: int, out: Path, ready_timeout: float = 180.0
+        self,
+        sup: Supervisor,
+        node: Node,
+        limit: int,
+        out: Path,
+        ready_timeout: float = 180.0,
+        reachable=None,
     ):
+        """``reachable()``: whether this host reaches the run now (a joined host: it sees
+        the plant's token); while it does not, nobody is judged (a cut link silences
+        every heartbeat and token), and after a cut longer than ``LEASE_S`` every process
+        is restarted, as the run has seen them die."""
         self.sup, self.node, self.limit, self.out = sup, node, limit, out
+        self.reachable = reachable or (lambda: True)
+        self.cut_since: float | None = None
+        self.was_reachable = False
         self.ready_timeout = ready_timeout
-        self.heartbeats = Heartbeats(node)
+        self.heartbeats = Heartbeats(node, getattr(sup, "beats", None))
         self.count: dict[str, int] = {}
         self.ready: set[str] = set()  # roles seen alive since their last (re)start
         self.ready_at: dict[str, float] = {}  # role -> when it was seen ready (monotonic)
@@ -51,6 +67,14 @@ class Restarter:
     def check(self, restart: bool = True) -> str | None:
         """One pass (``restart`` False: only publish the pending events); returns an error
         text when a process is beyond its restarts."""
+        if not self.reachable():
+            if self.was_reachable and self.cut_since is None:
+                self.cut_since = time.monotonic()
+                print(f"[{self.node.role}] the run is out of reach (its link?)", file=sys.stderr)
+            return None
+        self.was_reachable = True
+        if self.cut_since is not None:
+            return self.back_in_reach(time.monotonic() - self.cut_since)
         alive = self.node.alive()
         for role in self.sup.procs:
             if role not in alive:
@@ -104,6 +128,27 @@ class Restarter:
             return f"killed by {signal.Signals(-code).name}"
         return f"exited with code {code}"
 
+    def back_in_reach(self, cut: float) -> str | None:
+        """The run is in reach again after ``cut`` seconds: every process's clocks start
+        over; past the lease, each is restarted (the run saw it go)."""
+        self.cut_since = None
+        now = time.monotonic()
+        for role in self.sup.procs:
+            self.ready_at[role] = now
+            self.missing_since.pop(role, None)
+        if cut <= LEASE_S:
+            return None
+        reason = f"cut off from the run for {cut:.0f} s (past the {LEASE_S:g} s lease)"
+        for role, proc in list(self.sup.procs.items()):
+            if not proc.spec.restartable or proc.popen.poll() is not None:
+                continue
+            n = self.count.get(role, 0) + 1
+            if n > self.limit:
+                return f"{role} {reason}; not restarted again: --restarts {self.limit} used up"
+            self.sup.kill(role)
+            self.restart(role, proc.spec, n, reason)
+        return None
+
     def loop_hung(self, role: str, proc) -> str | None:
         """Why a running, ready process's main loop is taken as hung (no heartbeat), or None."""
         if proc.popen.poll() is not None or role not in self.ready:
@@ -140,7 +185,7 @@ class Restarter:
         self.sup.start(spec, attempt=n)
         with self.sup.lock:
             text = f"{role} {reason} at step {self.seq}: restarted ({n} of {self.limit})"
-            print(f"[launch] {text}", file=sys.stderr, flush=True)
+            print(f"[{self.node.role}] {text}", file=sys.stderr, flush=True)
         self.pending[role] = {
             "role": role,
             "attempt": n,

@@ -102,3 +102,25 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         with open(p, "rb") as fh:
             data = fh.read()
         assert data.startswith(b"\x89PNG") and len(data) > 1000
+
+
+def test_links_benchmark_measures_every_case_side_by_side(tmp_path):
+    """python -m bench.links (few round trips): loopback TCP and TLS, and, as root, across
+    network namespaces; every round trip came back, each row has its ratio to loopback."""
+    import os
+
+    out = tmp_path / "links"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.links", "--messages", "60", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads((out / "links.json").read_text())["rows"]
+    want = {"loopback tcp", "loopback tls"}
+    if os.geteuid() == 0:
+        want |= {"namespaces tcp", "namespaces tls"}
+    assert set(rows) == want, rows
+    for name, r in rows.items():
+        assert r["n"] == 60 and r["lost"] == 0, (name, r)
+        assert 0 < r["p50_ms"] <= r["p99_ms"] < 1000  # sanity only
+        assert name in proc.stdout

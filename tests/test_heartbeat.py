@@ -19,29 +19,45 @@ from common.reference.path import HelixPath
 
 
 def test_the_pulse_beats_only_while_the_loop_does():
-    """A loop that beats keeps the pulse going; one silent past STALL_S stops it, unless it
-    said it is busy for longer; it resumes with the loop's next beat."""
+    """A loop that beats keeps the pulse going on the supervisor's pipe (and one beat in
+    BUS_EVERY on the bus); one silent past STALL_S stops it, unless it said it is busy
+    for longer; it resumes with the loop's next beat."""
+    import os
+
+    r, w = os.pipe()
+    os.set_blocking(r, False)
     sent: list[int] = []
-    pulse = heartbeat.Pulse(sent.append).start()
+
+    def beats() -> int:
+        try:
+            return len(os.read(r, 4096))
+        except BlockingIOError:
+            return 0
+
+    pulse = heartbeat.Pulse(sent.append, fd=w).start()
     try:
+        n = 0
         for _ in range(8):  # a loop beating every 0.1 s for 0.8 s
             heartbeat.beat()
             time.sleep(0.1)
-        beating = len(sent)
-        assert beating >= 2  # 0.8 s at 4 Hz, on a busy machine too
+        n += beats()
+        assert n >= 2  # 0.8 s at 4 Hz, on a busy machine too
         time.sleep(heartbeat.STALL_S + 3 * heartbeat.PERIOD_S)  # the loop stops
-        stalled = len(sent)
+        n += beats()
         time.sleep(4 * heartbeat.PERIOD_S)
-        assert len(sent) == stalled  # no heartbeat while it is stuck
-        assert stalled - beating <= round(heartbeat.STALL_S / heartbeat.PERIOD_S) + 1
+        assert beats() == 0  # nothing while it is stuck
         with heartbeat.busy(3.0):  # a long solve, said first
             time.sleep(1.5)
-            assert len(sent) >= stalled + 3
+            assert beats() >= 3
         heartbeat.beat()
         time.sleep(3 * heartbeat.PERIOD_S)
-        assert len(sent) > stalled + 3
+        assert beats() >= 1
+        # the bus gets one beat in BUS_EVERY
+        assert 1 <= len(sent) <= pulse.beats // heartbeat.BUS_EVERY + 1 and pulse.beats > len(sent)
     finally:
         pulse.stop()
+        os.close(r)
+        os.close(w)
 
 
 def test_freeze_specs_are_checked():
@@ -110,7 +126,8 @@ def test_a_deadlocked_agent_loop_is_restarted_within_seconds(tmp_path):
     run = read_run(out)
     found, back = hang_to_restart_s(run, "surge")
     print(f"\nsurge's loop hung; restarted {found:.2f} s later, ready {back:.2f} s later")
-    # STALL_S + PERIOD_S + MISSED_S = 2 s by design, plus a supervisor pass (0.2 s)
+    # STALL_S + PERIOD_S + MISSED_S = 2 s by design, plus a supervisor pass and a pipe
+    # read (0.2 s, 0.1 s)
     assert found <= heartbeat.STALL_S + heartbeat.PERIOD_S + heartbeat.MISSED_S + 0.5
     assert back <= 10.0  # loose sanity bound only: a warm start is ~3 s
     topics = {m.topic for m in run.messages(valid_only=True)}

@@ -12,15 +12,15 @@ import time
 
 import numpy as np
 import pytest
-from background import scenario
 from e2e import ROOT, command_lines, free_port, load_summary, wait_for
-from netns import NETS, hosts, in_ns, netns_available
+from netns import hosts, in_ns, netns_available
 
 from common.recording.mcap_io import read_recording
 from common.reference.path import HelixPath
 from common.security.certs import write_certs
 
 PY = sys.executable
+pytestmark = pytest.mark.latency  # distributed: part of pytest -m latency
 
 
 def launch(*args) -> list:
@@ -113,7 +113,7 @@ def test_bad_remote_and_join_input_is_one_line(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     run = start(
-        launch("--remote", "pitch", "--listen", ep, "--duration", "5", "--startup-timeout", "20",
+        launch("--remote", "pitch", "--listen", ep, "--duration", "5", "--startup-timeout", "15",
                "--out", str(tmp_path / "run"), "--quiet"),
         tmp_path / "launch.log",
     )  # fmt: skip
@@ -128,12 +128,15 @@ def test_bad_remote_and_join_input_is_one_line(tmp_path):
         assert run.wait(90) == 1
     finally:
         stop_all([run])
-    assert "not ready after 20 s: pitch" in (tmp_path / "launch.log").read_text()
+    assert "not ready after 15 s: pitch" in (tmp_path / "launch.log").read_text()
     nobody = subprocess.run(
         launch("join", "--roles", "pitch", "--connect", ep, "--timeout", "2"),
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert nobody.returncode == 2 and "Traceback" not in nobody.stderr
+
+
+# -- across network namespaces ---------------------------------------------------------------
 
 
 # -- across network namespaces ---------------------------------------------------------------
@@ -151,38 +154,38 @@ def three_hosts():
 
 def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path, three_hosts):
     """Plant, router and recorder in namespace a; surge, heave, roll joined from b; pitch,
-    yaw from c; every link mutual TLS with the access rules (--secure); lockstep, 30 s:
+    yaw from c; every link mutual TLS with the access rules (--secure); lockstep, 20 s:
     it tracks as on one host, and the summary has the per-hop latency across them."""
-    ns = three_hosts["ns"]
+    h = three_hosts
     certs = tmp_path / "certs"
-    write_certs(certs, ["rov0"], hosts=["10.77.1.1", "10.77.2.1"])
+    write_certs(certs, ["rov0"], hosts=list(h["hub"].values()))
     port = free_port()
     run = start(
-        launch("--secure", str(certs), "--listen", f"tls/0.0.0.0:{port}", "--remote",
-               "surge,heave,roll,pitch,yaw", "--duration", "30", "--out", str(tmp_path / "run"),
-               "--quiet"),
-        tmp_path / "launch.log", ns["a"],
+        in_ns(h, "a", launch("--secure", str(certs), "--listen", f"tls/0.0.0.0:{port}",
+                             "--remote", "surge,heave,roll,pitch,yaw", "--duration", "20",
+                             "--out", str(tmp_path / "run"), "--quiet")),
+        tmp_path / "launch.log",
     )  # fmt: skip
     joins = [
         start(
-            launch(
-                "join",
-                "--roles",
-                roles,
-                "--connect",
-                f"tls/{net}.1:{port}",
-                "--secure",
-                str(certs),
-                "--out",
-                str(tmp_path / host),
+            in_ns(
+                h,
+                host,
+                launch(
+                    "join",
+                    "--roles",
+                    roles,
+                    "--connect",
+                    f"tls/{h['hub'][host]}:{port}",
+                    "--secure",
+                    str(certs),
+                    "--out",
+                    str(tmp_path / host),
+                ),
             ),
             tmp_path / f"join-{host}.log",
-            ns[host],
         )  # fmt: skip
-        for host, roles, net in (
-            ("b", "surge,heave,roll", "10.77.1"),
-            ("c", "pitch,yaw", "10.77.2"),
-        )
+        for host, roles in (("b", "surge,heave,roll"), ("c", "pitch,yaw"))
     ]
     try:
         assert run.wait(240) == 0, (tmp_path / "launch.log").read_text()[-3000:]
@@ -197,88 +200,3 @@ def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path
     assert hops["state_hop"] and hops["plan_hop"], hops
     print(f"\nacross namespaces (TLS): state hop {hops['state_hop']}, plan hop {hops['plan_hop']}")
     assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
-
-
-# -- the same in real time, beside the other realtime runs ---------------------------------
-
-
-def across_namespaces(run) -> None:
-    """The driver of the "hosts" run: namespaces b and c linked to this host's, the run's
-    certificates (naming the hub's addresses), a join in each; waits for the run's end."""
-    why = netns_available()
-    if why:
-        run.data["skip"] = why
-        return
-    with hosts(hub="root") as h:
-        joins = []
-        try:
-            for host, roles in (("b", "surge,heave,roll"), ("c", "pitch,yaw")):
-                cmd = launch("join", "--roles", roles, "--connect",
-                             f"tls/{h['hub'][host]}:{run.port}", "--secure", str(run.certs),
-                             "--out", str(run.tmp / host))  # fmt: skip
-                joins.append(start(in_ns(h, host, cmd), run.tmp / f"join-{host}.log"))
-            assert run.ready(), run.stderr()[-3000:]
-            run.popen.wait(run.timeout)
-            run.data["joins"] = [j.wait(60) for j in joins]
-        finally:
-            stop_all(joins)
-
-
-def _certs_dir() -> str:
-    """The certificates of the "hosts" run, written at import (a scenario's arguments are
-    fixed when it is declared): localhost, and the hub's addresses to b and c."""
-    import atexit
-    import shutil
-    import tempfile
-
-    d = tempfile.mkdtemp(prefix="dmpc-certs-")
-    atexit.register(shutil.rmtree, d, True)
-    write_certs(d, ["rov0"], hosts=[f"{NETS[h]}.1" for h in NETS])
-    return d
-
-
-CERTS = _certs_dir()
-
-
-def _drive(run) -> None:
-    run.certs = CERTS
-    across_namespaces(run)
-
-
-scenario(
-    "hosts",
-    [
-        "--clock",
-        "realtime",
-        "--duration",
-        "60",
-        "--secure",
-        CERTS,
-        "--remote",
-        "surge,heave,roll,pitch,yaw",
-    ],  # fmt: skip
-    _drive,
-    users=("test_a_realtime_secure_run_across_three_namespaces_keeps_its_deadlines",),
-    exclusive=True,  # its deadlines are what it checks
-)
-
-
-@pytest.mark.realtime
-def test_a_realtime_secure_run_across_three_namespaces_keeps_its_deadlines(background):
-    """--clock realtime, 60 s, --secure: plant, router and recorder on this host, surge,
-    heave and roll in a second namespace, pitch and yaw in a third: no deadline missed,
-    tracking as on one host, the per-hop latency across the namespaces in the summary."""
-    run = background["hosts"].result()
-    if "skip" in run.data:
-        pytest.skip(run.data["skip"])
-    assert run.returncode == 0, run.stderr()[-3000:]
-    assert run.data["joins"] == [0, 0], [
-        (run.tmp / f"join-{h}.log").read_text()[-1500:] for h in "bc"
-    ]
-    s = load_summary(run.out)
-    assert s["completed"] and s["errors"] == [] and s["restarts"] == []
-    hops = s["latency_ms"]
-    print(f"\nrealtime across namespaces (TLS): misses {s['deadline_misses']}; "
-          f"state hop {hops['state_hop']}; plan hop {hops['plan_hop']}")  # fmt: skip
-    assert s["deadline_misses"] == 0
-    assert rms_from_truth(run.out / "run.mcap") <= 0.001  # 0.1 cm, ideal

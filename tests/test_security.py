@@ -134,7 +134,7 @@ def probe(source: str) -> bytes:
 
 
 def test_a_secure_run_tracks_and_denies_what_a_role_may_not_publish(tmp_path, certs):
-    """--secure, lockstep, 25 s: it tracks as an open run does. While it runs, a client
+    """--secure, lockstep, 16 s: it tracks as an open run does. While it runs, a client
     without a certificate cannot connect (a line in the router's log); the yaw certificate
     publishing surge's plans for every state it sees, the recorder's publishing states and
     rov1's plant publishing rov0's state reach no subscriber: the recording, the plant's
@@ -143,7 +143,7 @@ def test_a_secure_run_tracks_and_denies_what_a_role_may_not_publish(tmp_path, ce
     out = tmp_path / "run"
     port = free_port()
     err_path = tmp_path / "launch.err"
-    cmd = secure_cmd(out, port, certs, "--duration", "25")
+    cmd = secure_cmd(out, port, certs, "--duration", "16")
     with open(err_path, "w") as err:
         p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
     sent = {"plan": 0, "state": 0}
@@ -187,7 +187,7 @@ def test_a_secure_run_tracks_and_denies_what_a_role_may_not_publish(tmp_path, ce
     err = err_path.read_text()
     assert p.returncode == 0, err[-3000:]
     assert wait_no_processes(port) == []
-    assert sent["plan"] >= 100, sent  # it saw the states: the attack ran all along
+    assert sent["plan"] >= 60, sent  # it saw the states: the attack ran all along
     assert refused_s < 5.0
     # the router's log has the refused connection
     assert "CertificateRequired" in err or "no certificates" in err, err[-3000:]

@@ -48,7 +48,7 @@ class Keys:
         self.alive_any = f"{self.root}/alive/*"
         #: launch.py -> the hosts that join the run: its settings, every second
         self.run = f"{self.root}/run"
-        #: every process -> its supervisor, 4 Hz while its main loop runs
+        #: every process -> anyone watching, once a second while its main loop runs
         self.heartbeat_any = f"{self.root}/heartbeat/*"
 
         self.foxglove = FoxgloveTopics(self.root)  #: topics the recorder derives for Foxglove

@@ -722,7 +722,7 @@ class PathRequestMessage(Message):
 @dataclass(frozen=True, kw_only=True)
 class HeartbeatMessage(Message):
     """A process's main loop is alive (``seq``: the beat's number since the process was
-    ready; ``t``: 0). Sent every 0.25 s while the loop runs, on ``heartbeat/<role>``;
+    ready; ``t``: 0). Sent once a second while the loop runs, on ``heartbeat/<role>``;
     none while it is stuck (``common.process.heartbeat``)."""
 
     role: str = spec("string", "the role of the process that beats")

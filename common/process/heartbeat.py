@@ -3,13 +3,16 @@
 A process whose main loop deadlocks (a lock never released, a wait that never ends) keeps
 its Zenoh session, and so its liveliness token, alive: only the loop has stopped. So each
 process's loop *beats* (``beat()``, a store of the time: the waits of ``Inbox.wait_for``
-beat too, and each step), and a thread of the process's ``Node`` publishes a ``heartbeat``
-message every ``PERIOD_S`` **only while the loop has beaten within ``STALL_S``**. The
-supervisor of the host that runs the process (launch.py, or ``launch.py join``) takes a
-ready process whose heartbeat has been missing for ``MISSED_S`` as hung: its loop stopped
-at most ``STALL_S + PERIOD_S + MISSED_S`` = 2 s before. A loop that legitimately works
-longer than ``STALL_S`` without a beat (the planner's window solve) says so first with
-``busy(seconds)``.
+beat too, and each step), and a thread of the process's ``Node`` passes the beat on every
+``PERIOD_S`` **only while the loop has beaten within ``STALL_S``**: a byte on the pipe its
+supervisor gave it (``BEAT_FD_ENV``: local, so a cut network link silences nothing), and
+every ``BUS_EVERY``-th time a ``heartbeat`` message on the bus, for the recording and for
+anyone watching from elsewhere. The supervisor of the host that runs the process
+(launch.py, or ``launch.py join``) takes a ready process whose beat has been missing for
+``MISSED_S`` as hung: its loop stopped at most ``STALL_S + PERIOD_S + MISSED_S`` = 2 s
+before. A loop that legitimately works longer than ``STALL_S`` without a beat (the
+planner's window solve) says so first with ``busy(seconds)``. (Local beats need no network,
+and the bus stays quiet: docs/failures.md.)
 
 A process stopped by a signal (SIGSTOP, a debugger: state ``T`` in /proc) is paused, not
 hung, for the heartbeat rule; its liveliness token lapses with the lease (10 s) if the
@@ -35,6 +38,10 @@ STALL_S = 0.75
 MISSED_S = 1.0
 #: the environment variable that gives a (re)started process its attempt number
 ATTEMPT_ENV = "DMPC_ATTEMPT"
+#: the environment variable with the pipe's file descriptor the beats go to
+BEAT_FD_ENV = "DMPC_BEAT_FD"
+#: one beat in this many also goes on the bus (``heartbeat/<role>``, once a second)
+BUS_EVERY = 4
 
 _last = time.monotonic()
 _busy_until = 0.0
@@ -88,6 +95,19 @@ def configure(role: str, freeze: tuple[str, float] | None) -> None:
     _freeze = freeze if (freeze is not None and freeze[0] == role and first) else None
 
 
+def _beat_fd() -> int | None:
+    """The pipe's descriptor from the supervisor (``BEAT_FD_ENV``), non-blocking; None."""
+    text = os.environ.get(BEAT_FD_ENV)
+    if not text:
+        return None
+    try:
+        fd = int(text)
+        os.set_blocking(fd, False)
+        return fd
+    except (ValueError, OSError):
+        return None
+
+
 def _block_for_good(t: float) -> None:
     from common.process.lifecycle import log
 
@@ -113,14 +133,18 @@ def parse_freeze(spec: str | None, roles) -> tuple[str, float] | None:
 
 
 class Pulse:
-    """The thread that publishes the heartbeat while the loop beats (``send(n)``
-    publishes beat number n); started once the process is ready, stopped at close."""
+    """The thread that passes the beat on while the loop beats: to the supervisor's pipe
+    (if it gave one) every ``PERIOD_S``, and every ``BUS_EVERY``-th time ``send(n)``
+    (publishes bus heartbeat number n); started once the process is ready, stopped at
+    close."""
 
-    def __init__(self, send):
+    def __init__(self, send, fd: int | None = None):
         self._send = send
+        self._fd = fd if fd is not None else _beat_fd()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="heartbeat", daemon=True)
         self.sent = 0
+        self.beats = 0
 
     def start(self) -> Pulse:
         self._thread.start()
@@ -128,12 +152,22 @@ class Pulse:
 
     def _run(self) -> None:
         while not self._stop.wait(PERIOD_S):
-            if loop_alive():
+            if not loop_alive():
+                continue
+            if self._fd is not None:
+                try:
+                    os.write(self._fd, b".")
+                except BlockingIOError:  # the supervisor is behind: it has beats to read
+                    pass
+                except OSError:  # the supervisor is gone
+                    self._fd = None
+            if self.beats % BUS_EVERY == 0:
                 try:
                     self._send(self.sent)
+                    self.sent += 1
                 except Exception:  # a closing session: the next beat or the end
-                    continue
-                self.sent += 1
+                    pass
+            self.beats += 1
 
     def stop(self) -> None:
         self._stop.set()
