@@ -15,7 +15,6 @@ message), or on Ctrl-C, stopping every process it started.
 from __future__ import annotations
 
 import datetime as _dt
-import sys
 import threading
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from common.process.lifecycle import log, node_process
 
 from .procs import HERE, Supervisor
 from .restart import LEASE_S, Restarter
+from .run import exit_code
 from .specs import process_specs
 
 ROLE = "supervisor"
@@ -185,11 +185,6 @@ def join(args) -> int:
                 ):
                     time.sleep(0.1)
             sup.stop(list(sup.procs))
-    if stop:
-        print("launch.py join: interrupted; every process stopped", file=sys.stderr)
-        return 130
-    if error:
-        print(f"launch.py join: error: {error}", file=sys.stderr)
-        return 1
-    log(ROLE, "the run ended; every process stopped")
-    return 0
+    if not (stop or error):
+        log(ROLE, "the run ended; every process stopped")
+    return exit_code(error, bool(stop), None, "launch.py join")

@@ -336,12 +336,13 @@ def summarise_run(cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall
         print(f"launch.py: could not summarise {mcap}: {exc}", file=sys.stderr)
 
 
-def exit_code(error: str | None, interrupted: bool, rec_code) -> int:
+def exit_code(error: str | None, interrupted: bool, rec_code, prog: str = "launch.py") -> int:
+    """The exit code of a run (or of ``prog``'s part of one), said in one line."""
     if interrupted:
-        print("launch.py: interrupted; every process stopped", file=sys.stderr)
+        print(f"{prog}: interrupted; every process stopped", file=sys.stderr)
         return 130
     if error:
-        print(f"launch.py: error: {error}", file=sys.stderr)
+        print(f"{prog}: error: {error}", file=sys.stderr)
         return 1
     if rec_code not in (0, None):
         print(f"launch.py: error: recorder exited with code {rec_code}", file=sys.stderr)
