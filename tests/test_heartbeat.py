@@ -183,3 +183,54 @@ def test_a_restarted_process_not_ready_in_time_is_a_failure(tmp_path):
     )
     r.ready.add("surge")
     assert r.not_ready("surge") is None
+
+
+def test_a_host_cut_off_past_the_lease_restarts_its_roles_once_back(tmp_path):
+    """A joined host's supervisor (reachable: it sees the plant's token): while the run is
+    out of reach it judges nobody, however long its processes are silent; back after a
+    cut shorter than the lease it only starts their clocks over; back after one longer, it
+    restarts each restartable process, with the reason said."""
+    from common.bus.keys import Keys
+    from common.process import priority
+    from supervisor.procs import ProcSpec, Supervisor
+    from supervisor.restart import LEASE_S, Restarter
+
+    class Node:
+        keys, role = Keys("rov0"), "supervisor"
+
+        def __init__(self):
+            self.up, self.events = True, []
+
+        def subscribe(self, key, callback):
+            pass
+
+        def alive(self):
+            return {"plant", "yaw"} if self.up else set()
+
+        def event(self, kind, text, level="info", seq=0, t=0.0, data=None, stderr=True):
+            self.events.append((kind, data))
+
+    (tmp_path / "logs").mkdir()
+    sup = Supervisor(tmp_path, priority.plan_tiers(0, False))
+    sleeper = [sys.executable, "-c", "import time; time.sleep(60)"]
+    sup.start(ProcSpec("yaw", sleeper, restartable=True))
+    node = Node()
+    r = Restarter(sup, node, 3, tmp_path, 60.0, reachable=lambda: "plant" in node.alive())
+    try:
+        first = sup.procs["yaw"].popen.pid
+        assert r.check() is None and "yaw" in r.ready
+        node.up = False  # the link goes
+        for _ in range(3):
+            assert r.check() is None
+        r.cut_since -= 5.0  # 5 s out of reach: under the lease
+        node.up = True
+        assert r.check() is None and sup.procs["yaw"].popen.pid == first
+        node.up = False
+        r.check()
+        r.cut_since -= LEASE_S + 2.0  # past the lease
+        node.up = True
+        assert r.check() is None
+        assert sup.procs["yaw"].popen.pid != first and r.count == {"yaw": 1}
+        assert "cut off from the run for 12 s" in r.pending["yaw"]["reason"]
+    finally:
+        sup.stop(list(sup.procs), grace=1.0)
