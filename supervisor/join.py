@@ -113,6 +113,8 @@ class Joined:
 
 def join(args) -> int:
     roles = [r for r in args.roles.split(",") if r]
+    if not roles or len(set(roles)) != len(roles):
+        raise ValueError(f"invalid --roles {args.roles!r}: give each role once, e.g. pitch,yaw")
     robot = check_robot(args.robot)
     if not args.connect:
         raise ValueError("give the run's router: --connect ENDPOINT")
@@ -166,7 +168,7 @@ def join(args) -> int:
                 error = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
             while error is None and not stop and not joined.ended.is_set():
                 if time.monotonic() - joined.last > RUN_SILENT_S + LEASE_S:
-                    error = f"no word from the run for {RUN_SILENT_S:g} s"
+                    error = f"no word from the run for {RUN_SILENT_S + LEASE_S:g} s"
                     break
                 restarter.seq = joined.seq
                 error = restarter.check()
@@ -176,7 +178,7 @@ def join(args) -> int:
                 time.sleep(0.2)
             restarter.flush_events()
             if error is not None:
-                node.event("error", f"{ROLE}: {error}", "error")
+                node.event("error", error, "error")
         finally:
             if joined.ended.is_set():  # the roles end on their own at the run's end
                 deadline = time.monotonic() + OWN_END_S

@@ -234,7 +234,10 @@ class Watch:
         self.intake.receive(sample, EVENT, self._event)
 
     def _event(self, msg: dict) -> None:
-        if msg["source"] not in self.sup.procs and msg["source"] not in self.cfg.remote_roles:
+        ours = set(self.sup.procs) | set(self.cfg.remote_roles)
+        if self.cfg.remote_roles:
+            ours.add("supervisor")  # a joined host's: its roles beyond their restarts
+        if msg["source"] not in ours:
             # not one of this run's processes
             return
         if msg["level"] == "error" and self.error is None:
