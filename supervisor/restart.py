@@ -53,7 +53,7 @@ class Restarter:
         self.cut_since: float | None = None
         self.was_reachable = False
         self.ready_timeout = ready_timeout
-        self.heartbeats = Heartbeats(node, getattr(sup, "beats", None))
+        self.heartbeats = Heartbeats(node, sup.beats)
         self.count: dict[str, int] = {}
         self.ready: set[str] = set()  # roles seen alive since their last (re)start
         self.ready_at: dict[str, float] = {}  # role -> when it was seen ready (monotonic)

@@ -53,10 +53,15 @@ class LaunchConfig:
         """launch.py's role on the bus: the router, or a client of a fleet's router."""
         return "launch" if self.router else "router"
 
+    @property
+    def endpoints(self) -> tuple:
+        """Every endpoint launch.py listens on or connects to."""
+        return self.listen + self.connect + ((self.router,) if self.router else ())
+
     def validate(self) -> LaunchConfig:
         """Everything checkable before a process starts; ValueError with a one-line reason."""
         self.run.validate()
-        for ep in self.listen + self.connect + ((self.router,) if self.router else ()):
+        for ep in self.endpoints:
             check_endpoint(ep)
         if self.router and (self.listen or self.connect):
             raise ValueError("--router: a run on a fleet's router neither listens nor connects")
@@ -66,9 +71,7 @@ class LaunchConfig:
         if self.run.secure:  # every certificate there before a process starts
             from common.security.tls import check_secure_endpoints
 
-            check_secure_endpoints(
-                self.listen + self.connect + ((self.router,) if self.router else ())
-            )
+            check_secure_endpoints(self.endpoints)
             for role in (self.own_role, *process_roles(self.run)):
                 Secure(self.run.secure, role, self.run.robot).files()
         return self

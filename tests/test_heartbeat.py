@@ -168,6 +168,8 @@ def test_a_restarted_process_not_ready_in_time_is_a_failure(tmp_path):
             pass
 
     class Sup:
+        beats: dict = {}
+
         def tail(self, role):
             return "[surge] building"
 
