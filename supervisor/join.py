@@ -24,6 +24,7 @@ from common.bus.keys import check_robot
 from common.bus.messages import EVENT, RUN, STATE
 from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, make_config
 from common.config import FIELDS, RunConfig
+from common.control.registry import SUBSYSTEM_NAMES
 from common.config import RUN as RUN_SCOPE
 from common.process import priority
 from common.process.cli import Parser, positive_float
@@ -114,7 +115,8 @@ class Joined:
 def join(args) -> int:
     roles = [r for r in args.roles.split(",") if r]
     if not roles or len(set(roles)) != len(roles):
-        raise ValueError(f"invalid --roles {args.roles!r}: give each role once, e.g. pitch,yaw")
+        example = ",".join(SUBSYSTEM_NAMES[-2:])
+        raise ValueError(f"invalid --roles {args.roles!r}: give each role once, e.g. {example}")
     robot = check_robot(args.robot)
     if not args.connect:
         raise ValueError("give the run's router: --connect ENDPOINT")
