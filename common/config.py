@@ -204,8 +204,9 @@ class RunConfig:
     )
     rt_priority: int | None = setting(
         None,
-        "run the control tier under SCHED_FIFO priority P (needs root or CAP_SYS_NICE)",
-        parse=int_in(1, 99),
+        "SCHED_FIFO priority P of the control tier (needs root or CAP_SYS_NICE); 0: nice "
+        "-10 instead; unset: FIFO 10 with --clock realtime when permitted, else nice -10",
+        parse=int_in(0, 99),
         scope=LAUNCH,
         metavar="P",
     )

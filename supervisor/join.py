@@ -24,8 +24,8 @@ from common.bus.keys import check_robot
 from common.bus.messages import EVENT, RUN, STATE
 from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, make_config
 from common.config import FIELDS, RunConfig
-from common.control.registry import SUBSYSTEM_NAMES
 from common.config import RUN as RUN_SCOPE
+from common.control.registry import SUBSYSTEM_NAMES
 from common.process import priority
 from common.process.cli import Parser, positive_float
 from common.process.lifecycle import log, node_process
@@ -152,7 +152,9 @@ def join(args) -> int:
         specs = [
             s for s in process_specs(cfg, args.connect[0], out / "unused.mcap") if s.role in roles
         ]
-        tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
+        tiers = priority.plan_tiers(
+            cfg.rt_priority, cfg.priorities == "on", cfg.clock == "realtime"
+        )
         sup = Supervisor(out, tiers)
         restarter = Restarter(
             sup, node, cfg.restarts, out, cfg.startup_timeout,

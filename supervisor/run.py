@@ -81,7 +81,7 @@ def run(config: LaunchConfig) -> int:
     """The whole run; its exit code (0, 1 on a failed run, 130 when interrupted)."""
     cfg = config.run
     # launch.py takes the control tier before its router's threads start (they inherit it)
-    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on")
+    tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on", cfg.clock == "realtime")
     tiers.roles["launch"] = "control"
     out = run_directory(cfg.out)
     if config.router:  # a fleet's router: launch.py is one of its clients

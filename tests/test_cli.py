@@ -77,7 +77,7 @@ def test_unknown_controller(tmp_path):
         ("--dmpc", "x"),
         ("--robot", "a/b"),
         ("--listen", "nonsense"),
-        ("--rt-priority", "0"),
+        ("--rt-priority", "-1"),
         ("--rt-priority", "100"),
         ("--priorities", "max"),
     ],

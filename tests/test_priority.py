@@ -41,6 +41,18 @@ def test_without_privilege_every_tier_stays_at_the_launchers_and_rt_is_refused(m
     assert "CAP_SYS_NICE" in t.note and t.summary()["permitted"] is False
     with pytest.raises(ValueError, match="--rt-priority 20 needs root or CAP_SYS_NICE"):
         priority.plan_tiers(rt_priority=20)
+    # a wall-clock run asks for SCHED_FIFO only by default: it falls back, no error
+    assert priority.plan_tiers(realtime=True).control == Tier(base)
+
+
+def test_a_wall_clock_run_gets_sched_fifo_by_default_and_lockstep_does_not(monkeypatch):
+    applied = []
+    monkeypatch.setattr(priority, "apply", lambda pid, tier: applied.append(tier))
+    assert priority.plan_tiers(realtime=True).control.rt == priority.AUTO_RT_PRIORITY
+    assert priority.plan_tiers(realtime=False).control == Tier(priority.CONTROL_NICE)
+    assert priority.plan_tiers(0, realtime=True).control == Tier(priority.CONTROL_NICE)
+    assert priority.plan_tiers(7, realtime=False).control.rt == 7
+    assert [t.rt for t in applied] == [priority.AUTO_RT_PRIORITY, None, None, 7]
 
 
 def test_off_keeps_everything_as_it_is(monkeypatch):
@@ -96,13 +108,19 @@ def roles_of_run(port: int) -> dict[str, int]:
 @pytest.mark.skipif(
     not ROOT_USER, reason="the tiers above the launcher's need root or CAP_SYS_NICE"
 )
-@pytest.mark.parametrize("rt", [None, 5], ids=["nice", "sched_fifo"])
-def test_every_process_of_a_run_is_in_its_tier(tmp_path, rt):
+@pytest.mark.parametrize(
+    ("given", "rt"),
+    [(0, None), (None, priority.AUTO_RT_PRIORITY), (5, 5)],
+    ids=["nice", "sched_fifo_by_default", "sched_fifo_given"],
+)
+def test_every_process_of_a_run_is_in_its_tier(tmp_path, given, rt):
     """Read back from /proc in a running realtime run: every thread of the plant, the
-    controllers and launch.py (the router) in the control tier (nice -10, or SCHED_FIFO
-    with --rt-priority), the recorder at nice 0; the summary says so."""
+    controllers and launch.py (the router) in the control tier (SCHED_FIFO 10 unless
+    --rt-priority says otherwise, nice -10 with --rt-priority 0), the recorder at nice 0;
+    the summary says so."""
     out, port = tmp_path / "run", free_port()
-    args = ["--duration", "8", "--clock", "realtime"] + (["--rt-priority", str(rt)] if rt else [])
+    args = ["--duration", "8", "--clock", "realtime"]
+    args += ["--rt-priority", str(given)] if given is not None else []
     err = open(tmp_path / "launch.err", "w")
     p = subprocess.Popen(
         launch_cmd(out, port, *args),

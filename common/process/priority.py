@@ -7,9 +7,12 @@ every process of a run is in one tier, set by launch.py (``Tiers``):
 ========== ============================================== ==========================
 tier       processes                                      scheduling
 ========== ============================================== ==========================
-control    the plant, the controllers, launch.py itself   nice ``CONTROL_NICE`` (-10),
-           (its Zenoh router carries every message)       or SCHED_FIFO with
-                                                          ``--rt-priority P``
+control    the plant, the controllers, launch.py itself   SCHED_FIFO
+           (its Zenoh router carries every message)       ``AUTO_RT_PRIORITY`` (10) in
+                                                          a wall-clock run, nice
+                                                          ``CONTROL_NICE`` (-10) in a
+                                                          lockstep one; ``--rt-priority
+                                                          P`` sets it (0: never FIFO)
 warmup     a controller or the plant from its start until nice ``WARMUP_NICE`` (10)
            it is ready (imports, compiled code, solver
            build): a restart does not starve the running
@@ -44,6 +47,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 CONTROL_NICE = -10  #: nice value of the control tier, when permitted
+#: SCHED_FIFO priority of the control tier in a wall-clock run unless --rt-priority says
+#: otherwise: low among real-time priorities, so that the kernel's own (e.g. its IRQ
+#: threads at 50) still come first
+AUTO_RT_PRIORITY = 10
 WARMUP_NICE = 10  #: of a (re)started process until it is ready
 RECORD_NICE = 0  #: of the recorder
 BACKGROUND_NICE = 10  #: of the report and other readers
@@ -145,11 +152,14 @@ def nice_of_threads(pid: int, tids=None) -> list[int]:
     return out
 
 
-def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
+def plan_tiers(
+    rt_priority: int | None = None, enabled: bool = True, realtime: bool = False
+) -> Tiers:
     """The tiers this process (launch.py) can set, and launch.py itself put in the control
     tier (before it opens its Zenoh session, so that the router's threads inherit it).
     ``rt_priority``: SCHED_FIFO priority of the control tier (raises ValueError, one line,
-    when it is not permitted)."""
+    when it is not permitted); 0: never SCHED_FIFO; None: SCHED_FIFO ``AUTO_RT_PRIORITY``
+    when ``realtime`` (the wall clock) and permitted, else the nice tiers."""
     base = os.getpriority(os.PRIO_PROCESS, 0)
     if not enabled or not sys.platform.startswith("linux"):
         same = Tier(base)
@@ -163,20 +173,24 @@ def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
             enabled=False,
             note=note or "scheduling tiers need Linux",
         )
-    control = Tier(CONTROL_NICE, rt_priority)
+    note = ""
+    if rt_priority is None and realtime:
+        try:
+            control = Tier(CONTROL_NICE, AUTO_RT_PRIORITY)
+            apply(os.getpid(), control)
+            return _permitted(control)
+        except PermissionError:
+            note = "no privilege for SCHED_FIFO: the control tier is niced instead"
+    control = Tier(CONTROL_NICE, rt_priority or None)
     try:
         apply(os.getpid(), control)
-        permitted = True
     except PermissionError:
         if rt_priority:
             raise ValueError(
                 f"--rt-priority {rt_priority} needs root or CAP_SYS_NICE (SCHED_FIFO)"
             ) from None
-        permitted = False
-    if permitted:
-        return Tiers(
-            control, Tier(WARMUP_NICE), Tier(RECORD_NICE), Tier(BACKGROUND_NICE), permitted=True
-        )
+    else:
+        return _permitted(control, note)
     own = Tier(base)
     return Tiers(
         own,
@@ -188,6 +202,17 @@ def plan_tiers(rt_priority: int | None = None, enabled: bool = True) -> Tiers:
             "no privilege to raise priorities (root or CAP_SYS_NICE): "
             f"the control tier stays at nice {base}"
         ),
+    )
+
+
+def _permitted(control: Tier, note: str = "") -> Tiers:
+    return Tiers(
+        control,
+        Tier(WARMUP_NICE),
+        Tier(RECORD_NICE),
+        Tier(BACKGROUND_NICE),
+        permitted=True,
+        note=note,
     )
 
 
