@@ -53,7 +53,7 @@ def run(config: ProcessConfig) -> int:
     log(name, f"{ctrl.doc}: N={settings.horizon}, built in {time.perf_counter() - t0:.1f} s")
     inbox = Inbox(latest_order=lambda p: (p.seq, p.round))
     faults = faults_from_args(config.args, name)
-    with node_process(name, cfg.robot, config.zenoh, faults) as (node, stop):
+    with node_process(name, cfg.robot, config.zenoh, faults, cfg.clock) as (node, stop):
         stop.on_stop(inbox.close)
         io = AgentIO(name, inbox, settings.horizon, node)
         io.subscribe(node)

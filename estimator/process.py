@@ -51,7 +51,7 @@ def run(config: ProcessConfig) -> int:
     )
     inbox = Inbox()
     faults = faults_from_args(config.args, "estimator")
-    with node_process("estimator", cfg.robot, config.zenoh, faults) as (node, stop):
+    with node_process("estimator", cfg.robot, config.zenoh, faults, cfg.clock) as (node, stop):
         stop.on_stop(inbox.close)
         io = EstimatorIO(inbox, node)
         node.subscribe(node.keys.measurement, io.on_measurement)

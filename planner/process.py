@@ -76,7 +76,7 @@ def run(config: ProcessConfig) -> int:
         log("planner", f"warning: '{cfg.reference}': {demand.text()}")
     inbox = Inbox()
     faults = faults_from_args(config.args, "planner")
-    with node_process("planner", cfg.robot, config.zenoh, faults) as (node, stop):
+    with node_process("planner", cfg.robot, config.zenoh, faults, cfg.clock) as (node, stop):
         stop.on_stop(inbox.close)
         io = PlannerIO(inbox, node)
         node.subscribe(node.keys.state, io.on_state)

@@ -71,7 +71,7 @@ def run(config: ProcessConfig) -> int:
     recorder = Recorder(Keys(cfg.robot), writer, cfg.flush_interval)
     started = time.monotonic()
     try:
-        with node_process(ROLE, cfg.robot, config.zenoh) as (node, stop):
+        with node_process(ROLE, cfg.robot, config.zenoh, clock=cfg.clock) as (node, stop):
             node.subscribe(node.keys.all, recorder.on_sample)
             recorder.start()
             node.declare_ready()

@@ -99,7 +99,7 @@ def run(config: LaunchConfig) -> int:
         children = connect_endpoint(listen[0])
     sup = Supervisor(out, tiers)
     t_start = time.monotonic()
-    with node_process("launch", cfg.robot, conf) as (node, stop):
+    with node_process("launch", cfg.robot, conf, clock=cfg.clock) as (node, stop):
         watch = Watch(cfg, node, sup, out)
         announcer = RunAnnouncer(node, cfg).start()
         try:

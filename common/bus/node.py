@@ -25,11 +25,27 @@ from common.process.lifecycle import log
 from common.process.priority import become_ready
 
 
+def congestion_for(clock: str) -> zenoh.CongestionControl:
+    """How a process's publications meet a full queue on some link (a slow subscriber, a
+    cable pulled): in a lockstep run BLOCK, since the plant waits for every plan and a
+    dropped one would stop the run; in a wall-clock run DROP, since a message later than
+    its step is worth nothing, and a blocked message would stall its publisher and, at
+    the router, the messages to every other link behind it."""
+    return zenoh.CongestionControl.DROP if clock == "realtime" else zenoh.CongestionControl.BLOCK
+
+
 class Node:
     def __init__(
-        self, session: zenoh.Session, robot: str, role: str, faults: FaultInjector | None = None
+        self,
+        session: zenoh.Session,
+        robot: str,
+        role: str,
+        faults: FaultInjector | None = None,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
     ):
         self.session = session
+        #: the congestion control of publishers declared from now on (``congestion_for``)
+        self.congestion = congestion
         self.keys = Keys(robot)
         self.role = role
         self.faults = faults  #: the --faults injector on this process's outgoing messages
@@ -103,10 +119,10 @@ class Node:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
-            # BLOCK: never drop a message (the recording must hold all); express: send at
-            # once instead of waiting to batch with the next message (lower hop latency)
+            # congestion: see congestion_for; express: send at once instead of waiting to
+            # batch with the next message (lower hop latency)
             pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                key, congestion_control=self.congestion, express=True
             )
             self._pubs[key] = pub
         return pub

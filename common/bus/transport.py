@@ -79,6 +79,13 @@ def check_endpoint(ep: str) -> str:
     return ep
 
 
+#: batches a link's queue of ordinary (data priority) messages holds before congestion
+TX_QUEUE_BATCHES = 16
+ZENOH_DEFAULT_QUEUE = 2
+#: how a client retries its router after losing it, ms
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def make_config(
     listen=(),
     connect=(),
@@ -106,6 +113,17 @@ def make_config(
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     conf.insert_json5("timestamping/enabled", "true")
+    # room for a burst on a healthy link: a run's messages are express (one per batch) and
+    # Zenoh's default queue holds 2 batches, so a wall-clock run's DROP publications were
+    # lost whenever a link's sending thread was a millisecond late
+    # a client whose link came back reconnects within a second (Zenoh's default backs off
+    # to 4 s between attempts), unless a --zenoh-config file says otherwise
+    if mode == "client" and json.loads(conf.get_json("connect/retry")) is None:
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT))
+    # (unless a --zenoh-config file sets it)
+    queue = "transport/link/tx/queue/size/data"
+    if not config_file or json.loads(conf.get_json(queue)) == ZENOH_DEFAULT_QUEUE:
+        conf.insert_json5(queue, str(TX_QUEUE_BATCHES))
     if secure is not None:
         from common.security.tls import check_secure_endpoints
 

@@ -88,17 +88,18 @@ def process_config(args: argparse.Namespace) -> ProcessConfig:
 
 
 @contextmanager
-def node_process(role: str, robot: str, zenoh_config, faults=None):
-    """``with node_process(...) as (node, stop)``: the session and the Node of a process,
-    SIGINT/SIGTERM turned into ``stop``; both closed on the way out."""
-    from common.bus.node import Node
+def node_process(role: str, robot: str, zenoh_config, faults=None, clock: str = "lockstep"):
+    """``with node_process(...) as (node, stop)``: the session and the Node of a process
+    of a run on ``clock`` (which sets how its publications meet congestion), SIGINT/SIGTERM
+    turned into ``stop``; both closed on the way out."""
+    from common.bus.node import Node, congestion_for
 
     die_with_parent()
     stop = Stop()
     old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with open_session(zenoh_config) as session:
-            node = Node(session, robot, role, faults)
+            node = Node(session, robot, role, faults, congestion_for(clock))
             try:
                 yield node, stop
             finally:
