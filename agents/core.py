@@ -410,8 +410,9 @@ class SubsystemAgent:
         self, seq: int, peers: dict[str, PeerPlan], own_prev: np.ndarray, u_target=None
     ) -> tuple[np.ndarray, dict, bool]:
         """The (N, 5) assumed inputs: each peer's newest plan shifted to step ``seq``; a
-        peer with no plan yet is assumed to apply the target's inputs (``u_target``, N x 5)
-        after step 0, Algorithm 1's initial plan at step 0."""
+        peer with no plan yet, or whose newest plan has run out, is assumed to apply the
+        target's inputs (``u_target``, N x 5) after step 0, Algorithm 1's initial plan at
+        step 0."""
         U = np.zeros((self.N, NU))
         used, stale = {}, False
         for n, s in SUBSYSTEMS.items():
@@ -419,6 +420,10 @@ class SubsystemAgent:
                 U[:, s.input_index] = own_prev
                 continue
             pp = peers.get(n)
+            if pp is not None and seq - pp.seq >= len(pp.u):
+                # its plan has run out: it says nothing of what the peer does now (the
+                # plant's safe hold has its inputs, or it is about to come back)
+                pp = None
             if pp is None:
                 if seq == 0 and self.peers_initial:
                     U[:, s.input_index] = self.peers_initial[n]

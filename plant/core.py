@@ -154,13 +154,22 @@ class PlantSimulator:
 
 class SafeHold:
     """The plant's safe fallback for a controller whose plans have run out (``--clock
-    realtime``: no plan for longer than its horizon). It holds the pose of the moment it was
-    engaged: the depth there, roll and pitch level, the heading there, and brakes surge to
-    rest. A PD law on the measured state about the static trim (the input that holds that
-    attitude at rest against the restoring forces), with natural frequencies ``omega``
-    (rad/s, critically damped) on the five actuated axes' masses including added mass,
-    clipped to the limits. The plant takes from it only the inputs of the controllers that
-    are out; the others keep their plans. Released when every controller is back."""
+    realtime``: no plan for longer than its horizon). A PD law on the measured state, with
+    natural frequencies ``omega`` (rad/s, critically damped) on the five actuated axes'
+    masses including added mass, clipped to the limits, in one of two modes:
+
+    * ``inputs``: hold the pose of the moment it was engaged: the depth there, roll and
+      pitch level, the heading there, surge braked to rest; about the static trim (the
+      input that holds that attitude at rest against the restoring forces). For when no
+      controller plans: the robot stops.
+    * ``follow``: keep to the controllers' target (its depth, attitude, heading and
+      velocities) with the target's own input as feed-forward. For when the other
+      controllers still plan and follow that target: an axis held level and still while
+      they go on would pull the robot off the path (a pitch and yaw held for 15 s took it
+      23 cm off), and it would come back to a target that had left it.
+
+    The plant takes from it only the inputs of the controllers that are out; the others
+    keep their plans. Released when every controller is back."""
 
     def __init__(self, params: RobotParams, omega=(1.0, 1.0, 2.0, 2.0, 2.0)):
         self.params = params
@@ -191,7 +200,22 @@ class SafeHold:
         heading_err = math.atan2(math.sin(hold[5] - psi), math.cos(hold[5] - psi))
         err = np.array([0.0, depth_err_body, -phi, -theta, heading_err])
         vel = nu[[0, 2, 3, 4, 5]]
-        u = trim + self.kp * err - self.kd * vel
+        return self._clip(trim + self.kp * err - self.kd * vel)
+
+    def follow(self, x, x_ref, u_ref) -> np.ndarray:
+        """[X, Z, K, M, N] that keep state x on the target's state ``x_ref`` (12), its input
+        ``u_ref`` (5) ahead (finite, within limits)."""
+        x, x_ref = np.asarray(x, dtype=float), np.asarray(x_ref, dtype=float)
+        eta, nu = x[:6], x[6:]
+        phi, theta, psi = eta[3:6]
+        depth_err_body = math.cos(phi) * math.cos(theta) * (x_ref[2] - eta[2])
+        dpsi = x_ref[5] - psi
+        heading_err = math.atan2(math.sin(dpsi), math.cos(dpsi))
+        err = np.array([0.0, depth_err_body, x_ref[3] - phi, x_ref[4] - theta, heading_err])
+        vel_err = (x_ref[6:] - nu)[[0, 2, 3, 4, 5]]
+        return self._clip(np.asarray(u_ref, dtype=float) + self.kp * err + self.kd * vel_err)
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
         u = np.where(np.isfinite(u), u, 0.0)
         return np.clip(u, -self.umax, self.umax)
 
@@ -212,9 +236,12 @@ class Coverage:
             str, tuple[int, list]
         ] = {}  #: controller -> (seq, samples) of its last plan
 
-    def command(self, k: int, x, plans: dict) -> tuple[np.ndarray, list]:
+    def command(self, k: int, x, plans: dict, target=None) -> tuple[np.ndarray, list]:
         """plans: controller -> its step-k samples (a list over the horizon, each a number or
-        a list for several inputs) or None. Returns (u5, controllers under the safe hold)."""
+        a list for several inputs) or None; ``target``: (x_ref, u_ref), the controllers'
+        target at step k, if the plant has it. Returns (u5, controllers under the safe
+        hold): while some controller still plans, a held one's inputs follow the target
+        (``SafeHold.follow``); when none does, each holds its pose."""
         u5 = np.zeros(5)
         out = []
         for c, u in plans.items():
@@ -225,11 +252,13 @@ class Coverage:
                 u5[self.inputs_of[c]] = samples[k - seq0]
             else:
                 out.append(c)
+        following = target is not None and len(out) < len(plans)
         for c in plans:
             hold = self.holds[c]
             if c in out:
                 hold.engage(x)
-                u5[self.inputs_of[c]] = hold.inputs(x)[self.inputs_of[c]]
+                u = hold.follow(x, *target) if following else hold.inputs(x)
+                u5[self.inputs_of[c]] = u[self.inputs_of[c]]
             else:
                 hold.release()
         if not np.all(np.isfinite(u5)):

@@ -73,10 +73,8 @@ def run(config: ProcessConfig) -> int:
     waits.add("planner")
     if cfg.estimating:
         waits.add("estimator")
-    with node_process("plant", cfg.robot, config.zenoh, faults_from_args(config.args, "plant")) as (
-        node,
-        stop,
-    ):
+    faults = faults_from_args(config.args, "plant")
+    with node_process("plant", cfg.robot, config.zenoh, faults, cfg.clock) as (node, stop):
         inbox = Inbox()
         book = PlanBook(inbox, cfg.controllers, cfg.horizon, params.tau_max, node)
         targets = TargetBook(cfg.horizon)
@@ -144,6 +142,7 @@ class Stepper:
         # their plans, shifted plans, then the safe hold
         # (the safe hold is the plant's own controller: it has the controllers' model)
         self.cover = Coverage(params, registry.inputs_of(book.controllers))
+        self.target_now = None  #: (x_ref, u_ref) of the step being applied
         self.misses = 0
         # with an estimator the plant gives it the sensors' readings; else the true state
         if cfg.estimating:
@@ -257,6 +256,7 @@ class Stepper:
         t, x = k * DT, self.sim.x
         window = None
         xr, ur, eta_ref, nu_ref, target = self.targets.window(k)
+        self.target_now = (xr[0], ur[0])  # what a safe hold follows at step k
         if not final:
             msg = ReferenceMessage(seq=k, t=t, target=target, x_ref=xr.tolist(), u_ref=ur.tolist())
             window = self.node.send(self.keys.reference, msg)
@@ -293,7 +293,7 @@ class Stepper:
             c.name: None if got[c.name] is None else c.samples(got[c.name]["u"])
             for c in self.controllers
         }
-        u5, out = self.cover.command(k, x, samples)
+        u5, out = self.cover.command(k, x, samples, self.target_now)
         self.account(k, missing, out)
         received = [p["_recv_ns"] for p in got.values() if p is not None]
         plans_in = max(received) if not missing else time.time_ns()  # last in, or the deadline
@@ -349,8 +349,9 @@ class Stepper:
         self.late.intersection_update(missing)
         for c in sorted(set(out) - self.holding):
             text = (
-                f"{c}: no plan left to apply; the plant's safe hold takes its inputs (hold "
-                "depth, level attitude, heading, brake surge)"
+                f"{c}: no plan left to apply; the plant's safe hold takes its inputs (it "
+                "follows the target while other controllers plan, else holds depth, level "
+                "attitude and heading and brakes surge)"
             )
             ev("fallback", text, "warning", k, t, data={"controller": c})
         for c in sorted(self.holding - set(out)):

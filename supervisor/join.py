@@ -22,6 +22,7 @@ from pathlib import Path
 from common.bus.intake import Intake, ends_run
 from common.bus.keys import check_robot
 from common.bus.messages import EVENT, RUN, STATE
+from common.bus.node import congestion_for
 from common.bus.transport import Inbox, add_zenoh_args, check_endpoint, make_config
 from common.config import FIELDS, RunConfig
 from common.config import RUN as RUN_SCOPE
@@ -38,6 +39,9 @@ from .specs import process_specs
 ROLE = "supervisor"
 #: the run is taken as gone when no ``run`` message came for this long, s
 RUN_SILENT_S = 30.0
+#: the run is out of reach when nothing of it (its run message every second, its states)
+#: came for this long, s
+OUT_OF_REACH_S = 2.5
 #: after the run's end, how long its roles have to end on their own before they are told, s
 OWN_END_S = 10.0
 
@@ -88,7 +92,8 @@ class Joined:
     def __init__(self, node):
         self.settings: dict | None = None
         self.seq = 0  #: the newest step seen (for the restart events)
-        self.last = time.monotonic()
+        self.last = time.monotonic()  #: when the newest run message came
+        self.heard = self.last  #: when anything of the run (run, state) came
         self.ended = threading.Event()
         self.got = threading.Event()
         self.intake = Intake(Inbox(), None, node)
@@ -98,9 +103,10 @@ class Joined:
 
     def _state(self, msg: dict) -> None:
         self.seq = max(self.seq, msg["seq"])
+        self.heard = time.monotonic()
 
     def _run(self, msg: dict) -> None:
-        self.last = time.monotonic()
+        self.last = self.heard = time.monotonic()
         if self.settings is None:
             self.settings = msg
             self.got.set()
@@ -142,6 +148,7 @@ def join(args) -> int:
             )
         msg = joined.settings
         cfg = run_config(msg["config"], args.secure)
+        node.congestion = congestion_for(cfg.clock)
         expected = list(msg["remote"] or [])
         stray = [r for r in roles if r not in expected]
         if stray:
@@ -158,7 +165,10 @@ def join(args) -> int:
         sup = Supervisor(out, tiers)
         restarter = Restarter(
             sup, node, cfg.restarts, out, cfg.startup_timeout,
-            reachable=lambda: "plant" in node.alive(),
+            reachable=lambda: (
+                "plant" in node.alive() and time.monotonic() - joined.heard < OUT_OF_REACH_S
+            ),
+            last_contact=lambda: joined.heard,
         )  # fmt: skip
         error = None
         try:

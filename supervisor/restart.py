@@ -43,13 +43,16 @@ class Restarter:
         out: Path,
         ready_timeout: float = 180.0,
         reachable=None,
+        last_contact=None,
     ):
         """``reachable()``: whether this host reaches the run now (a joined host: it sees
-        the plant's token); while it does not, nobody is judged (a cut link silences
-        every heartbeat and token), and after a cut longer than ``LEASE_S`` every process
-        is restarted, as the run has seen them die."""
+        the plant's token and hears the run); while it does not, nobody is judged (a cut
+        link silences every heartbeat and token), and after a cut longer than ``LEASE_S``
+        (from ``last_contact()``, the monotonic time the run was last heard, else from
+        when the cut was seen) every process is restarted, as the run has seen them die."""
         self.sup, self.node, self.limit, self.out = sup, node, limit, out
         self.reachable = reachable or (lambda: True)
+        self.last_contact = last_contact or time.monotonic
         self.cut_since: float | None = None
         self.was_reachable = False
         self.ready_timeout = ready_timeout
@@ -69,7 +72,7 @@ class Restarter:
         text when a process is beyond its restarts."""
         if not self.reachable():
             if self.was_reachable and self.cut_since is None:
-                self.cut_since = time.monotonic()
+                self.cut_since = self.last_contact()
                 print(f"[{self.node.role}] the run is out of reach (its link?)", file=sys.stderr)
             return None
         self.was_reachable = True

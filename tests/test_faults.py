@@ -44,6 +44,40 @@ def test_safe_hold_levels_the_robot_and_holds_depth_and_heading():
     assert np.all(np.abs(nu) < 0.01)  # at rest
 
 
+def test_a_held_axis_follows_the_target_while_others_plan_and_holds_when_none_does():
+    """SafeHold.follow alone, on all five inputs, keeps the robot on the helix's feasible
+    target for 25 s (ideal model and state; measured 0.30 cm at most); Coverage uses it for
+    a held controller while another still plans, and holds the pose when none does."""
+    from common.config import RunConfig
+    from planner.process import make_planner
+    from plant.core import Coverage
+
+    planner = make_planner(RunConfig())
+    planner.problem.wall_s = None
+    planner.first(INITIAL_STATE)
+    while planner.last.end < 251:
+        planner.ahead()
+    X = np.array([planner.target_at(k) for k in range(251)])
+    U = np.array([(w := planner.covering(k)).u[k - w.k0] for k in range(250)])
+    sim, hold = PlantSimulator(P, X[0], DT), SafeHold(P)
+    hold.engage(X[0])
+    worst = 0.0
+    for k in range(250):
+        sim.step(hold.follow(sim.x, X[k], U[k]), k * DT)
+        worst = max(worst, float(np.linalg.norm(sim.x[:3] - X[k + 1, :3])))
+    assert worst <= 0.006, worst
+
+    cover = Coverage(P, {"heave": [1], "pitch": [3]})
+    x = X[40] + np.r_[0, 0, 0.05, 0, 0.1, 0, np.zeros(6)]  # off the target's depth, pitch
+    u5, out = cover.command(40, x, {"heave": [1.0] * 6, "pitch": None}, (X[40], U[40]))
+    assert out == ["pitch"] and u5[3] == pytest.approx(hold.follow(x, X[40], U[40])[3])
+    cover = Coverage(P, {"heave": [1], "pitch": [3]})
+    u5, out = cover.command(40, x, {"heave": None, "pitch": None}, (X[40], U[40]))
+    held = SafeHold(P)
+    held.engage(x)
+    assert out == ["heave", "pitch"] and u5[3] == pytest.approx(held.inputs(x)[3])
+
+
 def test_safe_hold_inputs_are_finite_for_any_state():
     hold = SafeHold(P)
     rng = np.random.default_rng(3)
@@ -88,18 +122,17 @@ def kill_heave_after_10s(run) -> None:
     )
     assert new
     # seen in its warm-up tier (launch.py sets it just after the start: poll a moment)
-    warm = wait_for(
-        lambda: set(priority.nice_of_threads(new)) == {priority.WARMUP_NICE}, 5, every=0.01
-    )
-    run.data["warming_nice"] = (
-        {priority.WARMUP_NICE} if warm else set(priority.nice_of_threads(new))
-    )
-    run.data["others_nice_while_warming"] = {
-        n: set(priority.nice_of_threads(pid)) for n, pid in others.items()
+    warmup = {priority.Tier(priority.WARMUP_NICE).describe()}
+    wait_for(lambda: priority.tiers_of_threads(new) == warmup, 5, every=0.01)
+    run.data["warming"] = priority.tiers_of_threads(new)
+    run.data["others_while_warming"] = {
+        n: priority.tiers_of_threads(pid) for n, pid in others.items()
     }
-    # promoted as it declares itself ready (within its warm-up, bounded)
-    wait_for(lambda: set(priority.nice_of_threads(new)) == {priority.CONTROL_NICE}, 60)
-    run.data["ready_nice"] = set(priority.nice_of_threads(new))
+    # promoted as it declares itself ready (within its warm-up, bounded): every thread
+    run.data["ready"] = wait_for(
+        lambda: len(t := priority.tiers_of_threads(new)) == 1 and t != run.data["warming"] and t,
+        60,
+    )
 
 
 scenario(
@@ -150,13 +183,12 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     # the successor warmed up below the running controllers, then took their tier
     tiers = s["priorities"]
     if tiers["permitted"]:
-        assert run.data["warming_nice"] == {priority.WARMUP_NICE}
-        assert run.data["ready_nice"] == {priority.CONTROL_NICE}
-        assert all(
-            n == {priority.CONTROL_NICE} for n in run.data["others_nice_while_warming"].values()
-        ), run.data
+        control = {priority.Tier(**tiers["tiers"]["control"]).describe()}
+        assert run.data["warming"] == {priority.Tier(priority.WARMUP_NICE).describe()}
+        assert run.data["ready"] == control, run.data
+        assert all(t == control for t in run.data["others_while_warming"].values()), run.data
     else:  # documented fallback: one tier for all controllers
-        assert run.data["warming_nice"] == run.data["ready_nice"]
+        assert run.data["warming"] == run.data["ready"]
     t, e = position_errors(states)
     last10 = e[t >= 30.0 - 1e-9]
     assert np.sqrt(np.mean(last10**2)) <= 0.03

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 from e2e import ROOT, command_lines, free_port, load_summary, wait_for
-from netns import hosts, in_ns, netns_available
+from netns import hosts, in_ns, link, netns_available
 
 from common.recording.mcap_io import read_recording
 from common.reference.path import HelixPath
@@ -152,18 +152,20 @@ def three_hosts():
         yield h
 
 
-def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path, three_hosts):
-    """Plant, router and recorder in namespace a; surge, heave, roll joined from b; pitch,
-    yaw from c; every link mutual TLS with the access rules (--secure); lockstep, 20 s:
-    it tracks as on one host, and the summary has the per-hop latency across them."""
-    h = three_hosts
+#: the split of every test across namespaces: b and c join these roles
+JOINED = (("b", "surge,heave,roll"), ("c", "pitch,yaw"))
+
+
+def split_run(h, tmp_path, *args) -> tuple[subprocess.Popen, list, int]:
+    """A --secure run split over the namespaces: plant, router and recorder in a (launch.py),
+    the roles of ``JOINED`` joined from b and c. Returns (launch, joins, port)."""
     certs = tmp_path / "certs"
     write_certs(certs, ["rov0"], hosts=list(h["hub"].values()))
     port = free_port()
     run = start(
         in_ns(h, "a", launch("--secure", str(certs), "--listen", f"tls/0.0.0.0:{port}",
-                             "--remote", "surge,heave,roll,pitch,yaw", "--duration", "20",
-                             "--out", str(tmp_path / "run"), "--quiet")),
+                             "--remote", ",".join(r for _, r in JOINED),
+                             "--out", str(tmp_path / "run"), "--quiet", *args)),
         tmp_path / "launch.log",
     )  # fmt: skip
     joins = [
@@ -185,18 +187,123 @@ def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path
             ),
             tmp_path / f"join-{host}.log",
         )  # fmt: skip
-        for host, roles in (("b", "surge,heave,roll"), ("c", "pitch,yaw"))
+        for host, roles in JOINED
     ]
+    return run, joins, port
+
+
+def finish(run, joins, port, tmp_path, timeout: float = 240) -> dict:
+    """Wait for the split run and its joined hosts to end (each exit code 0), check that
+    nothing is left, and return the run's summary."""
     try:
-        assert run.wait(240) == 0, (tmp_path / "launch.log").read_text()[-3000:]
-        for j, host in zip(joins, "bc", strict=True):
+        assert run.wait(timeout) == 0, (tmp_path / "launch.log").read_text()[-3000:]
+        for j, (host, _) in zip(joins, JOINED, strict=True):
             assert j.wait(60) == 0, (tmp_path / f"join-{host}.log").read_text()[-3000:]
     finally:
         stop_all([run, *joins])
     assert left_on(port) == []
-    s = load_summary(tmp_path / "run")
+    return load_summary(tmp_path / "run")
+
+
+def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path, three_hosts):
+    """Plant, router and recorder in namespace a; surge, heave, roll joined from b; pitch,
+    yaw from c; every link mutual TLS with the access rules (--secure); lockstep, 20 s:
+    it tracks as on one host, and the summary has the per-hop latency across them."""
+    run, joins, port = split_run(three_hosts, tmp_path, "--duration", "20")
+    s = finish(run, joins, port, tmp_path)
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
     hops = s["latency_ms"]
     assert hops["state_hop"] and hops["plan_hop"], hops
     print(f"\nacross namespaces (TLS): state hop {hops['state_hop']}, plan hop {hops['plan_hop']}")
     assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
+
+
+@pytest.mark.realtime
+def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(tmp_path, three_hosts):
+    """The same split on the wall clock for 60 s: not one plan late for its deadline, the
+    tracking of one host (ideal model and state: within 0.1 cm RMS over t >= 10 s), the
+    per-hop latency across the namespaces in the summary."""
+    run, joins, port = split_run(three_hosts, tmp_path, "--duration", "60", "--clock", "realtime")
+    s = finish(run, joins, port, tmp_path)
+    assert s["completed"] and s["errors"] == [] and s["restarts"] == []
+    assert s["deadline_misses"] == 0, s["deadline_misses"]
+    assert s["safe_hold_steps"] == {}
+    hops = s["latency_ms"]
+    assert hops["state_hop"]["n"] >= 500 and hops["plan_hop"]["n"] > 0, hops
+    print(f"\nwall clock across namespaces (TLS): state hop {hops['state_hop']}")
+    assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.001
+
+
+#: the pitch/yaw host's link pulled: (seconds into the run, seconds down), the first under
+#: the Zenoh lease, the second past it
+CUTS = ((20.0, 2.0), (35.0, 15.0))
+
+
+@pytest.mark.realtime
+def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
+    tmp_path, three_hosts
+):
+    """The c namespace's link (pitch, yaw) pulled for 2 s at t = 20 s and for 15 s at
+    t = 35 s of a 75 s wall-clock run. The other controllers go on untouched; the plant's
+    safe hold takes pitch and yaw while their plans are out; after the short cut they come
+    back by themselves, after the long one c's supervisor restarts them (the run saw them
+    go: the same as a dead process), with the events in the recording. Within 2 cm of the
+    path from 5 s after each cut's end (ideal model and state, helix)."""
+    h = three_hosts
+    run, joins, port = split_run(h, tmp_path, "--duration", "75", "--clock", "realtime")
+    try:
+        assert wait_for(lambda: "processes ready" in (tmp_path / "launch.log").read_text(), 180)
+        t0, walls = time.monotonic(), []
+        for at, length in CUTS:
+            time.sleep(max(0.0, t0 + at - time.monotonic()))
+            link(h, "c", False)
+            down = time.time_ns()
+            time.sleep(length)
+            link(h, "c", True)
+            walls.append((down, time.time_ns()))
+    finally:
+        link(h, "c", True)
+    s = finish(run, joins, port, tmp_path)
+    assert s["completed"] and s["errors"] == []
+    assert set(s["safe_hold_steps"]) == {"pitch", "yaw"}, s["safe_hold_steps"]
+    assert sorted(r["role"] for r in s["restarts"]) == ["pitch", "yaw"], s["restarts"]
+    assert all("cut off from the run" in r["reason"] for r in s["restarts"])
+    rec = read_recording(str(tmp_path / "run" / "run.mcap"))
+    states = sorted((e.data for e in rec.entries if e.topic.endswith("/state")), key=seq_of)
+    assert [x["seq"] for x in states] == list(range(751))
+    # the cuts in the run's time, from the states' wall-clock stamps
+    stamp, t = np.array([x["stamp_ns"] for x in states]), np.array([x["t"] for x in states])
+    cuts = [tuple(np.interp(w, stamp, t)) for w in walls]
+    events = [e.data for e in rec.entries if "/event/" in e.topic]
+    for c in ("pitch", "yaw"):
+        mine = [e for e in events if e["source"] == "plant" and e["text"].startswith(f"{c}:")]
+        kinds = [(e["kind"], e["t"]) for e in mine if e["kind"] in ("fallback", "recovered")]
+        assert [k for k, _ in kinds] == ["fallback", "recovered"] * 2, kinds
+        for (down, up), (_, t_hold), (_, t_back) in zip(cuts, kinds[::2], kinds[1::2], strict=True):
+            assert down <= t_hold <= down + 1.5 and up <= t_back, (c, down, up, kinds)
+    assert any(
+        e["kind"] == "restart" and e["source"] == "supervisor" and "cut off" in e["text"]
+        for e in events
+    )
+    e = np.linalg.norm(np.array([x["eta"][:3] for x in states]) - HelixPath().position(t), axis=1)
+    (d1, u1), (d2, u2) = cuts
+    during = e[(t >= d1) & (t < u2 + 5.0)]
+    after = [e[(t >= u1 + 5.0) & (t < d2)], e[t >= u2 + 5.0]]
+    print(
+        f"\nmax error against the path: {100 * during.max():.3f} cm from the first cut to 5 s"
+        f" after the second; then {100 * after[0].max():.3f} and {100 * after[1].max():.3f} cm"
+    )
+    # the held axes follow the target meanwhile (held level and still instead, the robot
+    # went 23 cm off the path in the long cut), and it tracks 5 s after each
+    assert during.max() <= 0.01 and max(a.max() for a in after) <= 0.02
+    # the others' deadlines were not taken by the cut (a full queue to the cut host stalled
+    # the router for every link once: all five controllers under the safe hold)
+    misses = {}
+    for th in (x.data for x in rec.entries if x.topic.endswith("/thrust")):
+        for c in th["deadline_miss"]:
+            misses[c] = misses.get(c, 0) + 1
+    assert all(misses.get(c, 0) <= 3 for c in ("surge", "heave", "roll")), misses
+
+
+def seq_of(msg: dict) -> int:
+    return msg["seq"]

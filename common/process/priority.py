@@ -152,6 +152,21 @@ def nice_of_threads(pid: int, tids=None) -> list[int]:
     return out
 
 
+def tiers_of_threads(pid: int) -> set[str]:
+    """How the threads of ``pid`` are scheduled, each as a tier describes itself ('nice 10',
+    'SCHED_FIFO 10'); for tests and checks. Threads that end meanwhile are skipped."""
+    out = set()
+    for tid in threads_of(pid):
+        try:
+            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                out.add(Tier(0, os.sched_getparam(tid).sched_priority).describe())
+                continue
+        except OSError:
+            continue
+        out.update(Tier(n).describe() for n in nice_of_threads(pid, [tid]))
+    return out
+
+
 def plan_tiers(
     rt_priority: int | None = None, enabled: bool = True, realtime: bool = False
 ) -> Tiers:
