@@ -8,6 +8,8 @@ perfect state, no disturbance) beside ``--hogs`` busy loops at nice 0 (other wor
 robot's computer):
 
 * ``idle``: no hog, the reference;
+* ``idle, nice`` / ``hog, nice``: the control tier niced (``--rt-priority 0``) instead of
+  SCHED_FIFO, the default of a wall-clock run where permitted;
 * ``hog`` / ``hog, priorities off``: the tiers against everything at one priority;
 * ``kill`` / ``kill, priorities off``: heave SIGKILLed 10 s in and restarted by launch.py
   (its warm-up, below the running controllers or beside them);
@@ -60,7 +62,9 @@ FLOOD = [
 #: name -> (hogs used, launch.py flags, extra environment, action once ready, compared with)
 CASES = {
     "idle": (False, [], {}, None, None),
+    "idle, nice": (False, ["--rt-priority", "0"], {}, None, "idle"),
     "hog": (True, [], {}, None, "idle"),
+    "hog, nice": (True, ["--rt-priority", "0"], {}, None, "hog"),
     "hog, priorities off": (True, ["--priorities", "off"], {}, None, "hog"),
     "kill": (True, [], {}, "kill", "hog"),
     "kill, priorities off": (True, ["--priorities", "off"], {}, "kill", "kill"),

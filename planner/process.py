@@ -220,7 +220,8 @@ class Planning:
             k = state["seq"]
             heartbeat.step(state["t"])
             for req in self.io.take_requests():
-                self.request(self.join_step(k), req)
+                with heartbeat.busy(SOLVE_BUSY_S):  # checking a path is a solve's work too
+                    self.request(self.join_step(k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
                 self.last_replan = k

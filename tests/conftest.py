@@ -28,6 +28,28 @@ PARALLEL_RUNS = 2
 STAGGER_S = 10.0
 
 
+#: the background runs' semaphore, once the session has them (for ``alone``)
+runs_slots: list = []
+
+
+@pytest.fixture
+def alone(background):
+    """For a foreground test that claims the machine's deadlines (a realtime run of its
+    own): it waits for the background runs under way and none starts until it ends."""
+    if not runs_slots:
+        yield
+        return
+    slots, claim = runs_slots
+    with claim:  # all slots at once: never half of them against a run that waits for the rest
+        for _ in range(PARALLEL_RUNS):
+            slots.acquire()
+    try:
+        yield
+    finally:
+        for _ in range(PARALLEL_RUNS):
+            slots.release()
+
+
 @pytest.fixture(scope="session")
 def background(request, tmp_path_factory):
     """The background runs (tests/background.py) that the selected tests use, started at
@@ -44,6 +66,7 @@ def background(request, tmp_path_factory):
         for name, sc in picked.items()
     }
     slots = threading.Semaphore(PARALLEL_RUNS)
+    claim = threading.Lock()  # held while taking several slots (an exclusive run, ``alone``)
 
     def release(n):
         for _ in range(n):
@@ -54,13 +77,15 @@ def background(request, tmp_path_factory):
             n = (
                 PARALLEL_RUNS if picked[name]["exclusive"] else 1
             )  # an exclusive run takes every slot
-            for _ in range(n):
-                slots.acquire()
+            with claim:
+                for _ in range(n):
+                    slots.acquire()
             r.on_end = lambda n=n: release(n)
             r.start()
             time.sleep(STAGGER_S)
 
     threading.Thread(target=schedule, name="background-runs", daemon=True).start()
+    runs_slots[:] = [slots, claim]
     yield runs
     for r in runs.values():
         if r.launched.is_set():

@@ -47,6 +47,8 @@ def test_the_pulse_beats_only_while_the_loop_does():
         time.sleep(4 * heartbeat.PERIOD_S)
         assert beats() == 0  # nothing while it is stuck
         with heartbeat.busy(3.0):  # a long solve, said first
+            with heartbeat.busy(0.1):  # a short one inside: the outer allowance stays
+                pass
             time.sleep(1.5)
             assert beats() >= 3
         heartbeat.beat()

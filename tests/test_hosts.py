@@ -219,7 +219,9 @@ def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path
 
 
 @pytest.mark.realtime
-def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(tmp_path, three_hosts):
+def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(
+    tmp_path, three_hosts, alone
+):
     """The same split on the wall clock for 60 s: not one plan late for its deadline, the
     tracking of one host (ideal model and state: within 0.1 cm RMS over t >= 10 s), the
     per-hop latency across the namespaces in the summary."""
@@ -241,7 +243,7 @@ CUTS = ((20.0, 2.0), (35.0, 15.0))
 
 @pytest.mark.realtime
 def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
-    tmp_path, three_hosts
+    tmp_path, three_hosts, alone
 ):
     """The c namespace's link (pitch, yaw) pulled for 2 s at t = 20 s and for 15 s at
     t = 35 s of a 75 s wall-clock run. The other controllers go on untouched; the plant's

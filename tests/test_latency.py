@@ -62,7 +62,7 @@ def test_stamps_are_ordered_and_step_latency_is_the_sum_of_its_parts(tmp_path):
 
 
 @pytest.mark.realtime
-def test_realtime_run_holds_the_clock(tmp_path):
+def test_realtime_run_holds_the_clock(tmp_path, alone):
     out = tmp_path / "run"
     proc, port = run_launch(out, "--duration", "6", "--clock", "realtime")
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -87,7 +87,7 @@ def test_realtime_run_holds_the_clock(tmp_path):
 
 
 @pytest.mark.realtime
-def test_deadline_misses_are_counted_exactly_for_a_slowed_controller(tmp_path):
+def test_deadline_misses_are_counted_exactly_for_a_slowed_controller(tmp_path, alone):
     """yaw holds back its final plan by 90 ms every 10th step (the deadline is 80 ms after
     the state): exactly those steps miss, for yaw only, each covered by yaw's previous
     plan shifted, each in the recording and the summary."""

@@ -64,14 +64,16 @@ def step(t: float) -> None:
 
 @contextmanager
 def busy(seconds: float):
-    """``with busy(s):`` the loop may be silent for up to ``s`` seconds (one long solve)."""
+    """``with busy(s):`` the loop may be silent for up to ``s`` seconds (one long solve);
+    nested, an inner one ends with the outer one's allowance left."""
     global _busy_until
     beat()
-    _busy_until = time.monotonic() + seconds
+    outer = _busy_until
+    _busy_until = max(outer, time.monotonic() + seconds)
     try:
         yield
     finally:
-        _busy_until = 0.0
+        _busy_until = outer
         beat()
 
 
