@@ -56,7 +56,8 @@ def test_realtime_ticks_every_period_and_awaits_plans_until_the_deadline():
         clock.tick(k, node)
         ticks.append(time.monotonic())
         clock.wait_plans(k, lambda k: False, lambda: None)  # no plan: until the deadline
-        assert time.monotonic() - ticks[-1] >= 0.5 * DT - 0.005
+        # (from the tick's due time: this thread may run late after the tick on a busy machine)
+        assert time.monotonic() >= clock.due + 0.5 * DT - 0.001
     periods = [b - a for a, b in zip(ticks, ticks[1:], strict=False)]
     assert all(abs(p - DT) < 0.03 for p in periods), periods
     assert node.events == []

@@ -110,8 +110,8 @@ def roles_of_run(port: int) -> dict[str, int]:
 )
 @pytest.mark.parametrize(
     ("given", "rt"),
-    [(0, None), (None, priority.AUTO_RT_PRIORITY), (5, 5)],
-    ids=["nice", "sched_fifo_by_default", "sched_fifo_given"],
+    [(0, None), (None, priority.AUTO_RT_PRIORITY)],
+    ids=["nice", "sched_fifo_by_default"],  # (a given P: the same path, unit-tested above)
 )
 def test_every_process_of_a_run_is_in_its_tier(tmp_path, given, rt):
     """Read back from /proc in a running realtime run: every thread of the plant, the
