@@ -224,6 +224,15 @@ class RunConfig:
     def peer_wait_s(self) -> float:
         return self.peer_timeout or (0.02 if self.clock == "realtime" else 5.0)
 
+    def effective(self) -> dict:
+        """The values that follow from the settings (for the summary and the recording)."""
+        return {
+            "rounds": self.exchange_rounds,
+            "mixing": self.mixing_alpha,
+            "peer_timeout_s": self.peer_wait_s,
+            "controllers": list(self.controllers),
+        }
+
     @property
     def controllers(self) -> tuple:
         """The names of the scheme's controllers (one process each)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import time
 
+from common import runfile
 from common.bus import codec
 from common.bus.keys import Keys
 from common.config import RUN
@@ -57,6 +58,8 @@ def run_metadata(config: ProcessConfig) -> dict:
         "keys": Keys(cfg.robot).all,
         "recorder_start_ns": str(time.time_ns()),
         "config": codec.encode(cfg.as_dict(scopes=(RUN,))).decode(),
+        "effective": codec.encode(cfg.effective()).decode(),
+        "provenance": codec.encode(runfile.provenance()).decode(),
     }
 
 
