@@ -35,7 +35,6 @@ def study_parser() -> Parser:
         "paper's}, DMPC with N in {1, 3, 6, 10}), each a recorded run, then write the report "
         "from the recordings.",
     )
-    ap.add_argument("study", choices=["study"])
     ap.add_argument("--out", default=None, help="study directory (default runs/study-<timestamp>)")
     ap.add_argument(
         "--robustness",
@@ -68,7 +67,7 @@ def study_parser() -> Parser:
 def study(args) -> int:
     """Each experiment a launch.py run (one already recorded is kept), then the report."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) if args.out else ROOT / "runs" / f"study-{stamp}"
+    out = (Path(args.out) if args.out else Path("runs") / f"study-{stamp}").absolute()
     out.mkdir(parents=True, exist_ok=True)
     if args.robustness:
         from analysis.robustness import run_study
@@ -119,7 +118,6 @@ def report_parser() -> Parser:
         "run-2.mcap, ...) or an MCAP file X.mcap (read with the X-<n>.mcap beside it); a "
         "segment whose recorder was killed is read up to its last flushed chunk.",
     )
-    ap.add_argument("report", choices=["report"])
     ap.add_argument(
         "mcaps", nargs="+", metavar="RUN", help="run directory or MCAP file (finished or not)"
     )

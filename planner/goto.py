@@ -31,7 +31,6 @@ def goto_parser() -> Parser:
         description="Send a running run's planner a new path for the rest of the run (from a "
         "t,x,y,z CSV, or waypoints at a speed) and wait for its answer.",
     )
-    ap.add_argument("goto", choices=["goto"])
     ap.add_argument("csv", nargs="?", help="the path: a CSV with header t,x,y,z (t from receipt)")
     ap.add_argument(
         "--waypoints",

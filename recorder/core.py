@@ -3,9 +3,12 @@
     python -m recorder recorder --robot rov0 --out run.mcap --connect tcp/127.0.0.1:7447
 
 It subscribes to ``dmpc/<robot>/**``. The Zenoh callback only enqueues (key, payload bytes,
-receive time); one writer thread writes each message with ``log_time`` = receive time and
-``publish_time`` = the message's ``stamp_ns`` (the receive time if it has none), derives
-the Foxglove topics from ``state`` and ``path`` messages, and flushes the chunk once its
+receive time); one writer thread writes each message with ``log_time`` = the run's
+simulated time when it came (the newest ``t`` of the plant's ``truth``, ``measurement`` or
+``state``, in ns from 0: a recording plays on simulated time, a lockstep run's 40 s as 40
+s) and ``publish_time`` = its receive time (the sender's own stamp is the message's
+``stamp_ns``), derives the Foxglove topics from ``state`` and ``path`` messages (stamped
+with simulated time, written at it), and flushes the chunk once its
 oldest message has waited ``--flush-interval`` (default ``FLUSH_INTERVAL_S`` = 0.5 s) and
 after each of the plant's events, so a SIGKILL loses at most the messages of its last
 flush interval (and any it had received but not yet written). Once ready it declares
@@ -39,15 +42,16 @@ import queue
 import threading
 import time
 
-from common.bus import codec
 from common.bus.admission import Gate
 from common.bus.keys import Keys
 from common.bus.messages import (
     EVENT,
+    MEASUREMENT,
     OVERSIZE,
     PATH,
     RATE_LIMITED,
     STATE,
+    TRUTH,
     EventMessage,
     MessageError,
     decode_on_key,
@@ -59,10 +63,12 @@ from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
 from common.bus.rejections import RejectionCounts
 from common.config import RunConfig
 from common.process import heartbeat
-from common.recording.foxglove import FoxgloveDeriver
+from common.recording.foxglove import FoxgloveDeriver, sim_ns
 from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
 
 ROLE = "recorder"
+#: the plant's messages, whose ``t`` is the run's simulated clock
+CLOCK_TYPES = (TRUTH, MEASUREMENT, STATE)
 #: no written message stays unflushed longer than this by default, s (what a SIGKILL loses)
 FLUSH_INTERVAL_S = RunConfig.flush_interval
 #: bytes kept of a payload over its type's cap (and of a large one while the queue is full)
@@ -111,6 +117,9 @@ class Recorder:
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self.gate = Gate(lambda reason, key: None)  # counted by the writer thread (handle)
+        #: the newest simulated time of the plant's (its ``truth``, ``measurement``, the
+        #: ``state``), ns: every message's ``log_time``
+        self.sim_ns = 0
 
     # -- the Zenoh side -------------------------------------------------------------------
     def enqueue(
@@ -213,9 +222,7 @@ class Recorder:
                 ):
                     self._flush()
                     first_unflushed = None
-            self.write_derived(
-                self.deriver.on_finish(), time.time_ns(), None
-            )  # the rest is written by finish()
+            self.write_derived(self.deriver.on_finish(), time.time_ns())  # the rest: finish()
         except BaseException as exc:  # noqa: BLE001 - reported by main, the file is finished there
             self.error = exc
             self.finished.set()
@@ -253,17 +260,18 @@ class Recorder:
                 self.invalid += 1
                 self._count(exc.reason, key)
         self.write_rejections()
-        publish_ns = _stamp_of(msg if msg is not None else _loose_json(payload), receive_ns)
+        if msg is not None and mtype in CLOCK_TYPES:
+            self.sim_ns = max(self.sim_ns, sim_ns(msg["t"]))
         self.writer.write(
-            key, payload, receive_ns, publish_ns, dmpc_schema_name(mtype.name) if mtype else None
+            key, payload, self.sim_ns, receive_ns, dmpc_schema_name(mtype.name) if mtype else None
         )
         self.received += 1
         if msg is None:
             return
         if mtype is STATE:
-            self.write_derived(self.deriver.on_state(msg), receive_ns, publish_ns)
+            self.write_derived(self.deriver.on_state(msg), receive_ns)
         elif mtype is PATH:
-            self.write_derived(self.deriver.on_path(msg), receive_ns, publish_ns)
+            self.write_derived(self.deriver.on_path(msg), receive_ns)
         elif mtype is EVENT and msg["source"] == "plant":
             self.plant_events += 1  # run() flushes after it
             if msg["kind"] == "finished":
@@ -283,7 +291,7 @@ class Recorder:
             "head": bytes(head[:RECORD_HEAD_BYTES]).decode("utf-8", "backslashreplace"),
         }
         self.writer.write_json(
-            f"{self.keys.root}/recorder/truncated", record, receive_ns, receive_ns, None
+            f"{self.keys.root}/recorder/truncated", record, self.sim_ns, receive_ns, None
         )
         self.received += 1
         self.truncated += 1
@@ -329,24 +337,15 @@ class Recorder:
             data=data,
         )
         payload = EVENT.encode(msg.to_dict())
-        self.writer.write(self.keys.event(ROLE), payload, now, now, dmpc_schema_name(EVENT.name))
+        self.writer.write(
+            self.keys.event(ROLE), payload, self.sim_ns, now, dmpc_schema_name(EVENT.name)
+        )
 
-    def write_derived(self, derived, log_ns: int, publish_ns: int | None) -> None:
-        """Write Foxglove messages ``(topic, schema_name, message)`` at the source's times."""
+    def write_derived(self, derived, receive_ns: int) -> None:
+        """Write Foxglove messages ``(topic, schema_name, message)`` at the simulated time
+        they are stamped with, received when their source was."""
         for topic, schema_name, fox in derived:
-            self.writer.write_json(
-                topic, fox, log_ns, log_ns if publish_ns is None else publish_ns, schema_name
-            )
+            stamp = fox.get("timestamp") or {"sec": 0, "nsec": 0}
+            log_ns = stamp["sec"] * 1_000_000_000 + stamp["nsec"]
+            self.writer.write_json(topic, fox, log_ns, receive_ns, schema_name)
             self.derived += 1
-
-
-def _loose_json(payload: bytes):
-    return codec.decode_or_none(payload)
-
-
-def _stamp_of(msg, fallback: int) -> int:
-    """``msg["stamp_ns"]`` if it is a plausible ns time (unsigned 64-bit int), else fallback."""
-    stamp = msg.get("stamp_ns") if isinstance(msg, dict) else None
-    if isinstance(stamp, int) and not isinstance(stamp, bool) and 0 <= stamp < 2**64:
-        return stamp
-    return fallback

@@ -31,7 +31,7 @@ from common.process import priority
 from common.process.cli import Parser, positive_float
 from common.process.lifecycle import log, node_process
 
-from .procs import HERE, Supervisor
+from .procs import Supervisor
 from .restart import LEASE_S, Restarter
 from .run import exit_code
 from .specs import process_specs
@@ -52,7 +52,6 @@ def join_parser() -> Parser:
         description="Run and supervise some roles of a run started elsewhere with "
         "'launch.py --remote ROLE,...': the run's settings come from the run itself.",
     )
-    ap.add_argument("join", choices=["join"])
     ap.add_argument(
         "--roles", required=True, metavar="ROLE[,ROLE...]", help="the roles to run here"
     )
@@ -135,7 +134,7 @@ def join(args) -> int:
     # the run's router may not be up yet: keep trying to reach it for the whole --timeout
     conf.insert_json5("connect/timeout_ms", str(int(args.timeout * 1000)))
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out) if args.out else HERE / "runs" / f"join-{stamp}"
+    out = (Path(args.out) if args.out else Path("runs") / f"join-{stamp}").absolute()
     (out / "logs").mkdir(parents=True, exist_ok=True)
     with node_process(ROLE, robot, conf) as (node, stop):
         joined = Joined(node)

@@ -66,7 +66,7 @@ class Supervisor:
             log.write(f"--- launch.py: restart {attempt} ---\n")
         p = subprocess.Popen(
             spec.argv,
-            cwd=HERE,
+            cwd=os.getcwd(),  # the user's: relative paths in its flags mean what they say
             env=env,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,

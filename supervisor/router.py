@@ -26,7 +26,6 @@ def router_parser() -> Parser:
         description="Run a fleet's Zenoh router alone: several robots' runs ('launch.py "
         "--router ENDPOINT') share it.",
     )
-    ap.add_argument("router", choices=["router"])
     ap.add_argument(
         "--listen",
         action="append",

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common import runfile
 from common.bus.intake import Intake
 from common.bus.messages import EVENT, STATE
 from common.bus.transport import Inbox, check_endpoint, free_port, make_config
@@ -27,7 +28,7 @@ from common.process.lifecycle import log, native_stdout_to_stderr, node_process
 from common.reference.path import check_path, load_path
 from common.security.tls import Secure
 
-from .procs import HERE, Supervisor
+from .procs import Supervisor
 from .progress import Progress
 from .restart import Restarter
 from .specs import connect_endpoint, process_roles, process_specs
@@ -84,6 +85,8 @@ def run(config: LaunchConfig) -> int:
     tiers = priority.plan_tiers(cfg.rt_priority, cfg.priorities == "on", cfg.clock == "realtime")
     tiers.roles["launch"] = "control"
     out = run_directory(cfg.out)
+    provenance = runfile.provenance()
+    (out / "run.toml").write_text(runfile.dumps(cfg, provenance), encoding="utf-8")
     if config.router:  # a fleet's router: launch.py is one of its clients
         listen, where = [], f"the fleet's router at {config.router}"
         secure = Secure(cfg.secure, "launch", cfg.robot) if cfg.secure else None
@@ -198,9 +201,11 @@ def router_security(cfg: RunConfig) -> tuple:
 
 
 def run_directory(out: str | None) -> Path:
-    """The run directory (created, with its logs/): ``out`` or runs/<timestamp>."""
+    """The run directory (created, with its logs/), absolute: ``out`` or runs/<timestamp>
+    under the current directory (never beside the source: an installed package's is not
+    the user's)."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = Path(out) if out else HERE / "runs" / stamp
+    path = (Path(out) if out else Path("runs") / stamp).absolute()
     if path.exists() and (path / "run.mcap").exists():
         raise ValueError(f"run directory {path} already holds a recording; choose another --out")
     (path / "logs").mkdir(parents=True, exist_ok=True)
@@ -321,6 +326,8 @@ def summarise_run(cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall
             "horizon": cfg.horizon,
             "disturbance": cfg.disturbance,
             "config": cfg.as_dict(),
+            "effective": cfg.effective(),
+            "provenance": runfile.provenance(),
             "wall_time_s": wall_s,
             "interrupted": interrupted,
             "priorities": sup.tiers.summary(),

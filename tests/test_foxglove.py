@@ -98,10 +98,18 @@ def test_everything_the_deriver_emits_validates():
         assert_valid(schema_name, msg)
 
 
-def test_timestamp_from_stamp_ns():
+def test_timestamps_are_simulated_time():
+    """A state's Foxglove messages are stamped with its simulated time (as the recording's
+    log_time is), not with its wall-clock stamp_ns."""
     assert fx.timestamp(STAMP) == {"sec": 1_700_000_123, "nsec": 456_789_012}
     assert fx.timestamp(0) == {"sec": 0, "nsec": 0}
-    assert fx.pose_in_frame(state(0))["timestamp"] == fx.timestamp(STAMP)
+    assert fx.sim_ns(12.3) == 12_300_000_000 and fx.sim_ns(0.1 * 3) == 300_000_000
+    assert fx.pose_in_frame(state(37))["timestamp"] == {"sec": 3, "nsec": 700_000_000}
+    assert fx.base_link_transform(state(5))["timestamp"] == {"sec": 0, "nsec": 500_000_000}
+    d = fx.FoxgloveDeriver("dmpc/rov0")
+    d.on_state(state(20))
+    stamps = {m["timestamp"]["sec"] for _, _, m in d.on_path(path_msg())}
+    assert stamps == {2}  # a path: at the newest state's time
 
 
 def quat_matrix(q: dict) -> np.ndarray:
@@ -163,7 +171,7 @@ def test_static_transform_and_scene_once_before_the_rest():
     first = d.on_path(path_msg())
     assert [s for _, s, _ in first[:2]] == [fx.FRAME_TRANSFORM, fx.SCENE_UPDATE]
     assert first[0][2]["child_frame_id"] == "ned"
-    assert first[0][2]["timestamp"] == fx.timestamp(STAMP - 1)
+    assert first[0][2]["timestamp"] == fx.timestamp(0)  # before any state: time 0
     later = d.on_state(state(0))
     assert [m["child_frame_id"] for _, s, m in later if s == fx.FRAME_TRANSFORM] == [
         "rov0/base_link"
@@ -193,7 +201,7 @@ def test_travelled_path_every_ten_states_and_at_the_end():
     assert sent_at == [0, 10, 20]
     final = d.on_finish()
     assert len(final) == 1 and len(final[0][2]["poses"]) == 25
-    assert final[0][2]["timestamp"] == fx.timestamp(state(24)["stamp_ns"])
+    assert final[0][2]["timestamp"] == fx.timestamp(fx.sim_ns(state(24)["t"]))
 
 
 def test_travelled_path_is_capped_and_evenly_decimated():

@@ -80,7 +80,7 @@ def record_offline(path, steps: int = 30) -> None:
     ]
     for i, (key, payload) in enumerate(samples):
         rec.handle(key, payload, t + i * 1_000_000)
-    rec.write_derived(rec.deriver.on_finish(), t + len(samples) * 1_000_000, None)
+    rec.write_derived(rec.deriver.on_finish(), t + len(samples) * 1_000_000)
     writer.finish()
 
 

@@ -35,8 +35,11 @@ def test_stamps_are_ordered_and_step_latency_is_the_sum_of_its_parts(tmp_path):
         p = e.data
         st = states[p["seq"]].data
         # plant sends state -> agent receives -> inputs ready -> plan sent -> recorded
-        assert st["stamp_ns"] <= p["state_recv_ns"] <= p["ready_ns"] <= p["stamp_ns"] <= e.log_time
-        assert e.publish_time == p["stamp_ns"]
+        assert (
+            st["stamp_ns"] <= p["state_recv_ns"] <= p["ready_ns"] <= p["stamp_ns"] <= e.publish_time
+        )
+        # on the timeline: at the simulated time of its step (it comes after that state)
+        assert e.log_time == round(st["t"] * 1e9)
     for th in thrusts:
         assert set(th["plan_recv_ns"]) == {"surge", "heave", "roll", "pitch", "yaw"}
         assert th["plans_in_ns"] == max(th["plan_recv_ns"].values())

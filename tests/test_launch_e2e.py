@@ -24,7 +24,7 @@ from e2e import (
 from paths import PATHS, write_csv
 
 from agents.core import SUBSYSTEM_NAMES
-from common.model.params import RobotParams
+from common.model.params import DT, RobotParams
 from common.recording.mcap_io import read_recording
 from common.reference.path import CsvPath, HelixPath
 
@@ -65,8 +65,12 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     states = [e.data for e in first_copies(by_topic[root + "state"])]
     assert [s["seq"] for s in states] == list(range(steps + 1)), "state seq has gaps"
     assert states[-1]["final"] and not any(s["final"] for s in states[:-1])
-    for e in by_topic[root + "state"]:
-        assert e.publish_time == e.data["stamp_ns"] and e.log_time >= e.publish_time - 5_000_000
+    for e in by_topic[root + "state"]:  # received after it was sent; at its simulated time
+        assert e.publish_time >= e.data["stamp_ns"] - 5_000_000
+        assert e.log_time == round(e.data["t"] * 1e9)
+    # the timeline is the run's simulated time (the summary's times are the messages' own)
+    times = [e.log_time for e in rec.entries]
+    assert max(times) - min(times) == round(steps * DT * 1e9)
     umax = np.asarray(P.tau_max)
     for name in SUBSYSTEM_NAMES:
         plans = [e.data for e in first_copies(by_topic[root + f"plan/{name}"])]

@@ -103,14 +103,12 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     # every message, in publish order (one publisher, one route: FIFO), bytes unchanged
     assert [(e.topic, e.raw) for e in bus[:-1]] == [(k, p) for k, p, _, _ in sent]
     assert bus[-1].data["kind"] == "finished"
-    for e, (_, payload, before, _after) in zip(bus, sent, strict=False):
-        assert before <= e.log_time  # log_time is the receive time
-        assert e.log_time <= time.time_ns()
-        data = e.data if isinstance(e.data, dict) else {}
-        if payload == NOT_JSON:
-            assert e.publish_time == e.log_time  # no stamp: falls back to the receive time
-        else:
-            assert e.publish_time == data["stamp_ns"]  # the sender's stamp
+    sim = 0  # log_time: the newest simulated time of a valid state so far (ns)
+    for e, (key, payload, before, _after) in zip(bus, sent, strict=False):
+        assert before <= e.publish_time <= time.time_ns()  # publish_time: the receive time
+        if key == KEYS.state and payload != MALFORMED_STATE:
+            sim = max(sim, round(e.data["t"] * 1e9))
+        assert e.log_time == sim, (key, e.log_time, sim)
     # schemas: one per type, the type's JSON Schema; untyped key on schema id 0
     by_topic = rec.schema_of_topic()
     assert by_topic[KEYS.state] == "dmpc.state" and by_topic[KEYS.plan("yaw")] == "dmpc.plan"
@@ -126,11 +124,7 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
             assert json.loads(data) == TYPES[name[5:]].schema()
     # the malformed state is kept on the state channel
     malformed = [e for e in rec.entries if e.raw == MALFORMED_STATE]
-    assert (
-        len(malformed) == 1
-        and malformed[0].schema_name == "dmpc.state"
-        and malformed[0].publish_time == 42
-    )
+    assert len(malformed) == 1 and malformed[0].schema_name == "dmpc.state"
     # Foxglove topics derived from the valid states and the path
     fox = FoxgloveTopics(KEYS.root)
     groups = rec.by_topic()
@@ -145,10 +139,12 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
         11,
         12,
     ]  # states 0, 10 and the end
-    state_by_stamp = {e.data["stamp_ns"]: e for e in groups[KEYS.state] if e.raw != MALFORMED_STATE}
-    for e in groups[fox.pose]:
-        src = state_by_stamp[e.publish_time]
-        assert e.log_time == src.log_time
+    state_by_time = {e.log_time: e for e in groups[KEYS.state] if e.raw != MALFORMED_STATE}
+    for e in groups[fox.pose]:  # at its state's simulated time, stamped with it
+        src = state_by_time[e.log_time]
+        stamp = e.data["timestamp"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == round(src.data["t"] * 1e9)
+        assert e.publish_time == src.publish_time
         assert e.data["pose"]["position"]["x"] == src.data["eta"][0]
 
 

@@ -114,10 +114,10 @@ def node_process(role: str, robot: str, zenoh_config, faults=None, clock: str = 
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def run_entry_point(prog: str, parser, run, configure=lambda args: args) -> None:
-    """Parse, configure, run; bad input (ValueError) is one line and exit code 2, Ctrl-C
-    before the process has its own handler is 130."""
-    args = parser.parse_args()
+def run_entry_point(prog: str, parser, run, configure=lambda args: args, argv=None) -> None:
+    """Parse (``argv``, else the command line), configure, run; bad input (ValueError) is
+    one line and exit code 2, Ctrl-C before the process has its own handler is 130."""
+    args = parser.parse_args(argv)
     name = getattr(args, "role", None) or prog
     try:
         sys.exit(run(configure(args)))

@@ -13,8 +13,9 @@ Frames (all right-handed, metres):
 - ``<robot>/base_link``: the robot's body frame (x forward, y starboard, z down), placed in ``ned``
   by ``eta`` = [x, y, z, phi, theta, psi] (m, rad; ZYX Euler angles, Fossen's Rzyx).
 
-Timestamps are ``{sec, nsec}`` from the source message's ``stamp_ns`` (ns since the Unix
-epoch): Foxglove's 3D panel positions a message by this field.
+Timestamps are ``{sec, nsec}`` of simulated time (``sim_ns``: a state's ``t``, from 0 at
+the run's first step), as the recording's ``log_time`` is: Foxglove's 3D panel positions a
+message by this field, and its timeline by ``log_time``.
 """
 
 from __future__ import annotations
@@ -57,6 +58,12 @@ def load_schema(name: str) -> dict:
 
 
 # -- building blocks ----------------------------------------------------------------------
+def sim_ns(t: float) -> int:
+    """Simulated time ``t`` (s, >= 0) as ns: the recording's ``log_time`` and the Foxglove
+    messages' timestamps."""
+    return max(0, round(float(t) * 1e9))
+
+
 def timestamp(stamp_ns: int) -> dict:
     """Foxglove time ``{sec, nsec}`` of ``stamp_ns`` (ns since the Unix epoch, >= 0)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
@@ -108,10 +115,10 @@ def body_frame(robot: str) -> str:
 
 def base_link_transform(state: dict, frame: str = BASE_LINK) -> dict:
     """foxglove.FrameTransform ned -> the body ``frame`` from a state message (``eta``,
-    ``stamp_ns``)."""
+    ``t``)."""
     pose = pose_of_eta(state["eta"])
     return {
-        "timestamp": timestamp(state["stamp_ns"]),
+        "timestamp": timestamp(sim_ns(state["t"])),
         "parent_frame_id": NED,
         "child_frame_id": frame,
         "translation": pose["position"],
@@ -122,7 +129,7 @@ def base_link_transform(state: dict, frame: str = BASE_LINK) -> dict:
 def pose_in_frame(state: dict) -> dict:
     """foxglove.PoseInFrame: the robot's pose in ``ned`` from a state message."""
     return {
-        "timestamp": timestamp(state["stamp_ns"]),
+        "timestamp": timestamp(sim_ns(state["t"])),
         "frame_id": NED,
         "pose": pose_of_eta(state["eta"]),
     }
@@ -191,9 +198,9 @@ class TravelledPath:
         return self._count
 
     def add(self, state: dict) -> None:
-        """Record the pose of a state message (``eta``, ``stamp_ns``)."""
+        """Record the pose of a state message (``eta``, ``t``)."""
         pose = _rounded_pose(pose_of_eta(state["eta"]))
-        self._stamp_ns = state["stamp_ns"]
+        self._stamp_ns = sim_ns(state["t"])
         if self._count % self.stride == 0:
             self._kept.append(pose)
             self._latest = None
@@ -206,7 +213,7 @@ class TravelledPath:
 
     def message(self) -> dict:
         """foxglove.PosesInFrame in ``ned`` of the kept poses and the newest one, stamped
-        with the newest state's ``stamp_ns``."""
+        with the newest state's time."""
         poses = self._kept + ([self._latest] if self._latest is not None else [])
         return poses_in_frame(self._stamp_ns, poses)
 
@@ -222,8 +229,8 @@ def _rounded_pose(pose: dict) -> dict:
 class FoxgloveDeriver:
     """Turns the run's state and path messages into Foxglove messages.
 
-    Each ``on_*`` method returns a list of ``(topic, schema_name, message)``; the recorder
-    writes them with the source message's receive time and ``stamp_ns``.
+    Each ``on_*`` method returns a list of ``(topic, schema_name, message)``, stamped with
+    simulated time (a path: the newest state's); the recorder writes them at that time.
     """
 
     def __init__(self, root: str, path_every: int = PATH_EVERY, max_poses: int = PATH_MAX_POSES):
@@ -233,6 +240,7 @@ class FoxgloveDeriver:
         self.path_every = path_every
         self.travelled = TravelledPath(max_poses)
         self._static_sent = False
+        self.now_ns = 0  #: the newest state's simulated time, ns
 
     def _static(self, stamp_ns: int) -> list:
         """world -> ned and the body box, once, before anything that needs them."""
@@ -248,7 +256,7 @@ class FoxgloveDeriver:
     def on_path(self, path: dict) -> list:
         """The reference path and the controllers' target path (``points``,
         ``target_points``: [[x, y, z], ...] in NED, m) as foxglove.PosesInFrame."""
-        t, stamp = self.topics, path["stamp_ns"]
+        t, stamp = self.topics, self.now_ns
         return self._static(stamp) + [
             (t.reference_path, POSES_IN_FRAME, points_path(stamp, path["points"])),
             (t.target_path, POSES_IN_FRAME, points_path(stamp, path["target_points"])),
@@ -258,7 +266,8 @@ class FoxgloveDeriver:
         """ned -> base_link and the pose every state; the travelled path every
         ``path_every`` states (and on the first)."""
         t = self.topics
-        out = self._static(state["stamp_ns"])
+        self.now_ns = max(self.now_ns, sim_ns(state["t"]))
+        out = self._static(self.now_ns)
         out.append((t.tf, FRAME_TRANSFORM, base_link_transform(state, self.body)))
         out.append((t.pose, POSE_IN_FRAME, pose_in_frame(state)))
         self.travelled.add(state)

@@ -5,8 +5,11 @@ Layout of a recording:
 - one JSON Schema per message type, schema encoding ``jsonschema``: ``dmpc.<type>`` (from
   ``common.bus.messages``) and the Foxglove ``foxglove.*`` schemas (``common.recording.foxglove``);
 - one channel per topic, message encoding ``json``; topics are the run's key expressions;
-- ``log_time`` is the recorder's receive time and ``publish_time`` the sender's
-  ``stamp_ns``, both ns since the Unix epoch;
+- ``log_time`` is the run's simulated time when the message came (ns from the run's
+  first step: Foxglove's timeline is the run's own) and ``publish_time`` the recorder's
+  receive time (ns since the Unix epoch); the sender's stamp is the message's ``stamp_ns``
+  (recordings made before this layout have the receive time as ``log_time`` and the
+  sender's stamp as ``publish_time``: the analysis reads only the messages' own stamps);
 - chunks compressed with zstd, flushed by the recorder at least every
   ``recorder.core.FLUSH_INTERVAL_S`` (0.5 s) and after each of the plant's events, so a
   file whose writer died before ``finish()`` still gives back every flushed chunk
@@ -125,8 +128,8 @@ class McapRecorderWriter:
     ) -> None:
         """Append one message to the current chunk.
 
-        ``log_time_ns`` (receive time) and ``publish_time_ns`` (sender's stamp) are ns since
-        the Unix epoch; a value outside [0, 2**64) is replaced by the other one (or 0).
+        ``log_time_ns`` (simulated time) and ``publish_time_ns`` (receive time) are ns; a
+        value outside [0, 2**64) is replaced by the other one (or 0).
         ``schema_name`` None means the topic has no known type (schema id 0).
         """
         log_time_ns = _u64(log_time_ns, 0)

@@ -196,7 +196,6 @@ def certs_parser():
         "'launch.py --secure DIR' (mutual TLS and access rules). Reuses DIR's CA if it has "
         "one, so that robots or hosts can be added later.",
     )
-    ap.add_argument("certs", choices=["certs"])
     ap.add_argument("--out", required=True, metavar="DIR", help="where to write them")
     ap.add_argument(
         "--robot",
