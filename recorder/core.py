@@ -272,10 +272,12 @@ class Recorder:
             self.write_derived(self.deriver.on_state(msg), receive_ns)
         elif mtype is PATH:
             self.write_derived(self.deriver.on_path(msg), receive_ns)
-        elif mtype is EVENT and msg["source"] == "plant":
-            self.plant_events += 1  # run() flushes after it
-            if msg["kind"] == "finished":
-                self.finished.set()
+        elif mtype is EVENT:
+            self.write_derived(self.deriver.on_event(msg), receive_ns)
+            if msg["source"] == "plant":
+                self.plant_events += 1  # run() flushes after it
+                if msg["kind"] == "finished":
+                    self.finished.set()
 
     def _handle_truncated(
         self, key: str, head: bytes, receive_ns: int, size: int, reason: str | None = None

@@ -57,6 +57,8 @@ def run_metadata(config: ProcessConfig) -> dict:
         "robot": cfg.robot,
         "keys": Keys(cfg.robot).all,
         "recorder_start_ns": str(time.time_ns()),
+        # log_time is simulated time, publish_time the receive time (docs/contract.md)
+        "log_time": "simulated",
         "config": codec.encode(cfg.as_dict(scopes=(RUN,))).decode(),
         "effective": codec.encode(cfg.effective()).decode(),
         "provenance": codec.encode(runfile.provenance()).decode(),

@@ -5,6 +5,7 @@ own parser in the module that does its work; this module only names them.
     transformer-dmpc run [--config FILE.toml] [flags]   # a run (launch.py's flags)
     transformer-dmpc study --out DIR                    # the paper's experiments, report
     transformer-dmpc report RUN ... --out DIR           # the paper's figures from recordings
+    transformer-dmpc replay RUN --connect ENDPOINT      # a recording back on the bus
     transformer-dmpc goto --connect ENDPOINT FILE.csv   # a new path for a running run
     transformer-dmpc certs --out DIR                    # certificates for --secure DIR
     transformer-dmpc join --roles pitch,yaw --connect tls/HOST:7447 --secure DIR
@@ -115,6 +116,12 @@ def _router():
     return router.router_parser, router.router, None
 
 
+def _replay():
+    from recorder import replay
+
+    return replay.replay_parser, replay.replay, None
+
+
 def _goto():
     from planner import goto
 
@@ -126,6 +133,7 @@ COMMANDS = {
     "run": ("a run: planner, plant, controllers, recorder", _run),
     "study": ("the paper's experiments and their report", _study),
     "report": ("the paper's figures and tables from recordings", _report),
+    "replay": ("a recording back onto the bus, with its timing", _replay),
     "goto": ("a new path for a running run", _goto),
     "certs": ("the certificates of a --secure run", _certs),
     "join": ("run some of a run's roles on this host", _join),

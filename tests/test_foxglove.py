@@ -75,8 +75,9 @@ def test_vendored_schemas_are_the_official_ones():
         lambda: (fx.POSE_IN_FRAME, fx.pose_in_frame(state(3))),
         lambda: (fx.POSES_IN_FRAME, fx.points_path(STAMP, path_msg()["points"])),
         lambda: (fx.SCENE_UPDATE, fx.body_scene(STAMP)),
+        lambda: (fx.LOG, fx.log_message(EVENT, STAMP)),
     ],
-    ids=["world_ned", "ned_base_link", "pose", "path", "scene"],
+    ids=["world_ned", "ned_base_link", "pose", "path", "scene", "log"],
 )
 def test_messages_validate_against_official_schemas(build):
     assert_valid(*build())
@@ -96,6 +97,20 @@ def test_everything_the_deriver_emits_validates():
     assert all(t.startswith("dmpc/rov0/foxglove/") for t, _, _ in out)
     for _, schema_name, msg in out:
         assert_valid(schema_name, msg)
+
+
+EVENT = {"kind": "deadline_miss", "text": "yaw: no plan", "level": "warning", "source": "plant"}
+
+
+def test_events_become_log_messages_at_the_newest_states_time():
+    d = fx.FoxgloveDeriver("dmpc/rov0")
+    d.on_state(state(30))
+    [(topic, schema, log)] = d.on_event(EVENT)
+    assert topic == "dmpc/rov0/foxglove/log" and schema == fx.LOG
+    assert log["level"] == 3 and log["name"] == "plant" and log["timestamp"]["sec"] == 3
+    assert log["message"] == "deadline_miss: yaw: no plan"
+    levels = [fx.log_message({**EVENT, "level": lv}, 0)["level"] for lv in ("info", "error", "?")]
+    assert levels == [2, 4, 0]
 
 
 def test_timestamps_are_simulated_time():

@@ -39,6 +39,7 @@ FOXGLOVE_TOPICS = [
     "foxglove/reference_path",
     "foxglove/target_path",
     "foxglove/scene",
+    "foxglove/log",
 ]
 
 

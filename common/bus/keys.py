@@ -98,6 +98,7 @@ class FoxgloveTopics:
             f"{base}/target_path"  #: foxglove.PosesInFrame: controllers' target, once
         )
         self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on <robot>/base_link
+        self.log = f"{base}/log"  #: foxglove.Log: every event, for the Log panel
 
 
 def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:

@@ -1,4 +1,5 @@
-"""Foxglove well-known messages derived from the run's ``state`` and ``path`` messages.
+"""Foxglove well-known messages derived from the run's ``state``, ``path`` and ``event``
+messages.
 
 Pure functions from our messages to JSON messages that validate against Foxglove's official
 JSON Schemas (npm ``@foxglove/schemas``, vendored in ``common/foxglove_schemas/``), plus
@@ -32,7 +33,10 @@ FRAME_TRANSFORM = "foxglove.FrameTransform"
 POSE_IN_FRAME = "foxglove.PoseInFrame"
 POSES_IN_FRAME = "foxglove.PosesInFrame"
 SCENE_UPDATE = "foxglove.SceneUpdate"
-SCHEMA_NAMES = (FRAME_TRANSFORM, POSE_IN_FRAME, POSES_IN_FRAME, SCENE_UPDATE)
+LOG = "foxglove.Log"
+SCHEMA_NAMES = (FRAME_TRANSFORM, POSE_IN_FRAME, POSES_IN_FRAME, SCENE_UPDATE, LOG)
+#: an event's level -> foxglove.LogLevel (INFO 2, WARNING 3, ERROR 4; UNKNOWN 0)
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4}
 
 WORLD, NED, BASE_LINK = "world", "ned", "base_link"
 #: world -> ned: rotation of pi about x (NED's z down in Foxglove's z-up world).
@@ -132,6 +136,18 @@ def pose_in_frame(state: dict) -> dict:
         "timestamp": timestamp(sim_ns(state["t"])),
         "frame_id": NED,
         "pose": pose_of_eta(state["eta"]),
+    }
+
+
+def log_message(event: dict, stamp_ns: int) -> dict:
+    """foxglove.Log of an event message: its level, ``kind: text``, its source as name."""
+    return {
+        "timestamp": timestamp(stamp_ns),
+        "level": LOG_LEVELS.get(event.get("level"), 0),
+        "message": f"{event['kind']}: {event['text']}",
+        "name": str(event.get("source", "")),
+        "file": "",
+        "line": 0,
     }
 
 
@@ -274,6 +290,10 @@ class FoxgloveDeriver:
         if (len(self.travelled) - 1) % self.path_every == 0:
             out.append((t.path, POSES_IN_FRAME, self.travelled.message()))
         return out
+
+    def on_event(self, event: dict) -> list:
+        """The event as foxglove.Log, at the newest state's time."""
+        return [(self.topics.log, LOG, log_message(event, self.now_ns))]
 
     def on_finish(self) -> list:
         """The travelled path up to the last state (if not just sent)."""

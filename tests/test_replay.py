@@ -1,0 +1,76 @@
+"""launch.py replay: a recording back onto a real Zenoh bus, into a fresh recorder process,
+which records the same messages again."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+from e2e import ROOT, free_port, launch_cmd
+from helpers_recorder import WAIT_S, recording_session
+
+from common.recording.mcap_io import read_recording, read_run
+from recorder.replay import RECORDER_TOPICS
+
+
+def bus_payloads(entries) -> dict:
+    """topic -> payloads in order, of the messages that came over the bus, but for the
+    recorder's own (its ready event and heartbeats: a fresh recorder has its own)."""
+    out: dict = {}
+    for e in entries:
+        own = e.topic.endswith("/recorder")  # event/recorder, heartbeat/recorder
+        if not own and not any(part in e.topic for part in RECORDER_TOPICS):
+            out.setdefault(e.topic, []).append(e.raw)
+    return out
+
+
+def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
+    """A 40 s lockstep run, replayed at --rate 4 into a fresh recorder: the same messages
+    on every topic of the bus, payloads identical and in the same order, in about a
+    quarter of the time they took to come; the new recorder derives its Foxglove topics
+    again (and finishes on the replayed end of the run)."""
+    run = tmp_path / "run"
+    p = subprocess.run(
+        launch_cmd(run, free_port(), "--duration", "40"),
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    original = read_run(run)
+    received = [e.publish_time for e in original.entries]
+    span_s = (max(received) - min(received)) / 1e9
+    (tmp_path / "again").mkdir()
+    with recording_session(tmp_path / "again") as (_session, proc, out):
+        port = proc.args[proc.args.index("--connect") + 1]
+        t0 = time.monotonic()
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "launch.py"), "replay", str(run), "--rate", "4",
+             "--connect", port],
+            cwd=ROOT, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        took = time.monotonic() - t0
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert proc.wait(WAIT_S) == 0  # the replayed "finished" event ends it
+    again = read_recording(str(out))
+    want, got = bus_payloads(original.entries), bus_payloads(again.entries)
+    assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in want.items()}
+    assert got == want
+    fox = [e for e in again.entries if "/foxglove/" in e.topic]
+    assert len([e for e in fox if e.topic.endswith("/foxglove/pose")]) == 401
+    # at --rate 4: a quarter of the time the messages took to come (plus start-up)
+    assert span_s / 4 * 0.9 <= took <= span_s / 4 + 10, (took, span_s)
+    assert "done:" in r.stderr
+
+
+def test_replay_refuses_bad_input_in_one_line(tmp_path):
+    for args, says in (
+        ([str(tmp_path / "none"), "--connect", "tcp/127.0.0.1:1"], "no recording"),
+        ([str(tmp_path), "--connect", "tcp/127.0.0.1:1", "--rate", "0"], "--rate"),
+        ([str(tmp_path)], "say where to publish"),
+    ):
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "launch.py"), "replay", *args],
+            cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, (args, r.stderr)
