@@ -49,8 +49,10 @@ from common.bus.messages import (
     MEASUREMENT,
     OVERSIZE,
     PATH,
+    PLAN,
     RATE_LIMITED,
     STATE,
+    THRUST,
     TRUTH,
     EventMessage,
     MessageError,
@@ -272,6 +274,10 @@ class Recorder:
             self.write_derived(self.deriver.on_state(msg), receive_ns)
         elif mtype is PATH:
             self.write_derived(self.deriver.on_path(msg), receive_ns)
+        elif mtype is THRUST:
+            self.write_derived(self.deriver.on_thrust(msg), receive_ns)
+        elif mtype is PLAN:
+            self.write_derived(self.deriver.on_plan(msg), receive_ns)
         elif mtype is EVENT:
             self.write_derived(self.deriver.on_event(msg), receive_ns)
             if msg["source"] == "plant":

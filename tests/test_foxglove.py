@@ -12,6 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from common.model.dynamics import rotation_J1
+from common.model.params import ThrusterGeometry
 from common.recording import foxglove as fx
 
 STAMP = 1_700_000_123_456_789_012  # ns since the Unix epoch
@@ -76,9 +77,12 @@ def test_vendored_schemas_are_the_official_ones():
         lambda: (fx.POSES_IN_FRAME, fx.points_path(STAMP, path_msg()["points"])),
         lambda: (fx.SCENE_UPDATE, fx.body_scene(STAMP)),
         lambda: (fx.LOG, fx.log_message(EVENT, STAMP)),
+        lambda: (fx.SCENE_UPDATE, fx.thruster_scene(STAMP, [45, -20, 0, 5, 52], GEOMETRY)),
+        lambda: (fx.SCENE_UPDATE, fx.horizon_scene(STAMP, "yaw", [[0.1 * k] * 12 for k in range(7)],
+                                                   fx.HORIZON_COLORS[0])),
     ],
-    ids=["world_ned", "ned_base_link", "pose", "path", "scene", "log"],
-)
+    ids=["world_ned", "ned_base_link", "pose", "path", "scene", "log", "thrusters", "horizon"],
+)  # fmt: skip
 def test_messages_validate_against_official_schemas(build):
     assert_valid(*build())
 
@@ -97,6 +101,48 @@ def test_everything_the_deriver_emits_validates():
     assert all(t.startswith("dmpc/rov0/foxglove/") for t, _, _ in out)
     for _, schema_name, msg in out:
         assert_valid(schema_name, msg)
+
+
+GEOMETRY = ThrusterGeometry()
+
+
+def test_thruster_arrows_point_along_the_thrust_and_scale_with_it():
+    """Each arrow starts at its thruster and points along its thrust (reversed for a
+    negative one), ARROW_MAX_M long at the limit; a thruster at its limit is red."""
+    scene = fx.thruster_scene(0, [45.0, -22.5, 0.0, 26.0, 52.0], GEOMETRY, "rov0/base_link")
+    [entity] = scene["entities"]
+    assert entity["frame_id"] == "rov0/base_link" and entity["frame_locked"]
+    arrows = entity["arrows"]
+    assert len(arrows) == 5
+    for a, r, d, f, fmax in zip(
+        arrows,
+        GEOMETRY.positions(),
+        GEOMETRY.directions(),
+        [45.0, -22.5, 0.0, 26.0, 52.0],
+        GEOMETRY.thrust_max,
+        strict=True,
+    ):
+        assert [a["pose"]["position"][k] for k in "xyz"] == pytest.approx(list(r))
+        R = quat_matrix(a["pose"]["orientation"])
+        want = np.sign(f or 1.0) * np.asarray(d)
+        assert_allclose(R @ [1, 0, 0], want, atol=1e-9)
+        assert a["shaft_length"] == pytest.approx(max(abs(f) / fmax * fx.ARROW_MAX_M, 1e-3))
+    assert arrows[0]["color"] == fx.SATURATED_COLOR and arrows[1]["color"] == fx.THRUSTER_COLOR
+
+
+def test_final_plans_draw_each_controllers_horizon_in_its_own_colour():
+    d = fx.FoxgloveDeriver("dmpc/rov0")
+    d.on_state(state(4))
+    x_pred = [[0.1 * k, 0.0, 0.5] + [0.0] * 9 for k in range(7)]
+    assert d.on_plan({"controller": "yaw", "final": False, "x_pred": x_pred}) == []
+    [(topic, _, yaw)] = d.on_plan({"controller": "yaw", "final": True, "x_pred": x_pred})
+    [(_, _, roll)] = d.on_plan({"controller": "roll", "final": True, "x_pred": x_pred})
+    assert topic == "dmpc/rov0/foxglove/horizons"
+    line = yaw["entities"][0]["lines"][0]
+    assert yaw["entities"][0]["id"] == "horizon/yaw" and yaw["entities"][0]["frame_id"] == "ned"
+    assert [p["x"] for p in line["points"]] == [row[0] for row in x_pred]
+    assert line["color"] != roll["entities"][0]["lines"][0]["color"]
+    assert yaw["entities"][0]["timestamp"] == {"sec": 0, "nsec": 400_000_000}
 
 
 EVENT = {"kind": "deadline_miss", "text": "yaw: no plan", "level": "warning", "source": "plant"}

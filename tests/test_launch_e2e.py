@@ -40,6 +40,8 @@ FOXGLOVE_TOPICS = [
     "foxglove/target_path",
     "foxglove/scene",
     "foxglove/log",
+    "foxglove/thrusters",
+    "foxglove/horizons",
 ]
 
 

@@ -99,6 +99,8 @@ class FoxgloveTopics:
         )
         self.scene = f"{base}/scene"  #: foxglove.SceneUpdate: body box on <robot>/base_link
         self.log = f"{base}/log"  #: foxglove.Log: every event, for the Log panel
+        self.thrusters = f"{base}/thrusters"  #: foxglove.SceneUpdate: an arrow per thrust
+        self.horizons = f"{base}/horizons"  #: foxglove.SceneUpdate: each final plan's x_pred
 
 
 def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:

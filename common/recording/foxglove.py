@@ -27,6 +27,7 @@ from functools import cache
 from pathlib import Path
 
 from common.bus.keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
+from common.model.params import ThrusterGeometry
 
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 FRAME_TRANSFORM = "foxglove.FrameTransform"
@@ -191,6 +192,89 @@ def body_scene(stamp_ns: int, frame: str = BASE_LINK) -> dict:
     return {"deletions": [], "entities": [entity]}
 
 
+def _entity(stamp_ns: int, frame: str, entity_id: str, **primitives) -> dict:
+    """A foxglove.SceneEntity locked to ``frame``, until replaced, with ``primitives``."""
+    entity = {
+        "timestamp": timestamp(stamp_ns),
+        "frame_id": frame,
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": True,
+        "metadata": [],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
+        entity[kind] = primitives.get(kind, [])
+    entity["models"] = []
+    return entity
+
+
+def _quaternion_from_x(d) -> dict:
+    """The rotation that takes +x to the unit vector ``d`` (an arrow's orientation)."""
+    x, y, z = (float(v) for v in d)
+    w = 1.0 + x
+    if w < 1e-9:  # d = -x: half a turn about z
+        return {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0}
+    n = math.sqrt(w * w + z * z + y * y)
+    return {"x": 0.0, "y": -z / n, "z": y / n, "w": w / n}
+
+
+#: the longest thruster arrow (at the thruster's limit), m
+ARROW_MAX_M = 0.15
+THRUSTER_COLOR = {"r": 0.2, "g": 0.7, "b": 1.0, "a": 1.0}
+SATURATED_COLOR = {"r": 1.0, "g": 0.25, "b": 0.2, "a": 1.0}
+
+
+def thruster_scene(stamp_ns: int, thrusts, geometry, frame: str = BASE_LINK) -> dict:
+    """foxglove.SceneUpdate on the body ``frame``: each thruster an arrow from its place,
+    along its thrust (reversed when the thrust is negative), its length ``ARROW_MAX_M`` at
+    the thruster's limit, red when at the limit. ``geometry``: a ThrusterGeometry."""
+    arrows = []
+    for r, d, f, fmax in zip(
+        geometry.positions(), geometry.directions(), thrusts, geometry.thrust_max, strict=True
+    ):
+        frac = max(-1.0, min(1.0, float(f) / float(fmax)))
+        way = [(1.0 if frac >= 0 else -1.0) * float(v) for v in d]
+        length = max(abs(frac) * ARROW_MAX_M, 1e-3)
+        arrows.append(
+            {
+                "pose": {"position": vector3(r), "orientation": _quaternion_from_x(way)},
+                "shaft_length": length,
+                "shaft_diameter": 0.01,
+                "head_length": 0.02,
+                "head_diameter": 0.025,
+                "color": dict(SATURATED_COLOR if abs(frac) >= 0.999 else THRUSTER_COLOR),
+            }
+        )
+    return {"deletions": [], "entities": [_entity(stamp_ns, frame, "thrusters", arrows=arrows)]}
+
+
+#: one colour per controller's predicted horizon, in registry order (cycled)
+HORIZON_COLORS = (
+    {"r": 1.0, "g": 0.6, "b": 0.1, "a": 1.0},
+    {"r": 0.3, "g": 0.9, "b": 0.3, "a": 1.0},
+    {"r": 0.9, "g": 0.3, "b": 0.9, "a": 1.0},
+    {"r": 0.2, "g": 0.8, "b": 0.9, "a": 1.0},
+    {"r": 1.0, "g": 1.0, "b": 0.3, "a": 1.0},
+)
+
+
+def horizon_scene(stamp_ns: int, controller: str, x_pred, color: dict) -> dict:
+    """foxglove.SceneUpdate in ``ned``: a controller's predicted positions over its horizon
+    (a plan's ``x_pred``) as a line, entity ``horizon/<controller>`` (replaced by its next)."""
+    line = {
+        "type": 0,  # LINE_STRIP
+        "pose": {"position": vector3((0.0, 0.0, 0.0)), "orientation": dict(IDENTITY)},
+        "thickness": 3.0,
+        "scale_invariant": True,
+        "points": [vector3(row[:3]) for row in x_pred],
+        "color": dict(color),
+        "colors": [],
+        "indices": [],
+    }
+    entity = _entity(stamp_ns, NED, f"horizon/{controller}", lines=[line])
+    return {"deletions": [], "entities": [entity]}
+
+
 class TravelledPath:
     """The poses the robot went through, kept to at most ``max_poses`` by decimation.
 
@@ -249,14 +333,23 @@ class FoxgloveDeriver:
     simulated time (a path: the newest state's); the recorder writes them at that time.
     """
 
-    def __init__(self, root: str, path_every: int = PATH_EVERY, max_poses: int = PATH_MAX_POSES):
-        """``root``: the run's key prefix (``Keys(robot).root``)."""
+    def __init__(
+        self,
+        root: str,
+        path_every: int = PATH_EVERY,
+        max_poses: int = PATH_MAX_POSES,
+        geometry=None,
+    ):
+        """``root``: the run's key prefix (``Keys(robot).root``); ``geometry``: the
+        thrusters' (``ThrusterGeometry``, the model's by default)."""
         self.topics = FoxgloveTopics(root)
         self.body = body_frame(root.split("/")[1])
         self.path_every = path_every
         self.travelled = TravelledPath(max_poses)
         self._static_sent = False
         self.now_ns = 0  #: the newest state's simulated time, ns
+        self.geometry = geometry if geometry is not None else ThrusterGeometry()
+        self.colors: dict = {}  #: controller -> its horizon's colour
 
     def _static(self, stamp_ns: int) -> list:
         """world -> ned and the body box, once, before anything that needs them."""
@@ -290,6 +383,20 @@ class FoxgloveDeriver:
         if (len(self.travelled) - 1) % self.path_every == 0:
             out.append((t.path, POSES_IN_FRAME, self.travelled.message()))
         return out
+
+    def on_thrust(self, thrust: dict) -> list:
+        """The thrusters' arrows of the step's applied thrusts."""
+        msg = thruster_scene(self.now_ns, thrust["thrusts"], self.geometry, self.body)
+        return [(self.topics.thrusters, SCENE_UPDATE, msg)]
+
+    def on_plan(self, plan: dict) -> list:
+        """A final plan's predicted horizon as a line (the others are rounds of a step)."""
+        if not plan.get("final"):
+            return []
+        name = plan["controller"]
+        color = self.colors.setdefault(name, HORIZON_COLORS[len(self.colors) % len(HORIZON_COLORS)])
+        msg = horizon_scene(self.now_ns, name, plan["x_pred"], color)
+        return [(self.topics.horizons, SCENE_UPDATE, msg)]
 
     def on_event(self, event: dict) -> list:
         """The event as foxglove.Log, at the newest state's time."""
