@@ -1,0 +1,137 @@
+"""The Foxglove layout that ships with the project (``foxglove/layout.json``), built with the
+Foxglove SDK's layout types so that it is in Foxglove's own format.
+
+    python -m common.recording.layout [--robot rov0] > foxglove/layout.json
+
+A 3D panel that follows the robot (its body, thrusters' arrows, predicted horizons, the
+travelled path, the user's path and the controllers' target), plots of the position
+against the path, of the thrusts and of the solve times, the run's events in a Log panel
+and the applied thrust in a raw-messages panel. Import it in Foxglove (Layouts → Import)
+and open a recording: nothing else to set up. A test keeps the checked-in file equal to
+this module's output and every topic it names in a real recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import foxglove.layouts as fl
+
+from common.bus.keys import FoxgloveTopics, Keys
+from common.control import registry
+from common.recording.foxglove import body_frame
+
+AXES = "xyz"
+
+
+def series(value: str, label: str) -> fl.PlotSeries:
+    return fl.PlotSeries(value=value, label=label, enabled=True, timestamp_method="receiveTime")
+
+
+def build(robot: str = "rov0") -> fl.Layout:
+    keys = Keys(robot)
+    fox = FoxgloveTopics(keys.root)
+    scene = fl.BaseRendererSceneUpdateTopicSettings(visible=True)
+    line = fl.BaseRendererPosesTopicSettings(visible=True, type="line", line_width=0.01)
+    three_d = fl.ThreeDeePanel(
+        title="robot",
+        config=fl.ThreeDeeConfig(
+            follow_tf=body_frame(robot),
+            follow_mode="follow-position",
+            topics={
+                fox.scene: scene,
+                fox.thrusters: scene,
+                fox.horizons: scene,
+                fox.path: line,
+                fox.reference_path: line,
+                fox.target_path: line,
+            },
+        ),
+    )
+    position = fl.PlotPanel(
+        title="position against the path (m)",
+        config=fl.PlotConfig(
+            paths=[series(f"{keys.state}.eta[{i}]", a) for i, a in enumerate(AXES)]
+            + [series(f"{keys.state}.eta_ref[{i}]", f"{a} path") for i, a in enumerate(AXES)],
+            show_legend=True,
+        ),
+    )
+    thrusts = fl.PlotPanel(
+        title="thrusts T1..T5 (N)",
+        config=fl.PlotConfig(
+            paths=[series(f"{keys.thrust}.thrusts[{i}]", f"T{i + 1}") for i in range(5)],
+            show_legend=True,
+        ),
+    )
+    timing = fl.PlotPanel(
+        title="solve time (ms)",
+        config=fl.PlotConfig(
+            paths=[series(f"{keys.plan(n)}.solve_ms", n) for n in registry.SUBSYSTEM_NAMES],
+            show_legend=True,
+        ),
+    )
+    log = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=fox.log))
+    raw = fl.RawMessagesPanel(title="applied", config=fl.RawMessagesConfig(topic_path=keys.thrust))
+    right = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(proportion=1, content=position),
+            fl.SplitItem(proportion=1, content=thrusts),
+            fl.SplitItem(proportion=1, content=timing),
+        ],
+    )
+    bottom = fl.SplitContainer(
+        direction="row",
+        items=[fl.SplitItem(proportion=2, content=log), fl.SplitItem(proportion=1, content=raw)],
+    )
+    left = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(proportion=3, content=three_d),
+            fl.SplitItem(proportion=1, content=bottom),
+        ],
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[
+                fl.SplitItem(proportion=3, content=left),
+                fl.SplitItem(proportion=2, content=right),
+            ],
+        )
+    )
+
+
+def layout_json(robot: str = "rov0") -> str:
+    """The layout as the checked-in file holds it (indented, one newline at the end)."""
+    return json.dumps(json.loads(build(robot).to_json()), indent=2) + "\n"
+
+
+def topics_named(layout: dict) -> set[str]:
+    """Every topic a layout names (3D topics, the Log's, the raw messages', the plots')."""
+    found: set[str] = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == "topics" and isinstance(v, dict):
+                    found.update(v)
+                elif k in ("topicToRender", "topicPath") and isinstance(v, str):
+                    found.add(v)
+                elif k == "value" and isinstance(v, str) and "." in v:
+                    found.add(v.split(".", 1)[0])
+                else:
+                    walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(layout)
+    return found
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description="Print the project's Foxglove layout (JSON).")
+    ap.add_argument("--robot", default="rov0")
+    print(layout_json(ap.parse_args().robot), end="")
