@@ -43,9 +43,12 @@ REPLAN_M = 0.10
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
-#: how long one window's solve may keep the loop from beating: IPOPT's wall limit, and
-#: the setting up of the window around it, s
+#: how long one window's solve may keep the loop from beating: on the wall clock IPOPT's
+#: wall limit and the setting up of the window around it; in lockstep, where a window has
+#: no wall limit (the plant waits for it: the run is the same however busy the machine),
+#: a bound for a machine many times slower than this one, s
 SOLVE_BUSY_S = WINDOW_WALL_S + 2.0
+LOCKSTEP_SOLVE_BUSY_S = 120.0
 #: a target further than this from the user's path somewhere is a warning, m
 TARGET_DEVIATION_M = 0.01
 
@@ -98,8 +101,15 @@ def run(config: ProcessConfig) -> int:
 
 
 def make_planner(cfg) -> Planner:
-    """The run's planner (feasible or kinematic windows of the run's path)."""
-    return Planner(RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target)
+    """The run's planner (feasible or kinematic windows of the run's path). Only on the wall
+    clock has a window's optimisation a wall-time limit (``WINDOW_WALL_S``): a lockstep
+    plant waits for it, and a limit there would make the target depend on the machine's
+    load (found: a 30 s lockstep run beside other work tracked 49 cm off, its windows cut
+    short)."""
+    wall_s = WINDOW_WALL_S if cfg.clock == "realtime" else None
+    return Planner(
+        RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target, wall_s=wall_s
+    )
 
 
 #: path requests waiting at most; more are rejected as rate_limited
@@ -196,6 +206,9 @@ class Planning:
     def __init__(self, node, io: PlannerIO, planner: Planner, stop, target: str, first):
         self.node, self.io, self.planner, self.stop = node, io, planner, stop
         self.target = target
+        #: how long a solve may keep the loop from beating (the window's wall limit's)
+        limited = planner.problem is None or planner.problem.wall_s is not None
+        self.busy_s = SOLVE_BUSY_S if limited else LOCKSTEP_SOLVE_BUSY_S
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)
@@ -220,13 +233,13 @@ class Planning:
             k = state["seq"]
             heartbeat.step(state["t"])
             for req in self.io.take_requests():
-                with heartbeat.busy(SOLVE_BUSY_S):  # checking a path is a solve's work too
+                with heartbeat.busy(self.busy_s):  # checking a path is a solve's work too
                     self.request(self.join_step(k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
                 self.last_replan = k
                 self.announce(k + 1)
-                with heartbeat.busy(SOLVE_BUSY_S):
+                with heartbeat.busy(self.busy_s):
                     w = self.planner.replan(k + 1, x)
                 if w is not None:
                     self.send(w)
@@ -267,13 +280,13 @@ class Planning:
         text = f"{name}: followed from step {k0} (t = {k0 * DT:.1f} s), joined from the target"
         data = {"request": n, "from_step": k0, "end_s": path.end_time}
         self.node.event("path_accepted", text, "info", k0, k0 * DT, data=data)
-        with heartbeat.busy(SOLVE_BUSY_S):
+        with heartbeat.busy(self.busy_s):
             w = self.planner.new_path(k0, path)
         self.send(w)
 
     def ahead(self) -> Window:
         """The next window, continuing the target (one solve: the loop says it is busy)."""
-        with heartbeat.busy(SOLVE_BUSY_S):
+        with heartbeat.busy(self.busy_s):
             return self.planner.ahead()
 
     def withdraw(self, window: int) -> None:

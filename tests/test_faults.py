@@ -52,8 +52,7 @@ def test_a_held_axis_follows_the_target_while_others_plan_and_holds_when_none_do
     from planner.process import make_planner
     from plant.core import Coverage
 
-    planner = make_planner(RunConfig())
-    planner.problem.wall_s = None
+    planner = make_planner(RunConfig())  # lockstep: no wall limit on its windows
     planner.first(INITIAL_STATE)
     while planner.last.end < 251:
         planner.ahead()

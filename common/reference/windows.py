@@ -130,6 +130,7 @@ class WindowProblem:
         max_iter: int = 500, wall_s: float | None = WINDOW_WALL_S,
     ):  # fmt: skip
         self.params, self.dt, self.steps, self.settings = params, dt, steps, settings
+        self.wall_s = wall_s  #: IPOPT's wall-time limit of a window (None: none)
         n = steps
         f = dynamics_function(params)
         X = ca.MX.sym("X", NX, n + 1)
