@@ -121,7 +121,10 @@ def test_two_robots_share_one_router_each_tracking_as_alone(fleet, tmp_path):
         assert rec.finished
         topics = {e.topic for e in rec.entries}
         assert all(t.startswith(f"dmpc/{robot}/") for t in topics), sorted(topics)[:5]
-        spoofed = [e.topic for e in rec.entries if SPOOF.encode() in e.raw]
+        # (what came over the bus: the recorder's Log view of an event is not a delivery)
+        spoofed = [
+            e.topic for e in rec.entries if SPOOF.encode() in e.raw and "/foxglove/" not in e.topic
+        ]
         assert spoofed == ([] if robot == "rov0" else ["dmpc/rov1/event/yaw"]), spoofed
         s = load_summary(tmp_path / robot)
         assert s["completed"] and s["errors"] == [] and s["deadline_misses"] == 0

@@ -192,7 +192,8 @@ def test_a_secure_run_tracks_and_denies_what_a_role_may_not_publish(tmp_path, ce
     # the router's log has the refused connection
     assert "CertificateRequired" in err or "no certificates" in err, err[-3000:]
     entries = read_recording(str(out / "run.mcap")).entries
-    raw = [m for m in entries if SPOOF.encode() in m.raw]
+    # (what came over the bus: the recorder's Log view of an event is not a delivery)
+    raw = [m for m in entries if SPOOF.encode() in m.raw and "/foxglove/" not in m.topic]
     assert sorted({m.topic for m in raw}) == [KEYS.event("recorder"), KEYS.event("yaw")], [
         (m.topic, m.raw[:80]) for m in raw
     ]
