@@ -15,6 +15,7 @@ own parser in the module that does its work; this module only names them.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from importlib import metadata
 
@@ -80,65 +81,33 @@ def launch_config(args: argparse.Namespace):
     return LaunchConfig(run_cfg, *zen).validate()
 
 
-def _run():
-    from supervisor.run import run
-
-    return run_parser, run, launch_config
-
-
-def _study():
-    from analysis import commands
-
-    return commands.study_parser, commands.study, None
-
-
-def _report():
-    from analysis import commands
-
-    return commands.report_parser, commands.report, None
-
-
-def _certs():
-    from common.security import certs
-
-    return certs.certs_parser, certs.certs, None
-
-
-def _join():
-    from supervisor import join
-
-    return join.join_parser, join.join, None
-
-
-def _router():
-    from supervisor import router
-
-    return router.router_parser, router.router, None
-
-
-def _replay():
-    from recorder import replay
-
-    return replay.replay_parser, replay.replay, None
-
-
-def _goto():
-    from planner import goto
-
-    return goto.goto_parser, goto.goto, None
-
-
-#: subcommand -> (what it does, its (parser factory, function, configure)); imported lazily
+#: subcommand -> (what it does, module, its parser factory, its function); imported lazily
 COMMANDS = {
-    "run": ("a run: planner, plant, controllers, recorder", _run),
-    "study": ("the paper's experiments and their report", _study),
-    "report": ("the paper's figures and tables from recordings", _report),
-    "replay": ("a recording back onto the bus, with its timing", _replay),
-    "goto": ("a new path for a running run", _goto),
-    "certs": ("the certificates of a --secure run", _certs),
-    "join": ("run some of a run's roles on this host", _join),
-    "router": ("a fleet's router for several robots' runs", _router),
-}
+    "run": ("a run: planner, plant, controllers, recorder", "supervisor.cli", "run_parser", ""),
+    "study": ("the paper's experiments and their report", "analysis.commands", "study_parser",
+              "study"),
+    "report": ("the paper's figures and tables from recordings", "analysis.commands",
+               "report_parser", "report"),
+    "replay": ("a recording back onto the bus, with its timing", "recorder.replay",
+               "replay_parser", "replay"),
+    "goto": ("a new path for a running run", "planner.goto", "goto_parser", "goto"),
+    "certs": ("the certificates of a --secure run", "common.security.certs", "certs_parser",
+              "certs"),
+    "join": ("run some of a run's roles on this host", "supervisor.join", "join_parser", "join"),
+    "router": ("a fleet's router for several robots' runs", "supervisor.router",
+               "router_parser", "router"),
+}  # fmt: skip
+
+
+def _command(name: str):
+    """(parser factory, function, configure) of subcommand ``name``."""
+    if name == "run":
+        from supervisor.run import run
+
+        return run_parser, run, launch_config
+    _, module, parser, fn = COMMANDS[name]
+    mod = importlib.import_module(module)
+    return getattr(mod, parser), getattr(mod, fn), None
 
 
 def version() -> str:
@@ -156,7 +125,7 @@ def top_parser(prog: str) -> Parser:
     )
     ap.add_argument("--version", action="version", version=f"{COMMAND} {version()}")
     sub = ap.add_subparsers(dest="command", metavar="SUBCOMMAND", required=True)
-    for name, (text, _) in COMMANDS.items():
+    for name, (text, *_) in COMMANDS.items():
         sub.add_parser(name, help=text, add_help=False)
     return ap
 
@@ -172,7 +141,7 @@ def main(argv: list[str] | None = None, prog: str = COMMAND, default: str | None
     else:
         top_parser(prog).parse_args(argv[:1] or ["--help"])
         return
-    factory, fn, configure = COMMANDS[name][1]()
+    factory, fn, configure = _command(name)
     sub_prog = prog if name == default and (not argv or argv[0] != name) else f"{prog} {name}"
     parser = factory(sub_prog) if name == "run" else factory()
     parser.prog = sub_prog

@@ -143,3 +143,24 @@ def test_a_process_started_by_hand_refuses_settings_that_do_not_fit(argv, messag
     )
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_the_command_names_every_subcommand_and_refuses_an_unknown_one():
+    """transformer-dmpc (supervisor.cli.main): --help lists the subcommands, --version says
+    the package's, an unknown subcommand is one line and exit 2."""
+    from supervisor.cli import COMMANDS
+
+    def cli(*args):
+        code = f"from supervisor.cli import main; main({list(args)!r})"
+        return subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
+        )
+
+    helped = cli("--help")
+    assert helped.returncode == 0 and all(name in helped.stdout for name in COMMANDS)
+    assert cli("--version").stdout.startswith("transformer-dmpc ")
+    bad = cli("fly")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert "invalid choice: 'fly'" in bad.stderr
+    for name in COMMANDS:
+        assert cli(name, "--help").returncode == 0, name

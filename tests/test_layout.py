@@ -4,9 +4,8 @@ layout types, current, and naming only topics that a real run's recording has.""
 from __future__ import annotations
 
 import json
-import subprocess
 
-from e2e import ROOT, free_port, launch_cmd
+from e2e import ROOT, run_launch
 
 from common.recording.layout import layout_json, topics_named
 from common.recording.mcap_io import read_recording
@@ -38,10 +37,7 @@ def test_every_topic_of_the_layout_is_in_a_runs_recording(tmp_path):
     named = topics_named(layout)
     assert len(named) >= 10, named
     out = tmp_path / "run"
-    p = subprocess.run(
-        launch_cmd(out, free_port(), "--duration", "3"),
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    p, _ = run_launch(out, "--duration", "3")
     assert p.returncode == 0, p.stderr[-2000:]
     recorded = {e.topic for e in read_recording(str(out / "run.mcap")).entries}
     assert named <= recorded, sorted(named - recorded)

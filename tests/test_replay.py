@@ -7,7 +7,7 @@ import subprocess
 import sys
 import time
 
-from e2e import ROOT, free_port, launch_cmd
+from e2e import ROOT, run_launch
 from helpers_recorder import WAIT_S, recording_session
 
 from common.recording.mcap_io import read_recording, read_run
@@ -31,10 +31,7 @@ def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
     quarter of the time they took to come; the new recorder derives its Foxglove topics
     again (and finishes on the replayed end of the run)."""
     run = tmp_path / "run"
-    p = subprocess.run(
-        launch_cmd(run, free_port(), "--duration", "40"),
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    p, _ = run_launch(run, "--duration", "40")
     assert p.returncode == 0, p.stderr[-2000:]
     original = read_run(run)
     received = [e.publish_time for e in original.entries]

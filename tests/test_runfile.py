@@ -9,7 +9,7 @@ import sys
 import tomllib
 
 import pytest
-from e2e import ROOT, free_port, launch_cmd, load_summary
+from e2e import ROOT, load_summary, run_launch
 
 from common import runfile
 from common.config import RunConfig
@@ -82,15 +82,7 @@ def test_a_runs_own_run_toml_repeats_it_exactly(tmp_path):
     first, second = tmp_path / "first", tmp_path / "second"
     cfg_file = write(tmp_path, 'duration = 30\nhorizon = 8\nweights = "tuned"\n')
     for out, args in ((first, ["--config", cfg_file, "--duration", "4"]), (second, [])):
-        if not args:
-            args = ["--config", str(first / "run.toml")]
-        p = subprocess.run(
-            launch_cmd(out, free_port(), *args),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        p, _ = run_launch(out, *(args or ["--config", str(first / "run.toml")]))
         assert p.returncode == 0, p.stderr[-2000:]
     s1, s2 = load_summary(first), load_summary(second)
     assert s1["config"]["duration"] == 4.0 and s1["config"]["horizon"] == 8
