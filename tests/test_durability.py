@@ -25,7 +25,16 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e import ROOT, command_lines, free_port, launch_cmd, load_summary, processes_of_run, wait_for
+from e2e import (
+    ROOT,
+    command_lines,
+    first_copies,
+    free_port,
+    launch_cmd,
+    load_summary,
+    processes_of_run,
+    wait_for,
+)
 from helpers_recorder import event_payload, state_payload
 
 from common.bus.keys import Keys
@@ -287,11 +296,12 @@ class LaunchRun:
 
 
 def _seqs(entries) -> list[int]:
-    return [
-        e.data["seq"]
-        for e in entries
-        if e.topic == STATE_KEY and isinstance(e.data, dict) and "seq" in e.data
+    """The recorded states' steps, a lockstep plant's re-sent copies aside (it re-sends a
+    step's state when its plans are long in coming: on a busy machine, step 0's)."""
+    states = [
+        e for e in entries if e.topic == STATE_KEY and isinstance(e.data, dict) and "seq" in e.data
     ]
+    return [e.data["seq"] for e in first_copies(states)]
 
 
 # -- SIGKILL of the recorder mid-run ---------------------------------------------------------
