@@ -280,9 +280,16 @@ def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
     for c in ("pitch", "yaw"):
         mine = [e for e in events if e["source"] == "plant" and e["text"].startswith(f"{c}:")]
         kinds = [(e["kind"], e["t"]) for e in mine if e["kind"] in ("fallback", "recovered")]
-        assert [k for k, _ in kinds] == ["fallback", "recovered"] * 2, kinds
-        for (down, up), (_, t_hold), (_, t_back) in zip(cuts, kinds[::2], kinds[1::2], strict=True):
-            assert down <= t_hold <= down + 1.5 and up <= t_back, (c, down, up, kinds)
+        n = len(kinds) // 2
+        assert [k for k, _ in kinds] == ["fallback", "recovered"] * n and n >= 2, kinds
+        holds = list(zip([t for _, t in kinds[::2]], [t for _, t in kinds[1::2]], strict=True))
+        (d1, u1), (d2, u2) = cuts
+        # each cut: held from within 1.5 s of it, released only once the link is back; after
+        # the long one the old process may plan for a moment before its host restarts it
+        # (a hold, then the successor's release), every such hold after the link is back
+        assert d1 <= holds[0][0] <= d1 + 1.5 and u1 <= holds[0][1] < d2, (c, cuts, holds)
+        assert d2 <= holds[1][0] <= d2 + 1.5 and u2 <= holds[1][1], (c, cuts, holds)
+        assert all(u2 <= a for a, _ in holds[2:]), (c, cuts, holds)
     assert any(
         e["kind"] == "restart" and e["source"] == "supervisor" and "cut off" in e["text"]
         for e in events
