@@ -2,7 +2,8 @@
 
 - ``LockstepClock``: no ticking; the plant waits for every controller's final plan of
   step k, re-sending the step's inputs every ``RESEND_S`` (for a controller that (re)joins
-  late), and gives up after ``--plan-timeout``.
+  late), and gives up after ``--plan-timeout`` (longer while a supervisor restarts a
+  controller: ``extend``).
 - ``RealtimeClock``: step k is published at ``t_start + k dt`` of wall time and its plans
   are awaited until ``--deadline`` dt after it. Step 0 is Algorithm 1's initialisation
   (every agent solves the centralised problem): it is waited for as in lockstep, and the
@@ -25,6 +26,12 @@ class LockstepClock:
 
     def __init__(self, inbox, stop, plan_timeout: float):
         self.inbox, self.stop, self.plan_timeout = inbox, stop, plan_timeout
+        self.extended_until = 0.0  #: monotonic time before which the wait does not give up
+
+    def extend(self, seconds: float) -> None:
+        """A controller is being restarted: wait for plans at least ``seconds`` from now
+        (its start, then the plan timeout), whichever step the plant is at."""
+        self.extended_until = max(self.extended_until, time.monotonic() + seconds)
 
     def timed(self, k: int) -> bool:
         """Whether a plan missing after ``wait_plans`` is covered (True) or fails the run."""
@@ -37,10 +44,11 @@ class LockstepClock:
         """Until ``complete(k)``, a stop, or the plan timeout; ``resend()`` every RESEND_S."""
         give_up = time.monotonic() + self.plan_timeout
         while not self.stop:
+            give_up = max(give_up, self.extended_until)
             wait = min(RESEND_S, max(0.0, give_up - time.monotonic()))
             if self.inbox.wait_for(lambda: complete(k) or self.stop, wait):
                 return
-            if time.monotonic() >= give_up:
+            if time.monotonic() >= max(give_up, self.extended_until):
                 return
             resend()
 

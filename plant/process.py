@@ -78,6 +78,7 @@ def run(config: ProcessConfig) -> int:
         inbox = Inbox()
         book = PlanBook(inbox, cfg.controllers, cfg.horizon, params.tau_max, node)
         targets = TargetBook(cfg.horizon)
+        restarting = Restarting()
         intake = Intake(inbox, None, None)
         try:
             node.subscribe(node.keys.plan_any, book.on_plan)
@@ -87,7 +88,7 @@ def run(config: ProcessConfig) -> int:
             node.subscribe(
                 node.keys.event_any,
                 lambda sample: intake.receive(
-                    sample, EVENT, lambda m: on_planner_event(targets, m)
+                    sample, EVENT, lambda m: on_event(targets, restarting, cfg.controllers, m)
                 ),
             )
             keys = node.keys
@@ -103,10 +104,41 @@ def run(config: ProcessConfig) -> int:
                 node.event("error", text, "error")
                 return 1
             steps = int(round(cfg.duration / DT))
-            return Stepper(cfg, node, inbox, book, sim, targets, steps, stop, params).run()
+            stepper = Stepper(cfg, node, inbox, book, sim, targets, steps, stop, params)
+            restarting.clock = stepper.clock
+            return stepper.run()
         finally:
             book.close()  # the final rejection counts, before the session closes
             inbox.close()
+
+
+class Restarting:
+    """A supervisor's ``restarting`` of a controller: the lockstep clock waits for its
+    successor's start (``ready_timeout``) on top of the plan timeout."""
+
+    SUPERVISORS = ("launch", "supervisor")
+
+    def __init__(self):
+        self.clock = None  #: the Stepper's, once the steps begin
+
+    def on_event(self, controllers, msg: dict) -> None:
+        data = msg.get("data")
+        if msg["source"] not in self.SUPERVISORS or not isinstance(data, dict):
+            return
+        wait = data.get("ready_timeout")
+        if data.get("role") not in controllers or not isinstance(wait, (int, float)):
+            return
+        if self.clock is not None and 0 < wait < 10**6:
+            self.clock.extend(wait + self.clock.plan_timeout)
+
+
+def on_event(targets: TargetBook, restarting: Restarting, controllers, msg: dict) -> None:
+    """The events the plant acts on: a supervisor's ``restarting``, the planner's
+    ``target_pending``."""
+    if msg["kind"] == "restarting":
+        restarting.on_event(controllers, msg)
+    else:
+        on_planner_event(targets, msg)
 
 
 def on_planner_event(targets: TargetBook, msg: dict) -> None:

@@ -189,6 +189,9 @@ class Restarter:
         with self.sup.lock:
             text = f"{role} {reason} at step {self.seq}: restarted ({n} of {self.limit})"
             print(f"[{self.node.role}] {text}", file=sys.stderr, flush=True)
+        # (a lockstep plant waits for a restarting controller as long as its start may take)
+        data = {"role": role, "attempt": n, "ready_timeout": self.ready_timeout}
+        self.node.event("restarting", text, "info", self.seq, self.seq * DT, data=data)
         self.pending[role] = {
             "role": role,
             "attempt": n,

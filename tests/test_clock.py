@@ -44,6 +44,28 @@ def test_lockstep_returns_as_soon_as_the_plans_are_in_or_on_a_stop():
     assert time.monotonic() - t0 < 1.5  # the wait sees the stop within its poll
 
 
+def test_a_supervisors_restarting_event_extends_the_lockstep_wait_and_nobody_elses_does():
+    """A controller being restarted gets its start (ready_timeout) on top of the plan
+    timeout, even when the event comes in while the plant already waits."""
+    from plant.process import Restarting
+
+    inbox, stop = Inbox(), Stop()
+    clock = LockstepClock(inbox, stop, plan_timeout=1.0)
+    restarting = Restarting()
+    restarting.clock = clock
+    event = {"source": "surge", "kind": "restarting", "data": {"role": "yaw", "ready_timeout": 5}}
+    restarting.on_event(["yaw"], event)  # not a supervisor's
+    restarting.on_event(["yaw"], {**event, "source": "launch", "data": {"role": "plant"}})
+    assert clock.extended_until == 0.0
+    threading.Timer(
+        0.5, lambda: restarting.on_event(["yaw"], {**event, "source": "supervisor"})
+    ).start()
+    t0 = time.monotonic()
+    clock.wait_plans(0, lambda k: False, lambda: None)
+    took = time.monotonic() - t0
+    assert 0.5 + 5 + 1.0 - 0.1 <= took < 0.5 + 5 + 1.0 + 1.0
+
+
 def test_realtime_ticks_every_period_and_awaits_plans_until_the_deadline():
     inbox, stop, node = Inbox(), Stop(), Node()
     clock = RealtimeClock(inbox, stop, plan_timeout=5.0, deadline=0.5)

@@ -116,8 +116,7 @@ def test_a_deadlocked_agent_loop_is_restarted_within_seconds(tmp_path):
     liveliness token stays); launch.py finds it by its heartbeat within 2 s, kills and
     restarts it, and the run completes and tracks. Every process's heartbeat is recorded."""
     out = tmp_path / "run"
-    # (--plan-timeout: the plant waits for the successor; its start is slow on a busy machine)
-    proc, port = run_launch(out, "--duration", "20", "--freeze", "surge@8", "--plan-timeout", "40")
+    proc, port = run_launch(out, "--duration", "20", "--freeze", "surge@8")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert wait_no_processes(port) == []
     s = load_summary(out)
