@@ -24,7 +24,7 @@ from common.model.disturbance import check_disturbance
 from common.model.params import DT
 from common.model.plant_params import load_plant_params
 from common.model.sensors import check_sensors
-from common.process.cli import float_in, fraction, int_in, positive_float
+from common.process.cli import address, float_in, fraction, int_in, positive_float
 
 RUN, LAUNCH = "run", "launch"
 
@@ -188,6 +188,14 @@ class RunConfig:
         "without them and waits for them (controllers, the estimator, the planner)",
         scope=LAUNCH,
         metavar="ROLE[,ROLE...]",
+    )
+    foxglove: str | None = setting(
+        None,
+        "serve the run live to the Foxglove app on [HOST:]PORT (WebSocket, host default "
+        "127.0.0.1), from a viewer process; it keeps serving after the run until Ctrl-C",
+        parse=address,
+        scope=LAUNCH,
+        metavar="[HOST:]PORT",
     )
     restarts: int = setting(
         3,

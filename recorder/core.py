@@ -48,11 +48,8 @@ from common.bus.messages import (
     EVENT,
     MEASUREMENT,
     OVERSIZE,
-    PATH,
-    PLAN,
     RATE_LIMITED,
     STATE,
-    THRUST,
     TRUTH,
     EventMessage,
     MessageError,
@@ -65,7 +62,7 @@ from common.bus.rejections import INTERVAL_S as REJECTED_INTERVAL_S
 from common.bus.rejections import RejectionCounts
 from common.config import RunConfig
 from common.process import heartbeat
-from common.recording.foxglove import FoxgloveDeriver, sim_ns
+from common.recording.foxglove import FoxgloveDeriver, sim_ns, stamp_of
 from common.recording.mcap_io import McapRecorderWriter, dmpc_schema_name
 
 ROLE = "recorder"
@@ -90,12 +87,18 @@ class Recorder:
     _STOP = object()
 
     def __init__(
-        self, keys: Keys, writer: McapRecorderWriter, flush_interval_s: float = FLUSH_INTERVAL_S
+        self,
+        keys: Keys,
+        writer: McapRecorderWriter,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
+        geometry=None,
     ):
+        """``geometry``: the simulated thrusters' (their limits in the plots; default the
+        model's)."""
         self.keys = keys
         self.writer = writer
         self.flush_interval_s = flush_interval_s
-        self.deriver = FoxgloveDeriver(keys.root)
+        self.deriver = FoxgloveDeriver(keys.root, geometry=geometry)
         self.finished = (
             threading.Event()
         )  #: set once the plant's "finished" event is written (or writing failed)
@@ -270,16 +273,8 @@ class Recorder:
         self.received += 1
         if msg is None:
             return
-        if mtype is STATE:
-            self.write_derived(self.deriver.on_state(msg), receive_ns)
-        elif mtype is PATH:
-            self.write_derived(self.deriver.on_path(msg), receive_ns)
-        elif mtype is THRUST:
-            self.write_derived(self.deriver.on_thrust(msg), receive_ns)
-        elif mtype is PLAN:
-            self.write_derived(self.deriver.on_plan(msg), receive_ns)
-        elif mtype is EVENT:
-            self.write_derived(self.deriver.on_event(msg), receive_ns)
+        self.write_derived(self.deriver.derive(mtype.name, msg), receive_ns)
+        if mtype is EVENT:
             if msg["source"] == "plant":
                 self.plant_events += 1  # run() flushes after it
                 if msg["kind"] == "finished":
@@ -353,7 +348,5 @@ class Recorder:
         """Write Foxglove messages ``(topic, schema_name, message)`` at the simulated time
         they are stamped with, received when their source was."""
         for topic, schema_name, fox in derived:
-            stamp = fox.get("timestamp") or {"sec": 0, "nsec": 0}
-            log_ns = stamp["sec"] * 1_000_000_000 + stamp["nsec"]
-            self.writer.write_json(topic, fox, log_ns, receive_ns, schema_name)
+            self.writer.write_json(topic, fox, stamp_of(fox), receive_ns, schema_name)
             self.derived += 1

@@ -17,6 +17,7 @@ from common import runfile
 from common.bus import codec
 from common.bus.keys import Keys
 from common.config import RUN
+from common.model.plant_params import load_plant_params
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.recording.mcap_io import McapRecorderWriter
 
@@ -73,7 +74,8 @@ def run(config: ProcessConfig) -> int:
         writer = McapRecorderWriter(out, metadata=run_metadata(config))
     except OSError as exc:
         raise ValueError(f"cannot create {out}: {exc.strerror or exc}") from None
-    recorder = Recorder(Keys(cfg.robot), writer, cfg.flush_interval)
+    geometry = load_plant_params(cfg.plant_params).robot.geometry  # the simulated thrusters
+    recorder = Recorder(Keys(cfg.robot), writer, cfg.flush_interval, geometry)
     started = time.monotonic()
     try:
         with node_process(ROLE, cfg.robot, config.zenoh, clock=cfg.clock) as (node, stop):

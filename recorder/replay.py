@@ -3,6 +3,7 @@
 live run.
 
     python launch.py replay runs/<id> --connect tcp/127.0.0.1:7447 [--rate 4] [--topics GLOB]
+    python launch.py replay runs/<id> --foxglove 8765       # to the Foxglove app alone
 
 It publishes every message that came over the bus (the recorder's own derived topics,
 ``foxglove/*`` and ``recorder/*``, are left out: a recorder listening derives them again),
@@ -10,19 +11,23 @@ in the order they were received, each at its receive time scaled by ``--rate`` (
 recording made before the receive time moved to ``publish_time`` has it in
 ``log_time``), with its payload unchanged, on its topic (the key expression it came on).
 It waits up to ``--wait`` for a subscriber before the first message, so that nothing is
-sent into the void, and never drops a message (congestion control BLOCK).
+sent into the void, and never drops a message (congestion control BLOCK). With
+``--foxglove`` it also serves the replay to the Foxglove app itself (``viewer.core``, as a
+run's viewer does: its own derived topics, on the run's simulated time), and serves on
+after the end until Ctrl-C.
 """
 
 from __future__ import annotations
 
 import fnmatch
+import json
 import sys
 import time
 
 import zenoh
 
 from common.bus.transport import add_zenoh_args, config_from_args, open_session
-from common.process.cli import Parser, positive_float
+from common.process.cli import Parser, address, positive_float
 from common.recording.mcap_io import read_run
 
 PROG = "launch.py replay"
@@ -55,6 +60,13 @@ def replay_parser() -> Parser:
         default=10.0,
         help="how long to wait for a subscriber before the first message (s, default 10)",
     )
+    ap.add_argument(
+        "--foxglove",
+        type=address,
+        metavar="[HOST:]PORT",
+        help="serve the replay live to the Foxglove app on [HOST:]PORT as a run's viewer "
+        "does (it waits up to --wait for a client, and serves on after the end until Ctrl-C)",
+    )
     add_zenoh_args(ap, mode_default="client")
     return ap
 
@@ -73,8 +85,12 @@ def replayed(rec, patterns) -> list:
 
 
 def replay(args) -> int:
-    if not args.connect and not args.listen:
-        raise ValueError("say where to publish: --connect ENDPOINT (or --listen ENDPOINT)")
+    sinks = [f for f, on in (("--connect", args.connect), ("--listen", args.listen)) if on]
+    if not sinks and not args.foxglove:
+        raise ValueError(
+            "say where to publish: --connect ENDPOINT (or --listen ENDPOINT), and/or "
+            "--foxglove [HOST:]PORT"
+        )
     try:
         rec = read_run(args.run)
     except (OSError, ValueError) as exc:
@@ -83,39 +99,113 @@ def replay(args) -> int:
     messages = replayed(rec, patterns)
     if not messages:
         raise ValueError(f"{args.run}: no message to replay" + (" on --topics" if patterns else ""))
+    view = live_view(rec, args.foxglove) if args.foxglove else None
     span = (messages[-1][1] - messages[0][1]) / 1e9
-    print(
-        f"[replay] {len(messages)} messages over {span:.1f} s of the recording, at "
-        f"{args.rate:g}x: {span / args.rate:.1f} s",
-        file=sys.stderr,
-        flush=True,
+    say(
+        f"{len(messages)} messages over {span:.1f} s of the recording, at {args.rate:g}x: "
+        f"{span / args.rate:.1f} s" + (f"; live view on {view.url}" if view else "")
     )
-    block = zenoh.CongestionControl.BLOCK
-    with open_session(config_from_args(args)) as session:
-        pubs = {}
-        first = session.declare_publisher(messages[0][0], congestion_control=block)
-        pubs[messages[0][0]] = first
-        deadline = time.monotonic() + args.wait
-        while not first.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if not first.matching_status.matching:
-            print(f"[replay] warning: no subscriber after {args.wait:g} s", file=sys.stderr)
-        t0, r0, shown = time.monotonic(), messages[0][1], time.monotonic()
-        try:
-            for i, (topic, recv_ns, payload) in enumerate(messages):
-                wait = t0 + (recv_ns - r0) / 1e9 / args.rate - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
-                pub = pubs.get(topic)
-                if pub is None:
-                    pub = pubs[topic] = session.declare_publisher(topic, congestion_control=block)
-                pub.put(payload)
-                if time.monotonic() - shown >= 1.0:  # progress, once a second
-                    shown = time.monotonic()
-                    pct = 100 * (i + 1) / len(messages)
-                    print(f"[replay] {pct:5.1f} %  {i + 1}/{len(messages)}", file=sys.stderr)
-        finally:
-            for pub in pubs.values():
-                pub.undeclare()
-    print(f"[replay] done: {len(messages)} messages", file=sys.stderr)
+    try:
+        if sinks:
+            with open_session(config_from_args(args)) as session:
+                publish(session, messages, args, view)
+        else:
+            wait_for_client(view, args.wait)
+            play(messages, args.rate, lambda topic, payload: None, view)
+        say(f"done: {len(messages)} messages")
+        if view is not None:
+            say(f"the live view serves on {view.url} until Ctrl-C")
+            serve_until_stopped()
+    finally:
+        if view is not None:
+            view.stop()
     return 0
+
+
+def say(text: str) -> None:
+    print(f"[replay] {text}", file=sys.stderr, flush=True)
+
+
+def live_view(rec, address: str):
+    """A live view (``viewer.core.LiveView``) of the recording's robot on ``address``."""
+    from common.bus.keys import Keys
+    from common.model.plant_params import load_plant_params
+    from common.process.cli import parse_address
+    from viewer.core import LiveView
+
+    run_meta = rec.metadata.get("dmpc.run", {})
+    robot = run_meta.get("robot", "rov0")
+    try:  # the simulated thrusters' limits, if the run's parameter file is still there
+        config = json.loads(run_meta.get("config", "{}"))
+        geometry = load_plant_params(config.get("plant_params")).robot.geometry
+    except (ValueError, TypeError):
+        geometry = None
+    host, port = parse_address(address)
+    return LiveView(Keys(robot), host, port, geometry, name=f"replay of {robot}").start()
+
+
+def wait_for_client(view, wait: float) -> None:
+    deadline = time.monotonic() + wait
+    while not view.subscribed.is_set() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not view.subscribed.is_set():
+        say(f"warning: no Foxglove client after {wait:g} s")
+
+
+def publish(session, messages, args, view) -> None:
+    """Onto Zenoh (and the live view), after a subscriber (or a Foxglove client) or --wait."""
+    block = zenoh.CongestionControl.BLOCK
+    pubs = {}
+    first = session.declare_publisher(messages[0][0], congestion_control=block)
+    pubs[messages[0][0]] = first
+    deadline = time.monotonic() + args.wait
+    while not first.matching_status.matching and time.monotonic() < deadline:
+        if view is not None and view.subscribed.is_set():
+            break
+        time.sleep(0.05)
+    if not first.matching_status.matching:
+        say(f"warning: no subscriber after {args.wait:g} s")
+
+    def put(topic: str, payload: bytes) -> None:
+        pub = pubs.get(topic)
+        if pub is None:
+            pub = pubs[topic] = session.declare_publisher(topic, congestion_control=block)
+        pub.put(payload)
+
+    try:
+        play(messages, args.rate, put, view)
+    finally:
+        for pub in pubs.values():
+            pub.undeclare()
+
+
+def play(messages, rate: float, put, view) -> None:
+    """Each message at its receive time scaled by ``rate``: ``put`` on the bus, and to the
+    live view; progress once a second."""
+    t0, r0, shown = time.monotonic(), messages[0][1], time.monotonic()
+    for i, (topic, recv_ns, payload) in enumerate(messages):
+        wait = t0 + (recv_ns - r0) / 1e9 / rate - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        put(topic, payload)
+        if view is not None:
+            view.enqueue(topic, payload, block=True)
+        if time.monotonic() - shown >= 1.0:
+            shown = time.monotonic()
+            say(f"{100 * (i + 1) / len(messages):5.1f} %  {i + 1}/{len(messages)}")
+
+
+def serve_until_stopped() -> None:
+    """Until SIGINT or SIGTERM."""
+    import signal
+
+    from common.process.lifecycle import Stop
+
+    stop = Stop()
+    old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

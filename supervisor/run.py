@@ -69,6 +69,10 @@ class LaunchConfig:
         if self.zenoh_config and not Path(self.zenoh_config).is_file():
             raise ValueError(f"Zenoh config file not found: {self.zenoh_config}")
         check_path(load_path(self.run.reference), INITIAL_STATE[:3], self.run.duration)
+        if self.run.foxglove:  # the viewer's port, before anything starts
+            from common.process.cli import parse_address
+
+            check_listen("--foxglove", *parse_address(self.run.foxglove))
         if self.run.secure:  # every certificate there before a process starts
             from common.security.tls import check_secure_endpoints
 
@@ -128,14 +132,43 @@ def run(config: LaunchConfig) -> int:
             watch.until_end(stop)
         finally:
             announcer.stop()  # the joined hosts stop their roles
-            # controllers and plant first, the recorder last so that it records their ends
-            sup.stop([r for r in sup.procs if r != "recorder"])
+            # controllers and plant first, the recorder last so that it records their ends;
+            # the viewer serves on (keep_serving)
+            sup.stop([r for r in sup.procs if r not in ("recorder", "viewer")])
             sup.stop(["recorder"], grace=10.0)
             watch.intake.close()
     rec = sup.procs.get("recorder")
     rec_code = rec.popen.returncode if rec is not None else None
-    summarise_run(cfg, out, sup, watch.error, bool(stop), time.monotonic() - t_start)
-    return exit_code(watch.error, bool(stop), rec_code)
+    wall_s = time.monotonic() - t_start
+    summarise_run(cfg, out, sup, watch.error, bool(stop), wall_s, provenance)
+    code = exit_code(watch.error, bool(stop), rec_code)
+    keep_serving(cfg, sup, bool(stop))
+    return code
+
+
+def keep_serving(cfg: RunConfig, sup: Supervisor, interrupted: bool) -> None:
+    """``--foxglove``: after the run (unless it was interrupted) the viewer serves on until
+    Ctrl-C or SIGTERM, so that the app keeps the run and a late client still gets it."""
+    import signal
+
+    from common.process.cli import parse_address
+    from common.process.lifecycle import Stop
+
+    viewer = sup.procs.get("viewer")
+    if viewer is None:
+        return
+    if not interrupted and viewer.popen.poll() is None:
+        host, port = parse_address(cfg.foxglove)
+        log("launch", f"the live view serves the run on ws://{host}:{port} until Ctrl-C")
+        stop = Stop()
+        old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            while not stop.wait(0.5) and viewer.popen.poll() is None:
+                pass
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    sup.stop(["viewer"])
 
 
 class RunAnnouncer:
@@ -184,6 +217,18 @@ class RunAnnouncer:
         for _ in range(3):
             self.send(True)
             time.sleep(0.05)
+
+
+def check_listen(flag: str, host: str, port: int) -> None:
+    """ValueError (one line) unless a TCP server can listen on ``host:port``."""
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, port))
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
 
 
 def router_security(cfg: RunConfig) -> tuple:
@@ -304,7 +349,9 @@ class Watch:
                 return
 
 
-def summarise_run(cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall_s: float):
+def summarise_run(
+    cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall_s: float, provenance: dict
+):
     """Summarise the run from its recording (every segment in ``out``: run.mcap, then the
     run-<n>.mcap of each restarted recorder, each finished or recovered up to its last
     flush), write summary.json and print the table."""
@@ -327,7 +374,7 @@ def summarise_run(cfg: RunConfig, out: Path, sup, error, interrupted: bool, wall
             "disturbance": cfg.disturbance,
             "config": cfg.as_dict(),
             "effective": cfg.effective(),
-            "provenance": runfile.provenance(),
+            "provenance": provenance,  # as run.toml has it
             "wall_time_s": wall_s,
             "interrupted": interrupted,
             "priorities": sup.tiers.summary(),

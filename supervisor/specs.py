@@ -27,9 +27,9 @@ def process_roles(cfg: RunConfig) -> list[str]:
 
 
 def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
-    """The recorder, the planner, the estimator (if any), the scheme's controllers and the
-    plant, each given the run's settings (``common.config.child_argv``) and the router to
-    connect to."""
+    """The recorder, the planner, the estimator (if any), the scheme's controllers, the
+    plant and the viewer (``--foxglove``), each given the run's settings
+    (``common.config.child_argv``) and the router to connect to."""
     settings = child_argv(cfg)
     zen = ["--connect", connect, "--mode", "client"]
 
@@ -46,4 +46,7 @@ def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
     for name in cfg.controllers:
         specs.append(ProcSpec(name, cmd("agents", name), restartable=True))
     specs.append(ProcSpec("plant", cmd("plant", "plant")))
+    if cfg.foxglove:  # the live view, below the loop; restarted, clients reconnect
+        viewer = cmd("viewer", "viewer", "--serve", cfg.foxglove)
+        specs.append(ProcSpec("viewer", viewer, restartable=True, tier="record"))
     return specs

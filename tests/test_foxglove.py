@@ -130,13 +130,16 @@ def test_thruster_arrows_point_along_the_thrust_and_scale_with_it():
     assert arrows[0]["color"] == fx.SATURATED_COLOR and arrows[1]["color"] == fx.THRUSTER_COLOR
 
 
+PLAN = {"seq": 4, "solve_ms": 2.0}
+
+
 def test_final_plans_draw_each_controllers_horizon_in_its_own_colour():
     d = fx.FoxgloveDeriver("dmpc/rov0")
     d.on_state(state(4))
     x_pred = [[0.1 * k, 0.0, 0.5] + [0.0] * 9 for k in range(7)]
     assert d.on_plan({"controller": "yaw", "final": False, "x_pred": x_pred}) == []
-    [(topic, _, yaw)] = d.on_plan({"controller": "yaw", "final": True, "x_pred": x_pred})
-    [(_, _, roll)] = d.on_plan({"controller": "roll", "final": True, "x_pred": x_pred})
+    [(topic, _, yaw)] = d.on_plan({**PLAN, "controller": "yaw", "final": True, "x_pred": x_pred})
+    [(_, _, roll)] = d.on_plan({**PLAN, "controller": "roll", "final": True, "x_pred": x_pred})
     assert topic == "dmpc/rov0/foxglove/horizons"
     line = yaw["entities"][0]["lines"][0]
     assert yaw["entities"][0]["id"] == "horizon/yaw" and yaw["entities"][0]["frame_id"] == "ned"
@@ -290,3 +293,43 @@ def test_default_cap_is_1000():
             if t == d.topics.path:
                 longest = max(longest, len(m["poses"]))
     assert fx.PATH_MAX_POSES == 1000 and 900 < longest <= 1000
+
+
+def test_each_applied_step_gives_its_metrics_from_its_truth_target_plans_and_thrust():
+    """dmpc.metrics of step k: the errors of step k's truth against its path and target
+    (not another step's), thrust fractions of the simulated thrusters' limits, the final
+    rounds' solve times, the step latency and the misses so far; valid against its
+    schema."""
+    limits = (40.0, 40.0, 50.0, 50.0, 60.0)
+    geometry = ThrusterGeometry(thrust_max=limits)
+    d = fx.FoxgloveDeriver("dmpc/rov0", geometry=geometry)
+    for k in (6, 7):
+        d.derive(
+            "truth", {"seq": k, "eta": [k, 0.0, 1.0, 0, 0, 0], "eta_ref": [k, 0.03, 1.0, 0, 0, 0]}
+        )
+        d.derive("reference", {"seq": k, "x_ref": [[k + 0.04, 0.0, 1.0] + [0.0] * 9]})
+    d.derive("plan", {"seq": 7, "controller": "yaw", "final": True, "solve_ms": 3.5, "x_pred": []})
+    d.derive("plan", {"seq": 7, "controller": "yaw", "final": False, "solve_ms": 9.0, "x_pred": []})
+    d.derive("plan", {"seq": 6, "controller": "roll", "final": True, "solve_ms": 8.0, "x_pred": []})
+    thrust = {
+        "seq": 7, "t": 0.7, "thrusts": [40.0, -20.0, 0.0, 25.0, 6.0], "saturated": True,
+        "state_stamp_ns": 1_000_000, "plans_in_ns": 13_500_000,
+        "deadline_miss": {"yaw": 1, "roll": 1}, "fallback": {"roll": 1},
+    }  # fmt: skip
+    out = d.derive("thrust", thrust)
+    [(topic, name, m)] = [o for o in out if o[1] == fx.METRICS]
+    assert topic == "dmpc/rov0/foxglove/metrics"
+    schema = fx.metrics_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.Draft202012Validator(schema).validate(m)
+    assert unknown_keys(schema, m) == []
+    assert m["seq"] == 7 and m["timestamp"] == {"sec": 0, "nsec": 700_000_000}
+    assert m["error_path_cm"] == pytest.approx(3.0) and m["error_target_cm"] == pytest.approx(4.0)
+    assert m["thrust_fraction"] == pytest.approx([1.0, -0.5, 0.0, 0.5, 0.1])
+    assert m["thrust_limit"] == list(limits) and m["saturated"]
+    assert m["solve_ms"] == {"yaw": 3.5} and m["step_latency_ms"] == pytest.approx(12.5)
+    assert (m["deadline_misses"], m["safe_hold"]) == (2, 1)
+    later = d.derive("thrust", {**thrust, "seq": 8, "t": 0.8, "deadline_miss": {"yaw": 1}})
+    [m8] = [o[2] for o in later if o[1] == fx.METRICS]
+    assert m8["deadline_misses_total"] == 3
+    assert "error_path_cm" not in m8 and m8["solve_ms"] == {}  # no truth of step 8 came

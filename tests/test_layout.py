@@ -4,9 +4,11 @@ layout types, current, and naming only topics that a real run's recording has.""
 from __future__ import annotations
 
 import json
+import re
 
 from e2e import ROOT, run_launch
 
+from common.bus.keys import FoxgloveTopics
 from common.recording.layout import layout_json, topics_named
 from common.recording.mcap_io import read_recording
 
@@ -35,9 +37,38 @@ def test_every_topic_of_the_layout_is_in_a_runs_recording(tmp_path):
     walk(layout["content"])
     assert {"ThreeDee", "Plot", "Log", "RawMessages"} <= set(panels), panels
     named = topics_named(layout)
-    assert len(named) >= 10, named
+    fox = FoxgloveTopics("dmpc/rov0")
+    drawn = {fox.scene, fox.thrusters, fox.horizons, fox.path, fox.reference_path, fox.target_path}
+    assert drawn | {fox.metrics, fox.log, "dmpc/rov0/thrust"} <= named, named
     out = tmp_path / "run"
     p, _ = run_launch(out, "--duration", "3")
     assert p.returncode == 0, p.stderr[-2000:]
-    recorded = {e.topic for e in read_recording(str(out / "run.mcap")).entries}
+    entries = read_recording(str(out / "run.mcap")).entries
+    recorded = {e.topic for e in entries}
     assert named <= recorded, sorted(named - recorded)
+    # every plotted value is a number in the recording's last message on its topic
+    last = {e.topic: e.data for e in entries if isinstance(e.data, dict)}
+    for value in plotted(layout):
+        topic, _, fields = value.partition(".")
+        msg = last[topic]
+        for name, index in re.findall(r"([^.\[\]]+)(?:\[(\d+)\])?", fields):
+            msg = msg[name] if index == "" else msg[name][int(index)]
+        assert isinstance(msg, (int, float)), (value, msg)
+
+
+def plotted(layout: dict) -> list[str]:
+    """The message paths of every plot series of a layout."""
+    found = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if isinstance(node.get("value"), str) and "." in node["value"]:
+                found.append(node["value"])
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(layout)
+    return found

@@ -27,7 +27,7 @@ from helpers_recorder import (
 
 from common.bus.keys import Keys
 from common.bus.messages import TYPES
-from common.recording.foxglove import FoxgloveTopics
+from common.recording.foxglove import METRICS, FoxgloveTopics, metrics_schema
 from common.recording.mcap_io import read_recording
 
 KEYS = Keys("rov0")
@@ -120,7 +120,9 @@ def test_records_every_message_with_schemas_and_times(tmp_path):
     assert by_topic[f"{KEYS.root}/debug/blob"] is None
     for name, encoding, data in rec.schemas.values():
         assert encoding == "jsonschema"
-        if name.startswith("dmpc."):
+        if name == METRICS:  # derived, like the foxglove.* ones
+            assert json.loads(data) == metrics_schema()
+        elif name.startswith("dmpc."):
             assert json.loads(data) == TYPES[name[5:]].schema()
     # the malformed state is kept on the state channel
     malformed = [e for e in rec.entries if e.raw == MALFORMED_STATE]

@@ -3,13 +3,17 @@ which records the same messages again."""
 
 from __future__ import annotations
 
+import json
+import signal
 import subprocess
 import sys
 import time
 
-from e2e import ROOT, run_launch
+from e2e import ROOT, free_port, run_launch, wait_for
+from fox_client import FoxgloveClient, try_connect
 from helpers_recorder import WAIT_S, recording_session
 
+from common.bus.keys import Keys
 from common.recording.mcap_io import read_recording, read_run
 from recorder.replay import RECORDER_TOPICS
 
@@ -59,11 +63,46 @@ def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
     assert "done:" in r.stderr
 
 
+def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it(tmp_path):
+    """replay --foxglove, no bus: a Foxglove client gets every state of the recording, on
+    its simulated time, with the Foxglove topics derived again (one pose a state); the
+    replay serves on after the end until Ctrl-C."""
+    run = tmp_path / "run"
+    p, _ = run_launch(run, "--duration", "5")
+    assert p.returncode == 0, p.stderr[-2000:]
+    keys = Keys("rov0")
+    states = [e.data for e in read_run(run).entries if e.topic == keys.state]
+    view = free_port()
+    log = open(tmp_path / "replay.log", "w")
+    replay = subprocess.Popen(
+        [sys.executable, str(ROOT / "launch.py"), "replay", str(run), "--rate", "4",
+         "--foxglove", str(view)],
+        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        client = FoxgloveClient(try_connect(f"ws://127.0.0.1:{view}", 60))
+        text = lambda: (tmp_path / "replay.log").read_text()  # noqa: E731
+        assert wait_for(lambda: "serves on ws://127.0.0.1" in text(), 120), text()
+        got = [json.loads(payload) for _, payload in client.on(keys.state)]
+        assert got == states
+        assert [t for t, _ in client.on(keys.state)] == [round(s["t"] * 1e9) for s in states]
+        assert len(client.on(keys.foxglove.pose)) == len(states)
+        assert len(client.on(keys.foxglove.metrics)) == len(states) - 1  # a step each
+        client.close()
+        replay.send_signal(signal.SIGINT)
+        assert replay.wait(20) == 0, text()
+    finally:
+        if replay.poll() is None:
+            replay.kill()
+            replay.wait()
+
+
 def test_replay_refuses_bad_input_in_one_line(tmp_path):
     for args, says in (
         ([str(tmp_path / "none"), "--connect", "tcp/127.0.0.1:1"], "no recording"),
         ([str(tmp_path), "--connect", "tcp/127.0.0.1:1", "--rate", "0"], "--rate"),
         ([str(tmp_path)], "say where to publish"),
+        ([str(tmp_path), "--foxglove", "0"], "invalid address '0'"),
     ):
         r = subprocess.run(
             [sys.executable, str(ROOT / "launch.py"), "replay", *args],

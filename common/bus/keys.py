@@ -8,7 +8,7 @@ from common.control.registry import NAMES as CONTROLLERS
 
 PREFIX = "dmpc"
 
-ROLES = ("plant", "recorder", "estimator", "planner") + CONTROLLERS
+ROLES = ("plant", "recorder", "estimator", "planner", "viewer") + CONTROLLERS
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
@@ -101,6 +101,7 @@ class FoxgloveTopics:
         self.log = f"{base}/log"  #: foxglove.Log: every event, for the Log panel
         self.thrusters = f"{base}/thrusters"  #: foxglove.SceneUpdate: an arrow per thrust
         self.horizons = f"{base}/horizons"  #: foxglove.SceneUpdate: each final plan's x_pred
+        self.metrics = f"{base}/metrics"  #: dmpc.metrics: each step's errors, thrusts, timing
 
 
 def parse_key(key, root: str | None = None) -> tuple[str | None, str | None]:

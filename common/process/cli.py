@@ -51,3 +51,22 @@ def fraction(text: str) -> float:
     if v > 1:
         raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
     return v
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` as (host, port); the host defaults to 127.0.0.1. ValueError (one
+    line) on anything else."""
+    host, sep, port = str(text).rpartition(":")
+    host = host.strip("[]") if sep else "127.0.0.1"
+    if not port.isdigit() or not 1 <= int(port) <= 65535 or (sep and not host) or " " in host:
+        raise ValueError(f"invalid address {text!r}: give [HOST:]PORT, PORT in 1-65535")
+    return host, int(port)
+
+
+def address(text: str) -> str:
+    """A flag's ``[HOST:]PORT`` (checked by ``parse_address``), as given."""
+    try:
+        parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text

@@ -69,6 +69,15 @@ def sim_ns(t: float) -> int:
     return max(0, round(float(t) * 1e9))
 
 
+def stamp_of(msg: dict) -> int:
+    """The simulated time (ns) a derived message is stamped with: its ``timestamp``, or a
+    scene update's first entity's (0 for one with neither): where it is logged."""
+    stamp = msg.get("timestamp")
+    if stamp is None and msg.get("entities"):
+        stamp = msg["entities"][0].get("timestamp")
+    return 0 if stamp is None else stamp["sec"] * 1_000_000_000 + stamp["nsec"]
+
+
 def timestamp(stamp_ns: int) -> dict:
     """Foxglove time ``{sec, nsec}`` of ``stamp_ns`` (ns since the Unix epoch, >= 0)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
@@ -326,11 +335,121 @@ def _rounded_pose(pose: dict) -> dict:
     }
 
 
+#: the per-step figures for Foxglove's Plot panel (our own schema: no well-known one fits)
+METRICS = "dmpc.metrics"
+
+
+@cache
+def metrics_schema() -> dict:
+    """The JSON Schema of ``dmpc.metrics``: one message per applied step."""
+    num = {"type": "number"}
+    five = {"type": "array", "items": num, "minItems": 5, "maxItems": 5}
+    return {
+        "title": METRICS,
+        "description": "One applied step: tracking errors, thrusts against their limits, "
+        "solve times, step latency and deadline misses (a key is left out when the run has "
+        "no figure for it, e.g. no target on a baseline run)",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+                "required": ["sec", "nsec"],
+            },
+            "seq": {"type": "integer", "description": "the step k"},
+            "t": {**num, "description": "simulated time of the step, s"},
+            "error_path_cm": {**num, "description": "|true position - the path's|, cm"},
+            "error_target_cm": {
+                **num,
+                "description": "|true position - the controllers' target's|, cm",
+            },
+            "thrust": {**five, "description": "applied thrusts T1..T5, N"},
+            "thrust_limit": {**five, "description": "the thrusters' limits, N"},
+            "thrust_fraction": {**five, "description": "thrust / limit, -1..1"},
+            "saturated": {"type": "boolean", "description": "a thruster at its limit"},
+            "step_latency_ms": {
+                **num,
+                "description": "the state's stamp to the last final plan in, ms",
+            },
+            "deadline_misses": {"type": "integer", "description": "plans late this step"},
+            "deadline_misses_total": {"type": "integer", "description": "since the start"},
+            "safe_hold": {"type": "integer", "description": "inputs from the safe hold"},
+            "solve_ms": {
+                "type": "object",
+                "additionalProperties": num,
+                "description": "each controller's final-round solve time, ms",
+            },
+        },
+        "required": ["timestamp", "seq", "t", "thrust", "thrust_limit", "thrust_fraction"],
+    }
+
+
+class StepMetrics:
+    """``dmpc.metrics`` of each applied step, from the step's ``truth``, ``reference``,
+    final plans and ``thrust`` (which ends the step: the others come before it)."""
+
+    KEEP = 50  #: steps of truths, targets and solve times kept waiting for their thrust
+
+    def __init__(self, thrust_max):
+        self.limits = [float(v) for v in thrust_max]
+        self.truth: dict = {}  #: seq -> (position, path position)
+        self.target: dict = {}  #: seq -> the target's position
+        self.solve: dict = {}  #: seq -> {controller: ms}
+        self.misses = 0
+
+    def _keep(self, book: dict, seq: int, value) -> None:
+        if seq not in book:
+            book[seq] = value
+            for old in [s for s in book if s < seq - self.KEEP]:
+                del book[old]
+
+    def on_truth(self, truth: dict) -> None:
+        self._keep(self.truth, truth["seq"], (truth["eta"][:3], truth["eta_ref"][:3]))
+
+    def on_reference(self, ref: dict) -> None:
+        if ref.get("x_ref"):
+            self._keep(self.target, ref["seq"], ref["x_ref"][0][:3])
+
+    def on_plan(self, plan: dict) -> None:
+        if plan.get("final"):
+            self.solve.setdefault(plan["seq"], {})
+            self.solve[plan["seq"]].setdefault(plan["controller"], float(plan["solve_ms"]))
+            self._keep(self.solve, plan["seq"], None)
+
+    def on_thrust(self, thrust: dict) -> dict:
+        """The step's metrics message."""
+        k = thrust["seq"]
+        misses = len(thrust.get("deadline_miss") or {})
+        self.misses += misses
+        thrusts = [float(f) for f in thrust["thrusts"]]
+        msg = {
+            "timestamp": timestamp(sim_ns(thrust["t"])),
+            "seq": k,
+            "t": float(thrust["t"]),
+            "thrust": thrusts,
+            "thrust_limit": list(self.limits),
+            "thrust_fraction": [f / m for f, m in zip(thrusts, self.limits, strict=True)],
+            "saturated": bool(thrust["saturated"]),
+            "step_latency_ms": (thrust["plans_in_ns"] - thrust["state_stamp_ns"]) / 1e6,
+            "deadline_misses": misses,
+            "deadline_misses_total": self.misses,
+            "safe_hold": len(thrust.get("fallback") or {}),
+            "solve_ms": dict(sorted((self.solve.get(k) or {}).items())),
+        }
+        if k in self.truth:
+            position, on_path = self.truth[k]
+            msg["error_path_cm"] = 100 * math.dist(position, on_path)
+            if k in self.target:
+                msg["error_target_cm"] = 100 * math.dist(position, self.target[k])
+        return msg
+
+
 class FoxgloveDeriver:
-    """Turns the run's state and path messages into Foxglove messages.
+    """Turns the run's messages into Foxglove messages.
 
     Each ``on_*`` method returns a list of ``(topic, schema_name, message)``, stamped with
-    simulated time (a path: the newest state's); the recorder writes them at that time.
+    simulated time (a path: the newest state's); the recorder writes them at that time and
+    the live view serves them. ``derive`` picks the method for a message's type.
     """
 
     def __init__(
@@ -350,6 +469,40 @@ class FoxgloveDeriver:
         self.now_ns = 0  #: the newest state's simulated time, ns
         self.geometry = geometry if geometry is not None else ThrusterGeometry()
         self.colors: dict = {}  #: controller -> its horizon's colour
+        self.metrics = StepMetrics(self.geometry.thrust_max)
+
+    def schemas(self) -> dict:
+        """Topic -> schema name of every topic it derives."""
+        t = self.topics
+        return {
+            t.tf: FRAME_TRANSFORM,
+            t.pose: POSE_IN_FRAME,
+            **{topic: POSES_IN_FRAME for topic in (t.path, t.reference_path, t.target_path)},
+            **{topic: SCENE_UPDATE for topic in (t.scene, t.thrusters, t.horizons)},
+            t.log: LOG,
+            t.metrics: METRICS,
+        }
+
+    def derive(self, type_name: str, msg: dict) -> list:
+        """The Foxglove messages that follow from a valid message of type ``type_name``."""
+        on = {
+            "state": self.on_state,
+            "path": self.on_path,
+            "thrust": self.on_thrust,
+            "plan": self.on_plan,
+            "event": self.on_event,
+            "truth": self.on_truth,
+            "reference": self.on_reference,
+        }.get(type_name)
+        return on(msg) if on is not None else []
+
+    def on_truth(self, truth: dict) -> list:
+        self.metrics.on_truth(truth)
+        return []
+
+    def on_reference(self, ref: dict) -> list:
+        self.metrics.on_reference(ref)
+        return []
 
     def _static(self, stamp_ns: int) -> list:
         """world -> ned and the body box, once, before anything that needs them."""
@@ -387,12 +540,14 @@ class FoxgloveDeriver:
     def on_thrust(self, thrust: dict) -> list:
         """The thrusters' arrows of the step's applied thrusts."""
         msg = thruster_scene(self.now_ns, thrust["thrusts"], self.geometry, self.body)
-        return [(self.topics.thrusters, SCENE_UPDATE, msg)]
+        metrics = self.metrics.on_thrust(thrust)
+        return [(self.topics.thrusters, SCENE_UPDATE, msg), (self.topics.metrics, METRICS, metrics)]
 
     def on_plan(self, plan: dict) -> list:
         """A final plan's predicted horizon as a line (the others are rounds of a step)."""
         if not plan.get("final"):
             return []
+        self.metrics.on_plan(plan)
         name = plan["controller"]
         color = self.colors.setdefault(name, HORIZON_COLORS[len(self.colors) % len(HORIZON_COLORS)])
         msg = horizon_scene(self.now_ns, name, plan["x_pred"], color)

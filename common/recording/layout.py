@@ -4,8 +4,9 @@ Foxglove SDK's layout types so that it is in Foxglove's own format.
     python -m common.recording.layout [--robot rov0] > foxglove/layout.json
 
 A 3D panel that follows the robot (its body, thrusters' arrows, predicted horizons, the
-travelled path, the user's path and the controllers' target), plots of the position
-against the path, of the thrusts and of the solve times, the run's events in a Log panel
+travelled path, the user's path and the controllers' target), plots of each step's
+``dmpc.metrics`` (position error against the path and the target, thrusts against their
+limits, step latency and solve times, deadline misses), the run's events in a Log panel
 and the applied thrust in a raw-messages panel. Import it in Foxglove (Layouts → Import)
 and open a recording: nothing else to set up. A test keeps the checked-in file equal to
 this module's output and every topic it names in a real recording.
@@ -49,36 +50,37 @@ def build(robot: str = "rov0") -> fl.Layout:
             },
         ),
     )
-    position = fl.PlotPanel(
-        title="position against the path (m)",
-        config=fl.PlotConfig(
-            paths=[series(f"{keys.state}.eta[{i}]", a) for i, a in enumerate(AXES)]
-            + [series(f"{keys.state}.eta_ref[{i}]", f"{a} path") for i, a in enumerate(AXES)],
-            show_legend=True,
-        ),
+    m = fox.metrics
+
+    def plot(title: str, paths: list) -> fl.PlotPanel:
+        return fl.PlotPanel(title=title, config=fl.PlotConfig(paths=paths, show_legend=True))
+
+    error = plot(
+        "position error (cm)",
+        [series(f"{m}.error_path_cm", "vs path"), series(f"{m}.error_target_cm", "vs target")],
     )
-    thrusts = fl.PlotPanel(
-        title="thrusts T1..T5 (N)",
-        config=fl.PlotConfig(
-            paths=[series(f"{keys.thrust}.thrusts[{i}]", f"T{i + 1}") for i in range(5)],
-            show_legend=True,
-        ),
+    thrusts = plot(
+        "thrust / its limit",
+        [series(f"{m}.thrust_fraction[{i}]", f"T{i + 1}") for i in range(5)],
     )
-    timing = fl.PlotPanel(
-        title="solve time (ms)",
-        config=fl.PlotConfig(
-            paths=[series(f"{keys.plan(n)}.solve_ms", n) for n in registry.SUBSYSTEM_NAMES],
-            show_legend=True,
-        ),
+    timing = plot(
+        "timing (ms)",
+        [series(f"{m}.step_latency_ms", "step latency")]
+        + [series(f"{m}.solve_ms.{n}", f"solve {n}") for n in registry.SUBSYSTEM_NAMES],
+    )
+    misses = plot(
+        "deadline misses",
+        [series(f"{m}.deadline_misses_total", "so far"), series(f"{m}.safe_hold", "safe hold")],
     )
     log = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=fox.log))
     raw = fl.RawMessagesPanel(title="applied", config=fl.RawMessagesConfig(topic_path=keys.thrust))
     right = fl.SplitContainer(
         direction="column",
         items=[
-            fl.SplitItem(proportion=1, content=position),
+            fl.SplitItem(proportion=1, content=error),
             fl.SplitItem(proportion=1, content=thrusts),
             fl.SplitItem(proportion=1, content=timing),
+            fl.SplitItem(proportion=1, content=misses),
         ],
     )
     bottom = fl.SplitContainer(

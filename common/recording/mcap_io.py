@@ -59,6 +59,8 @@ def schema_data(schema_name: str) -> bytes:
     Raises ``KeyError`` for a name that is neither a message type nor a vendored Foxglove
     schema.
     """
+    if schema_name == foxglove.METRICS:
+        return codec.encode(foxglove.metrics_schema())
     if schema_name.startswith("dmpc."):
         mtype = TYPES[schema_name[len("dmpc.") :]]
         return codec.encode(mtype.schema())

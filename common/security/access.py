@@ -24,6 +24,7 @@ PUBLISHES: dict[str, tuple[str, ...]] = {
     "estimator": ("state",),
     "planner": ("target", "path"),
     "recorder": (),
+    "viewer": (),  # the live view: it serves Foxglove, it publishes nothing on the bus
     "launch": ("run",),  # launch.py on a fleet's router: the run's settings, its events
     "supervisor": (),  # a joining host's supervisor: its own events
     "operator": ("path/request",),  # launch.py goto
@@ -35,6 +36,7 @@ SUBSCRIBES: dict[str, tuple[str, ...]] = {
     "estimator": ("measurement", "event/*"),
     "planner": ("state", "path/request", "event/*"),
     "recorder": ("**",),
+    "viewer": ("**",),
     "launch": ("state", "event/*", "heartbeat/*"),
     "supervisor": ("state", "event/*", "heartbeat/*", "run"),
     "operator": ("event/*",),
