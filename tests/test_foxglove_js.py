@@ -105,10 +105,10 @@ def test_offline_recording_reads_and_validates_in_node(tmp_path):
     }
     assert topics[FOX.tf]["messages"] == 31 and topics[FOX.scene]["messages"] == 1
     assert topics[KEYS.state]["messages"] == 31 and topics[KEYS.state]["schema"] == "dmpc.state"
-    fox_total = sum(
-        t["messages"] for name, t in topics.items() if name.startswith(f"{KEYS.root}/foxglove/")
-    )
+    fox_total = sum(t["messages"] for t in topics.values() if t["schema"].startswith("foxglove."))
     assert summary["foxglove_validated"] == fox_total
+    # the step metrics: our own schema, every message valid against it (none in dmpc_invalid)
+    assert topics[FOX.metrics]["schema"] == "dmpc.metrics" and topics[FOX.metrics]["messages"] > 0
     # the kept malformed payloads are reported, not fatal
     assert summary["not_json"] == {KEYS.state: 1}
     assert summary["dmpc_invalid"] == {KEYS.thrust: 1}
