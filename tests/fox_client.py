@@ -44,19 +44,23 @@ class FoxgloveClient:
 
     def _run(self) -> None:
         try:
-            for frame in self.ws:
-                if isinstance(frame, str):
-                    self._on_text(json.loads(frame))
-                elif frame[0] == MESSAGE_DATA:
-                    sub, log_ns = struct.unpack_from("<IQ", frame, 1)
-                    topic = self.channels[self._subs[sub]]["topic"]
-                    with self.lock:
-                        self.messages.append((topic, log_ns, bytes(frame[13:])))
-                elif frame[0] == TIME:
-                    with self.lock:
-                        self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+            with self.ws:  # (websockets >= 17: a connection is used as a context manager)
+                self._receive()
         except ConnectionClosed:
             pass
+
+    def _receive(self) -> None:
+        for frame in self.ws:
+            if isinstance(frame, str):
+                self._on_text(json.loads(frame))
+            elif frame[0] == MESSAGE_DATA:
+                sub, log_ns = struct.unpack_from("<IQ", frame, 1)
+                topic = self.channels[self._subs[sub]]["topic"]
+                with self.lock:
+                    self.messages.append((topic, log_ns, bytes(frame[13:])))
+            elif frame[0] == TIME:
+                with self.lock:
+                    self.times.append(struct.unpack_from("<Q", frame, 1)[0])
 
     def _on_text(self, msg: dict) -> None:
         if msg["op"] == "serverInfo":
