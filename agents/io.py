@@ -53,8 +53,8 @@ class AgentIO:
         keys = node.keys
         node.subscribe(keys.state, self.on_state)
         node.subscribe(keys.reference, self.on_reference)
-        if self.peers:
-            node.subscribe(keys.plan_any, self.on_plan, remote_only=True)
+        if self.peers:  # every round's plans (the final ones are the last round's)
+            node.subscribe(keys.round_any, self.on_plan, remote_only=True)
         node.subscribe(keys.event_any, self.on_event)
 
     def final_report(self) -> None:

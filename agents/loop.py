@@ -17,8 +17,8 @@ from common.model.sensors import Sensors, fed_sensors
 from common.reference.run import RunReference
 from plant.core import Coverage, PlantSimulator
 
-from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent
-from .rounds import wanted
+from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent, shift_plan
+from .rounds import converged
 
 
 @dataclass
@@ -93,7 +93,9 @@ def run_loop(
             break
         window = RefWindow(*ref.window(k))
         if all(c.exchanges for c in ctrls):
-            rounds = exchange_rounds(cores, k, x, window, settings.rounds, latest, disturbance)
+            rounds = exchange_rounds(
+                cores, k, x, window, settings.rounds, latest, disturbance, settings.round_tol
+            )
             for plans in rounds:
                 for n, p in plans.items():
                     solve_ms[n].append(p.solve_ms)
@@ -161,7 +163,9 @@ def run_dmpc(
             u5, out = cover.command(k, x, {n: None for n in SUBSYSTEMS})
             held += bool(out)
         else:
-            for plans in exchange_rounds(agents, k, x, window, settings.rounds, latest):
+            for plans in exchange_rounds(
+                agents, k, x, window, settings.rounds, latest, tol=settings.round_tol
+            ):
                 for n, p in plans.items():
                     solve_ms[n].append(p.solve_ms)
                     statuses[n][p.status] = statuses[n].get(p.status, 0) + 1
@@ -182,20 +186,29 @@ def exchange_rounds(
     rounds: int,
     latest: dict,
     disturbance=None,
+    tol: float = 0.0,
 ):
     """Yield every agent's plans of each round of step k, each agent given the peer plans
-    the processes give it (``agents.rounds.wanted``; a plan not made, e.g. in an outage,
-    replaced by that peer's newest). ``latest`` (name -> PeerPlan) is kept up to date."""
+    the processes give it (``agents.rounds``: in round 0 the peers' newest, the final ones
+    of the step before; a plan not made, e.g. in an outage, replaced by that peer's
+    newest), until the plans agree (``converged`` with ``tol``) or ``rounds`` are done.
+    ``latest`` (name -> PeerPlan) is kept up to date: after the last round, the finals."""
     made: dict[tuple, PeerPlan] = {}  # (seq, round, name) -> plan, this step's
+    before = {n: shift_plan(p.u, 1) for n, p in latest.items() if p.seq == k - 1}
     for r in range(rounds):
         plans = {}
         for n, agent in agents.items():
             peers = {}
-            for w in wanted(k, r, rounds, [m for m in agents if m != n]):
-                pp = made.get(w) or latest.get(w[2])
-                if pp is not None:
-                    peers[w[2]] = pp
+            for m in agents:
+                pp = made.get((k, r - 1, m)) if r > 0 else None
+                pp = pp or latest.get(m)
+                if m != n and pp is not None:
+                    peers[m] = pp
             plans[n] = agent.plan(k, r, x, window, peers, disturbance=disturbance)
         for n, p in plans.items():
             made[(k, r, n)] = latest[n] = PeerPlan(p.seq, p.round, p.u)
         yield plans
+        now = {n: p.u for n, p in plans.items()}
+        if converged(now, before, tol):
+            return
+        before = now

@@ -21,8 +21,9 @@ from common.model.params import RobotParams
 from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
+from .core import shift_plan
 from .io import AgentIO, step_inputs, window_of
-from .rounds import LatePeers, wanted
+from .rounds import LatePeers, converged, wanted
 
 
 def build_parser():
@@ -58,15 +59,18 @@ def run(config: ProcessConfig) -> int:
         io = AgentIO(name, inbox, settings.horizon, node)
         io.subscribe(node)
         node.publisher(node.keys.plan(name))
+        if ctrl.exchanges:
+            node.publisher(node.keys.round(name))
         node.declare_ready()
         try:
             loop = Exchange(node, inbox, stop, core, cfg) if ctrl.exchanges else None
-            for k, state, window in steps(inbox, stop, node, loop and loop.resend):
+            for k, state, ref in steps(inbox, stop, node, loop and loop.resend):
+                window = window_of(ref)
                 # the first step may initialise (the paper's scheme solves the centralised
                 # problem at t = 0): the loop says it is busy for that long
                 with heartbeat.busy(FIRST_STEP_BUSY_S) if k == 0 else nullcontext():
                     if loop is not None:
-                        loop.step(k, state, window)
+                        loop.step(k, state, window, ref.get("final_rounds") or {})
                     else:
                         ready_ns = time.time_ns()
                         x0 = state["eta"] + state["nu"]
@@ -87,9 +91,13 @@ class Exchange:
         self.node, self.inbox, self.stop, self.core = node, inbox, stop, core
         self.name = core.name
         self.key = node.keys.plan(self.name)
+        self.round_key = node.keys.round(self.name)
         self.peers = registry.peers_of(self.name)
         self.rounds = cfg.exchange_rounds
+        self.tol = cfg.round_tol
+        self.own: dict = {}  #: (seq, round) -> this agent's plan inputs, this and last step
         self.timeout = cfg.peer_wait_s
+        self.lockstep = cfg.clock != "realtime"
         slow = cfg.slow_plan()
         self.slow = slow[1:] if slow and slow[0] == self.name else None
         self.late = LatePeers()
@@ -101,26 +109,73 @@ class Exchange:
         if self.answered.get("seq") == seq:
             self.node.publish(self.key, PLAN, {**self.answered, "resent": True})
 
-    def step(self, k: int, state: dict, window) -> None:
+    def step(self, k: int, state: dict, window, final_rounds: dict) -> None:
+        """Rounds until the plans agree (``agents.rounds.converged``) or ``--rounds`` are
+        done: each round's plan on ``round/<name>`` to the peers, the final one on
+        ``plan/<name>`` to the plant."""
         x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
         d = DisturbanceEstimate.from_state(state)
+        before = {}
         for r in range(self.rounds):
-            want = wanted(k, r, self.rounds, self.peers)
-            wait_on = self.late.to_wait_for(k, r, want)
+            want = wanted(k, r, final_rounds, self.peers)
+            wait_on = self._to_wait_for(k, r, want)
             if wait_on:
                 self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
             if self.stop:
                 return
+            if r == 0:  # what round 0's plans are made from (after the wait: all of them)
+                before = self._finals_shifted(k, final_rounds)
             peer_plans, late = self._collect(k, r, want, state)
             ready_ns = time.time_ns()
             plan = self.core.plan(k, r, x0, window, peer_plans, disturbance=d)
-            final = r == self.rounds - 1
-            if final and self.slow and k % self.slow[1] == 0:
-                time.sleep(self.slow[0] / 1e3)  # testing aid: a deliberately late plan
-            msg = plan_message(plan, state, ready_ns, final, plan.stale or bool(late))
-            sent = self.node.send(self.key, msg)
-            if final:
-                self.answered = sent
+            self.own = {key: u for key, u in self.own.items() if key[0] >= k - 1}
+            self.own[(k, r)] = plan.u
+            stale = plan.stale or bool(late)
+            self.node.send(self.round_key, plan_message(plan, state, ready_ns, False, stale))
+            if r < self.rounds - 1:
+                if self.tol <= 0:
+                    continue
+                # the peers' plans of this round: every agent tests the same plans
+                mine = [(k, r, p) for p in self.peers]
+                wait_on = self._to_wait_for(k, r + 1, mine)
+                if wait_on:
+                    self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
+                if self.stop:
+                    return
+                now = {p: pp.u for p in self.peers if (pp := self.inbox.get(("plan", k, r, p)))}
+                now[self.name] = plan.u
+                if not converged(now, before, self.tol):
+                    before = now
+                    continue
+            self.final(k, r, plan, state, ready_ns, stale)
+            return
+
+    def final(self, k: int, r: int, plan, state: dict, ready_ns: int, stale: bool) -> None:
+        """Round r is step k's last: its plan, final, to the plant."""
+        if self.slow and k % self.slow[1] == 0:
+            time.sleep(self.slow[0] / 1e3)  # testing aid: a deliberately late plan
+        self.answered = self.node.send(self.key, plan_message(plan, state, ready_ns, True, stale))
+
+    def _finals_shifted(self, k: int, final_rounds: dict) -> dict:
+        """Every agent's final plan of step k - 1 that the plant applied (``final_rounds``)
+        shifted to step k (name -> inputs), as far as this agent has them."""
+        if k == 0:
+            return {}
+        out = {}
+        mine = self.own.get((k - 1, final_rounds.get(self.name)))
+        if mine is not None:
+            out[self.name] = shift_plan(mine, 1)
+        for p in self.peers:
+            pp = self.inbox.get(("plan", k - 1, final_rounds.get(p), p))
+            if pp is not None:
+                out[p] = shift_plan(pp.u, 1)
+        return out
+
+    def _to_wait_for(self, k: int, r: int, want: list) -> list:
+        """The plans to wait for: in lockstep every one (so that every agent plans on, and
+        tests, the same plans: the run is deterministic and they stop at the same round);
+        on the wall clock not those of a peer late before until its readmission is due."""
+        return want if self.lockstep else self.late.to_wait_for(k, r, want)
 
     def _all_in(self, wait_on) -> bool:
         return all(self.inbox.get(("plan",) + w) is not None for w in wait_on)
@@ -136,6 +191,9 @@ class Exchange:
             pp = pp or self.inbox.latest(w[2])
             if pp is not None:
                 peer_plans[w[2]] = pp
+        for p in self.peers:  # one with no plan applied last step: its newest, if any
+            if p not in peer_plans and (pp := self.inbox.latest(p)) is not None:
+                peer_plans[p] = pp
         late = sorted({w[2] for w in want} - came)
         self.late.update(k, late, came)
         if late:
@@ -182,7 +240,7 @@ def steps(inbox: Inbox, stop, node, on_resend=None):
         if state["final"]:
             return
         heartbeat.step(state["t"])
-        yield k, state, window_of(ref)
+        yield k, state, ref
         inbox.discard_before(k - 1)
         k += 1
 

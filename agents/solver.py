@@ -161,9 +161,13 @@ class GaussNewtonSQP:
             while True:  # Armijo backtracking on the true cost
                 rn = np.asarray(self._r(z + a * d, p)).ravel()
                 cn = 0.5 * float(rn @ rn)
-                if cn <= cost + 1e-4 * a * slope or a < 1e-4:
+                decrease = cn <= cost + 1e-4 * a * slope
+                if decrease or a < 1e-4:
                     break
                 a *= 0.5
+            if not decrease:  # no step decreases the cost: not a solution to apply
+                status = "line_search"
+                break
             z = np.clip(z + a * d, lb, ub)
             cost_old, cost = cost, cn
             if cost_old - cost <= self.tol * (1.0 + cost_old):

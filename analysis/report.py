@@ -123,7 +123,7 @@ def load_run(path: str) -> Run:
     thrusts = sorted((m.data for m in msgs if kind_of(m.topic) == "thrust"), key=lambda s: s["seq"])
     if not states:
         raise ValueError(f"{path}: no state messages: not a recording of a run")
-    plans = [m.data for m in msgs if kind_of(m.topic) == "plan"]
+    plans = [m.data for m in msgs if kind_of(m.topic) in ("plan", "round")]
     controller = _run_controller(plans)
     data = _plant_started_data(msgs)
     disturbance = str(data.get("disturbance", meta.get("disturbance", "none")))

@@ -117,7 +117,10 @@ def hop_latencies(states, plans, thrusts) -> dict:
       whose final plan arrived last); they add up exactly to that step's latency.
     """
     st = {s["seq"]: s for s in states}
-    by = {(p["seq"], p["round"], p["controller"]): p for p in plans if "ready_ns" in p}
+    by: dict = {}  # each round's plan (its round/ copy, published before its final one)
+    for p in plans:
+        if "ready_ns" in p:
+            by.setdefault((p["seq"], p["round"], p["controller"]), p)
     out = {
         k: []
         for k in (
@@ -137,7 +140,10 @@ def hop_latencies(states, plans, thrusts) -> dict:
         prev = by.get((seq, r - 1, c))
         if prev is not None:
             out["round_wait"].append((p["ready_ns"] - prev["stamp_ns"]) / 1e6)
-    final_of = {(seq, c): p for (seq, _, c), p in by.items() if p.get("final")}
+    final_of: dict = {}
+    for p in plans:
+        if p.get("final") and "ready_ns" in p:
+            final_of.setdefault((p["seq"], p["controller"]), p)
     for th in thrusts:
         recv = th.get("plan_recv_ns") or {}
         finals = {}
@@ -163,12 +169,12 @@ def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
     states, truths, thrusts, events, plans, paths = [], [], [], [], [], []
     targets = {}
     solve = defaultdict(list)
-    seen = set()
+    seen, solved = set(), set()
     for topic, _log_ns, _pub_ns, msg in records:
         if not isinstance(msg, dict):
             continue
         kind = kind_of(topic) or topic
-        if kind in ("state", "truth", "thrust", "plan"):
+        if kind in ("state", "truth", "thrust", "plan", "round"):
             slot = (topic, msg.get("seq"), msg.get("round"))
             if slot in seen:
                 continue
@@ -181,9 +187,12 @@ def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
             thrusts.append(msg)
         elif kind == "event":
             events.append(msg)
-        elif kind == "plan":
+        elif kind in ("plan", "round"):  # a final plan is its round's plan again
             plans.append(msg)
-            solve[msg.get("controller", parse_key(topic)[1])].append(msg.get("solve_ms"))
+            name = msg.get("controller", parse_key(topic)[1])
+            if (name, msg.get("seq"), msg.get("round")) not in solved:
+                solved.add((name, msg.get("seq"), msg.get("round")))
+                solve[name].append(msg.get("solve_ms"))
         elif kind == "path" and parse_key(topic)[1] is None:  # not a path/request
             paths.append(msg)
         elif kind == "reference" and msg.get("x_ref"):
@@ -197,6 +206,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
     """records: iterable of (topic, log_time_ns, publish_time_ns, message dict). Of several
     copies of a step's state, thrust or plan (a lockstep re-send, a duplicate or a replay
     on the bus) the first recorded counts, as the receivers take the first."""
+    records = list(records)
     states, truths, thrusts, events, plans, solve, targets = _by_kind(records)
     states.sort(key=lambda s: s["seq"])
     truths.sort(key=lambda s: s["seq"])
@@ -216,6 +226,8 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "step_latency_ms": percentiles(latency),
         "latency_ms": {name: percentiles(v) for name, v in hops.items()},
         "deadline_misses": misses,
+        **rounds_used(plans),
+        **deliveries(records, len(thrusts)),
         "saturated_steps": sum(1 for th in thrusts if th.get("saturated")),
         "completed": bool(finished),
         "rejected_messages": rejected,
@@ -248,6 +260,56 @@ def planner_report(events) -> dict:
     }
 
 
+def deliveries(records, steps: int) -> dict:
+    """``deliveries_per_step``: what the bus delivered per step, by kind of key: each
+    message recorded (the recorder receives them all) once for every process subscribed
+    to its key (the subscriptions its ``ready`` event lists), its own publisher left out.
+    launch.py's own session (the router: it reads the states and the events) has no ready
+    event and is not counted. None without ready events (a recording made before them)."""
+    import zenoh
+
+    subs: dict = {}
+    for topic, _log, _pub, msg in records:
+        if kind_of(topic) == "event" and isinstance(msg, dict) and msg.get("kind") == "ready":
+            exprs = (msg.get("data") or {}).get("subscriptions") or []
+            subs[msg["source"]] = [zenoh.KeyExpr(e) for e in exprs if isinstance(e, str)]
+    if not subs or steps <= 0:
+        return {"deliveries_per_step": None}
+    readers: dict = {}  # topic -> the roles that receive it
+    by_kind: dict[str, int] = defaultdict(int)
+    for topic, _log, _pub, _msg in records:
+        if kind_of(topic) in ("foxglove", "recorder"):  # the recorder's own, not the bus's
+            continue
+        if topic not in readers:
+            key, sender = zenoh.KeyExpr(topic), parse_key(topic)[1]
+            readers[topic] = sum(
+                1
+                for role, exprs in subs.items()
+                if role != sender and any(e.intersects(key) for e in exprs)
+            )
+        by_kind[kind_of(topic) or topic] += readers[topic]
+    per_kind = {k: v / steps for k, v in sorted(by_kind.items()) if v}
+    return {"deliveries_per_step": {"total": sum(per_kind.values()), "by_kind": per_kind}}
+
+
+def rounds_used(plans) -> dict:
+    """``rounds_used``: how many exchange rounds the steps took ({rounds: steps}, from the
+    final plans' round), and ``rounds_disagree``: steps whose controllers stopped at
+    different rounds (none in lockstep: they all apply the same test)."""
+    final_round: dict = defaultdict(set)
+    for p in plans:
+        if p.get("final") and isinstance(p.get("round"), int):
+            final_round[p.get("seq")].add(p["round"])
+    used: dict[str, int] = defaultdict(int)
+    for rounds in final_round.values():
+        used[str(max(rounds) + 1)] += 1
+    disagree = sum(1 for rounds in final_round.values() if len(rounds) > 1)
+    return {
+        "rounds_used": dict(sorted(used.items(), key=lambda kv: int(kv[0]))),
+        "rounds_disagree": disagree,
+    }
+
+
 def fault_fields(events, thrusts, plans) -> dict:
     """What went wrong and how it was covered: ``restarts`` (launch.py's restart events:
     role, attempt, reason, step), ``safe_hold_steps`` (steps on which the plant's safe hold
@@ -263,9 +325,12 @@ def fault_fields(events, thrusts, plans) -> dict:
         for c in th.get("fallback") or {}:
             hold[c] += 1
     failed: dict[str, int] = defaultdict(int)
+    counted = set()  # each solve once (a final plan is its round's plan again)
     for p in plans:
-        if str(p.get("status", "")).startswith("fallback"):
-            failed[p.get("controller", "?")] += 1
+        solve = (p.get("controller", "?"), p.get("seq"), p.get("round"))
+        if str(p.get("status", "")).startswith("fallback") and solve not in counted:
+            counted.add(solve)
+            failed[solve[0]] += 1
     return {"restarts": restarts, "safe_hold_steps": dict(hold), "solver_fallbacks": dict(failed)}
 
 
@@ -375,6 +440,24 @@ def _tracking_lines(summary: dict) -> list[str]:
     return lines
 
 
+def _deliveries_line(summary: dict) -> list:
+    d = summary.get("deliveries_per_step")
+    if not d:
+        return []
+    top = sorted(d["by_kind"].items(), key=lambda kv: -kv[1])[:4]
+    parts = ", ".join(f"{k} {v:.1f}" for k, v in top)
+    return [f"bus deliveries    {d['total']:.1f} a step ({parts})"]
+
+
+def _rounds_line(summary: dict) -> list:
+    used = summary.get("rounds_used") or {}
+    if len(used) <= 1 and not summary.get("rounds_disagree"):  # one count: nothing to say
+        return [f"rounds a step     {next(iter(used))}"] if used and next(iter(used)) != "1" else []
+    parts = ", ".join(f"{n}: {steps} steps" for n, steps in used.items())
+    disagree = summary.get("rounds_disagree") or 0
+    return [f"rounds a step     {parts}" + (f" ({disagree} steps disagreed)" if disagree else "")]
+
+
 def format_table(summary: dict) -> str:
     """A human-readable table of the summary."""
     f = _fmt
@@ -389,6 +472,8 @@ def format_table(summary: dict) -> str:
         f"p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  "
         f"max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
+        *_rounds_line(summary),
+        *_deliveries_line(summary),
         *_fault_lines(summary),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),
     ]

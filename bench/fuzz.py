@@ -4,22 +4,23 @@ joins it like any other process.
     python -m bench.fuzz --connect tcp/127.0.0.1:7447 --robot rov0 --duration 20 --seed 1
 
 It connects to the run's Zenoh endpoint (launch.py's ``--listen``) as a client, listens to
-``state``, ``reference`` and ``plan/*`` (to replay real messages later), and publishes at
-``--rate`` messages a second, each on a key and in a category drawn from
+``state``, ``reference``, ``plan/*`` and ``round/*`` (to replay real messages later), and
+publishes at ``--rate`` messages a second, each on a key and in a category drawn from
 ``random.Random(seed)``:
 
-* on ``state``, ``reference``, ``plan/<controller>`` (every controller name, in the run or
-  not), ``thrust``, ``event`` and ``path``: broken JSON, wrong types (``true`` in a number
-  array, a number as a string, null...), wrong lengths, NaN and +-Infinity, values beyond
-  their limits, a ``t`` that is not ``seq * 0.1 s``;
+* on ``state``, ``reference``, ``plan/<controller>`` and ``round/<controller>`` (every
+  controller name, in the run or not), ``thrust``, ``event`` and ``path``: broken JSON,
+  wrong types (``true`` in a number array, a number as a string, null...), wrong lengths,
+  NaN and +-Infinity, values beyond their limits, a ``t`` that is not ``seq * 0.1 s``;
 * on ``plan/*``: plans from unknown controllers (on ``plan/<unknown>``, or naming one);
-* on ``state``, ``reference`` and ``plan/*``: replays of real messages captured at least
-  ten steps earlier (old seq) and duplicates of the newest one, byte for byte;
+* on ``state``, ``reference``, ``plan/*`` and ``round/*``: replays of real messages
+  captured at least ten steps earlier (old seq) and duplicates of the newest one, byte for
+  byte;
 * large messages, about ``--large-bytes`` (1 MiB) each at ``--large-rate`` (3) a second on
   any key: a flood;
 * heavy messages (``--heavy-rate``, none by default): ``--heavy-bytes`` (200 KB) of valid
-  JSON under the size cap, on ``state``, ``reference`` and the subsystems' plan keys, that
-  a receiver must parse whole before it can tell it is not a message (a vector of
+  JSON under the size cap, on ``state``, ``reference``, the subsystems' round keys and a
+  plan key, that a receiver must parse whole before it can tell it is not a message (a vector of
   thousands of numbers): the flood that costs the receivers most, which their per-publisher
   byte budget (``common.bus.admission``) limits.
 
@@ -355,8 +356,12 @@ class Fuzzer:
         self.large_bytes = large_bytes
         self.heavy_bytes = heavy_bytes
         self._heavy: dict[str, bytes] = {}  # key -> its heavy payload
+        # final plans (the plant reads them) and every round's (the peers read them)
         self.plan_keys = [self.keys.plan(c) for c in CONTROLLERS] + [
             self.keys.plan(n) for n in UNKNOWN_NAMES[:3]
+        ]
+        self.plan_keys += [self.keys.round(c) for c in CONTROLLERS] + [
+            self.keys.round(UNKNOWN_NAMES[0])
         ]
         k = self.keys
         self.kind_of = {
@@ -368,7 +373,11 @@ class Fuzzer:
             **{p: "plan" for p in self.plan_keys},
         }
         #: where heavy messages go: keys every control process decodes
-        self.heavy_keys = [k.state, k.reference] + [k.plan(c) for c in CONTROLLERS[:5]]
+        self.heavy_keys = (
+            [k.state, k.reference]
+            + [k.round(c) for c in CONTROLLERS[:5]]
+            + [k.plan(CONTROLLERS[0])]
+        )
         self.captured: dict[str, deque] = defaultdict(
             lambda: deque(maxlen=400)
         )  # key -> (seq, payload)
@@ -704,7 +713,7 @@ def run(cfg) -> dict:
     with open_session(conf) as session:
         subs, pubs = [], {}
         try:
-            for key in (fz.keys.state, fz.keys.reference, fz.keys.plan_any):
+            for key in (fz.keys.state, fz.keys.reference, fz.keys.plan_any, fz.keys.round_any):
                 subs.append(
                     session.declare_subscriber(
                         key, fz.on_sample, allowed_origin=zenoh.Locality.REMOTE

@@ -85,6 +85,8 @@ class BenchConfig:
     jit: bool = True  #: compiled fast solver (False: interpreted CasADi, for tests)
     launch_timeout_s: float = 900.0  #: a launch.py run that takes longer is stopped
     messages: int = 2000  #: messages of the Zenoh per-message CPU measurement (part 7)
+    #: part 7's rounds that stop when the plans agree, beside every round (--round-tol)
+    round_tol: float = 0.01
 
 
 FULL = BenchConfig()
@@ -515,6 +517,8 @@ def launch_figures(run: dict) -> dict:
         "state_hop_ms": lat.get("state_hop"),
         "rms_position_error_m": s.get("rms_position_error_m"),
         "max_position_error_m": s.get("max_position_error_m"),
+        "deliveries_per_step": s.get("deliveries_per_step"),
+        "rounds_used": s.get("rounds_used"),
         "cpu": run.get("cpu"),
         "cmd": run["cmd"],
     }
@@ -535,18 +539,19 @@ def in_process_vs_zenoh(trace: Trace, launch: dict) -> dict:
 
 
 def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
-    """Part 6: one lockstep launch.py run per K; K = 3 (the default) reuses part 2's run
-    when it has the same duration."""
+    """Part 6: one lockstep launch.py run per K, every round every step (``--round-tol
+    0``); the default K reuses part 2's run when that is the default's behaviour too (a
+    default tolerance of 0) and has the same duration."""
     res = {}
+    defaults = MPCSettings()
     for K in cfg.rounds:
-        if K == MPCSettings().rounds and cfg.rounds_s == cfg.launch_s:
+        if K == defaults.rounds and defaults.round_tol == 0 and cfg.rounds_s == cfg.launch_s:
             res[K] = dict(default_run, reused="part 2's run")
             continue
-        progress(f"  rounds K = {K}: launch.py --rounds {K} --duration {cfg.rounds_s:g}")
+        flags = ["--rounds", str(K), "--round-tol", "0"]
+        progress(f"  rounds K = {K}: launch.py {' '.join(flags)} --duration {cfg.rounds_s:g}")
         res[K] = launch_figures(
-            run_launch(
-                out / f"rounds-{K}", cfg.rounds_s, ["--rounds", str(K)], cfg.launch_timeout_s
-            )
+            run_launch(out / f"rounds-{K}", cfg.rounds_s, flags, cfg.launch_timeout_s)
         )
     return res
 
@@ -691,7 +696,7 @@ def rows_cmpc(r: dict) -> list:
         row(
             3,
             "DMPC vs CMPC",
-            f"DMPC step: sum of 5 x {K} solve times",
+            f"DMPC step: sum of the 5 agents' solves, <= {K} rounds",
             ms(ss["p50"]),
             ms(ss["p99"]),
             "",
@@ -813,7 +818,7 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
             row(
                 6,
                 f"rounds (launch.py, lockstep, {rounds_s:g} s)",
-                f"K = {K}",
+                f"K = {K}, every round",
                 ms(lat.get("p50")),
                 ms(lat.get("p99")),
                 ratio,
@@ -855,15 +860,71 @@ def _rows_cpu_by_rounds(results: dict, cores: int) -> list:
                 row(
                     7,
                     "CPU per step, all processes",
-                    f"K = {K}",
+                    f"K = {K}, every round",
                     ms(ck["total_ms_per_step"]),
                     "",
                     f"/ {cores} cores = {ms(floor)} floor",
                     f"step latency p50 {ms(lat.get('p50'))}; "
+                    f"{_deliveries(x)} deliveries a step; "
                     f"wall {ms(ck['wall_ms_per_step'])} per step; "
                     f"{ck['steps']} steps in {ck['window_s']:.1f} s sampled",
                 )
             )
+    return out
+
+
+def _deliveries(x: dict) -> str:
+    d = x.get("deliveries_per_step") or {}
+    return f"{d['total']:.0f}" if d.get("total") is not None else ""
+
+
+def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
+    """Part 7: a launch.py run whose rounds stop when the plans agree (``--round-tol``),
+    the same length as part 6's runs."""
+    flags = ["--round-tol", f"{cfg.round_tol:g}"]
+    progress(f"  launch.py {' '.join(flags)} --duration {cfg.rounds_s:g}")
+    run = run_launch(out / "early-stop", cfg.rounds_s, flags, cfg.launch_timeout_s)
+    return dict(launch_figures(run), round_tol=cfg.round_tol)
+
+
+def _rows_early_stop(results: dict) -> list:
+    """Part 7: deliveries and CPU per step, every round (K = default, --round-tol 0) beside
+    rounds that stop when the plans agree, in the same benchmark run."""
+    K = MPCSettings().rounds
+    every, early = results["rounds"].get(K), results.get("early_stop")
+    if every is None or early is None:
+        return []
+    out = []
+    stop = f"K <= {K}, --round-tol {early['round_tol']:g}"
+    for label, x in ((f"K = {K}, --round-tol 0", every), (stop, early)):
+        c = x.get("cpu") or {}
+        used = x.get("rounds_used") or {}
+        out.append(
+            row(
+                7,
+                "deliveries and CPU per step",
+                label,
+                _deliveries(x),
+                ms(c.get("total_ms_per_step")),
+                "",
+                f"deliveries (p50 column), CPU of all processes (p99 column); rounds used "
+                f"{', '.join(f'{n}: {v}' for n, v in used.items()) or '-'}",
+            )
+        )
+    d0, d1 = (every.get("deliveries_per_step") or {}), (early.get("deliveries_per_step") or {})
+    c0, c1 = (every.get("cpu") or {}), (early.get("cpu") or {})
+    if d0.get("total") and d1.get("total") and c0.get("total_ms_per_step"):
+        out.append(
+            row(
+                7,
+                "deliveries and CPU per step",
+                "early stop / every round",
+                f"x{num(d1['total'] / d0['total'])}",
+                f"x{num(c1['total_ms_per_step'] / c0['total_ms_per_step'])}",
+                "",
+                "the ratio of each (below 0.6: 40 % fewer)",
+            )
+        )
     return out
 
 
@@ -892,6 +953,7 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
     return (
         _rows_cpu_by_process(results, cfg)
         + _rows_cpu_by_rounds(results, cores)
+        + _rows_early_stop(results)
         + _rows_message_cost(results)
     )
 
@@ -909,7 +971,8 @@ def header_lines(machine: dict, cfg: BenchConfig, quick: bool, reference: dict) 
         f"eclipse-zenoh {machine['eclipse-zenoh']}); "
         f"1-min load average before the run {machine['load_1min_start']}",
         f"**Run:** {'quick' if quick else 'full'}; helix, feasible target; "
-        f"DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds, alpha = {s.mixing}, "
+        f"DMPC {s.formulation}, N = {s.horizon}, K = {s.rounds} rounds at most (--round-tol "
+        f"{s.round_tol:g}), alpha = {s.mixing}, "
         f"fast solver = Gauss-Newton SQP + DAQP (<= {s.max_iter} iterations, {fast}); "
         "in-process step times leave out step 0 (it also holds the centralised initialisation)",
     ]
@@ -1096,6 +1159,7 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(
         f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
+    results["early_stop"] = early_stop_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
 
     table = markdown_table(machine, cfg, quick, results)

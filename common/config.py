@@ -24,7 +24,14 @@ from common.model.disturbance import check_disturbance
 from common.model.params import DT
 from common.model.plant_params import load_plant_params
 from common.model.sensors import check_sensors
-from common.process.cli import address, float_in, fraction, int_in, positive_float
+from common.process.cli import (
+    address,
+    float_in,
+    fraction,
+    int_in,
+    non_negative_float,
+    positive_float,
+)
 
 RUN, LAUNCH = "run", "launch"
 
@@ -62,6 +69,13 @@ class RunConfig:
         "alpha: new plan = alpha solution + (1 - alpha) previous (unset: min(0.5, 3/N) "
         "coop, 1 paper)",
         parse=fraction,
+    )
+    round_tol: float = setting(
+        _MPC.round_tol,
+        "the exchange stops after the first round in which no plan changed by this much "
+        "(any input sample; --rounds is then the most); 0: --rounds every step",
+        "N, N m",
+        parse=non_negative_float,
     )
     neighbours: int = setting(
         _MPC.neighbours,
@@ -258,6 +272,7 @@ class RunConfig:
             rounds=self.exchange_rounds,
             mixing=self.mixing_alpha,
             neighbours=self.neighbours,
+            round_tol=self.round_tol,
             weights=WEIGHT_SETS[self.weights],
             target=self.target,
             solver=self.solver,

@@ -175,6 +175,7 @@ class Stepper:
         # (the safe hold is the plant's own controller: it has the controllers' model)
         self.cover = Coverage(params, registry.inputs_of(book.controllers))
         self.target_now = None  #: (x_ref, u_ref) of the step being applied
+        self.final_rounds: dict = {}  #: controller -> round of its plan applied last step
         self.misses = 0
         # with an estimator the plant gives it the sensors' readings; else the true state
         if cfg.estimating:
@@ -290,7 +291,14 @@ class Stepper:
         xr, ur, eta_ref, nu_ref, target = self.targets.window(k)
         self.target_now = (xr[0], ur[0])  # what a safe hold follows at step k
         if not final:
-            msg = ReferenceMessage(seq=k, t=t, target=target, x_ref=xr.tolist(), u_ref=ur.tolist())
+            msg = ReferenceMessage(
+                seq=k,
+                t=t,
+                target=target,
+                x_ref=xr.tolist(),
+                u_ref=ur.tolist(),
+                final_rounds=dict(self.final_rounds),
+            )
             window = self.node.send(self.keys.reference, msg)
             self.targets.forget_before(k)
         now = dict(seq=k, t=t, eta=x[:6].tolist(), nu=x[6:].tolist())
@@ -328,6 +336,8 @@ class Stepper:
         u5, out = self.cover.command(k, x, samples, self.target_now)
         self.account(k, missing, out)
         received = [p["_recv_ns"] for p in got.values() if p is not None]
+        # what the agents' next round 0 plans on: the rounds of the plans applied
+        self.final_rounds = {c: p["round"] for c, p in got.items() if p is not None}
         plans_in = max(received) if not missing else time.time_ns()  # last in, or the deadline
         try:
             res = self.sim.step(u5, t)

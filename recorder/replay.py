@@ -112,6 +112,8 @@ def replay(args) -> int:
         else:
             wait_for_client(view, args.wait)
             play(messages, args.rate, lambda topic, payload: None, view)
+        if view is not None:
+            view.drain()  # every message served before the end is said
         say(f"done: {len(messages)} messages")
         if view is not None:
             say(f"the live view serves on {view.url} until Ctrl-C")

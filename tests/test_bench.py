@@ -74,8 +74,17 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     for h in res["horizon"].values():
         assert h["steps"] > 0 and positive(h["controllers_ms"])
     assert len(res["rounds"]) >= 2
-    for r in res["rounds"].values():
+    for K, r in res["rounds"].items():
         assert r["steps"] and positive(r["step_latency_ms"])
+        assert r["rounds_used"] == {K: r["steps"]}  # --round-tol 0: every round, every step
+        assert r["deliveries_per_step"]["total"] > 0
+    # rounds that stop when the plans agree: fewer rounds, fewer deliveries than every round
+    every, early = res["rounds"]["3"], res["early_stop"]
+    assert sum(early["rounds_used"].values()) == early["steps"] and early["rounds_used"] != {
+        "3": early["steps"]
+    }
+    assert early["deliveries_per_step"]["total"] < every["deliveries_per_step"]["total"]
+    assert "| 7 | deliveries and CPU per step | early stop / every round |" in report["table"]
     # 7: where the CPU goes: every process of the run sampled, Zenoh's cost per message
     cpu = res["launch"]["cpu"]
     assert {"plant", "recorder", "launch", *SUBSYSTEMS} <= set(cpu["ms_per_step"])

@@ -118,6 +118,27 @@ def test_gauss_newton_sqp_matches_ipopt_on_the_bounded_problem(helix20, weights)
     assert abs(a.cost - c.cost) <= 1e-6 * max(1.0, c.cost)
 
 
+def test_a_failed_line_search_is_no_solution_and_the_agent_falls_back(helix20):
+    """When no step along the QP's direction decreases the true cost (here: a residual
+    worse at every trial point than at the start), the SQP says
+    line_search, not ok, keeps its start point, and the controller applies its previous
+    plan shifted, status fallback(line_search). (Before, it took the last trial step and
+    said ok.)"""
+    c = CentralisedMPC(P, MPCSettings())
+    x0 = np.asarray(INITIAL_STATE, float)
+    first = c.plan(0, x0, RefWindow(*helix20.window(0)))
+    true_r = c.solver._r  # the cost at the start comes from the residual with its Jacobian
+    c.solver._r = lambda z, p: np.asarray(true_r(z, p)).ravel() + 1e3  # every trial worse
+    xr, ur = helix20.window(1)
+    guess = shift_plan(first.u, 1)
+    U, res = c.solve(x0, RefWindow(xr, ur), guess)
+    assert res.status == "line_search" and not res.usable and res.iterations == 1
+    assert_allclose(U, np.clip(guess, -c.b.umax, c.b.umax))  # it did not move
+    plan = c.plan(1, x0, RefWindow(xr, ur))
+    assert plan.status == "fallback(line_search)"
+    assert_allclose(plan.u, shift_plan(first.u, 1))
+
+
 def position_error(result, path, settle=10.0):
     e = np.linalg.norm(result.x[:, :3] - path.position(result.t), axis=1)
     m = result.t >= settle

@@ -1001,7 +1001,7 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     # fuzzer checks each before it sends it) is counted once by every process that receives
     # it, under a content reason, and legitimate messages never are. So: the recorder (all
     # keys) counts exactly the fuzzer's garbage per key; the plant (plan/*) and each agent
-    # (state, reference, plan/*, event) count exactly the garbage on their keys under content
+    # (state, reference, round/*, event) count exactly the garbage on their keys under content
     # reasons; an agent counts every message on state and reference exactly, copies
     # included (a replay or duplicate of a state or reference is always stale or a
     # duplicate, and realtime states are never re-sent), and counts the copies of its own
@@ -1025,7 +1025,8 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     context = {M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE}
     content = lambda p: sum(n for r, n in p["by_reason"].items() if r not in context)  # noqa: E731
     plan_keys = [k for k in invalid if k.startswith(KEYS.root + "/plan/")]
-    # the plant reads plans, the planner's windows and its events (target_pending)
+    round_keys = [k for k in invalid if k.startswith(KEYS.root + "/round/")]
+    # the plant reads final plans, the planner's windows and its events (target_pending)
     plant_keys = plan_keys + [k for k in (KEYS.event("fuzz"), KEYS.target) if k in invalid]
     assert content(procs["plant"]) == sum(invalid[k] for k in plant_keys)
     assert procs["plant"]["total"] - content(procs["plant"]) >= sum(
@@ -1033,17 +1034,18 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     )
     for name in ("surge", "heave", "roll", "pitch", "yaw"):
         p = procs[name]
-        # ... and the copies of its own plans: from someone else under its name (not a peer)
+        # (an agent reads the exchange rounds' plans, not the final ones) ... and the
+        # copies of its own plans: from someone else under its name (not a peer)
         assert content(p) == sum(
             invalid[k]
-            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
+            for k in round_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
             if k in invalid
-        ) + copies.get(KEYS.plan(name), 0), name
+        ) + copies.get(KEYS.round(name), 0), name
         for k in (KEYS.state, KEYS.reference):
             assert p["by_key"].get(k, 0) == invalid.get(k, 0) + copies.get(k, 0), (name, k)
         assert p["total"] >= sum(
             invalid.get(k, 0) + copies.get(k, 0)
-            for k in plan_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
+            for k in round_keys + [KEYS.state, KEYS.reference, KEYS.event("fuzz")]
         )
 
 
@@ -1089,7 +1091,8 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     plan_sent = sum(n for k, n in sent.items() if "/plan/" in k)
     # what each process receives of the flood, counted exactly once (and nothing else is)
     expect = {"recorder": fz["total"], "plant": plan_sent, "launch": sent.get(KEYS.state, 0)}
-    expect.update({c: fz["total"] for c in ("surge", "heave", "roll", "pitch", "yaw")})
+    # (an agent reads state, reference and the rounds' plans: all but the final plans)
+    expect.update({c: fz["total"] - plan_sent for c in ("surge", "heave", "roll", "pitch", "yaw")})
     context = (M.STALE_SEQ, M.FUTURE_SEQ, M.DUPLICATE)
     for proc, n in expect.items():
         p = rej[proc]

@@ -52,6 +52,11 @@ def rms_against_path(states, path, settle=10.0):
     return float(np.sqrt(np.mean(e**2))), float(e.max())
 
 
+def plans_of(plans: list, final: dict) -> dict:
+    """The round plan a final plan repeats."""
+    return next(p for p in plans if (p["seq"], p["round"]) == (final["seq"], final["round"]))
+
+
 def check_recording(mcap, steps, robot="rov0", horizon=6):
     rec = read_recording(str(mcap))
     assert rec.finished, "the MCAP was not finished"
@@ -65,6 +70,8 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
         assert schemas[root + t] == want
     for t in FOXGLOVE_TOPICS:
         assert schemas[root + t].startswith("foxglove.")
+    for n in SUBSYSTEM_NAMES:  # every exchange round's plans, on a key of their own
+        assert schemas[root + f"round/{n}"] == "dmpc.plan"
     states = [e.data for e in first_copies(by_topic[root + "state"])]
     assert [s["seq"] for s in states] == list(range(steps + 1)), "state seq has gaps"
     assert states[-1]["final"] and not any(s["final"] for s in states[:-1])
@@ -76,11 +83,16 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     assert max(times) - min(times) == round(steps * DT * 1e9)
     umax = np.asarray(P.tau_max)
     for name in SUBSYSTEM_NAMES:
-        plans = [e.data for e in first_copies(by_topic[root + f"plan/{name}"])]
-        final = [p for p in plans if p["final"]]
-        rounds = max(p["round"] for p in plans) + 1
-        assert len(plans) == steps * rounds, "plans missing from the recording"
+        final = [e.data for e in first_copies(by_topic[root + f"plan/{name}"])]
+        plans = [e.data for e in first_copies(by_topic[root + f"round/{name}"])]
+        assert all(p["final"] for p in final) and not any(p["final"] for p in plans)
         assert [p["seq"] for p in final] == list(range(steps))
+        # every round of every step, up to its final one (whose plan it is again)
+        last = {p["seq"]: p["round"] for p in final}
+        assert sorted((p["seq"], p["round"]) for p in plans) == [
+            (k, r) for k in range(steps) for r in range(last[k] + 1)
+        ], "plans missing from the recording"
+        assert all(p["u"] == plans_of(plans, p)["u"] for p in final)
         i = SUBSYSTEM_NAMES.index(name)
         for p in plans:
             u = np.asarray(p["u"], float)
@@ -224,7 +236,9 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
     port = free_port()
     err_file = open(tmp_path / "launch.err", "w+")
     p = subprocess.Popen(
-        launch_cmd(out, port, "--duration", "120", "--plan-timeout", "2"),
+        # (the plant reads final plans only: it tells who is missing once the others have
+        # given up waiting for it, --peer-timeout a round, and sent theirs)
+        launch_cmd(out, port, "--duration", "120", "--plan-timeout", "8", "--peer-timeout", "1"),
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=err_file,

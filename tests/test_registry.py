@@ -46,7 +46,10 @@ def test_no_code_outside_the_registry_names_a_subsystem():
     found = []
     for path in sorted(ROOT.rglob("*.py")):
         rel = path.relative_to(ROOT)
-        if rel.parts[0] in ("tests", ".venv", "runs") or "node_modules" in rel.parts:
+        if (
+            rel.parts[0] in ("tests", ".venv", "runs", "build", "dist")
+            or "node_modules" in rel.parts
+        ):
             continue
         if path in allowed:
             continue

@@ -83,6 +83,7 @@ def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it
         client = FoxgloveClient(try_connect(f"ws://127.0.0.1:{view}", 60))
         text = lambda: (tmp_path / "replay.log").read_text()  # noqa: E731
         assert wait_for(lambda: "serves on ws://127.0.0.1" in text(), 120), text()
+        assert wait_for(lambda: len(client.on(keys.state)) >= len(states), 10)
         got = [json.loads(payload) for _, payload in client.on(keys.state)]
         assert got == states
         assert [t for t, _ in client.on(keys.state)] == [round(s["t"] * 1e9) for s in states]

@@ -7,7 +7,8 @@ client, or a slow viewer, never holds the bus: when the queue is full the oldest
 message is dropped (counted in ``dropped``). It serves what the recorder records, in the
 same form:
 
-- every valid message of ``dmpc/<robot>/**`` on a channel named by its key, schema
+- every valid message of ``dmpc/<robot>/**`` but the exchange rounds' plans
+  (``round/*``: it shows the final ones) on a channel named by its key, schema
   ``dmpc.<type>`` (an invalid or oversized payload is not served: counted in
   ``rejected``; a publisher beyond its budget likewise, ``common.bus.admission``);
 - the Foxglove topics (``common.recording.foxglove.FoxgloveDeriver``: the robot, its
@@ -44,6 +45,7 @@ from common.control import registry
 from common.process import heartbeat
 from common.recording.foxglove import FRAME_TRANSFORM, FoxgloveDeriver, sim_ns, stamp_of
 from common.recording.mcap_io import dmpc_schema_name, schema_data
+from common.security.access import VIEWED  # the keys it serves, under dmpc/<robot>/
 
 ROLE = "viewer"
 #: the plant's messages, whose ``t`` is the run's simulated clock
@@ -68,6 +70,7 @@ class LiveView:
     """The run served live on ``host:port``; no Zenoh import, so it is testable alone."""
 
     _STOP = object()
+    _DRAIN = object()
 
     def __init__(self, keys: Keys, host: str, port: int, geometry=None, name: str = ROLE):
         """``geometry``: the simulated thrusters' (their limits in ``dmpc.metrics``)."""
@@ -108,6 +111,12 @@ class LiveView:
         self.subscribed = threading.Event()  #: a client has subscribed to a channel
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
+
+    def subscriptions(self) -> list[str]:
+        """What it reads: every key of the run but the exchange rounds' plans (it shows
+        the final ones)."""
+        k = self.keys
+        return [f"{k.root}/{rel}" for rel in VIEWED]
 
     def topics(self) -> dict:
         """Topic -> schema name of every topic a run of this robot has (its processes'
@@ -150,6 +159,12 @@ class LiveView:
                 except queue.Empty:
                     pass
 
+    def drain(self, timeout: float = 10.0) -> bool:
+        """Wait until everything queued so far is served (False after ``timeout`` s)."""
+        done = threading.Event()
+        self._queue.put((self._DRAIN, done))
+        return done.wait(timeout)
+
     def resend(self, topic: str) -> None:
         """A client subscribed to ``topic``: its latched messages, by the serving thread."""
         self.subscribed.set()
@@ -179,7 +194,9 @@ class LiveView:
                 if item is self._STOP:
                     return
                 key, payload = item
-                if key is None:
+                if key is self._DRAIN:
+                    payload.set()
+                elif key is None:
                     self._send_latched(payload)
                 else:
                     self.handle(key, payload)

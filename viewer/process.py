@@ -40,10 +40,11 @@ def run(config: ProcessConfig) -> int:
     view = LiveView(Keys(cfg.robot), host, port, geometry, name=f"transformer-dmpc {cfg.robot}")
     try:
         with node_process(ROLE, cfg.robot, config.zenoh, clock=cfg.clock) as (node, stop):
-            node.subscribe(node.keys.all, view.on_sample)
+            for key in view.subscriptions():
+                node.subscribe(key, view.on_sample)
             view.start()
             node.declare_ready()
-            log(ROLE, f"serving {node.keys.all} live on {view.url} (Foxglove: Open connection)")
+            log(ROLE, f"serving the run live on {view.url} (Foxglove: Open connection)")
             while not stop.wait(0.2) and view.error is None:
                 pass
     finally:

@@ -44,7 +44,10 @@ class Keys:
         self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step
         #: every process's events (``event/<role>``): lifecycle, warnings, errors
         self.event_any = f"{self.root}/event/*"
+        #: the controllers' final plans of each step (to the plant), and every exchange
+        #: round's plans (to their peers)
         self.plan_any = f"{self.root}/plan/*"
+        self.round_any = f"{self.root}/round/*"
         self.alive_any = f"{self.root}/alive/*"
         #: launch.py -> the hosts that join the run: its settings, every second
         self.run = f"{self.root}/run"
@@ -54,7 +57,12 @@ class Keys:
         self.foxglove = FoxgloveTopics(self.root)  #: topics the recorder derives for Foxglove
 
     def plan(self, controller: str) -> str:
+        """A controller's final plan of each step."""
         return f"{self.root}/plan/{controller}"
+
+    def round(self, controller: str) -> str:
+        """A controller's plan of each exchange round (the peers plan on them)."""
+        return f"{self.root}/round/{controller}"
 
     def alive(self, role: str) -> str:
         """Liveliness token of a process (declared once it is ready)."""

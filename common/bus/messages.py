@@ -550,6 +550,13 @@ class ReferenceMessage(Message):
         cols=5,
         bound=FORCE_BOUND,
     )
+    final_rounds: dict | None = spec(
+        "int_map",
+        "the round of each controller's final plan of step k - 1 that the plant applied "
+        "(the exchange's round 0 of step k plans on those)",
+        required=False,
+        bound=(0, 49),
+    )
     resent: bool | None = spec("bool", RESENT_DOC, required=False)
 
 
@@ -766,7 +773,7 @@ TYPES = {
 def type_for_key(key: str) -> MessageType | None:
     """The message type published on a run key (None for keys that are not messages)."""
     kind, name = parse_key(key)
-    if kind == "plan":
+    if kind in ("plan", "round"):  # a final plan, a round's plan
         return PLAN if name else None
     if kind == "path" and name == "request":
         return PATH_REQUEST

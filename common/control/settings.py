@@ -65,6 +65,16 @@ class MPCSettings:
     #: coop: how many partners' inputs each subsystem optimises with its own (it applies
     #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
     neighbours: int = 1
+    #: the exchange stops after the first round in which no plan changed by this much or
+    #: more (N or N m, any sample) from its previous round's (``agents.rounds``); 0: never
+    #: early, ``rounds`` every step. Measured in process (40 s helix, ``docs/speed.md``):
+    #: at 0.01 the ideal run takes 1.3 rounds a step, not 3, and tracks as with 3 (0.0193
+    #: cm RMS); under the paper's disturbance the plans keep changing, it takes 3 rounds,
+    #: and tracks exactly as with 3 (0.85 cm); at 0.03 that is 1.04 cm, at 1 N 0.91 cm
+    #: and 2.9 cm on a robot 20 % heavier than its model (1.8 cm with 3 rounds). Not the
+    #: default yet: on the wall clock, with a link to two controllers cut, the other
+    #: three stalled for seconds with it (under study)
+    round_tol: float = 0.0
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
@@ -91,6 +101,8 @@ class MPCSettings:
             raise ValueError(f"rounds must be in 1..50, got {self.rounds}")
         if not (0.0 < self.mixing <= 1.0):
             raise ValueError(f"mixing must be in (0, 1], got {self.mixing}")
+        if not (self.round_tol >= 0.0):
+            raise ValueError(f"round_tol must be >= 0, got {self.round_tol}")
         if not (0 <= self.neighbours <= 4):
             raise ValueError(f"neighbours must be in 0..4, got {self.neighbours}")
         if self.target not in ("feasible", "kinematic"):

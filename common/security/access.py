@@ -28,19 +28,24 @@ PUBLISHES: dict[str, tuple[str, ...]] = {
     "launch": ("run",),  # launch.py on a fleet's router: the run's settings, its events
     "supervisor": (),  # a joining host's supervisor: its own events
     "operator": ("path/request",),  # launch.py goto
-    **{c: (f"plan/{c}",) for c in CONTROLLERS},
+    **{c: (f"plan/{c}", f"round/{c}") for c in CONTROLLERS},
 }
+#: what the live view reads: every key but the exchange rounds' plans
+VIEWED = (
+    "state", "truth", "measurement", "reference", "thrust", "path", "path/request",
+    "target", "run", "plan/*", "event/*", "heartbeat/*",
+)  # fmt: skip
 #: keys a role reads (declares subscribers on, and is delivered)
 SUBSCRIBES: dict[str, tuple[str, ...]] = {
     "plant": ("plan/*", "target", "event/*"),
     "estimator": ("measurement", "event/*"),
     "planner": ("state", "path/request", "event/*"),
     "recorder": ("**",),
-    "viewer": ("**",),
+    "viewer": VIEWED,
     "launch": ("state", "event/*", "heartbeat/*"),
     "supervisor": ("state", "event/*", "heartbeat/*", "run"),
     "operator": ("event/*",),
-    **{c: ("state", "reference", "plan/*", "event/*") for c in CONTROLLERS},
+    **{c: ("state", "reference", "round/*", "event/*") for c in CONTROLLERS},
 }
 #: roles with a process of their own that declares a liveliness token
 TOKEN_ROLES = tuple(ROLES) + ("supervisor",)
