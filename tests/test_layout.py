@@ -9,7 +9,7 @@ import re
 from e2e import ROOT, run_launch
 
 from common.bus.keys import FoxgloveTopics
-from common.recording.layout import layout_json, topics_named
+from common.recording.layout import layout_json, nodes, plotted, topics_named
 from common.recording.mcap_io import read_recording
 
 SHIPPED = ROOT / "foxglove" / "layout.json"
@@ -22,19 +22,7 @@ def test_the_shipped_layout_is_the_generated_one():
 
 def test_every_topic_of_the_layout_is_in_a_runs_recording(tmp_path):
     layout = json.loads(SHIPPED.read_text())
-    panels = []
-
-    def walk(node):
-        if isinstance(node, dict):
-            if node.get("type") == "panel":
-                panels.append(node["panelType"])
-            for v in node.values():
-                walk(v)
-        elif isinstance(node, list):
-            for v in node:
-                walk(v)
-
-    walk(layout["content"])
+    panels = [n["panelType"] for n in nodes(layout["content"]) if n.get("type") == "panel"]
     assert {"ThreeDee", "Plot", "Log", "RawMessages"} <= set(panels), panels
     named = topics_named(layout)
     fox = FoxgloveTopics("dmpc/rov0")
@@ -54,21 +42,3 @@ def test_every_topic_of_the_layout_is_in_a_runs_recording(tmp_path):
         for name, index in re.findall(r"([^.\[\]]+)(?:\[(\d+)\])?", fields):
             msg = msg[name] if index == "" else msg[name][int(index)]
         assert isinstance(msg, (int, float)), (value, msg)
-
-
-def plotted(layout: dict) -> list[str]:
-    """The message paths of every plot series of a layout."""
-    found = []
-
-    def walk(node):
-        if isinstance(node, dict):
-            if isinstance(node.get("value"), str) and "." in node["value"]:
-                found.append(node["value"])
-            for v in node.values():
-                walk(v)
-        elif isinstance(node, list):
-            for v in node:
-                walk(v)
-
-    walk(layout)
-    return found

@@ -110,26 +110,33 @@ def layout_json(robot: str = "rov0") -> str:
     return json.dumps(json.loads(build(robot).to_json()), indent=2) + "\n"
 
 
+def nodes(layout):
+    """Every dict in a layout (depth first), for the readers below and the tests."""
+    if isinstance(layout, dict):
+        yield layout
+        for v in layout.values():
+            yield from nodes(v)
+    elif isinstance(layout, list):
+        for v in layout:
+            yield from nodes(v)
+
+
+def plotted(layout: dict) -> list[str]:
+    """The message path of every plot series (``topic.field[i]...``)."""
+    return [
+        n["value"] for n in nodes(layout) if isinstance(n.get("value"), str) and "." in n["value"]
+    ]
+
+
 def topics_named(layout: dict) -> set[str]:
     """Every topic a layout names (3D topics, the Log's, the raw messages', the plots')."""
-    found: set[str] = set()
-
-    def walk(node):
-        if isinstance(node, dict):
-            for k, v in node.items():
-                if k == "topics" and isinstance(v, dict):
-                    found.update(v)
-                elif k in ("topicToRender", "topicPath") and isinstance(v, str):
-                    found.add(v)
-                elif k == "value" and isinstance(v, str) and "." in v:
-                    found.add(v.split(".", 1)[0])
-                else:
-                    walk(v)
-        elif isinstance(node, list):
-            for v in node:
-                walk(v)
-
-    walk(layout)
+    found = {v.split(".", 1)[0] for v in plotted(layout)}
+    for n in nodes(layout):
+        if isinstance(n.get("topics"), dict):
+            found.update(n["topics"])
+        for k in ("topicToRender", "topicPath"):
+            if isinstance(n.get(k), str):
+                found.add(n[k])
     return found
 
 
