@@ -38,8 +38,10 @@ def test_stamps_are_ordered_and_step_latency_is_the_sum_of_its_parts(tmp_path):
         assert (
             st["stamp_ns"] <= p["state_recv_ns"] <= p["ready_ns"] <= p["stamp_ns"] <= e.publish_time
         )
-        # on the timeline: at the simulated time of its step (it comes after that state)
-        assert e.log_time == round(st["t"] * 1e9)
+        # on the timeline: at the simulated time of its step (it comes after that state),
+        # or of the next one: the plant's next state, sent once the plant has every final
+        # plan, may reach the recorder first (Zenoh orders messages per publisher only)
+        assert round(st["t"] * 1e9) <= e.log_time <= round((st["t"] + 0.1) * 1e9)
     for th in thrusts:
         assert set(th["plan_recv_ns"]) == {"surge", "heave", "roll", "pitch", "yaw"}
         assert th["plans_in_ns"] == max(th["plan_recv_ns"].values())
