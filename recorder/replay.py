@@ -147,10 +147,7 @@ def live_view(rec, address: str):
 
 
 def wait_for_client(view, wait: float) -> None:
-    deadline = time.monotonic() + wait
-    while not view.subscribed.is_set() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if not view.subscribed.is_set():
+    if not view.wait_for_client(wait):
         say(f"warning: no Foxglove client after {wait:g} s")
 
 
@@ -163,6 +160,7 @@ def publish(session, messages, args, view) -> None:
     deadline = time.monotonic() + args.wait
     while not first.matching_status.matching and time.monotonic() < deadline:
         if view is not None and view.subscribed.is_set():
+            view.wait_for_client(max(0.0, deadline - time.monotonic()))
             break
         time.sleep(0.05)
     if not first.matching_status.matching:

@@ -57,7 +57,9 @@ def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
     assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in want.items()}
     assert got == want
     fox = [e for e in again.entries if "/foxglove/" in e.topic]
-    assert len([e for e in fox if e.topic.endswith("/foxglove/pose")]) == 401
+    # one pose per state that came (a lockstep re-send included), as in the original
+    states_in = [e for e in original.entries if e.topic.endswith("/state")]
+    assert len([e for e in fox if e.topic.endswith("/foxglove/pose")]) == len(states_in) >= 401
     # at --rate 4: a quarter of the time the messages took to come (plus start-up)
     assert span_s / 4 * 0.9 <= took <= span_s / 4 + 10, (took, span_s)
     assert "done:" in r.stderr

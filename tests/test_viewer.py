@@ -61,8 +61,9 @@ def test_a_foxglove_client_sees_the_run_live_on_simulated_time_and_after_it(tmp_
         last_ns = round(DURATION * 1e9)  # the final state's
         assert client.times and max(client.times) == last_ns
         assert client.times == sorted(client.times)
-        for log_ns, payload in client.on(KEYS.state):
-            assert log_ns == round(json.loads(payload)["t"] * 1e9)
+        for log_ns, payload in client.on(KEYS.state):  # the newest plant time when it came
+            t_ns = round(json.loads(payload)["t"] * 1e9)  # (a re-sent copy: a step later)
+            assert t_ns <= log_ns <= t_ns + 100_000_000
         # -- the Foxglove topics: each valid against its official schema ------------------
         drawn = {FOX.tf, FOX.pose, FOX.scene, FOX.thrusters, FOX.horizons, FOX.path}
         for topic in drawn | {FOX.reference_path, FOX.target_path, FOX.log, FOX.metrics}:
@@ -140,7 +141,9 @@ def test_the_live_view_serves_valid_messages_only_and_never_blocks_its_caller():
     view = LiveView(KEYS, "127.0.0.1", free_port()).start()
     try:
         client = FoxgloveClient(try_connect(view.url, 10))
-        assert wait_for(lambda: view.subscribed.is_set(), 10)
+        # (a client subscribes to every channel in one request, one channel at a time)
+        assert wait_for(lambda: KEYS.state in view.subscribed_topics, 10)
+        time.sleep(0.2)
         good = {"seq": 3, "t": 0.3, "stamp_ns": 1, "eta": [0.0] * 6, "nu": [0.0] * 6}
         view.enqueue(KEYS.state, b'{"seq": 3, "t": NaN}')
         view.enqueue(f"{KEYS.root}/debug/blob", b"{}")

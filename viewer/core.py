@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import foxglove
 
@@ -109,6 +110,7 @@ class LiveView:
         self.rejected = self.dropped = 0
         self._queue: queue.Queue = queue.Queue(QUEUE_MAX)
         self.subscribed = threading.Event()  #: a client has subscribed to a channel
+        self.subscribed_topics: set = set()  #: the channels clients have subscribed to
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
 
@@ -159,6 +161,21 @@ class LiveView:
                 except queue.Empty:
                     pass
 
+    def wait_for_client(self, timeout: float, settle: float = 0.3) -> bool:
+        """Until a client has subscribed and then subscribed to nothing more for ``settle``
+        s (it subscribes channel by channel), or ``timeout`` s; whether one did."""
+        deadline = time.monotonic() + timeout
+        while not self.subscribed.is_set() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not self.subscribed.is_set():
+            return False
+        seen, quiet_since = -1, time.monotonic()
+        while time.monotonic() - quiet_since < settle and time.monotonic() < deadline:
+            if len(self.subscribed_topics) != seen:
+                seen, quiet_since = len(self.subscribed_topics), time.monotonic()
+            time.sleep(0.05)
+        return True
+
     def drain(self, timeout: float = 10.0) -> bool:
         """Wait until everything queued so far is served (False after ``timeout`` s)."""
         done = threading.Event()
@@ -167,6 +184,7 @@ class LiveView:
 
     def resend(self, topic: str) -> None:
         """A client subscribed to ``topic``: its latched messages, by the serving thread."""
+        self.subscribed_topics.add(topic)
         self.subscribed.set()
         self.enqueue(None, topic)
 
