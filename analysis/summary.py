@@ -7,7 +7,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from common.bus.keys import kind_of, parse_key
+from common.bus.keys import SUPERVISORS, kind_of, parse_key
 
 #: tracking error is measured over t >= this (the start-up transient is excluded), s
 SETTLE_TIME_S = 10.0
@@ -318,7 +318,7 @@ def fault_fields(events, thrusts, plans) -> dict:
     restarts = [
         {k: (e.get("data") or {}).get(k) for k in ("role", "attempt", "reason", "step")}
         for e in events
-        if e.get("source") in ("launch", "supervisor") and e.get("kind") == "restart"
+        if e.get("source") in SUPERVISORS and e.get("kind") == "restart"
     ]
     hold: dict[str, int] = defaultdict(int)
     for th in thrusts:

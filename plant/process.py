@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from common.bus.intake import Intake
+from common.bus.keys import SUPERVISORS
 from common.bus.messages import (
     EVENT,
     MEASUREMENT,
@@ -116,14 +117,12 @@ class Restarting:
     """A supervisor's ``restarting`` of a controller: the lockstep clock waits for its
     successor's start (``ready_timeout``) on top of the plan timeout."""
 
-    SUPERVISORS = ("launch", "supervisor")
-
     def __init__(self):
         self.clock = None  #: the Stepper's, once the steps begin
 
     def on_event(self, controllers, msg: dict) -> None:
         data = msg.get("data")
-        if msg["source"] not in self.SUPERVISORS or not isinstance(data, dict):
+        if msg["source"] not in SUPERVISORS or not isinstance(data, dict):
             return
         wait = data.get("ready_timeout")
         if data.get("role") not in controllers or not isinstance(wait, (int, float)):

@@ -31,7 +31,7 @@ import time
 import foxglove
 
 from common.bus.admission import Gate
-from common.bus.keys import ROLES, FoxgloveTopics, Keys
+from common.bus.keys import ROLES, SUPERVISORS, FoxgloveTopics, Keys
 from common.bus.messages import (
     MEASUREMENT,
     PATH,
@@ -51,8 +51,6 @@ from common.security.access import VIEWED  # the keys it serves, under dmpc/<rob
 ROLE = "viewer"
 #: the plant's messages, whose ``t`` is the run's simulated clock
 CLOCK_TYPES = (TRUTH, MEASUREMENT, STATE)
-#: the supervisors' roles on the bus (launch.py, a joined host's), beside the processes'
-SUPERVISORS = ("launch", "supervisor")
 #: messages waiting to be served at most (then the oldest is dropped)
 QUEUE_MAX = 4096
 

@@ -9,6 +9,8 @@ from common.control.registry import NAMES as CONTROLLERS
 PREFIX = "dmpc"
 
 ROLES = ("plant", "recorder", "estimator", "planner", "viewer") + CONTROLLERS
+#: the supervisors' roles on the bus (launch.py, a joined host's), beside the processes'
+SUPERVISORS = ("launch", "supervisor")
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
