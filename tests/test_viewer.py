@@ -61,13 +61,11 @@ def test_a_foxglove_client_sees_the_run_live_on_simulated_time_and_after_it(tmp_
         last_ns = round(DURATION * 1e9)  # the final state's
         assert client.times and max(client.times) == last_ns
         assert client.times == sorted(client.times)
-        # the newest plant time when it came: its own, or later (the viewer subscribes key
-        # by key, and Zenoh does not order one subscriber's callbacks with another's)
+        # each state at its own time: the viewer takes the run's messages in the order the
+        # plant sent them (its callbacks run in Zenoh's network thread, one after another)
         log_times = [log_ns for log_ns, _ in client.on(KEYS.state)]
         own = [round(json.loads(p)["t"] * 1e9) for _, p in client.on(KEYS.state)]
-        assert all(t <= log_ns <= last_ns for t, log_ns in zip(own, log_times, strict=True))
-        late = sum(log_ns > t + 100_000_000 for t, log_ns in zip(own, log_times, strict=True))
-        assert late <= len(own) // 10, late  # most at their own step's time
+        assert log_times == own
         # -- the Foxglove topics: each valid against its official schema ------------------
         drawn = {FOX.tf, FOX.pose, FOX.scene, FOX.thrusters, FOX.horizons, FOX.path}
         for topic in drawn | {FOX.reference_path, FOX.target_path, FOX.log, FOX.metrics}:

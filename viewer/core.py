@@ -159,7 +159,7 @@ class LiveView:
                 except queue.Empty:
                     pass
 
-    def wait_for_client(self, timeout: float, settle: float = 0.3) -> bool:
+    def wait_for_client(self, timeout: float, settle: float = 1.0) -> bool:
         """Until a client has subscribed and then subscribed to nothing more for ``settle``
         s (it subscribes channel by channel), or ``timeout`` s; whether one did."""
         deadline = time.monotonic() + timeout

@@ -41,7 +41,7 @@ def run(config: ProcessConfig) -> int:
     try:
         with node_process(ROLE, cfg.robot, config.zenoh, clock=cfg.clock) as (node, stop):
             for key in view.subscriptions():
-                node.subscribe(key, view.on_sample)
+                node.subscribe(key, view.on_sample, in_order=True)  # as the run sent them
             view.start()
             node.declare_ready()
             log(ROLE, f"serving the run live on {view.url} (Foxglove: Open connection)")

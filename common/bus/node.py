@@ -168,11 +168,18 @@ class Node:
         if level != "info" and stderr:
             log(self.role, f"{level}: {text}")
 
-    def subscribe(self, key: str, callback, remote_only: bool = False):
+    def subscribe(self, key: str, callback, remote_only: bool = False, in_order: bool = False):
         """Declare a callback subscriber; ``remote_only`` skips this session's own
-        publications (an agent need not decode its own plans)."""
+        publications (an agent need not decode its own plans).
+
+        By default Zenoh runs each subscriber's callback in a Python thread of its own, so
+        the callbacks of two subscribers are not in the order their messages came in.
+        ``in_order`` runs ``callback`` in the network thread instead, in arrival order with
+        every other ``in_order`` subscriber of the session: for a callback that only queues
+        (it holds up the session's reception while it runs)."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-        sub = self.session.declare_subscriber(key, callback, allowed_origin=origin)
+        handler = zenoh.handlers.Callback(callback, indirect=not in_order)
+        sub = self.session.declare_subscriber(key, handler, allowed_origin=origin)
         self._keys.add(key)
         self._subs.append(sub)
         return sub
