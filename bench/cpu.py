@@ -2,8 +2,10 @@
 
     python -m bench.cpu [--messages 2000] [--rate 1000] [--size 2000]
 
-prints the CPU that one message costs its publisher, the router and one subscriber, each a
-separate Python process on loopback (as in a run: clients of a router). ``bench.speed``
+prints the CPU that one message costs its publisher, the router and a subscriber, each a
+separate Python process on loopback (as in a run: clients of a router); the subscriber
+twice, its callback in a Python thread of its own (Zenoh's default) and in Zenoh's
+network thread (``in_order``). ``bench.speed``
 uses ``CpuSampler`` and ``cpu_per_step`` on its launch run (part 7) to say how much CPU a
 DMPC step costs each process and what that implies for the step latency on this machine.
 """
@@ -213,9 +215,10 @@ def _serve_router(endpoint: str) -> None:
                 return
 
 
-def _serve_subscriber(endpoint: str, n: int) -> None:
+def _serve_subscriber(endpoint: str, n: int, in_order: bool = False) -> None:
     """Child: receives n messages (payload copied out, as a run's callbacks do); prints the
-    CPU from the first to the last."""
+    CPU from the first to the last. ``in_order``: the callback in Zenoh's network thread
+    (``common.bus.node.Node.subscribe``), not in a Python thread of its own."""
     import zenoh
 
     done, count, first = threading.Event(), [0], [0.0]
@@ -229,7 +232,8 @@ def _serve_subscriber(endpoint: str, n: int) -> None:
             done.set()
 
     with _session("client", endpoint, listen=False) as session:
-        sub = session.declare_subscriber("bench/cpu", on_sample)
+        handler = zenoh.handlers.Callback(on_sample, indirect=not in_order)
+        sub = session.declare_subscriber("bench/cpu", handler)
         try:
             print("ready", flush=True)
             ok = done.wait(120)
@@ -278,8 +282,10 @@ def _serve_publisher(endpoint: str, n: int, rate: float, size: int) -> None:
 def message_cost(
     n: int = 2000, rate: float = 1000.0, size: int = 2000, timeout: float = 120.0
 ) -> dict:
-    """CPU microseconds per message of a publisher, the router and a subscriber, three
-    processes on loopback, n messages of ``size`` bytes at ``rate`` Hz."""
+    """CPU microseconds per message of a publisher, the router and two subscribers (one
+    whose callback runs in a Python thread of its own, Zenoh's default, and one whose
+    callback runs in the network thread: ``in_order``), four processes on loopback, n
+    messages of ``size`` bytes at ``rate`` Hz."""
     from common.bus.transport import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -293,9 +299,12 @@ def message_cost(
         _expect_ready(router, timeout)
         sub = subprocess.Popen([*me, "_sub", endpoint, str(n)], **kw)
         procs.append(sub)
+        direct = subprocess.Popen([*me, "_sub", endpoint, str(n), "in_order"], **kw)
+        procs.append(direct)
         pub = subprocess.Popen([*me, "_pub", endpoint, str(n), str(rate), str(size)], **kw)
         procs.append(pub)
         _expect_ready(sub, timeout)
+        _expect_ready(direct, timeout)
         _expect_ready(pub, timeout)
         time.sleep(0.5)  # the subscription reaches the router
         router.stdin.write("start\n")
@@ -303,6 +312,7 @@ def message_cost(
         pub.stdin.write("go\n")
         pub.stdin.flush()
         got_sub = json.loads(_line(sub, timeout))
+        got_direct = json.loads(_line(direct, timeout))
         router.stdin.write("stop\n")  # every message through: the router's part is done
         router.stdin.flush()
         got_router = json.loads(_line(router, timeout))
@@ -317,10 +327,11 @@ def message_cost(
         "messages": n,
         "rate_hz": rate,
         "size_bytes": size,
-        "received": got_sub["received"],
+        "received": min(got_sub["received"], got_direct["received"]),
         "publisher_us": us(got_pub["cpu_s"]),
         "router_us": us(got_router["cpu_s"]),
         "subscriber_us": us(got_sub["cpu_s"]),
+        "subscriber_in_order_us": us(got_direct["cpu_s"]),
     }
 
 
@@ -345,7 +356,7 @@ def main(argv=None) -> int:
         _serve_router(argv[1])
         return 0
     if argv and argv[0] == "_sub":
-        _serve_subscriber(argv[1], int(argv[2]))
+        _serve_subscriber(argv[1], int(argv[2]), argv[3:] == ["in_order"])
         return 0
     if argv and argv[0] == "_pub":
         _serve_publisher(argv[1], int(argv[2]), float(argv[3]), int(argv[4]))
@@ -353,8 +364,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m bench.cpu",
         description=(
-            "Zenoh's CPU per message: publisher, router and subscriber, "
-            "three processes on loopback."
+            "Zenoh's CPU per message: publisher, router and two subscribers, "
+            "four processes on loopback."
         ),
     )
     ap.add_argument("--messages", type=int, default=2000, help="messages to send (default 2000)")
@@ -370,8 +381,13 @@ def main(argv=None) -> int:
         f"{r['messages']} messages of {r['size_bytes']} B at {r['rate_hz']:g} Hz "
         f"({r['received']} received)"
     )
-    for k in ("publisher", "router", "subscriber"):
-        print(f"  {k:<10} {r[k + '_us']:6.1f} us of CPU per message")
+    for k, what in (
+        ("publisher", "publisher"),
+        ("router", "router"),
+        ("subscriber", "subscriber (callback in a thread of its own)"),
+        ("subscriber_in_order", "subscriber (callback in the network thread)"),
+    ):
+        print(f"  {r[k + '_us']:6.1f} us of CPU per message: {what}")
     return 0
 
 

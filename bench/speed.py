@@ -929,7 +929,8 @@ def _rows_early_stop(results: dict) -> list:
 
 
 def _rows_message_cost(results: dict) -> list:
-    """Part 7: what one Zenoh message costs its publisher, the router and a subscriber."""
+    """Part 7: what one Zenoh message costs its publisher, the router and a subscriber
+    (``subscriber_in_order``: one whose callback runs in Zenoh's network thread)."""
     m = results["cpu"]["message_cost"]
     return [
         row(
@@ -940,9 +941,9 @@ def _rows_message_cost(results: dict) -> list:
             "",
             "",
             f"{m['messages']} messages of {m['size_bytes']} B at {m['rate_hz']:g} Hz, "
-            "three processes on loopback (python -m bench.cpu)",
+            "four processes on loopback (python -m bench.cpu)",
         )
-        for who in ("publisher", "router", "subscriber")
+        for who in ("publisher", "router", "subscriber", "subscriber_in_order")
     ]
 
 

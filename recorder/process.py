@@ -18,6 +18,7 @@ from common.bus import codec
 from common.bus.keys import Keys
 from common.config import RUN
 from common.model.plant_params import load_plant_params
+from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.recording.mcap_io import McapRecorderWriter
 
@@ -29,6 +30,9 @@ from .core import ROLE, Recorder
 LAST_WORDS_S = 15.0
 #: seconds recorded once they have left (or the wait timed out), for messages in flight
 LINGER_S = 0.3
+#: a recorder that has known the plant and sees no plant token for this long takes the run
+#: as ended (a restarted recorder may have missed the finished event), s
+PLANT_GONE_S = 2.0
 
 
 def build_parser():
@@ -66,6 +70,22 @@ def run_metadata(config: ProcessConfig) -> dict:
     }
 
 
+class PlantWatch:
+    """Whether the plant has gone: its liveliness token absent for ``PLANT_GONE_S`` after
+    it was seen (a restarted recorder counts it as seen: the run had one)."""
+
+    def __init__(self, node, restarted: bool):
+        self.node, self.seen, self.since, self.gone = node, restarted, None, False
+
+    def __call__(self) -> bool:
+        if "plant" in self.node.alive():
+            self.seen, self.since = True, None
+        elif self.seen:
+            self.since = self.since or time.monotonic()
+            self.gone = time.monotonic() - self.since >= PLANT_GONE_S
+        return self.gone
+
+
 def run(config: ProcessConfig) -> int:
     """Record until the plant's finished event, SIGINT or SIGTERM; 0 on success."""
     out = check_out(config.args.out)
@@ -83,7 +103,8 @@ def run(config: ProcessConfig) -> int:
             recorder.start()
             node.declare_ready()
             log(ROLE, f"recording {node.keys.all} to {out}")
-            while not (stop or recorder.finished.wait(0.1)):
+            ended = PlantWatch(node, restarted=heartbeat.attempt() > 0)
+            while not (stop or recorder.finished.wait(0.1) or ended()):
                 pass
             # the others' last words (the final state, final counts, faults injected)
             # follow the plant's finished event: record until they have left
@@ -93,6 +114,8 @@ def run(config: ProcessConfig) -> int:
                     log(ROLE, f"still running {LAST_WORDS_S:g} s after the end: {sorted(staying)}")
                 stop.wait(LINGER_S)
             why = f"on {stop.signal_name}" if stop else "on the plant's finished event"
+            if ended.gone and not recorder.finished.is_set():
+                why = f"on the plant's end (no plant for {PLANT_GONE_S:g} s)"
     finally:
         recorder.stop()
         finish_error = finish(writer)

@@ -4,15 +4,47 @@ A ready process's main loop is hung when no beat of it has come for ``heartbeat.
 (``common.process.heartbeat``), on its pipe or on the bus, counted from the later of its
 last beat and the moment it was seen ready, unless the process is stopped by a signal
 (SIGSTOP, a debugger): a paused process is the liveliness lease's to judge.
+
+Nor is a starved process hung: on a machine short of CPU, a process below the control tier
+(the recorder) can wait on the run queue for seconds while the loop takes the cores (a
+nice-19 process pinned beside a nice -10 one was not run at all for 2 s here), and its
+beats stop although nothing is stuck. So while a process is silent its supervisor looks,
+at each pass, whether any of its threads is ready to run (state ``R`` in
+``/proc/<pid>/task/<tid>/stat``): one that was in at least ``STARVED_SHARE`` of the looks
+is starved, and is given up to ``STARVED_MAX_S`` of silence before it is taken as hung. A
+deadlocked loop sleeps on its lock (state ``S``), and so, mostly, do its other threads.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
 from common.bus.messages import HEARTBEAT, MessageError, decode_on_key
 from common.process import heartbeat
+
+#: a silent process whose threads waited for a CPU this share of the silence is starved
+STARVED_SHARE = 0.5
+#: a starved process is hung all the same once silent this long, s
+STARVED_MAX_S = 10.0
+
+
+def runnable(pid: int) -> bool:
+    """Whether any thread of process ``pid`` is ready to run or running (state R)."""
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return False
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue  # a thread that just ended
+        if stat[stat.rfind(b")") + 2 : stat.rfind(b")") + 3] == b"R":
+            return True
+    return False
 
 
 def stopped_by_signal(pid: int) -> bool:
@@ -35,6 +67,10 @@ class Heartbeats:
         self._last: dict[str, float] = {}
         self._local = local if local is not None else {}
         self._paused: dict[str, float] = {}
+        #: role -> [looks, looks that found a thread ready to run] while it is silent
+        self._looks: dict[str, list[int]] = {}
+        self.starved: dict[str, float] = {}  #: role -> longest silence forgiven as starved, s
+        self.starving: set[str] = set()  #: roles silent now, and starved
         self.rejected = 0
         node.subscribe(node.keys.heartbeat_any, self._on_sample)
 
@@ -64,6 +100,21 @@ class Heartbeats:
         return now - last
 
     def hung(self, role: str, pid: int, since: float) -> float | None:
-        """The silence in seconds if ``role`` is hung, else None."""
+        """The silence in seconds if ``role`` is hung (not merely starved of CPU), else
+        None. Called every supervisor pass: each call while it is silent is a look."""
         silent = self.silent_s(role, pid, since)
-        return silent if silent > heartbeat.MISSED_S else None
+        if silent <= 1.5 * heartbeat.PERIOD_S:  # beating
+            self._looks.pop(role, None)
+            self.starving.discard(role)
+            return None
+        looks = self._looks.setdefault(role, [0, 0])
+        looks[0] += 1
+        looks[1] += runnable(pid)
+        if silent <= heartbeat.MISSED_S:
+            return None
+        if silent < STARVED_MAX_S and looks[1] >= STARVED_SHARE * looks[0]:
+            self.starved[role] = max(self.starved.get(role, 0.0), silent)
+            self.starving.add(role)
+            return None
+        self.starving.discard(role)
+        return silent

@@ -156,8 +156,12 @@ class Restarter:
         """Why a running, ready process's main loop is taken as hung (no heartbeat), or None."""
         if proc.popen.poll() is not None or role not in self.ready:
             return None
+        was_starving = role in self.heartbeats.starving
         silent = self.heartbeats.hung(role, proc.popen.pid, self.ready_at[role])
         if silent is None:
+            if role in self.heartbeats.starving and not was_starving:  # once a silence
+                text = f"{role} silent, waiting for a CPU: starved, not hung (not restarted)"
+                self.node.event("starved", text, "warning", self.seq, self.seq * DT)
             return None
         return f"hung (its main loop stopped: no heartbeat for {silent:.1f} s)"
 

@@ -94,6 +94,7 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     m = res["cpu"]["message_cost"]
     assert m["received"] == m["messages"]
     assert m["publisher_us"] > 0 and m["router_us"] > 0 and m["subscriber_us"] > 0
+    assert m["subscriber_in_order_us"] > 0
     assert "| 7 | Zenoh CPU per message | router |" in report["table"]
     # the launch runs it made are where it says, and none of their processes is left
     assert (out / "launch" / "summary.json").is_file()

@@ -238,3 +238,72 @@ def test_a_host_cut_off_past_the_lease_restarts_its_roles_once_back(tmp_path):
         assert "cut off from the run for 12 s" in r.pending["yaw"]["reason"]
     finally:
         sup.stop(list(sup.procs), grace=1.0)
+
+
+class _Bus:
+    """Stands in for a Node where only the subscription is wanted (beats come on a pipe)."""
+
+    def subscribe(self, key, callback):
+        pass
+
+    class keys:
+        heartbeat_any = "dmpc/rov0/heartbeat/*"
+
+
+def _sleeper_and_spinner(idle: bool):
+    """A child that never beats: it sleeps (a deadlocked loop), or, pinned to one CPU under
+    SCHED_IDLE beside a spinner there, it is ready to run and starved."""
+    import os
+
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    work = "while True: pass" if idle else "import time; time.sleep(60)"
+    child = subprocess.Popen([sys.executable, "-c", work])
+    spinner = None
+    if idle:
+        os.sched_setaffinity(child.pid, {cpu})
+        os.sched_setscheduler(child.pid, os.SCHED_IDLE, os.sched_param(0))
+        spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        os.sched_setaffinity(spinner.pid, {cpu})
+    return child, spinner
+
+
+@pytest.mark.parametrize("starved", [True, False], ids=["starved", "asleep"])
+def test_a_silent_process_waiting_for_a_cpu_is_starved_not_hung(starved):
+    """Real processes, the real /proc: a silent child ready to run but given no CPU
+    (SCHED_IDLE beside a spinner on its CPU) is starved, not hung; a silent one that sleeps
+    (a deadlocked loop) is hung as soon as MISSED_S has passed."""
+    from supervisor import heartbeats as hb
+
+    child, spinner = _sleeper_and_spinner(starved)
+    try:
+        beats = hb.Heartbeats(_Bus(), {})
+        since = time.monotonic()
+        found = None
+        while found is None and time.monotonic() - since < heartbeat.MISSED_S + 2.0:
+            found = beats.hung("recorder", child.pid, since)
+            time.sleep(0.1)
+        if starved:
+            assert found is None and "recorder" in beats.starving
+            assert beats.starved["recorder"] > heartbeat.MISSED_S + 1.5  # looked on
+        else:
+            assert found is not None and heartbeat.MISSED_S < found < heartbeat.MISSED_S + 0.5
+            assert "recorder" not in beats.starving
+    finally:
+        for p in (child, spinner):
+            if p is not None:
+                p.kill()
+                p.wait()
+
+
+def test_a_starved_process_is_hung_after_starved_max_s(monkeypatch):
+    """The forgiveness has a cap: past STARVED_MAX_S of silence, starved or not, it is hung."""
+    from supervisor import heartbeats as hb
+
+    monkeypatch.setattr(hb, "runnable", lambda pid: True)  # always waiting for a CPU
+    beats = hb.Heartbeats(_Bus(), {})
+    now = time.monotonic()
+    assert beats.hung("surge", 1, now) is None  # beating
+    assert beats.hung("surge", 1, now - 3.0) is None  # silent 3 s, starved
+    assert beats.starving == {"surge"}
+    silent = beats.hung("surge", 1, now - hb.STARVED_MAX_S - 1.0)
+    assert silent is not None and silent > hb.STARVED_MAX_S

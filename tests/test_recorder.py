@@ -243,3 +243,34 @@ def test_bad_command_line_is_one_line_and_exit_2(tmp_path, args, message):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_a_restarted_recorder_ends_when_the_plant_has_gone(monkeypatch):
+    """A recorder restarted after the plant's finished event never hears it: it ends once
+    no plant token has been seen for PLANT_GONE_S. A first attempt waits for the plant to
+    come first (it starts before the plant)."""
+    import recorder.process as rp
+
+    class Node:
+        roles: set = set()
+
+        def alive(self):
+            return set(self.roles)
+
+    clock = [100.0]
+    monkeypatch.setattr(rp.time, "monotonic", lambda: clock[0])
+    first, restarted = rp.PlantWatch(Node(), restarted=False), rp.PlantWatch(Node(), True)
+    clock[0] += 10 * rp.PLANT_GONE_S
+    assert not first() and restarted() is False  # the restarted one starts counting
+    clock[0] += rp.PLANT_GONE_S
+    assert not first() and restarted() and restarted.gone
+    node = Node()
+    node.roles = {"plant"}
+    watch = rp.PlantWatch(node, restarted=False)
+    assert not watch()  # the plant runs
+    node.roles = set()
+    assert not watch()
+    clock[0] += rp.PLANT_GONE_S / 2
+    assert not watch()  # not yet
+    clock[0] += rp.PLANT_GONE_S / 2
+    assert watch()

@@ -88,12 +88,20 @@ def loop_age_s() -> float:
     return time.monotonic() - _last
 
 
+def attempt() -> int:
+    """This process's restart count: 0 in its first attempt (``ATTEMPT_ENV``)."""
+    try:
+        return int(os.environ.get(ATTEMPT_ENV, "0"))
+    except ValueError:
+        return 0
+
+
 def configure(role: str, freeze: tuple[str, float] | None) -> None:
     """This process's role and the run's ``--freeze`` (None: none, or not this role's, or
     a restarted attempt)."""
     global _freeze, _role
     _role = role
-    first = os.environ.get(ATTEMPT_ENV, "0") == "0"
+    first = attempt() == 0
     _freeze = freeze if (freeze is not None and freeze[0] == role and first) else None
 
 
