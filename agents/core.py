@@ -302,7 +302,8 @@ def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub, compiled:
     if cls is GaussNewtonSQP:
         cache = jit_cache_dir(settings) if (compiled and settings.jit) else None
         return cls(residual, lb, ub, max_iter=settings.max_iter, cache_dir=cache)
-    return cls(residual, lb, ub)
+    cache = jit_cache_dir(settings) if settings.ipopt_compiled else None
+    return cls(residual, lb, ub, cache_dir=cache)
 
 
 def jit_cache_dir(settings: MPCSettings | None = None) -> Path:

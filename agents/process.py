@@ -143,6 +143,10 @@ class Exchange:
                 if self.stop:
                     return
                 now = {p: pp.u for p in self.peers if (pp := self.inbox.get(("plan", k, r, p)))}
+                # a peer that missed this wait is late as at any other (not waited for
+                # again until its readmission): with the exchange stopping at round 0, no
+                # later round would say so, and every step would wait for it in vain
+                self.late.update(k, sorted(set(self.peers) - set(now)), set(now))
                 now[self.name] = plan.u
                 if not converged(now, before, self.tol):
                     before = now

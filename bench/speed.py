@@ -87,6 +87,10 @@ class BenchConfig:
     messages: int = 2000  #: messages of the Zenoh per-message CPU measurement (part 7)
     #: part 7's rounds that stop when the plans agree, beside every round (--round-tol)
     round_tol: float = 0.01
+    #: subsystems whose problems IPOPT also solves with its functions compiled to C
+    #: (part 1; each compiles once, seconds, then cached), and whether CMPC too (part 3)
+    ipopt_compiled: tuple = tuple(SUBSYSTEM_NAMES)
+    cmpc_ipopt_compiled: bool = True
 
 
 FULL = BenchConfig()
@@ -99,6 +103,8 @@ QUICK = BenchConfig(
     rounds=(1, 3),
     rounds_s=12.0,
     messages=500,
+    ipopt_compiled=(SUBSYSTEM_NAMES[0],),
+    cmpc_ipopt_compiled=False,
 )
 
 
@@ -342,25 +348,38 @@ def compare_on_problems(fast, slow, problems: list[Solve], umax: float) -> dict:
     }
 
 
-def compare_solvers(params: RobotParams, settings: MPCSettings, trace: Trace, n: int) -> dict:
+def compare_solvers(
+    params: RobotParams, settings: MPCSettings, trace: Trace, n: int, compiled=()
+) -> dict:
     """Part 1: per subsystem, the loop's own (fast) solver against IPOPT on n of the
-    problems the loop solved."""
+    problems the loop solved: IPOPT with its functions interpreted (CasADi SX) and, for the
+    subsystems in ``compiled``, compiled to C as the fast solver's are (``ipopt_compiled``:
+    the same algorithm, so the two ratios part what the algorithm gives from what the
+    compiler gives)."""
     out = {}
     for name in SUBSYSTEM_NAMES:
         fast = trace.agents[name].solver.inner
-        slow = SubsystemAgent(name, params, settings.with_(solver="ipopt")).solver
         umax = float(params.tau_max[SUBSYSTEMS[name].input_index])
-        out[name] = compare_on_problems(fast, slow, pick(trace.solves[name], n), umax)
+        problems = pick(trace.solves[name], n)
+        slow = SubsystemAgent(name, params, settings.with_(solver="ipopt")).solver
+        out[name] = compare_on_problems(fast, slow, problems, umax)
+        if name in compiled:
+            progress(f"part 1: IPOPT with compiled functions, {name}")
+            ipopt_c = settings.with_(solver="ipopt", ipopt_compiled=True)
+            slow = SubsystemAgent(name, params, ipopt_c).solver
+            if slow.compiled:
+                out[name]["ipopt_compiled"] = compare_on_problems(fast, slow, problems, umax)
     return out
 
 
 # -- part 3: centralised MPC on the same states -----------------------------------------------
 
 
-def cmpc_variants(params: RobotParams, settings: MPCSettings) -> dict:
+def cmpc_variants(params: RobotParams, settings: MPCSettings, compiled_ipopt: bool = False) -> dict:
     """The centralised controllers to time: {key: (label, CentralisedMPC)}: the SQP
     compiled to C as the ``--controller cmpc`` process builds it (like the subsystems),
-    the SQP in interpreted CasADi SX as Algorithm 1's initialisation builds it, IPOPT."""
+    the SQP in interpreted CasADi SX as Algorithm 1's initialisation builds it, IPOPT
+    (and, with ``compiled_ipopt``, IPOPT with its functions compiled to C)."""
     out = {}
     if settings.jit:
         out["sqp_compiled"] = (
@@ -368,7 +387,15 @@ def cmpc_variants(params: RobotParams, settings: MPCSettings) -> dict:
             CentralisedMPC(params, settings, compiled=True),
         )
     out["sqp_sx"] = ("CMPC, sqp, SX (not compiled)", CentralisedMPC(params, settings))
-    out["ipopt"] = ("CMPC, IPOPT", CentralisedMPC(params, settings.with_(solver="ipopt")))
+    out["ipopt"] = (
+        "CMPC, IPOPT, interpreted (SX)",
+        CentralisedMPC(params, settings.with_(solver="ipopt")),
+    )
+    if compiled_ipopt:
+        progress("part 3: CMPC's IPOPT with compiled functions")
+        cm = CentralisedMPC(params, settings.with_(solver="ipopt", ipopt_compiled=True))
+        if cm.solver.compiled:
+            out["ipopt_compiled"] = ("CMPC, IPOPT, compiled C", cm)
     return out
 
 
@@ -391,7 +418,11 @@ def time_cmpc_chain(cm: CentralisedMPC, states: list, ref: RunReference) -> tupl
 
 
 def dmpc_vs_cmpc(
-    params: RobotParams, settings: MPCSettings, trace: Trace, ref: RunReference
+    params: RobotParams,
+    settings: MPCSettings,
+    trace: Trace,
+    ref: RunReference,
+    compiled_ipopt: bool = False,
 ) -> dict:
     """Part 3: CMPC steps (sqp, ipopt) on the DMPC run's states against the DMPC steps."""
     dm = step_times(trace)
@@ -403,7 +434,7 @@ def dmpc_vs_cmpc(
         "cmpc": {},
     }
     sols = {}
-    for key, (label, cm) in cmpc_variants(params, settings).items():
+    for key, (label, cm) in cmpc_variants(params, settings, compiled_ipopt).items():
         times, sols[key], st = time_cmpc_chain(cm, trace.states, ref)
         s = percentiles(times[1:])  # step 0 left out as for DMPC
         out["cmpc"][key] = {
@@ -642,13 +673,27 @@ def rows_solvers(r: dict, jit: bool) -> list:
             row(
                 1,
                 "solver, same problems",
-                f"{name}: IPOPT",
+                f"{name}: IPOPT, interpreted (SX)",
                 ms(c["ipopt_ms"]["p50"]),
                 ms(c["ipopt_ms"]["p99"]),
                 f"IPOPT/fast {num(c['ratio_p50'])} (p99 {num(c['ratio_p99'])})",
                 notes,
             )
         )
+        cc = c.get("ipopt_compiled")
+        if cc is not None:
+            out.append(
+                row(
+                    1,
+                    "solver, same problems",
+                    f"{name}: IPOPT, compiled C",
+                    ms(cc["ipopt_ms"]["p50"]),
+                    ms(cc["ipopt_ms"]["p99"]),
+                    f"IPOPT/fast {num(cc['ratio_p50'])} (p99 {num(cc['ratio_p99'])})",
+                    f"its NLP functions generated by CasADi, cc -O0; max abs du vs fast "
+                    f"{cc['max_abs_du']:.2g}; status {statuses(cc['ipopt_status'])}",
+                )
+            )
     return out
 
 
@@ -932,11 +977,12 @@ def _rows_message_cost(results: dict) -> list:
     """Part 7: what one Zenoh message costs its publisher, the router and a subscriber
     (``subscriber_in_order``: one whose callback runs in Zenoh's network thread)."""
     m = results["cpu"]["message_cost"]
+    label = {"subscriber": "subscriber", "subscriber_in_order": "subscriber, in order"}
     return [
         row(
             7,
             "Zenoh CPU per message",
-            who,
+            label.get(who, who),
             f"{m[who + '_us']:.0f} us",
             "",
             "",
@@ -1145,9 +1191,9 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     if trace.error:
         raise RuntimeError(f"the in-process DMPC run failed: {trace.error}")
     progress(f"part 1/7: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
-    results["solvers"] = compare_solvers(params, settings, trace, cfg.problems)
+    results["solvers"] = compare_solvers(params, settings, trace, cfg.problems, cfg.ipopt_compiled)
     progress(f"part 3/7: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
-    results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref)
+    results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref, cfg.cmpc_ipopt_compiled)
     progress(f"part 2/7 + 4/7: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
     results["launch"] = launch_figures(
         run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s)

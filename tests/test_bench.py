@@ -52,6 +52,14 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         assert c["ratio_p50"] > 0
         assert c["max_abs_du_of_bound"] < 1e-2
         assert abs(c["max_cost_gap"]) < 1e-3 * (1 + c["median_cost"])
+    # IPOPT with compiled functions (quick: the first subsystem): the same solutions as
+    # interpreted IPOPT, both ratios in the table
+    first = SUBSYSTEMS[0]
+    cc = res["solvers"][first]["ipopt_compiled"]
+    assert cc["n"] == res["solvers"][first]["n"] and cc["ratio_p50"] > 0
+    assert cc["max_abs_du_of_bound"] < 1e-2
+    assert f"| 1 | solver, same problems | {first}: IPOPT, compiled C |" in report["table"]
+    assert f"| 1 | solver, same problems | {first}: IPOPT, interpreted (SX) |" in report["table"]
     # 2 and 4: in process vs across processes, the hops
     t = res["transport"]
     assert (

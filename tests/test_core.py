@@ -312,3 +312,29 @@ def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     assert np.abs(bad.x[:, 3:5]).max() < 1.45
     paired = run_dmpc(P, s.with_(mixing=0.5), ref)
     assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
+
+
+def test_ipopt_with_compiled_functions_is_the_same_solver(tmp_path):
+    """IPOPT whose NLP functions are generated C, compiled into the cache once: the same
+    iterates as interpreted IPOPT on a bounded nonlinear least-squares problem, and a
+    second build takes the cached library."""
+    import casadi as ca
+
+    z, p = ca.MX.sym("z", 3), ca.MX.sym("p", 2)
+    r = ca.Function(
+        "r_test", [z, p], [ca.vertcat(z[0] - p[0], 10 * (z[1] - z[0] ** 2), z[2] * p[1] - 1)]
+    )
+    lb, ub = np.full(3, -0.8), np.full(3, 0.8)
+    plain = IpoptSolver(r, lb, ub)
+    compiled = IpoptSolver(r, lb, ub, cache_dir=tmp_path)
+    assert not plain.compiled and compiled.compiled
+    (so,) = tmp_path.glob("ipopt_r_test-*.so")
+    for pv in ([0.5, 2.0], [1.5, -3.0], [-0.2, 0.5]):
+        a, b = plain.solve(np.zeros(3), np.array(pv)), compiled.solve(np.zeros(3), np.array(pv))
+        assert a.status == b.status == "ok" and a.iterations == b.iterations
+        assert_allclose(a.z, b.z, atol=1e-9)
+        # within the bounds as IPOPT relaxes them (bound_relax_factor 1e-8)
+        assert np.all(b.z >= lb - 2e-8) and np.all(b.z <= ub + 2e-8)
+    mtime = so.stat().st_mtime_ns
+    assert IpoptSolver(r, lb, ub, cache_dir=tmp_path).compiled
+    assert so.stat().st_mtime_ns == mtime and len(list(tmp_path.glob("*.so"))) == 1

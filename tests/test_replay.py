@@ -73,7 +73,9 @@ def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it
     p, _ = run_launch(run, "--duration", "5")
     assert p.returncode == 0, p.stderr[-2000:]
     keys = Keys("rov0")
-    states = [e.data for e in read_run(run).entries if e.topic == keys.state]
+    entries = read_run(run).entries
+    states = [e.data for e in entries if e.topic == keys.state]
+    steps = sum(e.topic == keys.thrust for e in entries)  # a busy plant may re-send a state
     view = free_port()
     log = open(tmp_path / "replay.log", "w")
     replay = subprocess.Popen(
@@ -90,7 +92,7 @@ def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it
         assert got == states
         assert [t for t, _ in client.on(keys.state)] == [round(s["t"] * 1e9) for s in states]
         assert len(client.on(keys.foxglove.pose)) == len(states)
-        assert len(client.on(keys.foxglove.metrics)) == len(states) - 1  # a step each
+        assert len(client.on(keys.foxglove.metrics)) == steps  # one each applied step
         client.close()
         replay.send_signal(signal.SIGINT)
         assert replay.wait(20) == 0, text()

@@ -80,6 +80,9 @@ class MPCSettings:
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
     max_iter: int = 8  #: SQP iterations per solve
     jit: bool = True  #: compile the subsystem problems to C (cached between runs)
+    #: IPOPT's NLP functions compiled to C too (``agents.solver.IpoptSolver``): the
+    #: benchmark's fair comparison; off, IPOPT evaluates them in CasADi's interpreter
+    ipopt_compiled: bool = False
     #: where the compiled code is kept (None: $DMPC_JIT_CACHE, else the user cache)
     jit_cache: str | None = None
 
