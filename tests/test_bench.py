@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 
+import pytest
 from e2e import ROOT, command_lines
 
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
@@ -93,6 +94,18 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     }
     assert early["deliveries_per_step"]["total"] < every["deliveries_per_step"]["total"]
     assert "| 7 | deliveries and CPU per step | early stop / every round |" in report["table"]
+    # a step's phases from the recordings: in order, the last one the summary's step latency
+    for x in (every, early):
+        ph = x["phases_ms"]
+        p50 = [ph[k]["p50"] for k in ("agents_have_state", "round0_sent", "finals_sent")]
+        p50.append(ph["plant_has_plans"]["p50"])
+        assert 0 < p50[0] <= p50[1] <= p50[2] <= p50[3], ph
+        assert ph["plant_has_plans"]["n"] >= x["steps"] - 2
+        assert p50[3] == pytest.approx(x["step_latency_ms"]["p50"], rel=0.1)
+    assert (
+        "a step's phases (K = 3, --round-tol 0) | the last agent has the state |"
+        in (report["table"])
+    )
     # 7: where the CPU goes: every process of the run sampled, Zenoh's cost per message
     cpu = res["launch"]["cpu"]
     assert {"plant", "recorder", "launch", *SUBSYSTEMS} <= set(cpu["ms_per_step"])
