@@ -3,23 +3,29 @@
     python -m bench.speed [--out DIR] [--quick]
 
 1. per subsystem: the fast solver (Gauss-Newton SQP + DAQP, compiled C) against IPOPT on
-   the same problems, captured from the in-process coop DMPC loop on the helix;
+   the same problems, captured from the in-process coop DMPC loop on the helix; IPOPT both
+   with its functions interpreted (CasADi SX) and compiled to C, so the ratio is given
+   both ways;
 2. a DMPC step in one process (``agents.loop.run_dmpc``) against a step across processes
    over Zenoh (``launch.py``, ``summary.json`` ``step_latency_ms``);
 3. a DMPC step against a centralised MPC step (``CentralisedMPC.solve``, all five inputs)
    on the same states, beside the paper's Table 2;
 4. the Zenoh hops of the launch run (``latency_ms.plan_hop``, ``latency_ms.state_hop``);
 5. step cost against the horizon N (in-process, interpreted CasADi, ``jit=False``);
-6. tracking error and step latency against the exchange rounds K (``launch.py --rounds K``);
+6. tracking error and step latency against the exchange rounds K (``launch.py --rounds K
+   --round-tol 0``: every round, every step);
 7. where the CPU goes: each process's CPU per step in those launch runs (sampled from
-   /proc), and what one Zenoh message costs its publisher, the router and a subscriber
+   /proc); deliveries and CPU per step of rounds that stop when the plans agree
+   (``--round-tol``) beside every round, and a step's phases from each run's recording;
+   what one Zenoh message costs its publisher, the router and a subscriber
    (``bench.cpu``): on a machine with few cores this, not the solvers, bounds the step.
 
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
 Progress goes to stderr, one line per phase. On this 2-core machine the full run takes
-about a minute and ``--quick`` (shorter phases) about 30 s, once the compiled code is cached
-(~1 min more the first time: five subsystems and the centralised problem).
+about 3.5 min (five 60 s lockstep runs) and ``--quick`` (shorter phases) about a minute,
+once the compiled code is cached (~2 min more the first time: five subsystems and the
+centralised problem, for the fast solver and for IPOPT).
 """
 
 from __future__ import annotations
@@ -77,11 +83,14 @@ class BenchConfig:
         15.0  #: simulated s of the in-process DMPC run that supplies problems and states
     )
     problems: int = 100  #: problems per subsystem timed with each solver
-    launch_s: float = 20.0  #: simulated s of the launch.py run (parts 2 and 4)
+    #: simulated s of the launch.py run (parts 2 and 4): 60, as long as part 6's runs (then
+    #: its K = 3 run is part 2's) and long enough that the helix's start, where the plans
+    #: change most, does not dominate part 7's rounds that stop early
+    launch_s: float = 60.0
     horizons: tuple = (1, 2, 3, 6, 10, 15, 20, 30)  #: N of the horizon sweep
     horizon_s: float = 5.0  #: simulated s per N
     rounds: tuple = (1, 2, 3, 5)  #: K of the rounds sweep
-    rounds_s: float = 20.0  #: simulated s per K (launch.py runs)
+    rounds_s: float = 60.0  #: simulated s per K (launch.py runs)
     jit: bool = True  #: compiled fast solver (False: interpreted CasADi, for tests)
     launch_timeout_s: float = 900.0  #: a launch.py run that takes longer is stopped
     messages: int = 2000  #: messages of the Zenoh per-message CPU measurement (part 7)
