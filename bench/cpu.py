@@ -26,7 +26,7 @@ from common.control import registry
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 #: the subsystem whose solve is the speed reference (heave: the second input, Z)
 REFERENCE_SUBSYSTEM = registry.SUBSYSTEM_NAMES[1]
-ROLES = ("plant", "planner", *registry.NAMES, "recorder")
+ROLES = ("plant", "planner", "estimator", *registry.NAMES, "recorder")
 
 
 # -- how fast this machine is today ---------------------------------------------------------

@@ -23,7 +23,7 @@
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
 Progress goes to stderr, one line per phase. On this 2-core machine the full run takes
-about 3.5 min (five 60 s lockstep runs) and ``--quick`` (shorter phases) about a minute,
+about 4.5 min (six 60 s lockstep runs) and ``--quick`` (shorter phases) about a minute,
 once the compiled code is cached (~2 min more the first time: five subsystems and the
 centralised problem, for the fast solver and for IPOPT).
 """
@@ -995,6 +995,42 @@ def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
     return dict(launch_figures(run), round_tol=cfg.round_tol)
 
 
+#: part 7's run with the estimator in the loop: the sensors of a real robot
+ESTIMATOR_FLAGS = ("--sensors", "default")
+
+
+def estimator_run(cfg: BenchConfig, out: Path) -> dict:
+    """Part 7: a launch.py run with the estimator in the loop (``ESTIMATOR_FLAGS``: the
+    controllers plan on its state, not the truth) and the planner, as long as part 6's."""
+    progress(f"  launch.py {' '.join(ESTIMATOR_FLAGS)} --duration {cfg.rounds_s:g}")
+    run = run_launch(out / "estimator", cfg.rounds_s, ESTIMATOR_FLAGS, cfg.launch_timeout_s)
+    return launch_figures(run)
+
+
+def _rows_estimator(results: dict) -> list:
+    """Part 7: the step latency with the estimator and the planner in the loop."""
+    x = results.get("estimator")
+    if x is None:
+        return []
+    lat = x.get("step_latency_ms") or {}
+    c = x.get("cpu") or {}
+    ok = "completed" if x["exit"] == 0 else f"failed ({x['exit']}): {x['error']}"
+    return [
+        row(
+            7,
+            "step latency, estimator in the loop",
+            f"launch.py {' '.join(ESTIMATOR_FLAGS)} (K = {MPCSettings().rounds}, lockstep)",
+            ms(lat.get("p50")),
+            ms(lat.get("p99")),
+            "",
+            f"the estimator's state -> the plant has every final plan; CPU of all processes "
+            f"{ms(c.get('total_ms_per_step'))} a step (estimator "
+            f"{ms((c.get('ms_per_step') or {}).get('estimator'))}); RMS error "
+            f"{centimetres(x['rms_position_error_m'])}; {x['steps']} steps, {ok}",
+        )
+    ]
+
+
 def _rows_early_stop(results: dict) -> list:
     """Part 7: deliveries and CPU per step, every round (K = default, --round-tol 0) beside
     rounds that stop when the plans agree, in the same benchmark run."""
@@ -1065,6 +1101,7 @@ def rows_cpu(results: dict, cfg: BenchConfig) -> list:
         + _rows_cpu_by_rounds(results, cores)
         + _rows_early_stop(results)
         + _rows_phases(results)
+        + _rows_estimator(results)
         + _rows_message_cost(results)
     )
 
@@ -1298,6 +1335,7 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
         f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
     results["early_stop"] = early_stop_run(cfg, out)
+    results["estimator"] = estimator_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
 
     table = markdown_table(machine, cfg, quick, results)

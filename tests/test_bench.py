@@ -106,6 +106,11 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         "a step's phases (K = 3, --round-tol 0) | the last agent has the state |"
         in (report["table"])
     )
+    # the step latency with the estimator in the loop (the controllers plan on its state)
+    est = res["estimator"]
+    assert est["exit"] == 0 and positive(est["step_latency_ms"])
+    assert est["cpu"]["ms_per_step"]["estimator"] > 0
+    assert "| 7 | step latency, estimator in the loop |" in report["table"]
     # 7: where the CPU goes: every process of the run sampled, Zenoh's cost per message
     cpu = res["launch"]["cpu"]
     assert {"plant", "recorder", "launch", *SUBSYSTEMS} <= set(cpu["ms_per_step"])
