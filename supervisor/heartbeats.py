@@ -24,10 +24,20 @@ import time
 from common.bus.messages import HEARTBEAT, MessageError, decode_on_key
 from common.process import heartbeat
 
-#: a silent process whose threads waited for a CPU this share of the silence is starved
+#: a silent process found with a thread ready to run at this share of the looks is starved
 STARVED_SHARE = 0.5
 #: a starved process is hung all the same once silent this long, s
 STARVED_MAX_S = 10.0
+
+
+def _state(stat_path: str) -> bytes | None:
+    """The one-letter scheduling state in a /proc ``stat`` file (after "pid (comm) ")."""
+    try:
+        with open(stat_path, "rb") as f:
+            stat = f.read()
+    except OSError:
+        return None  # gone (a thread that just ended, a process that exited)
+    return stat[stat.rfind(b")") + 2 : stat.rfind(b")") + 3]
 
 
 def runnable(pid: int) -> bool:
@@ -36,26 +46,12 @@ def runnable(pid: int) -> bool:
         tids = os.listdir(f"/proc/{pid}/task")
     except OSError:
         return False
-    for tid in tids:
-        try:
-            with open(f"/proc/{pid}/task/{tid}/stat", "rb") as f:
-                stat = f.read()
-        except OSError:
-            continue  # a thread that just ended
-        if stat[stat.rfind(b")") + 2 : stat.rfind(b")") + 3] == b"R":
-            return True
-    return False
+    return any(_state(f"/proc/{pid}/task/{tid}/stat") == b"R" for tid in tids)
 
 
 def stopped_by_signal(pid: int) -> bool:
     """Whether the process is stopped (state T) or traced-stopped (t), from /proc."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read()
-    except OSError:
-        return False
-    state = stat[stat.rfind(b")") + 2 : stat.rfind(b")") + 3]
-    return state in (b"T", b"t")
+    return _state(f"/proc/{pid}/stat") in (b"T", b"t")
 
 
 class Heartbeats:
