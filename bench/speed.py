@@ -713,7 +713,7 @@ def statuses(counts: dict) -> str:
 
 
 def rows_solvers(r: dict, jit: bool) -> list:
-    """Part 1: two rows per subsystem."""
+    """Part 1: per subsystem, the fast solver, then IPOPT interpreted (and compiled)."""
     fast = "sqp, compiled C" if jit else "sqp, SX (jit=False)"
     out = []
     for name, c in r.items():
