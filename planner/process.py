@@ -10,7 +10,8 @@ first state comes (a window sent before the plant subscribed is not lost). Then,
 the plant has entered the newest window's kept part, it plans the next one, so one window
 always lies ahead. When the state is further than ``REPLAN_M`` from the target and no
 controller is under the safe hold, the next window starts from the state (at most one
-every ``REPLAN_EVERY_S``; a replan that does not succeed leaves the target as it was).
+every ``REPLAN_EVERY_S``; a replan that does not succeed leaves the target as it was, and
+is tried again ``REPLAN_RETRY_S`` later from the newest state, continuing its iterate).
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ REPLAN_M = 0.10
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
+#: after a replan that did not succeed (on a loaded machine IPOPT's wall limit cut it
+#: short) the next one may come this soon; it goes on from the last one's iterate, s
+REPLAN_RETRY_S = 1.0
 #: how long one window's solve may keep the loop from beating: on the wall clock IPOPT's
 #: wall limit and the setting up of the window around it; in lockstep, where a window has
 #: no wall limit (the plant waits for it: the run is the same however busy the machine),
@@ -244,9 +248,14 @@ class Planning:
                 if w is not None:
                     self.send(w)
                 else:  # the announced window will not come: the plant stops waiting for it
-                    text = f"the replan from step {k + 1} did not succeed: the target stays"
+                    text = (
+                        f"the replan from step {k + 1} did not succeed: the target stays; "
+                        f"tried again in {REPLAN_RETRY_S:g} s, from where it stopped"
+                    )
                     self.node.event("replan_failed", text, "warning", k, k * DT)
                     self.withdraw(self.planner.count)
+                    # tried again soon (from its iterate), not a whole replan period later
+                    self.last_replan = k - round((REPLAN_EVERY_S - REPLAN_RETRY_S) / DT)
             if k >= self.planner.last.k0:  # the plant is in the newest window: the next
                 self.send(self.ahead())
 

@@ -100,6 +100,36 @@ def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
     assert dev[70:].max() < 0.01, dev[70:].max()
 
 
+def test_a_replan_cut_short_is_tried_again_from_where_it_stopped():
+    """A replan IPOPT could not finish (here its iteration cap, deterministic; in the
+    planner process its wall limit on a loaded machine) is not sent; the next attempt,
+    a second later from the robot's state, starts from the unfinished one's last iterate
+    and finishes, where attempts that each start over never do."""
+    base = Planner(P, HelixPath(), DT, N)
+    base.first(INITIAL_STATE)
+    base.ahead()
+    base.ahead()
+    x = base.target_at(120).copy()
+    x[:3] += [0.4, -0.2, 0.15]  # 48 cm off, at rest: a robot held through an outage
+    x[6:] = 0.0
+
+    def attempts(go_on: bool) -> tuple[int, object]:
+        p = Planner(P, HelixPath(), DT, N, max_iter=30)  # 46 needed from k0 = 120
+        p.kept, p._solution, p.count = list(base.kept), base._solution, base.count
+        for a in range(1, 5):
+            if not go_on:
+                p._unfinished = None
+            w = p.replan(110 + 10 * a, x)
+            if w is not None:
+                return a, w
+        return a, None
+
+    a, w = attempts(go_on=True)
+    assert a == 2 and w.ok and np.array_equal(w.x[0], x), (a, w and w.status)
+    a, w = attempts(go_on=False)
+    assert w is None
+
+
 # -- across processes: a new path mid-run -------------------------------------------------
 def _inner_helix_csv(path, t0: float, t_len: float = 45.0) -> None:
     """The helix's own motion on a radius of 0.4 m instead of 0.5 (its phase and depth

@@ -67,6 +67,9 @@ WINDOW_WALL_S = 4.0
 SPEED_MAX = (1.5, 1.5, 1.5, 3.0, 3.0, 3.0)
 #: samples kept of a window that did not succeed (1 s): the next one tries again from there
 FALLBACK_KEEP = 10
+#: a replan that did not succeed leaves its last iterate as the next replan's warm start
+#: while it is at most this old, samples (5 s): IPOPT's work is continued, not redone
+UNFINISHED_AGE = 50
 #: how fast the attitude bound closes in on a window that starts beyond it, rad/s
 ATTITUDE_RECOVERY = 0.5
 #: a window's states beyond these are not a target (roll and pitch: the plant's model ends
@@ -273,6 +276,10 @@ class Planner:
         )
         self.segments = [PathSegment(path, 0)]
         self.failed_replans = 0  #: replans whose optimisation did not succeed (none sent)
+        #: the last iterate of the newest solve, and of a replan that did not succeed
+        #: (the next replan's warm start): k0, X, U
+        self._iterate: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._unfinished: tuple[int, np.ndarray, np.ndarray] | None = None
         #: the kept parts of the newest windows, oldest first (a replan or a new path drops
         #: those that start after it: it supersedes them)
         self.kept: list[Window] = []
@@ -327,13 +334,18 @@ class Planner:
     def replan(self, k0: int, x) -> Window | None:
         """A window from state ``x`` at sample k0 (where the robot is), its first input tied
         to the target's there; None if its optimisation does not succeed (a continuation
-        from a state off the target is no better than the target itself, which stays)."""
+        from a state off the target is no better than the target itself, which stays).
+        The last iterate of one that did not succeed is the next replan's warm start (for
+        ``UNFINISHED_AGE`` samples): on a loaded machine, where IPOPT's wall limit cuts a
+        replan short, the next attempt goes on from where it stopped."""
         _, u_prev = self._target_at(k0)
         kept, solution, count = list(self.kept), self._solution, self.count
         w = self._window(k0, np.asarray(x, dtype=float), u_prev, "replan")
         if w.ok or w.status.endswith("feasible iterate)"):
+            self._unfinished = None
             return w
         self.kept, self._solution, self.count = kept, solution, count
+        self._unfinished = self._iterate
         self.failed_replans += 1
         return None
 
@@ -377,10 +389,15 @@ class Planner:
         reference beyond (its heading continued from the solution's), zero inputs there.
         For a new path: its kinematic reference, the offset from x0 fading out over the
         ramp (the old solution follows the old path: measured on a join of 0.8 m, 3.0 s
-        against 6.2 s for IPOPT)."""
+        against 6.2 s for IPOPT). For a replan after one that did not succeed: that one's
+        last iterate shifted (it starts near the robot, not on the old target)."""
         n = self.steps
         X = np.hstack([eta_k, nu_k])
         U = np.zeros((n, NU))
+        source = self._solution
+        if reason == "replan" and self._unfinished is not None:
+            if 0 <= k0 - self._unfinished[0] <= UNFINISHED_AGE:
+                source = self._unfinished
         # a solution of the old path is no guess for a new one (until a window of the new
         # one succeeds, every window is guessed so)
         stale = self._solution is not None and self._solution[0] < self.segment_at(k0).from_k
@@ -393,8 +410,8 @@ class Planner:
             X = X + fade * (np.asarray(x0, dtype=float) - X[0])
             X[0] = x0
             return self.problem.pack(X, U)
-        if self._solution is not None:
-            s0, Xs, Us = self._solution
+        if source is not None:
+            s0, Xs, Us = source
             off = k0 - s0
             if 0 <= off < len(Us):
                 m = min(n, len(Us) - off)
@@ -403,7 +420,7 @@ class Planner:
                     turns = np.round((X[m, 5] - X[m + 1, 5]) / (2 * np.pi))
                     X[m + 1 :, 5] += 2 * np.pi * turns
                     U[m:] = Us[-1]
-        if self._solution is None:  # heading continuous from x0
+        if source is None:  # heading continuous from x0
             X[:, 5] += 2 * np.pi * np.round((x0[5] - X[0, 5]) / (2 * np.pi))
         X[0] = x0
         return self.problem.pack(X, U)
@@ -425,6 +442,7 @@ class Planner:
             x0, u_prev, pos, weight, self._guess(k0, x0, eta_k, nu, reason)
         )
         took = time.perf_counter() - t0
+        self._iterate = None if X is None else (k0, X, U)
         if status == "Solve_Succeeded" and not sane(X):
             status = "Solve_Succeeded_beyond_bounds"
         if status != "Solve_Succeeded":
