@@ -236,6 +236,39 @@ def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(
     assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.001
 
 
+_RX_PROBE = """
+import pathlib, sys, time, zenoh
+from common.bus.transport import make_config, open_session
+port = int(sys.argv[1])
+router = make_config([f"tcp/127.0.0.1:{port}"], (), None, sys.argv[2])
+with open_session(router) as r, open_session(make_config((), [f"tcp/127.0.0.1:{port}"])) as c:
+    c.put("probe", b"x")  # a link in use: Zenoh's receiving runtime is up
+    time.sleep(0.5)
+    names = [p.read_text().strip() for p in pathlib.Path("/proc/self/task").glob("*/comm")]
+    print(sum(n.startswith("rx-") for n in names))
+"""
+
+
+RX_CASES = [("router", None, 8), ("peer", None, 8), ("router", "(rx: (worker_threads: 3))", 3)]
+
+
+@pytest.mark.parametrize("mode, env, want", RX_CASES)
+def test_a_router_keeps_receiving_threads_for_links_that_vanish(mode, env, want):
+    """Closing a link whose host vanished holds one of Zenoh's receiving threads in close()
+    for up to 10 s (its sockets' SO_LINGER); with Zenoh's 2, a host cut off with two links
+    stopped the router for everyone. A router (and a peer) gets 8; ZENOH_RUNTIME, Zenoh's
+    own setting, still wins. Counted in a real process: /proc's thread names."""
+    e = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if env:
+        e["ZENOH_RUNTIME"] = env
+    out = subprocess.run(
+        [PY, "-c", _RX_PROBE, str(free_port()), mode], cwd=ROOT, env=e,
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert int(out.stdout.split()[-1]) == want
+
+
 #: the pitch/yaw host's link pulled: (seconds into the run, seconds down), the first under
 #: the Zenoh lease, the second past it
 CUTS = ((20.0, 2.0), (35.0, 15.0))

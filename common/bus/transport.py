@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import threading
 import time
@@ -84,6 +85,22 @@ TX_QUEUE_BATCHES = 16
 ZENOH_DEFAULT_QUEUE = 2
 #: how a client retries its router after losing it, ms
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+#: worker threads of Zenoh's receiving runtime in a process with many links (a router, a
+#: peer; Zenoh's default is 2). Zenoh sets a 10 s SO_LINGER on its TCP and TLS sockets, so
+#: dropping a link whose peer vanished with data still unsent blocks the closing thread in
+#: close() until the data is delivered or 10 s pass. With 2 threads, a host cut off with
+#: two links or more (its lease ran out) took both, and the router forwarded nothing to
+#: anyone (measured: 5.3 to 5.5 s from the lease's end, until the link came back; gdb found
+#: both threads in close() under TlsStream's drop). With 8, up to 7 such links at once
+#: leave a thread to route the others. Idle workers cost no CPU.
+RX_THREADS = 8
+
+
+def use_rx_threads(n: int = RX_THREADS) -> None:
+    """Give this process's Zenoh ``n`` receiving threads, unless ``ZENOH_RUNTIME`` (Zenoh's
+    own setting) says otherwise. Zenoh reads it once, when it first starts a runtime: before
+    the process's first session opens."""
+    os.environ.setdefault("ZENOH_RUNTIME", f"(rx: (worker_threads: {int(n)}))")
 
 
 def make_config(
@@ -108,6 +125,8 @@ def make_config(
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("mode", json.dumps(mode))
+    if mode in ("router", "peer"):  # many links: a vanished one must not stop the others
+        use_rx_threads()
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     if connect:
