@@ -946,7 +946,7 @@ def _rows_cpu_by_process(results: dict, cfg: BenchConfig) -> list:
             out.append(
                 row(
                     7,
-                    f"CPU per step (launch.py, K = {MPCSettings().rounds}, {cfg.launch_s:g} s)",
+                    f"CPU per step (launch.py, {default_rounds()}, {cfg.launch_s:g} s)",
                     role,
                     ms(v),
                     "",
@@ -986,9 +986,20 @@ def _deliveries(x: dict) -> str:
     return f"{d['total']:.0f}" if d.get("total") is not None else ""
 
 
-def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
+def default_rounds() -> str:
+    """The default exchange, as a table's label: K = 3, or K <= 3 with --round-tol."""
+    d = MPCSettings()
+    if d.round_tol == 0:
+        return f"K = {d.rounds}"
+    return f"K <= {d.rounds}, --round-tol {d.round_tol:g}"
+
+
+def early_stop_run(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
     """Part 7: a launch.py run whose rounds stop when the plans agree (``--round-tol``),
-    the same length as part 6's runs."""
+    the same length as part 6's runs; part 2's run when that is the default's behaviour
+    (the same tolerance) and has the same duration."""
+    if MPCSettings().round_tol == cfg.round_tol and cfg.rounds_s == cfg.launch_s:
+        return dict(default_run, round_tol=cfg.round_tol, reused="part 2's run")
     flags = ["--round-tol", f"{cfg.round_tol:g}"]
     progress(f"  launch.py {' '.join(flags)} --duration {cfg.rounds_s:g}")
     run = run_launch(out / "early-stop", cfg.rounds_s, flags, cfg.launch_timeout_s)
@@ -1019,7 +1030,7 @@ def _rows_estimator(results: dict) -> list:
         row(
             7,
             "step latency, estimator in the loop",
-            f"launch.py {' '.join(ESTIMATOR_FLAGS)} (K = {MPCSettings().rounds}, lockstep)",
+            f"launch.py {' '.join(ESTIMATOR_FLAGS)} ({default_rounds()}, lockstep)",
             ms(lat.get("p50")),
             ms(lat.get("p99")),
             "",
@@ -1334,7 +1345,7 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(
         f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
-    results["early_stop"] = early_stop_run(cfg, out)
+    results["early_stop"] = early_stop_run(cfg, out, results["launch"])
     results["estimator"] = estimator_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
 
