@@ -250,7 +250,7 @@ class Planning:
                 else:  # the announced window will not come: the plant stops waiting for it
                     text = (
                         f"the replan from step {k + 1} did not succeed: the target stays; "
-                        f"tried again in {REPLAN_RETRY_S:g} s, from where it stopped"
+                        f"tried again in {REPLAN_RETRY_S:g} s if the robot is still far off"
                     )
                     self.node.event("replan_failed", text, "warning", k, k * DT)
                     self.withdraw(self.planner.count)
