@@ -18,7 +18,10 @@
    /proc); deliveries and CPU per step of rounds that stop when the plans agree
    (``--round-tol``) beside every round, and a step's phases from each run's recording;
    what one Zenoh message costs its publisher, the router and a subscriber
-   (``bench.cpu``): on a machine with few cores this, not the solvers, bounds the step.
+   (``bench.cpu``): on a machine with few cores this, not the solvers, bounds the step;
+8. the floor (``bench.floor``): a step's message pattern between real processes over
+   Zenoh with none of the work (each agent spinning part 1's solve time instead), against
+   which the launch run's step latency is read.
 
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
@@ -58,6 +61,7 @@ from agents.core import (
     wrap_heading_reference,
 )
 from analysis.summary import SETTLE_TIME_S, percentiles
+from bench import floor
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
 from common.bus.keys import kind_of
 from common.control.settings import MPCSettings
@@ -100,6 +104,7 @@ class BenchConfig:
     #: (part 1; each compiles once, seconds, then cached), and whether CMPC too (part 3)
     ipopt_compiled: tuple = tuple(SUBSYSTEM_NAMES)
     cmpc_ipopt_compiled: bool = True
+    floor_steps: int = 600  #: steps of each row of the floor (part 8)
 
 
 FULL = BenchConfig()
@@ -114,6 +119,7 @@ QUICK = BenchConfig(
     messages=500,
     ipopt_compiled=(SUBSYSTEM_NAMES[0],),
     cmpc_ipopt_compiled=False,
+    floor_steps=150,
 )
 
 
@@ -1144,6 +1150,42 @@ def _rows_phases(results: dict) -> list:
     return out
 
 
+def rows_floor(results: dict) -> list:
+    """Part 8: each row of the floor; beside the last (the whole pattern, the solves' CPU
+    and a recorder), the default launch run's step latency and CPU against it."""
+    fl = results.get("floor")
+    if not fl:
+        return []
+    out = []
+    run = results["launch"]
+    lat, cpu = run.get("step_latency_ms") or {}, (run.get("cpu") or {}).get("total_ms_per_step")
+    for i, r in enumerate(fl["rows"]):
+        c = r["cpu_ms_per_step"]
+        agent = float(np.mean([c[a] for a in floor.AGENTS]))
+        parts = f"agent {ms(agent)}, plant {ms(c['plant'])}, router {ms(c['router'])}"
+        if "recorder" in c:
+            parts += f", recorder {ms(c['recorder'])}"
+        ratio = ""
+        if i == len(fl["rows"]) - 1 and lat.get("p50") and r["p50_ms"]:
+            ratio = f"launch run/floor {num(lat['p50'] / r['p50_ms'])} (p99 "
+            ratio += f"{num(lat['p99'] / r['p99_ms'])})"
+            if cpu:
+                ratio += f", CPU {num(cpu / r['cpu_total_ms_per_step'])}"
+        out.append(
+            row(
+                8,
+                "the floor: a step's messages, no work (bench.floor)",
+                r["case"] + (f" ({fl['solve_us']:.0f} us)" if r["solve_us"] else ""),
+                ms(r["p50_ms"]),
+                ms(r["p99_ms"]),
+                ratio,
+                f"CPU {ms(r['cpu_total_ms_per_step'])} a step of all its processes ({parts}); "
+                f"{r['steps']} steps, lockstep",
+            )
+        )
+    return out
+
+
 def header_lines(machine: dict, cfg: BenchConfig, quick: bool, reference: dict) -> list[str]:
     """The machine, how fast it is today, and the run's settings, above the table."""
     s = MPCSettings()
@@ -1174,6 +1216,7 @@ def markdown_table(machine: dict, cfg: BenchConfig, quick: bool, results: dict) 
         + rows_horizon(results["horizon"], cfg.horizon_s)
         + rows_rounds(results["rounds"], cfg.rounds_s)
         + rows_cpu(results, cfg)
+        + rows_floor(results)
     )
     lines = header_lines(machine, cfg, quick, results["reference"]) + [
         "",
@@ -1329,25 +1372,31 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     trace = instrumented_run(params, settings, ref)
     if trace.error:
         raise RuntimeError(f"the in-process DMPC run failed: {trace.error}")
-    progress(f"part 1/7: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
+    progress(f"part 1/8: fast solver vs IPOPT on {cfg.problems} problems per subsystem")
     results["solvers"] = compare_solvers(params, settings, trace, cfg.problems, cfg.ipopt_compiled)
-    progress(f"part 3/7: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
+    progress(f"part 3/8: centralised MPC on the {trace.steps} states of that run (sqp, ipopt)")
     results["cmpc"] = dmpc_vs_cmpc(params, settings, trace, ref, cfg.cmpc_ipopt_compiled)
-    progress(f"part 2/7 + 4/7: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
+    progress(f"part 2/8 + 4/8: launch.py --duration {cfg.launch_s:g} (processes over Zenoh)")
     results["launch"] = launch_figures(
         run_launch(out / "launch", cfg.launch_s, timeout=cfg.launch_timeout_s)
     )
     results["transport"] = in_process_vs_zenoh(trace, results["launch"])
-    progress(f"part 5/7: step cost vs horizon N in {list(cfg.horizons)}")
+    progress(f"part 5/8: step cost vs horizon N in {list(cfg.horizons)}")
     results["horizon"] = horizon_sweep(params, cfg)
-    progress(f"part 6/7: tracking error and latency vs rounds K in {list(cfg.rounds)}")
+    progress(f"part 6/8: tracking error and latency vs rounds K in {list(cfg.rounds)}")
     results["rounds"] = rounds_sweep(cfg, out, results["launch"])
     progress(
-        f"part 7/7: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
+        f"part 7/8: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
     results["early_stop"] = early_stop_run(cfg, out, results["launch"])
     results["estimator"] = estimator_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
+    solve_us = float(np.mean([c["fast_ms"]["p50"] for c in results["solvers"].values()])) * 1e3
+    progress(
+        f"part 8/8: the floor: a step's messages with no work, {cfg.floor_steps} steps a row "
+        f"(agents spin {solve_us:.0f} us, part 1's solve)"
+    )
+    results["floor"] = {"solve_us": solve_us, "rows": floor.measure(cfg.floor_steps, solve_us)}
 
     table = markdown_table(machine, cfg, quick, results)
     plots = write_plots(results, cfg, out)

@@ -10,6 +10,8 @@ import sys
 import pytest
 from e2e import ROOT, command_lines
 
+from bench import floor
+
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
 
 
@@ -42,8 +44,8 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         assert report["machine"][key]
     assert report["mode"] == "quick"
     # a progress line per phase on stderr
-    for part in range(1, 8):
-        assert f"{part}/7" in proc.stderr
+    for part in range(1, 9):
+        assert f"{part}/8" in proc.stderr
 
     res = report["results"]
     # 1: both solvers on the same problems, and they agree
@@ -122,9 +124,22 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     assert m["publisher_us"] > 0 and m["router_us"] > 0 and m["subscriber_us"] > 0
     assert m["subscriber_in_order_us"] > 0
     assert "| 7 | Zenoh CPU per message | router |" in report["table"]
+    # 8: the floor, a step's messages with no work: every row ran all its steps, an
+    # exchange round costs more than none, and the launch run is read against the last row
+    fl = res["floor"]
+    assert fl["solve_us"] > 0 and len(fl["rows"]) == len(floor.ROWS)
+    for r in fl["rows"]:
+        assert r["steps"] == report["config"]["floor_steps"] - floor.WARMUP_STEPS
+        assert 0 < r["p50_ms"] <= r["p99_ms"] and r["cpu_total_ms_per_step"] > 0
+        assert all(v > 0 for v in r["cpu_ms_per_step"].values()), r
+    k1, default = fl["rows"][0], fl["rows"][1]
+    assert k1["rounds"] == 0 and default["rounds"] == 1 and fl["rows"][-1]["recorder"]
+    assert k1["p50_ms"] < default["p50_ms"]
+    assert "| 8 | the floor: a step's messages, no work (bench.floor) |" in report["table"]
+    assert "launch run/floor" in report["table"]
     # the launch runs it made are where it says, and none of their processes is left
     assert (out / "launch" / "summary.json").is_file()
-    assert [c for c in command_lines().values() if str(out) in c] == []
+    assert [c for c in command_lines().values() if str(out) in c or "bench.floor" in c] == []
 
     if importlib.util.find_spec("matplotlib") is None:  # the bench then writes no plots
         assert report["plots"] == []
@@ -138,6 +153,18 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         with open(p, "rb") as fh:
             data = fh.read()
         assert data.startswith(b"\x89PNG") and len(data) > 1000
+
+
+def test_floor_benchmark_rejects_bad_input_in_one_line():
+    for argv in (["--steps", "5"], ["--solve-us", "-1"], ["--steps", "x"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "bench.floor", *argv],
+            cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert "Traceback" not in proc.stderr and proc.stderr.strip().splitlines()[-1].startswith(
+            "python -m bench.floor: error:"
+        ), proc.stderr
 
 
 def test_links_benchmark_measures_every_case_side_by_side(tmp_path):
