@@ -104,7 +104,7 @@ class AgentIO:
 
     def _file_plan(self, msg: dict) -> None:
         peer = registry.controller(msg["controller"])  # the key's (decode_on_key)
-        bound = [M.TAU_MAX[i] for i in peer.inputs]
+        bound = tuple(M.TAU_MAX[i] for i in peer.inputs)
         u = number_array("plan.u", msg["u"], peer.plan_shape(self.N), bound)
         seq, rnd = msg["seq"], msg["round"]
         slot = ("plan", seq, rnd, peer.name)

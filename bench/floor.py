@@ -13,7 +13,11 @@ publications, BLOCK, the same queues and threads), with the controllers' work ta
   publish a round plan (2.1 KB) on ``round/<name>``, wait for their four peers' round plans
   (one exchange round: a default step that stops at round 0) and publish the final plan on
   ``plan/<name>``; with ``rounds = 0`` (a run's K = 1) they publish the final plan at once;
-* optionally a *recorder* that takes every message and does nothing with it.
+* optionally a *recorder* that takes every message and does nothing with it;
+* one row measures a protocol this project does not use: the plant takes the round plans
+  and applies the agents' stopping test itself, so that a step that stops at round 0 is
+  done when the plant has the five round-0 plans (the agents still exchange them and send
+  the final plans to the others): how much lower that floor is.
 
 Each process decodes what it receives (orjson) and encodes what it sends, and nothing
 else: no checks, no solver, no numpy. What it measures is the least a step of this shape
@@ -35,7 +39,9 @@ import time
 
 import numpy as np
 
-AGENTS = ("surge", "heave", "roll", "pitch", "yaw")
+from common.control import registry
+
+AGENTS = tuple(registry.SUBSYSTEM_NAMES)
 SIZES = {"state": 454, "reference": 2435, "plan": 2110}
 WARMUP_STEPS = 50
 PREFIX = "bench/floor"
@@ -196,14 +202,15 @@ def _serve_recorder(endpoint: str) -> None:
             sub.undeclare()
 
 
-def _serve_plant(endpoint: str, steps: int) -> None:
+def _serve_plant(endpoint: str, steps: int, takes: str = "plan") -> None:
+    """``takes``: the plans it waits for, ``plan`` (final) or ``round``."""
     box = _Box()
 
     def on_msg(key: str, msg: dict) -> None:
         box.put(("plan", msg["seq"], key.split("/")[3]), msg)
 
     with _session(endpoint) as session:
-        sub = _subscribe(session, f"{PREFIX}/plan/*", on_msg)
+        sub = _subscribe(session, f"{PREFIX}/{takes}/*", on_msg)
         state_pub = _publisher(session, f"{PREFIX}/state")
         ref_pub = _publisher(session, f"{PREFIX}/reference")
         print("ready", flush=True)
@@ -234,10 +241,15 @@ def _serve_plant(endpoint: str, steps: int) -> None:
 
 
 def run_pattern(
-    steps: int = 600, rounds: int = 1, solve_us: float = 0.0, recorder: bool = False
+    steps: int = 600,
+    rounds: int = 1,
+    solve_us: float = 0.0,
+    recorder: bool = False,
+    plant_takes: str = "plan",
 ) -> dict:
     """One configuration: its processes started, the steps run, everything stopped. Step
-    latency percentiles and CPU per step of each process (ms)."""
+    latency percentiles and CPU per step of each process (ms). ``plant_takes``: ``plan``
+    (the final plans, as in a run) or ``round`` (the round plans)."""
     from common.bus.transport import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -253,7 +265,8 @@ def run_pattern(
         for a in AGENTS:
             argv = [*me, "_agent", endpoint, a, str(steps), str(rounds), str(solve_us)]
             procs[a] = subprocess.Popen(argv, **kw)
-        procs["plant"] = subprocess.Popen([*me, "_plant", endpoint, str(steps)], **kw)
+        argv = [*me, "_plant", endpoint, str(steps), plant_takes]
+        procs["plant"] = subprocess.Popen(argv, **kw)
         for p in procs.values():
             if p is not procs["router"]:
                 _expect(p, "ready")
@@ -287,6 +300,7 @@ def run_pattern(
         "rounds": rounds,
         "solve_us": solve_us,
         "recorder": recorder,
+        "plant_takes": plant_takes,
         "steps": int(len(lat)),
         "p50_ms": float(np.percentile(lat, 50)),
         "p99_ms": float(np.percentile(lat, 99)),
@@ -317,22 +331,23 @@ def _expect(proc: subprocess.Popen, word: str, timeout: float = 60.0) -> None:
         raise RuntimeError(f"bench.floor: {proc.args[3]} said {line[:80]!r}, not {word!r}")
 
 
-#: the rows of the benchmark: (label, rounds, solve spin, recorder)
+#: the rows of the benchmark: (label, rounds, solve spin, recorder, what the plant takes)
 ROWS = (
-    ("K = 1 pattern: state -> final plan", 0, False, False),
-    ("default pattern: state -> round 0 -> final plan", 1, False, False),
-    ("default pattern + the solves' CPU", 1, True, False),
-    ("default pattern + the solves' CPU + a recorder", 1, True, True),
+    ("K = 1 pattern: state -> final plan", 0, False, False, "plan"),
+    ("default pattern: state -> round 0 -> final plan", 1, False, False, "plan"),
+    ("default pattern + the solves' CPU", 1, True, False, "plan"),
+    ("not built: the plant takes round 0's plans (+ solves, recorder)", 1, True, True, "round"),
+    ("default pattern + the solves' CPU + a recorder", 1, True, True, "plan"),
 )
 
 
 def measure(steps: int, solve_us: float, progress=None) -> list[dict]:
     """Every row of ``ROWS``, one after the other."""
     out = []
-    for i, (label, rounds, spin, rec) in enumerate(ROWS):
+    for i, (label, rounds, spin, rec, takes) in enumerate(ROWS):
         if progress:
             progress(i, len(ROWS), label)
-        r = run_pattern(steps, rounds, solve_us if spin else 0.0, rec)
+        r = run_pattern(steps, rounds, solve_us if spin else 0.0, rec, takes)
         out.append({"case": label, **r})
     return out
 
@@ -343,7 +358,7 @@ def describe(rows: list[dict]) -> list[str]:
         cpu = r["cpu_ms_per_step"]
         agents = np.mean([cpu[a] for a in AGENTS])
         lines.append(
-            f"{r['case']:<48s} p50 {r['p50_ms']:6.2f} ms  p99 {r['p99_ms']:6.2f} ms  "
+            f"{r['case']:<64s} p50 {r['p50_ms']:6.2f} ms  p99 {r['p99_ms']:6.2f} ms  "
             f"CPU {r['cpu_total_ms_per_step']:5.2f} ms a step (agent {agents:.2f}, plant "
             f"{cpu['plant']:.2f}, router {cpu['router']:.2f}"
             + (f", recorder {cpu['recorder']:.2f}" if "recorder" in cpu else "")
@@ -361,7 +376,7 @@ def main(argv=None) -> int:
         elif role == "_agent":
             _serve_agent(rest[0], rest[1], int(rest[2]), int(rest[3]), float(rest[4]))
         elif role == "_plant":
-            _serve_plant(rest[0], int(rest[1]))
+            _serve_plant(rest[0], int(rest[1]), *rest[2:3])
         elif role == "_recorder":
             _serve_recorder(rest[0])
         return 0

@@ -134,6 +134,7 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
         assert all(v > 0 for v in r["cpu_ms_per_step"].values()), r
     k1, default = fl["rows"][0], fl["rows"][1]
     assert k1["rounds"] == 0 and default["rounds"] == 1 and fl["rows"][-1]["recorder"]
+    assert [r["plant_takes"] for r in fl["rows"]].count("round") == 1
     assert k1["p50_ms"] < default["p50_ms"]
     assert "| 8 | the floor: a step's messages, no work (bench.floor) |" in report["table"]
     assert "launch run/floor" in report["table"]

@@ -428,6 +428,61 @@ def test_an_unencodable_message_is_a_message_error():
     assert info.value.reason == M.TYPE
 
 
+# -- the short-list check against NumPy's --------------------------------------------------
+
+_ENTRY = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.booleans(),
+    st.none(),
+    st.text(max_size=3),
+    st.lists(st.floats(), max_size=2),
+)
+_BOUND = st.one_of(
+    st.none(),
+    st.floats(min_value=0.0, max_value=1e6),
+    st.sampled_from([M.STATE_BOUND[:6], M.STATE_BOUND[6:], M.TAU_MAX, (1.0,) * 3]),
+)
+
+
+def _outcome(check, *args):
+    try:
+        return ("ok", check(*args))
+    except MessageError as exc:
+        return ("rejected", exc.reason)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.one_of(
+        st.lists(_ENTRY, max_size=8), *(st.lists(_ENTRY, min_size=n, max_size=n) for n in (3, 6))
+    ),
+    _BOUND,
+)
+def test_a_short_list_is_checked_in_python_as_numpy_checks_it(values, bound):
+    """Lists of at most ``SHORT_LIST`` numbers are checked in Python (NumPy's per-call cost
+    was most of a state's check): the same verdict and reason as NumPy's check, for any
+    entries (bools, huge ints, NaN, strings, nested lists) and any bound, vectors and
+    ``number_array`` alike."""
+    if bound is not None and np.ndim(bound) == 1 and len(bound) not in (1, len(values)):
+        return  # a bound of another length than the list: a declaration error, not input
+    where = "test.v"
+    fast_vector = _outcome(M._check_numbers, where, values, values, bound)
+    fast_array = _outcome(M.number_array, where, values, (len(values),), bound)
+    short, M.SHORT_LIST = M.SHORT_LIST, -1  # every list through NumPy
+    try:
+        slow_vector = _outcome(M._check_numbers, where, values, values, bound)
+        slow_array = _outcome(M.number_array, where, values, (len(values),), bound)
+    finally:
+        M.SHORT_LIST = short
+    assert fast_vector == slow_vector
+    assert fast_array[0] == slow_array[0]
+    if fast_array[0] == "ok":
+        np.testing.assert_array_equal(fast_array[1], slow_array[1])
+    else:
+        assert fast_array[1] == slow_array[1]
+
+
 # -- reasons, one example each --------------------------------------------------------------
 def reason_of(key: str, payload: bytes) -> str:
     with pytest.raises(MessageError) as info:

@@ -187,6 +187,8 @@ class MessageType:
         if unknown:  # a programming error in a type's declaration
             raise TypeError(f"{name}: fields of no known kind: {unknown}")
         self._by_name = {f.name: f for f in self.fields}
+        #: (field, its name in a reason, its check): built once, not per message
+        self._checks = tuple((f, f"{name}.{f.name}", CHECKS[f.kind]) for f in self.fields)
         self.stepped = stepped
         self.max_bytes = max_bytes
 
@@ -242,12 +244,12 @@ class MessageType:
     def validate(self, msg) -> None:
         if not isinstance(msg, dict):
             raise MessageError(f"{self.name}: expected a JSON object")
-        for f in self.fields:
+        for f, where, check in self._checks:
             if f.name not in msg:
                 if f.required:
                     raise MessageError(f"{self.name}: missing field '{f.name}'")
                 continue
-            _check(self.name, f, msg[f.name])
+            check(where, f, msg[f.name])
         if self.stepped and abs(msg["t"] - msg["seq"] * DT) > TIME_TOLERANCE_S:
             raise MessageError(
                 f"{self.name}: t = {msg['t']:.9g} s is not seq * {DT:g} s (seq {msg['seq']})", TIME
@@ -360,11 +362,61 @@ CHECKS = {
 _NUMBER_TYPES = {int, float}
 
 
+#: a list of at most this many numbers is checked in Python: below it NumPy's per-call cost
+#: (an array made, three ufuncs) is most of the check (a state's four 6-vectors: 30 us in
+#: NumPy, a few in Python)
+SHORT_LIST = 32
+_limits_cache: dict = {}
+
+
+def _limits(bound, n: int):
+    """The magnitude limit of each of n numbers (``bound``: one for all, or one each), the
+    rounding allowance included; None when ``bound`` does not give one per number."""
+    try:
+        key = (bound, n)
+        hit = _limits_cache.get(key)
+    except TypeError:  # an unhashable bound (a list, an array): computed each time
+        key, hit = None, None
+    if hit is None:
+        b = np.broadcast_to(np.asarray(bound, dtype=float), (n,)) if np.ndim(bound) <= 1 else None
+        hit = tuple(float(x) * _REL for x in b) if b is not None and b.shape == (n,) else ()
+        if key is not None:
+            _limits_cache[key] = hit
+    return hit or None
+
+
+def _short_numbers_ok(where: str, v: list, bound) -> bool:
+    """The check of ``_check_numbers`` for a short flat list, in Python; False when it
+    cannot say (a bound of another shape): NumPy's check then decides."""
+    limits = None
+    if bound is not None:
+        try:
+            limits = _limits(bound, len(v))
+        except ValueError:  # a bound that does not broadcast to v
+            return False
+        if limits is None:
+            return False
+    for x in v:
+        if type(x) not in _NUMBER_TYPES:
+            raise MessageError(f"{where}: expected numbers only", TYPE)
+    try:
+        values = [float(x) for x in v]
+    except OverflowError:  # an int beyond a double
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE) from None
+    if not all(map(math.isfinite, values)):
+        raise MessageError(f"{where}: expected finite numbers", NON_FINITE)
+    if limits is not None and any(abs(x) > b for x, b in zip(values, limits, strict=True)):
+        raise MessageError(f"{where}: a value beyond its limit", LIMIT)
+    return True
+
+
 def _check_numbers(where: str, v: list, entries, bound) -> None:
     """All entries (``entries``: v's numbers, flattened) JSON numbers, not bools, strings,
     nulls or lists (checked on their Python types first: NumPy would read ``true`` as 1.0),
-    then finite and within ``bound`` (checked by NumPy: a plan's 84-number trajectory is
-    validated in microseconds, not a Python loop)."""
+    then finite and within ``bound``: a short flat list in Python, anything else by NumPy
+    (a plan's 84-number trajectory is validated in microseconds, not a Python loop)."""
+    if entries is v and len(v) <= SHORT_LIST and _short_numbers_ok(where, v, bound):
+        return
     if not set(map(type, entries)) <= _NUMBER_TYPES:
         raise MessageError(f"{where}: expected numbers only", TYPE)
     try:
@@ -827,6 +879,8 @@ def number_array(where: str, v, shape: tuple, bound=None) -> np.ndarray:
     finite, magnitudes within ``bound`` (scalar, or per last index). Raises MessageError."""
     if not isinstance(v, list):
         raise MessageError(f"{where}: expected a list", TYPE)
+    if len(shape) == 1 and len(v) == shape[0] <= SHORT_LIST and _short_numbers_ok(where, v, bound):
+        return np.array(v, dtype=float)
     if len(shape) == 2:
         if not all(isinstance(row, list) for row in v):
             raise MessageError(f"{where}: expected a list of rows", TYPE)
