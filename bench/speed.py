@@ -16,7 +16,8 @@
    --round-tol 0``: every round, every step);
 7. where the CPU goes: each process's CPU per step in those launch runs (sampled from
    /proc); deliveries and CPU per step of rounds that stop when the plans agree
-   (``--round-tol``) beside every round, and a step's phases from each run's recording;
+   (``--round-tol``) beside every round (pairs of runs back to back, the order
+   alternating), and a step's phases from each run's recording;
    what one Zenoh message costs its publisher, the router and a subscriber
    (``bench.cpu``): on a machine with few cores this, not the solvers, bounds the step;
 8. the floor (``bench.floor``): a step's message pattern between real processes over
@@ -26,7 +27,7 @@
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
 Progress goes to stderr, one line per phase. On this 2-core machine the full run takes
-about 4.5 min (six 60 s lockstep runs) and ``--quick`` (shorter phases) about a minute,
+about 8 min (ten 60 s lockstep runs) and ``--quick`` (shorter phases) about 1.5 min,
 once the compiled code is cached (~2 min more the first time: five subsystems and the
 centralised problem, for the fast solver and for IPOPT).
 """
@@ -105,6 +106,8 @@ class BenchConfig:
     ipopt_compiled: tuple = tuple(SUBSYSTEM_NAMES)
     cmpc_ipopt_compiled: bool = True
     floor_steps: int = 600  #: steps of each row of the floor (part 8)
+    #: pairs of runs, every round against early stop, back to back (part 7)
+    stop_pairs: int = 2
 
 
 FULL = BenchConfig()
@@ -120,6 +123,7 @@ QUICK = BenchConfig(
     ipopt_compiled=(SUBSYSTEM_NAMES[0],),
     cmpc_ipopt_compiled=False,
     floor_steps=150,
+    stop_pairs=1,
 )
 
 
@@ -1000,16 +1004,58 @@ def default_rounds() -> str:
     return f"K <= {d.rounds}, --round-tol {d.round_tol:g}"
 
 
-def early_stop_run(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
-    """Part 7: a launch.py run whose rounds stop when the plans agree (``--round-tol``),
-    the same length as part 6's runs; part 2's run when that is the default's behaviour
-    (the same tolerance) and has the same duration."""
-    if MPCSettings().round_tol == cfg.round_tol and cfg.rounds_s == cfg.launch_s:
-        return dict(default_run, round_tol=cfg.round_tol, reused="part 2's run")
-    flags = ["--round-tol", f"{cfg.round_tol:g}"]
-    progress(f"  launch.py {' '.join(flags)} --duration {cfg.rounds_s:g}")
-    run = run_launch(out / "early-stop", cfg.rounds_s, flags, cfg.launch_timeout_s)
-    return dict(launch_figures(run), round_tol=cfg.round_tol)
+def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
+    """Part 7: every round (``--rounds K --round-tol 0``, K the default) against rounds that
+    stop when the plans agree (``--round-tol``), run back to back in ``cfg.stop_pairs``
+    pairs, the order alternating (every, early; early, every; ...): the machine's speed
+    drifts within a benchmark (one run of part 2 took 1.7x the CPU of part 6's a few
+    minutes later), and a drift then falls on both alike. The figures of the first
+    early-stop run, with ``pairs``: each run's deliveries and CPU per step."""
+    K = MPCSettings().rounds
+    flags = {
+        "every": ["--rounds", str(K), "--round-tol", "0"],
+        "early": ["--round-tol", f"{cfg.round_tol:g}"],
+    }
+    runs: dict = {"every": [], "early": []}
+    for i in range(cfg.stop_pairs):
+        for which in ("every", "early") if i % 2 == 0 else ("early", "every"):
+            progress(
+                f"  pair {i + 1}: launch.py {' '.join(flags[which])} --duration {cfg.rounds_s:g}"
+            )
+            run = launch_figures(
+                run_launch(
+                    out / f"stop-{i}-{which}", cfg.rounds_s, flags[which], cfg.launch_timeout_s
+                )
+            )
+            runs[which].append(run)
+    pairs = {
+        which: [
+            {
+                "deliveries_per_step": (r.get("deliveries_per_step") or {}).get("total"),
+                "cpu_ms_per_step": (r.get("cpu") or {}).get("total_ms_per_step"),
+                "step_latency_ms": r.get("step_latency_ms"),
+                "rounds_used": r.get("rounds_used"),
+                "exit": r["exit"],
+            }
+            for r in rs
+        ]
+        for which, rs in runs.items()
+    }
+    return dict(runs["early"][0], round_tol=cfg.round_tol, rounds=K, pairs=pairs)
+
+
+def pair_means(early: dict) -> dict | None:
+    """The mean deliveries and CPU per step of each side of part 7's pairs, and their
+    ratios (early stop / every round); None when a run gave no figure."""
+    out = {}
+    for which, rs in early["pairs"].items():
+        d = [r["deliveries_per_step"] for r in rs]
+        c = [r["cpu_ms_per_step"] for r in rs]
+        if not rs or None in d or None in c:
+            return None
+        out[which] = {"deliveries": float(np.mean(d)), "cpu_ms": float(np.mean(c)), "cpu_each": c}
+    out["ratio"] = {k: out["early"][k] / out["every"][k] for k in ("deliveries", "cpu_ms")}
+    return out
 
 
 #: part 7's run with the estimator in the loop: the sensors of a real robot
@@ -1050,42 +1096,46 @@ def _rows_estimator(results: dict) -> list:
 
 def _rows_early_stop(results: dict) -> list:
     """Part 7: deliveries and CPU per step, every round (K = default, --round-tol 0) beside
-    rounds that stop when the plans agree, in the same benchmark run."""
-    K = MPCSettings().rounds
-    every, early = results["rounds"].get(K), results.get("early_stop")
-    if every is None or early is None:
+    rounds that stop when the plans agree, means of the pairs run back to back."""
+    early = results.get("early_stop")
+    means = pair_means(early) if early and "pairs" in early else None
+    if means is None:
         return []
+    K = early["rounds"]
+    n = len(early["pairs"]["early"])
     out = []
     stop = f"K <= {K}, --round-tol {early['round_tol']:g}"
-    for label, x in ((f"K = {K}, --round-tol 0", every), (stop, early)):
-        c = x.get("cpu") or {}
-        used = x.get("rounds_used") or {}
+    for label, which in ((f"K = {K}, --round-tol 0", "every"), (stop, "early")):
+        m = means[which]
+        used: dict = {}
+        for r in early["pairs"][which]:
+            for k, v in (r["rounds_used"] or {}).items():
+                used[k] = used.get(k, 0) + v
         out.append(
             row(
                 7,
                 "deliveries and CPU per step",
                 label,
-                _deliveries(x),
-                ms(c.get("total_ms_per_step")),
+                f"{m['deliveries']:.0f}",
+                ms(m["cpu_ms"]),
                 "",
-                f"deliveries (p50 column), CPU of all processes (p99 column); rounds used "
-                f"{', '.join(f'{n}: {v}' for n, v in used.items()) or '-'}",
+                f"deliveries (p50 column), CPU of all processes (p99 column): means of {n} "
+                f"run(s) (CPU {', '.join(ms(c) for c in m['cpu_each'])}); rounds used "
+                f"{', '.join(f'{k}: {v}' for k, v in used.items()) or '-'}",
             )
         )
-    d0, d1 = (every.get("deliveries_per_step") or {}), (early.get("deliveries_per_step") or {})
-    c0, c1 = (every.get("cpu") or {}), (early.get("cpu") or {})
-    if d0.get("total") and d1.get("total") and c0.get("total_ms_per_step"):
-        out.append(
-            row(
-                7,
-                "deliveries and CPU per step",
-                "early stop / every round",
-                f"x{num(d1['total'] / d0['total'])}",
-                f"x{num(c1['total_ms_per_step'] / c0['total_ms_per_step'])}",
-                "",
-                "the ratio of each (below 0.6: 40 % fewer)",
-            )
+    out.append(
+        row(
+            7,
+            "deliveries and CPU per step",
+            "early stop / every round",
+            f"x{num(means['ratio']['deliveries'])}",
+            f"x{num(means['ratio']['cpu_ms'])}",
+            "",
+            f"the ratio of each (below 0.6: 40 % fewer); {n} pair(s) back to back, the order "
+            "alternating",
         )
+    )
     return out
 
 
@@ -1388,7 +1438,7 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(
         f"part 7/8: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
-    results["early_stop"] = early_stop_run(cfg, out, results["launch"])
+    results["early_stop"] = early_stop_run(cfg, out)
     results["estimator"] = estimator_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
     solve_us = float(np.mean([c["fast_ms"]["p50"] for c in results["solvers"].values()])) * 1e3

@@ -10,7 +10,7 @@ import sys
 import pytest
 from e2e import ROOT, command_lines
 
-from bench import floor
+from bench import floor, speed
 
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
 
@@ -96,6 +96,13 @@ def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
     }
     assert early["deliveries_per_step"]["total"] < every["deliveries_per_step"]["total"]
     assert "| 7 | deliveries and CPU per step | early stop / every round |" in report["table"]
+    # ... measured in pairs of runs back to back, each run's figures kept
+    pairs = early["pairs"]
+    assert len(pairs["every"]) == len(pairs["early"]) == report["config"]["stop_pairs"]
+    for r in pairs["every"] + pairs["early"]:
+        assert r["exit"] == 0 and r["deliveries_per_step"] > 0 and r["cpu_ms_per_step"] > 0
+    assert all(r["rounds_used"] == {"3": every["steps"]} for r in pairs["every"])
+    assert speed.pair_means(early)["ratio"]["deliveries"] < 1
     # a step's phases from the recordings: in order, the last one the summary's step latency
     for x in (every, early):
         ph = x["phases_ms"]
