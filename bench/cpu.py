@@ -336,12 +336,16 @@ def message_cost(
 
 
 def _line(proc: subprocess.Popen, timeout: float) -> str:
+    """The next line of a benchmark's child (``python -m bench.X ROLE ...``), or a one-line
+    RuntimeError naming it when none comes within ``timeout`` s."""
     result: list[str] = []
     reader = threading.Thread(target=lambda: result.append(proc.stdout.readline()), daemon=True)
     reader.start()
     reader.join(timeout)
     if not result or not result[0]:
-        raise RuntimeError(f"bench.cpu: {proc.args[3]} process gave no answer within {timeout:g} s")
+        raise RuntimeError(
+            f"{proc.args[2]}: {proc.args[3]} process gave no answer within {timeout:g} s"
+        )
     return result[0]
 
 

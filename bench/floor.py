@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import threading
@@ -39,6 +38,8 @@ import time
 
 import numpy as np
 
+from bench.cpu import _cpu_s, _line, _serve_router
+from bench.cpu import _session as client_session
 from common.control import registry
 
 AGENTS = tuple(registry.SUBSYSTEM_NAMES)
@@ -47,17 +48,9 @@ WARMUP_STEPS = 50
 PREFIX = "bench/floor"
 
 
-def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
-def _session(endpoint: str, router: bool = False):
-    from common.bus.transport import make_config, open_session
-
-    if router:
-        return open_session(make_config(listen=[endpoint], mode="router"))
-    return open_session(make_config(connect=[endpoint], mode="client"))
+def _session(endpoint: str):
+    """A client of the benchmark's router, as every process of a run is."""
+    return client_session("client", endpoint, listen=False)
 
 
 def _payload(kind: str, seq: int, rnd: int = 0) -> bytes:
@@ -121,18 +114,6 @@ def _spin(us: float) -> None:
     end = time.perf_counter() + us / 1e6
     while time.perf_counter() < end:
         pass
-
-
-def _serve_router(endpoint: str) -> None:
-    with _session(endpoint, router=True):
-        print("ready", flush=True)
-        start = None
-        for line in sys.stdin:
-            if line.strip() == "start":
-                start = _cpu_s()
-            elif line.strip() == "stop":
-                print(json.dumps({"cpu_s": _cpu_s() - (start or 0.0)}), flush=True)
-                return
 
 
 def _serve_agent(endpoint: str, name: str, steps: int, rounds: int, solve_us: float) -> None:
@@ -276,17 +257,17 @@ def run_pattern(
         _say(procs["router"], "start")
         if recorder:
             _say(procs["recorder"], "start")
-        got = json.loads(_line(procs["plant"], timeout=600))
+        got = json.loads(_line(procs["plant"], 600))
         _say(procs["router"], "stop")
         if recorder:
             _say(procs["recorder"], "stop")
         cpu = {"plant": got["cpu_ms_per_step"]}
         for a in AGENTS:
-            cpu[a] = json.loads(_line(procs[a]))["cpu_ms_per_step"]
+            cpu[a] = json.loads(_line(procs[a], 60))["cpu_ms_per_step"]
         measured = steps - WARMUP_STEPS
-        cpu["router"] = json.loads(_line(procs["router"]))["cpu_s"] * 1e3 / measured
+        cpu["router"] = json.loads(_line(procs["router"], 60))["cpu_s"] * 1e3 / measured
         if recorder:
-            marks = json.loads(_line(procs["recorder"]))["marks"]
+            marks = json.loads(_line(procs["recorder"], 60))["marks"]
             cpu["recorder"] = (marks["stop"][0] - marks["start"][0]) * 1e3 / measured
     finally:
         for p in procs.values():
@@ -313,16 +294,6 @@ def run_pattern(
 def _say(proc: subprocess.Popen, word: str) -> None:
     proc.stdin.write(word + "\n")
     proc.stdin.flush()
-
-
-def _line(proc: subprocess.Popen, timeout: float = 60.0) -> str:
-    result: list[str] = []
-    reader = threading.Thread(target=lambda: result.append(proc.stdout.readline()), daemon=True)
-    reader.start()
-    reader.join(timeout)
-    if not result or not result[0]:
-        raise RuntimeError(f"bench.floor: {proc.args[3]} gave no answer within {timeout:g} s")
-    return result[0]
 
 
 def _expect(proc: subprocess.Popen, word: str, timeout: float = 60.0) -> None:
