@@ -27,7 +27,7 @@
 Prints one Markdown table (the machine at its top), writes it with all figures to
 ``DIR/speed.json`` and plots ``DIR/solvers.png``, ``DIR/horizon.png``, ``DIR/rounds.png``.
 Progress goes to stderr, one line per phase. On this 2-core machine the full run takes
-about 8 min (ten 60 s lockstep runs) and ``--quick`` (shorter phases) about 1.5 min,
+about 7 min (nine 60 s lockstep runs) and ``--quick`` (shorter phases) about 1.5 min,
 once the compiled code is cached (~2 min more the first time: five subsystems and the
 centralised problem, for the fast solver and for IPOPT).
 """
@@ -122,7 +122,7 @@ QUICK = BenchConfig(
     messages=500,
     ipopt_compiled=(SUBSYSTEM_NAMES[0],),
     cmpc_ipopt_compiled=False,
-    floor_steps=150,
+    floor_steps=100,
     stop_pairs=1,
 )
 
@@ -647,10 +647,12 @@ def in_process_vs_zenoh(trace: Trace, launch: dict) -> dict:
 def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
     """Part 6: one lockstep launch.py run per K, every round every step (``--round-tol
     0``); the default K reuses part 2's run when that is the default's behaviour too (a
-    default tolerance of 0) and has the same duration."""
+    default tolerance of 0) and has the same duration. The default K runs last, right
+    before part 7's pairs, whose first every-round run it is (``early_stop_run``); the
+    result is in the order of K."""
     res = {}
     defaults = MPCSettings()
-    for K in cfg.rounds:
+    for K in sorted(cfg.rounds, key=lambda k: (k == defaults.rounds, k)):
         if K == defaults.rounds and defaults.round_tol == 0 and cfg.rounds_s == cfg.launch_s:
             res[K] = dict(default_run, reused="part 2's run")
             continue
@@ -659,7 +661,7 @@ def rounds_sweep(cfg: BenchConfig, out: Path, default_run: dict) -> dict:
         res[K] = launch_figures(
             run_launch(out / f"rounds-{K}", cfg.rounds_s, flags, cfg.launch_timeout_s)
         )
-    return res
+    return dict(sorted(res.items()))
 
 
 # -- part 5: horizon sweep ----------------------------------------------------------------------
@@ -1004,12 +1006,13 @@ def default_rounds() -> str:
     return f"K <= {d.rounds}, --round-tol {d.round_tol:g}"
 
 
-def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
+def early_stop_run(cfg: BenchConfig, out: Path, just_before: dict | None = None) -> dict:
     """Part 7: every round (``--rounds K --round-tol 0``, K the default) against rounds that
     stop when the plans agree (``--round-tol``), run back to back in ``cfg.stop_pairs``
     pairs, the order alternating (every, early; early, every; ...): the machine's speed
     drifts within a benchmark (one run of part 2 took 1.7x the CPU of part 6's a few
-    minutes later), and a drift then falls on both alike. The figures of the first
+    minutes later), and a drift then falls on both alike. ``just_before``: the every-round
+    run of part 6 that ran right before (the first pair's). The figures of the first
     early-stop run, with ``pairs``: each run's deliveries and CPU per step."""
     K = MPCSettings().rounds
     flags = {
@@ -1019,6 +1022,10 @@ def early_stop_run(cfg: BenchConfig, out: Path) -> dict:
     runs: dict = {"every": [], "early": []}
     for i in range(cfg.stop_pairs):
         for which in ("every", "early") if i % 2 == 0 else ("early", "every"):
+            if i == 0 and which == "every" and just_before is not None:
+                progress(f"  pair 1: every round is part 6's K = {K} run, just before")
+                runs["every"].append(just_before)
+                continue
             progress(
                 f"  pair {i + 1}: launch.py {' '.join(flags[which])} --duration {cfg.rounds_s:g}"
             )
@@ -1438,7 +1445,10 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
     progress(
         f"part 7/8: CPU per step of each process; Zenoh CPU per message ({cfg.messages} messages)"
     )
-    results["early_stop"] = early_stop_run(cfg, out)
+    K = MPCSettings().rounds
+    last = results["rounds"].get(K)
+    adjacent = last is not None and "reused" not in last  # part 6 ran it last, just now
+    results["early_stop"] = early_stop_run(cfg, out, last if adjacent else None)
     results["estimator"] = estimator_run(cfg, out)
     results["cpu"] = {"message_cost": message_cost(cfg.messages), "cores": machine["cores"]}
     solve_us = float(np.mean([c["fast_ms"]["p50"] for c in results["solvers"].values()])) * 1e3
