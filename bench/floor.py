@@ -376,7 +376,14 @@ def main(argv=None) -> int:
     def progress(i, n, label):
         print(f"[{i + 1}/{n}] {label} ...", file=sys.stderr, flush=True)
 
-    rows = measure(a.steps, a.solve_us, progress)
+    try:
+        rows = measure(a.steps, a.solve_us, progress)
+    except (RuntimeError, ValueError) as exc:  # a process that did not answer, a port taken
+        print(f"python -m bench.floor: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # its processes are stopped by run_pattern
+        print("python -m bench.floor: interrupted", file=sys.stderr)
+        return 130
     for line in describe(rows):
         print(line)
     if a.json:
