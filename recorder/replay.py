@@ -197,15 +197,9 @@ def play(messages, rate: float, put, view) -> None:
 
 def serve_until_stopped() -> None:
     """Until SIGINT or SIGTERM."""
-    import signal
-
     from common.process.lifecycle import Stop
 
     stop = Stop()
-    old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop.handling():
         while not stop.wait(0.5):
             pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)

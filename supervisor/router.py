@@ -47,7 +47,6 @@ def router_parser() -> Parser:
 
 
 def router(args) -> int:
-    import signal
 
     import zenoh
 
@@ -65,9 +64,7 @@ def router(args) -> int:
         native_stdout_to_stderr()
         zenoh.init_log_from_env_or("warn")
     stop = Stop()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, stop.set)
-    with open_session(conf):
+    with stop.handling(), open_session(conf):
         rules = f"access rules for {', '.join(robots)}" if secure else "open (no --secure)"
         log(ROLE, f"listening on {', '.join(listen)}; {rules}")
         while not stop.wait(0.5):

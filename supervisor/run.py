@@ -149,8 +149,6 @@ def run(config: LaunchConfig) -> int:
 def keep_serving(cfg: RunConfig, sup: Supervisor, interrupted: bool) -> None:
     """``--foxglove``: after the run (unless it was interrupted) the viewer serves on until
     Ctrl-C or SIGTERM, so that the app keeps the run and a late client still gets it."""
-    import signal
-
     from common.process.cli import parse_address
     from common.process.lifecycle import Stop
 
@@ -161,13 +159,9 @@ def keep_serving(cfg: RunConfig, sup: Supervisor, interrupted: bool) -> None:
         host, port = parse_address(cfg.foxglove)
         log("launch", f"the live view serves the run on ws://{host}:{port} until Ctrl-C")
         stop = Stop()
-        old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with stop.handling():
             while not stop.wait(0.5) and viewer.popen.poll() is None:
                 pass
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
     sup.stop(["viewer"])
 
 

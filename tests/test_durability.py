@@ -534,3 +534,32 @@ def test_an_hour_long_mission_starts_as_fast_as_a_short_one_and_stops_on_ctrl_c(
     for prev, nxt in zip(windows, windows[1:], strict=False):
         assert nxt["x"][0] == prev["x"][nxt["seq"] - prev["seq"]]
         assert prev["reason"] in ("start", "ahead") and prev["status"] == "Solve_Succeeded"
+
+
+_SIGNAL_UNDER_LOCK = """
+import os, signal, sys
+from common.process.lifecycle import Stop
+stop = Stop()
+with stop.handling():
+    # the main thread inside the lock that setting the stop's event takes, as when a second
+    # signal comes inside the first one's handler: the handler runs here, in this thread
+    with stop.event._cond:
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10000):  # the handler runs between two of these bytecodes
+            pass
+        print("seen at once" if stop else "not seen", flush=True)
+    print("set" if stop.wait(5.0) else "never set", stop.signal_name, flush=True)
+"""
+
+
+def test_a_signal_that_comes_while_the_stop_lock_is_held_does_not_hang_the_process():
+    """A signal handler runs in the main thread between two bytecodes, possibly while that
+    thread holds the lock that setting the stop's event takes (two SIGTERMs a moment apart
+    hung launch.py so for good). The handler takes no lock: the process sees the stop at
+    once, the event is set as soon as the lock is free, and the process ends."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_UNDER_LOCK], cwd=ROOT,
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split("\n")[:2] == ["seen at once", "set SIGTERM"], proc.stdout

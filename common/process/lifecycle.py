@@ -28,21 +28,32 @@ def log(role: str, text: str) -> None:
 
 class Stop:
     """Set by SIGINT or SIGTERM (or by the process itself): the process then ends its loop
-    and closes cleanly. ``on_stop`` callbacks run when it is set (e.g. to wake a wait)."""
+    and closes cleanly. ``on_stop`` callbacks run when it is set (e.g. to wake a wait).
+
+    Its signal handler (``handling``) takes no lock. Python runs a handler in the main
+    thread between two bytecodes, possibly while that thread holds the very lock that
+    setting an ``Event`` takes (inside an earlier handler's ``set``, or in a wait's
+    bookkeeping): the handler then waits for itself for ever. Two SIGTERMs a moment apart
+    hung launch.py so, with every child already gone. The handler only marks the stop and
+    writes a byte to a pipe; a thread of its own sets the event and runs the callbacks."""
 
     def __init__(self):
         self.event = threading.Event()
         self.signal_name: str | None = None
         self._callbacks = []
+        self._signalled = False  #: a handler ran (seen at once, before the event is set)
+        self._wake: int | None = None  #: the pipe's write end while signals are handled
 
     def __bool__(self) -> bool:
-        return self.event.is_set()
+        return self._signalled or self.event.is_set()
 
     def on_stop(self, callback) -> None:
         self._callbacks.append(callback)
 
     def set(self, signum=None, frame=None) -> None:
-        if signum is not None:
+        """Set it (from code, not from a signal handler: ``handling`` installs the safe
+        one)."""
+        if signum is not None and self.signal_name is None:
             self.signal_name = signal.Signals(signum).name
         self.event.set()
         for cb in self._callbacks:
@@ -50,6 +61,46 @@ class Stop:
 
     def wait(self, timeout: float) -> bool:
         return self.event.wait(timeout)
+
+    def _on_signal(self, signum, frame) -> None:
+        if self.signal_name is None:
+            self.signal_name = signal.Signals(signum).name
+        self._signalled = True
+        wake = self._wake
+        if wake is not None:
+            try:
+                os.write(wake, b"\0")
+            except OSError:  # the pipe is full (the watcher is woken already) or closed
+                pass
+
+    def _watch(self, read_end: int) -> None:
+        try:
+            while os.read(read_end, 64):
+                if not self.event.is_set():
+                    self.set()
+        finally:
+            os.close(read_end)
+
+    @contextmanager
+    def handling(self, signals=(signal.SIGINT, signal.SIGTERM)):
+        """``with stop.handling():`` the signals set this Stop (safely: see the class);
+        their former handlers are back on the way out."""
+        read_end, write_end = os.pipe()
+        os.set_blocking(write_end, False)
+        self._wake = write_end
+        watcher = threading.Thread(
+            target=self._watch, args=(read_end,), name="stop-signals", daemon=True
+        )
+        watcher.start()
+        old = {s: signal.signal(s, self._on_signal) for s in signals}
+        try:
+            yield self
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            self._wake = None
+            os.close(write_end)  # the watcher reads the end of the pipe and ends
+            watcher.join(1.0)
 
 
 @dataclass(frozen=True)
@@ -96,17 +147,14 @@ def node_process(role: str, robot: str, zenoh_config, faults=None, clock: str = 
 
     die_with_parent()
     stop = Stop()
-    old = {s: signal.signal(s, stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open_session(zenoh_config) as session:
+        with stop.handling(), open_session(zenoh_config) as session:
             node = Node(session, robot, role, faults, congestion_for(clock))
             try:
                 yield node, stop
             finally:
                 node.close()
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         if os.environ.get("DMPC_SUPERVISED") == "1":
             # on its way out: a supervisor's SIGINT now would only turn the interpreter's
             # shutdown into a KeyboardInterrupt traceback; SIGTERM ends it at once
