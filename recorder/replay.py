@@ -26,11 +26,14 @@ import time
 
 import zenoh
 
+from common.bus.keys import Keys
 from common.bus.transport import add_zenoh_args, config_from_args, open_session
 from common.process.cli import Parser, address, positive_float
 from common.recording.mcap_io import read_run
 
 PROG = "launch.py replay"
+#: its liveliness token's role while it publishes
+ROLE = "replay"
 #: topics that the recorder writes itself (derived, or its own records), never replayed
 RECORDER_TOPICS = ("/foxglove/", "/recorder/")
 
@@ -108,7 +111,15 @@ def replay(args) -> int:
     try:
         if sinks:
             with open_session(config_from_args(args)) as session:
-                publish(session, messages, args, view)
+                # while it publishes it is a process of the run: a recorder on the bus
+                # records the replayed end of the run until it has left, as it does a run's
+                # until its processes have (the planner's last window comes after the
+                # plant's finished event)
+                token = session.liveliness().declare_token(Keys(robot_of(rec)).alive(ROLE))
+                try:
+                    publish(session, messages, args, view)
+                finally:
+                    token.undeclare()
         else:
             wait_for_client(view, args.wait)
             play(messages, args.rate, lambda topic, payload: None, view)
@@ -124,19 +135,23 @@ def replay(args) -> int:
     return 0
 
 
+def robot_of(rec) -> str:
+    """The robot whose run the recording is (its keys' root)."""
+    return rec.metadata.get("dmpc.run", {}).get("robot", "rov0")
+
+
 def say(text: str) -> None:
     print(f"[replay] {text}", file=sys.stderr, flush=True)
 
 
 def live_view(rec, address: str):
     """A live view (``viewer.core.LiveView``) of the recording's robot on ``address``."""
-    from common.bus.keys import Keys
     from common.model.plant_params import load_plant_params
     from common.process.cli import parse_address
     from viewer.core import LiveView
 
     run_meta = rec.metadata.get("dmpc.run", {})
-    robot = run_meta.get("robot", "rov0")
+    robot = robot_of(rec)
     try:  # the simulated thrusters' limits, if the run's parameter file is still there
         config = json.loads(run_meta.get("config", "{}"))
         geometry = load_plant_params(config.get("plant_params")).robot.geometry

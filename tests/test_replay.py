@@ -14,7 +14,8 @@ from fox_client import FoxgloveClient, try_connect
 from helpers_recorder import WAIT_S, recording_session
 
 from common.bus.keys import Keys
-from common.recording.mcap_io import read_recording, read_run
+from common.bus.messages import EVENT
+from common.recording.mcap_io import McapRecorderWriter, read_recording, read_run
 from recorder.replay import RECORDER_TOPICS
 
 
@@ -63,6 +64,37 @@ def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
     # at --rate 4: a quarter of the time the messages took to come (plus start-up)
     assert span_s / 4 * 0.9 <= took <= span_s / 4 + 10, (took, span_s)
     assert "done:" in r.stderr
+
+
+def _event(source: str, kind: str, stamp: int) -> bytes:
+    msg = {"seq": 400, "t": 40.0, "stamp_ns": stamp, "source": source, "level": "info"}
+    return EVENT.encode({**msg, "kind": kind, "text": f"{source} {kind}"})
+
+
+def test_what_comes_after_the_runs_end_is_recorded_until_the_replay_has_left(tmp_path):
+    """In a run the planner's last window comes after the plant's finished event, and the
+    recorder records on until every process has left. Replayed, the replay is the process
+    it waits for (its liveliness token): a message 1.5 s after the replayed end, five times
+    the recorder's linger, is recorded too."""
+    keys = Keys("rov0")
+    (tmp_path / "run").mkdir()
+    t0 = time.time_ns()
+    with McapRecorderWriter(str(tmp_path / "run" / "run.mcap")) as w:
+        for dt, (source, kind) in ((0.0, ("plant", "finished")), (1.5, ("planner", "late"))):
+            at = t0 + int(dt * 1e9)
+            w.write(keys.event(source), _event(source, kind, at), at, at, "dmpc.event")
+    (tmp_path / "again").mkdir()
+    with recording_session(tmp_path / "again") as (_session, proc, out):
+        port = proc.args[proc.args.index("--connect") + 1]
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "launch.py"), "replay", str(tmp_path / "run"),
+             "--connect", port],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert proc.wait(WAIT_S) == 0
+    kinds = [e.data["kind"] for e in read_recording(str(out)).entries if "/event/p" in e.topic]
+    assert kinds == ["finished", "late"], kinds
 
 
 def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it(tmp_path):
