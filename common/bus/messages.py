@@ -279,11 +279,6 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _check(tname: str, f: F, v) -> None:
-    """One field's value against its kind, shape and bound (MessageError with a reason)."""
-    CHECKS[f.kind](f"{tname}.{f.name}", f, v)
-
-
 def _check_int(where: str, f: F, v) -> None:
     if not _is_int(v):
         raise MessageError(f"{where}: expected an integer", TYPE)
