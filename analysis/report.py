@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.summary import SETTLE_TIME_S, summarise
+from analysis.summary import summarise
 from common.bus.keys import kind_of
 from common.control import registry
 from common.model.params import RobotParams
 from common.recording.mcap_io import read_run
+from common.tracking import JOIN_BOUND_M
 
 #: the paper's Table 2 (MATLAB fmincon, i7-10700), s per update
 PAPER_TABLE2 = {"cmpc": 0.3729, "dmpc": 0.0348}
@@ -334,22 +335,26 @@ def _tracking_lines(runs: list[Run]) -> list[str]:
         f"Built from {len(runs)} recording(s) alone; every number below is recomputed from them.",
         "",
     ]
+    bound = _cm(JOIN_BOUND_M)
     lines += [
-        "## Tracking errors (RMS and max position error over "
-        f"t ≥ {SETTLE_TIME_S:g} s, against the reference path)",
+        "## Tracking errors (position error against the reference path: over the whole run, "
+        f"and from when the robot joined the path, within {bound} from then on)",
         "",
     ]
     lines += [
-        "| recording | controller | N | disturbance | RMS | max | steps | outcome |",
-        "|---|---|---|---|---|---|---|---|",
+        "| recording | controller | N | disturbance | RMS, whole run | max, whole run "
+        "| joined at | RMS, joined | max, joined | steps | outcome |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
         s = r.summary
         outcome = ("diverged / stopped" if r.diverged else "completed") + _recording_note(r)
+        joined = "never" if s.get("joined_s") is None else f"{s['joined_s']:.1f} s"
         lines.append(
             f"| {_recording_name(r)} | {r.controller} | {r.horizon} | {r.disturbance} "
             f"| {_cm(s['rms_position_error_m'])} | {_cm(s['max_position_error_m'])} "
-            f"| {s['steps']} | {outcome} |"
+            f"| {joined} | {_cm(s.get('joined_rms_position_error_m'))} "
+            f"| {_cm(s.get('joined_max_position_error_m'))} | {s['steps']} | {outcome} |"
         )
     return lines
 
@@ -401,19 +406,21 @@ def _horizon_differences(horizons: list[Run]) -> list[str]:
         rs = [r for r in horizons if r.horizon == n]
         if not rs:
             continue
-        rms = rs[0].summary["rms_position_error_m"]
+        s = rs[0].summary
+        rms, joined = s["rms_position_error_m"], s.get("joined_rms_position_error_m")
         if rs[0].diverged:
             diffs.append(f"- As in the paper (its Fig. 5), DMPC with N = {n} diverges or stops.")
-        elif rms is not None and rms <= GOOD_RMS_M:
+        elif joined is not None and joined <= GOOD_RMS_M:
             diffs.append(
-                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it tracks, "
-                f"RMS {_cm(rms)}: the controllers track a dynamically feasible target, so a "
-                "short horizon suffices."
+                f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it joins the "
+                f"path at {s['joined_s']:.1f} s and tracks it, RMS {_cm(joined)} from then on "
+                f"({_cm(rms)} over the whole run): the controllers track a dynamically "
+                "feasible target, so a short horizon suffices."
             )
         else:
             diffs.append(
                 f"- The paper says DMPC with N = {n} diverges (its Fig. 5); here it stays "
-                f"bounded but tracks poorly, RMS {_cm(rms)}."
+                f"bounded but tracks poorly, RMS {_cm(rms)} over the whole run."
             )
     return diffs
 
@@ -422,7 +429,7 @@ def _controller_differences(base: list[Run], dist: list[Run]) -> list[str]:
     """How BSC against the MPCs, and the MPCs under disturbance, compare with the paper."""
     diffs = []
 
-    def tracked(r) -> bool:  # a run shorter than the settling time has no RMS
+    def tracked(r) -> bool:  # a run with no recorded state has no RMS
         return r.summary.get("rms_position_error_m") is not None
 
     bsc = [r for r in base if r.controller == "bsc" and tracked(r)]
@@ -433,14 +440,15 @@ def _controller_differences(base: list[Run], dist: list[Run]) -> list[str]:
         )
         diffs.append(
             f"- BSC is {'worse than' if worse else 'not worse than'} both MPCs without "
-            f"disturbance ({_cm(bsc[0].summary['rms_position_error_m'])}), "
+            f"disturbance ({_cm(bsc[0].summary['rms_position_error_m'])} RMS over the whole "
+            "run), "
             f"{'as' if worse else 'unlike'} in the paper."
         )
     for r in dist:
         if r.controller in ("dmpc", "cmpc") and tracked(r):
             diffs.append(
                 f"- With the paper's disturbance {r.controller.upper()} stays at "
-                f"{_cm(r.summary['rms_position_error_m'])} RMS "
+                f"{_cm(r.summary['rms_position_error_m'])} RMS over the whole run "
                 "(sensors ideal, the disturbance estimator on)."
             )
     return diffs
@@ -457,6 +465,9 @@ def _report_json(runs: list[Run], t2: dict, figures: list[str]) -> dict:
                 "disturbance": r.disturbance,
                 "rms_position_error_m": r.summary["rms_position_error_m"],
                 "max_position_error_m": r.summary["max_position_error_m"],
+                "joined_s": r.summary.get("joined_s"),
+                "joined_rms_position_error_m": r.summary.get("joined_rms_position_error_m"),
+                "joined_max_position_error_m": r.summary.get("joined_max_position_error_m"),
                 "per_update_ms_mean": float(np.mean(r.per_update_ms)) if r.per_update_ms else None,
                 "diverged": r.diverged,
                 "segments": [seg.as_dict() for seg in r.segments],

@@ -8,8 +8,9 @@ from collections import defaultdict
 import numpy as np
 
 from common.bus.keys import SUPERVISORS, kind_of, parse_key
+from common.tracking import error_windows, join_time
 
-#: tracking error is measured over t >= this (the start-up transient is excluded), s
+#: the estimation error is measured over t >= this (the estimator's start-up excluded), s
 SETTLE_TIME_S = 10.0
 
 
@@ -25,20 +26,29 @@ def percentiles(values) -> dict:
     }
 
 
-def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
-    """Position error |p - p_ref| of the recorded states against the user's reference
-    (``eta_ref``, the path itself), over t >= settle."""
-    err = [
-        float(np.linalg.norm(np.subtract(s["eta"][:3], s["eta_ref"][:3])))
-        for s in states
-        if s["t"] >= settle - 1e-9
-    ]
-    if not err:
-        return {"rms_position_error_m": None, "max_position_error_m": None}
-    e = np.asarray(err)
+def position_errors(states: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(t, |p - p_ref|) of the recorded states (or truths), in time order, m."""
+    states = sorted(states, key=lambda s: s["t"])
+    t = np.array([s["t"] for s in states], dtype=float)
+    e = np.array(
+        [float(np.linalg.norm(np.subtract(s["eta"][:3], s["eta_ref"][:3]))) for s in states]
+    )
+    return t, e
+
+
+def tracking_errors(states: list[dict]) -> dict:
+    """The headline figures of summary.json, from the recorded position error |p - p_ref|
+    against the user's reference (``eta_ref``, the path itself): RMS and max over the whole
+    run; ``joined_s``, when the robot joined the path (``analysis.tracking``: from then on
+    within ``join_bound_m``), and the RMS and max from then on."""
+    w = error_windows(*position_errors(states))
     return {
-        "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
-        "max_position_error_m": float(e.max()),
+        "rms_position_error_m": w["whole"]["rms_m"],
+        "max_position_error_m": w["whole"]["max_m"],
+        "joined_s": w["joined_s"],
+        "join_bound_m": w["join_bound_m"],
+        "joined_rms_position_error_m": w["joined"]["rms_m"],
+        "joined_max_position_error_m": w["joined"]["max_m"],
     }
 
 
@@ -46,9 +56,10 @@ def tracking_errors(states: list[dict], settle: float = SETTLE_TIME_S) -> dict:
 LAST_WINDOW_S = 10.0
 
 
-def _window_stats(t: np.ndarray, e: np.ndarray) -> dict:
+def _window_stats(t: np.ndarray, e: np.ndarray, joined: float | None) -> dict:
     """RMS, max and mean of the errors ``e`` (m) at times ``t``, per window: ``whole`` (the
-    run), ``settled`` (t >= SETTLE_TIME_S) and ``last`` (the final LAST_WINDOW_S, mean)."""
+    run), ``joined`` (from ``joined``, the robot's join time: ``tracking_errors``) and
+    ``last`` (the final LAST_WINDOW_S)."""
 
     def stats(mask):
         if not mask.any():
@@ -60,9 +71,10 @@ def _window_stats(t: np.ndarray, e: np.ndarray) -> dict:
             "mean_m": float(v.mean()),
         }
 
+    after = t >= joined - 1e-9 if joined is not None else np.zeros_like(t, dtype=bool)
     return {
         "whole": stats(np.ones_like(t, dtype=bool)),
-        "settled": stats(t >= SETTLE_TIME_S - 1e-9),
+        "joined": stats(after),
         "last": stats(t >= t[-1] - LAST_WINDOW_S - 1e-9) if t.size else stats(t > 0),
     }
 
@@ -77,13 +89,15 @@ def tracking_report(truths: list[dict], targets: dict | None) -> dict:
     t = np.array([d["t"] for d in truths])
     pos = np.array([d["eta"][:3] for d in truths])
     ref = np.array([d["eta_ref"][:3] for d in truths])
-    out = {"path": _window_stats(t, np.linalg.norm(pos - ref, axis=1))}
+    e = np.linalg.norm(pos - ref, axis=1)
+    joined = join_time(t, e)  # the robot's, for every window below
+    out = {"path": _window_stats(t, e, joined)}
     have = np.array([d["seq"] in (targets or {}) for d in truths])
     if have.any():  # every step but the last (after it, no target is sent)
         tgt = np.array([targets[d["seq"]] for d in truths if d["seq"] in targets], dtype=float)
         pos, ref, t = pos[have], ref[have], t[have]
-        out["target"] = _window_stats(t, np.linalg.norm(pos - tgt, axis=1))
-        out["target_vs_path"] = _window_stats(t, np.linalg.norm(tgt - ref, axis=1))
+        out["target"] = _window_stats(t, np.linalg.norm(pos - tgt, axis=1), joined)
+        out["target_vs_path"] = _window_stats(t, np.linalg.norm(tgt - ref, axis=1), joined)
     return out
 
 
@@ -412,13 +426,27 @@ def _fault_lines(summary: dict) -> list[str]:
     return lines
 
 
+def joined_text(summary: dict) -> str:
+    """'at 3.6 s (within 2 cm from then on): RMS 0.0193 cm, max 0.0195 cm', or that the
+    robot never joined the path."""
+    bound = _fmt(summary.get("join_bound_m"), 100, " cm")
+    if summary.get("joined_s") is None:
+        return f"never (within {bound} to the end)"
+    return (
+        f"at {summary['joined_s']:.1f} s (within {bound} from then on): "
+        f"RMS {_fmt(summary['joined_rms_position_error_m'], 100, ' cm')}, "
+        f"max {_fmt(summary['joined_max_position_error_m'], 100, ' cm')}"
+    )
+
+
 def _tracking_lines(summary: dict) -> list[str]:
     """format_table's error table: against the path and the target, per window, the
     target's deviation from the path, and the estimation error."""
     tr, lines = summary.get("tracking") or {}, []
     if tr:
-        head = f"settled t >= {SETTLE_TIME_S:g} s"
-        lines.append(f"error (cm)        {'whole run':<22}{head:<22}last {LAST_WINDOW_S:g} s")
+        j = summary.get("joined_s")
+        head = "joined (-)" if j is None else f"joined (t >= {j:.1f} s)"
+        lines.append(f"error (cm)        {'whole run':<24}{head:<24}last {LAST_WINDOW_S:g} s")
         names = {"path": "vs path", "target": "vs target", "target_vs_path": "target vs path"}
         for key, name in names.items():
             w = tr.get(key)
@@ -426,10 +454,10 @@ def _tracking_lines(summary: dict) -> list[str]:
                 continue
             cells = [
                 f"RMS {_fmt(w['whole']['rms_m'], 100)} max {_fmt(w['whole']['max_m'], 100)}",
-                f"RMS {_fmt(w['settled']['rms_m'], 100)} max {_fmt(w['settled']['max_m'], 100)}",
+                f"RMS {_fmt(w['joined']['rms_m'], 100)} max {_fmt(w['joined']['max_m'], 100)}",
                 f"mean {_fmt(w['last']['mean_m'], 100)}",
             ]
-            lines.append(f"  {name:<16}{cells[0]:<22}{cells[1]:<22}{cells[2]}")
+            lines.append(f"  {name:<16}{cells[0]:<24}{cells[1]:<24}{cells[2]}")
     est = summary.get("estimation") or {}
     if est.get("disturbance_rms") is not None:
         d = ", ".join(f"{v:.2g}" for v in est["disturbance_rms"])
@@ -464,9 +492,9 @@ def format_table(summary: dict) -> str:
     lines = [
         f"controller        {summary['controller']}",
         f"steps             {summary['steps']}",
-        f"RMS position err  {f(summary['rms_position_error_m'], 100, ' cm')}   "
-        f"(t >= {SETTLE_TIME_S:g} s, against the reference path)",
-        f"max position err  {f(summary['max_position_error_m'], 100, ' cm')}",
+        f"position error    whole run: RMS {f(summary['rms_position_error_m'], 100, ' cm')}, "
+        f"max {f(summary['max_position_error_m'], 100, ' cm')} (against the path)",
+        f"joined the path   {joined_text(summary)}",
         *_tracking_lines(summary),
         f"step latency      p50 {f(summary['step_latency_ms']['p50'], 1, ' ms')}  "
         f"p99 {f(summary['step_latency_ms']['p99'], 1, ' ms')}  "

@@ -19,7 +19,7 @@ robot's computer):
   (``DMPC_ADMISSION=off``: each type's own cap only).
 
 For each: deadline misses (in all, and of the worst controller), the controllers under the
-safe hold, RMS position error over t >= 10 s, step latency, clock slips, and the ratio of
+safe hold, RMS position error over the whole run, step latency, clock slips, and the ratio of
 misses to the case it is compared with. The CPU-speed reference (``bench.cpu``) is printed
 on top. Writes ``DIR/load.json``; about 40 s a case.
 """
@@ -264,7 +264,7 @@ def measure(name: str, run_dir: Path, code: int, err_path: Path) -> dict:
 def table(rows: list[dict], hogs: int) -> str:
     by = {r["case"]: r for r in rows}
     lines = [
-        "| case | misses | worst controller | ratio | safe hold | RMS (t >= 10 s) "
+        "| case | misses | worst controller | ratio | safe hold | RMS (whole run) "
         "| step latency p50 / p99 | clock slips | notes |",
         "|---|---|---|---|---|---|---|---|---|",
     ]

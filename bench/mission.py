@@ -134,7 +134,8 @@ def measure(duration: float, minutes: float, out: Path) -> dict:
     if summary.is_file():  # the progress line comes every 10 %: the summary counts the steps
         done = json.loads(summary.read_text())
         res["steps_done"] = done.get("steps", steps)
-        res["rms_position_error_m"] = done.get("rms_position_error_m")
+        for k in ("rms_position_error_m", "joined_s", "joined_rms_position_error_m"):
+            res[k] = done.get(k)
     (out / "mission.json").write_text(json.dumps(res, indent=1))
     return res
 
@@ -163,7 +164,16 @@ def main(argv=None) -> int:
         f"exit {r['exit_code']}, summary {written}"
     )
     if r["rms_position_error_m"] is not None:
-        print(f"RMS position error (t >= 10 s) {r['rms_position_error_m'] * 100:.4f} cm")
+        joined = r.get("joined_s")
+        print(
+            f"RMS position error over the run {r['rms_position_error_m'] * 100:.3f} cm; "
+            + (
+                "never joined the path"
+                if joined is None
+                else f"joined the path at {joined:.1f} s, "
+                f"{r['joined_rms_position_error_m'] * 100:.4f} cm RMS from then on"
+            )
+        )
     print(
         f"{'role':10s} {'RSS first MB':>12s} {'last MB':>8s} {'growth MB':>9s} {'2nd half MB':>11s}"
     )

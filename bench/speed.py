@@ -61,7 +61,7 @@ from agents.core import (
     shift_plan,
     wrap_heading_reference,
 )
-from analysis.summary import SETTLE_TIME_S, percentiles
+from analysis.summary import percentiles
 from bench import floor
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
 from common.bus.keys import kind_of
@@ -930,7 +930,7 @@ def rows_rounds(r: dict, rounds_s: float) -> list:
         )
         ok = "completed" if x["exit"] == 0 else f"failed ({x['exit']}): {x['error']}"
         notes = (
-            f"RMS error {centimetres(x['rms_position_error_m'])} (t >= {SETTLE_TIME_S:g} s), "
+            f"error over the whole run: RMS {centimetres(x['rms_position_error_m'])}, "
             f"max {centimetres(x['max_position_error_m'])}; {x['steps']} steps, {ok}"
             + (f"; {x['reused']}" if x.get("reused") else "")
         )
@@ -1095,7 +1095,7 @@ def _rows_estimator(results: dict) -> list:
             "",
             f"the estimator's state -> the plant has every final plan; CPU of all processes "
             f"{ms(c.get('total_ms_per_step'))} a step (estimator "
-            f"{ms((c.get('ms_per_step') or {}).get('estimator'))}); RMS error "
+            f"{ms((c.get('ms_per_step') or {}).get('estimator'))}); RMS error (whole run) "
             f"{centimetres(x['rms_position_error_m'])}; {x['steps']} steps, {ok}",
         )
     ]
@@ -1364,7 +1364,7 @@ def plot_horizon(plt, r: dict, horizon_s: float, path: Path) -> None:
 
 
 def plot_rounds(plt, r: dict, rounds_s: float, path: Path) -> None:
-    """Two panels against K: RMS position error (t >= 10 s) and step latency p50/p99."""
+    """Two panels against K: RMS position error (whole run) and step latency p50/p99."""
     Ks = list(r)
     rms = [
         np.nan if r[k]["rms_position_error_m"] is None else r[k]["rms_position_error_m"] * 100
@@ -1374,7 +1374,7 @@ def plot_rounds(plt, r: dict, rounds_s: float, path: Path) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.8))
     a1.plot(Ks, rms, "-o")
     a1.set_xlabel("exchange rounds K")
-    a1.set_ylabel(f"RMS position error, t >= {SETTLE_TIME_S:g} s (cm)")
+    a1.set_ylabel("RMS position error, whole run (cm)")
     _scale_y(a1, rms)
     for k, v in zip(Ks, rms, strict=True):
         if not np.isfinite(v):

@@ -5,6 +5,7 @@ own parser in the module that does its work; this module only names them.
     transformer-dmpc run [--config FILE.toml] [flags]   # a run (launch.py's flags)
     transformer-dmpc study --out DIR                    # the paper's experiments, report
     transformer-dmpc report RUN ... --out DIR           # the paper's figures from recordings
+    transformer-dmpc results [--quick] --out DIR        # every figure the docs quote
     transformer-dmpc replay RUN --connect ENDPOINT      # a recording back on the bus
     transformer-dmpc goto --connect ENDPOINT FILE.csv   # a new path for a running run
     transformer-dmpc certs --out DIR                    # certificates for --secure DIR
@@ -88,6 +89,8 @@ COMMANDS = {
               "study"),
     "report": ("the paper's figures and tables from recordings", "analysis.commands",
                "report_parser", "report"),
+    "results": ("every figure the README and docs quote, regenerated", "analysis.results",
+                "results_parser", "results"),
     "replay": ("a recording back onto the bus, with its timing", "recorder.replay",
                "replay_parser", "replay"),
     "goto": ("a new path for a running run", "planner.goto", "goto_parser", "goto"),

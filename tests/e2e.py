@@ -12,6 +12,10 @@ from pathlib import Path
 from common.bus.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the largest error from 5 s on that a default helix run may have, m: once on the path (it
+#: joins at 3.6 s) the default run's is 0.020 cm at most (lockstep), and the realtime runs
+#: beside a CPU hog measured no more (their faults and floods included); 3x that
+ONCE_ON_PATH_MAX_M = 0.0006
 
 
 def wait_for(pred, timeout: float, every: float = 0.05):
@@ -116,3 +120,20 @@ def first_copies(entries):
         first[slot] = e
         out.append(e)
     return out
+
+
+def path_errors(out: Path):
+    """(t, |p - p_ref|) of a run's recorded ground truth (the first copy of each step), in
+    step order: for bounds on a named part of the run (e.g. from 5 s, once on the path)."""
+    import numpy as np
+
+    from common.recording.mcap_io import read_messages
+
+    truth = {}
+    for m in read_messages(str(out / "run.mcap"), valid_only=True):
+        if m.topic.endswith("/truth"):
+            truth.setdefault(m.data["seq"], m.data)
+    rows = [truth[k] for k in sorted(truth)]
+    t = np.array([d["t"] for d in rows])
+    e = np.array([np.linalg.norm(np.subtract(d["eta"][:3], d["eta_ref"][:3])) for d in rows])
+    return t, e

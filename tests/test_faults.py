@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 from background import scenario
-from e2e import agent_pid, load_summary, wait_for
+from e2e import ONCE_ON_PATH_MAX_M, agent_pid, load_summary, path_errors, wait_for
 
 from agents.rounds import READMIT_EVERY, readmission_due
 from common.model.params import DT, INITIAL_STATE, RobotParams
@@ -299,7 +299,10 @@ def test_dropped_and_delayed_plans_in_realtime(background):
     assert run.left == []
     s = load_summary(run.out)
     assert s["completed"] and s["steps"] == 300
-    assert s["rms_position_error_m"] <= 0.05
+    t, e = path_errors(run.out)
+    print(f"\ndropped and delayed plans: max error from 5 s {e[t >= 5].max() * 100:.3f} cm, "
+          f"{s['deadline_misses']} deadline misses")  # fmt: skip
+    assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M
     msgs = read_run(run.out).messages(valid_only=True)
     events = [m.data for m in msgs if "/event/" in m.topic]
     injected = {e["source"]: e["data"]["by_kind"] for e in events if e["kind"] == "faults_injected"}

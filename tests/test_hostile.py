@@ -21,7 +21,7 @@ import numpy as np
 import orjson
 import pytest
 from background import scenario
-from e2e import ROOT, load_summary
+from e2e import ONCE_ON_PATH_MAX_M, ROOT, load_summary, path_errors
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -1019,9 +1019,12 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     )
     print(json.dumps({src: p["total"] for src, p in s["rejected_messages"]["by_process"].items()}))
 
-    # no process crashed: no error, none restarted, the plant finished
+    # no process crashed: no error, none restarted, the plant finished; on the path from
+    # 5 s on as without the fuzzer, and no plan late
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
-    assert s["rms_position_error_m"] <= 0.05
+    t, e = path_errors(out)
+    print(f"max error from 5 s {e[t >= 5].max() * 100:.3f} cm")
+    assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M and s["deadline_misses"] == 0
     assert fz["total"] > 500 and fz["gave_up"] == 0
 
     # every thrust the plant applied is finite and within the limits (the fuzzer's own are
@@ -1164,5 +1167,7 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     parsed = fz["total"] - r.get(M.OVERSIZE, 0) - r.get(M.RATE_LIMITED, 0)
     assert r.get(M.RATE_LIMITED, 0) > 0 and parsed * 200_000 <= BYTES_PER_S * (1 + 13), r
     # the loop keeps its deadlines and its tracking
-    assert s["deadline_misses"] <= 60
-    assert s["rms_position_error_m"] <= 0.01
+    t, e = path_errors(run.out)
+    print(f"max error from 5 s {e[t >= 5].max() * 100:.3f} cm")
+    assert s["deadline_misses"] == 0
+    assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M

@@ -45,11 +45,22 @@ FOXGLOVE_TOPICS = [
 ]
 
 
-def rms_against_path(states, path, settle=10.0):
+def errors_against_path(states, path):
+    """(t, |p - path(t)|) of the recorded states, recomputed from the path itself."""
     t = np.array([s["t"] for s in states])
     p = np.array([s["eta"][:3] for s in states])
-    e = np.linalg.norm(p - path.position(t), axis=1)[t >= settle]
-    return float(np.sqrt(np.mean(e**2))), float(e.max())
+    return t, np.linalg.norm(p - path.position(t), axis=1)
+
+
+def rms_max(e) -> tuple[float, float]:
+    return float(np.sqrt(np.mean(np.square(e)))), float(np.max(e))
+
+
+def rms_after(states, path, t0: float = 10.0) -> tuple[float, float]:
+    """RMS and max of the error against the path from t0 on (the start from rest left out:
+    named so wherever it is used)."""
+    t, e = errors_against_path(states, path)
+    return rms_max(e[t >= t0 - 1e-9])
 
 
 def plans_of(plans: list, final: dict) -> dict:
@@ -110,21 +121,32 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
     return rec, states, thrusts
 
 
-def test_default_run_tracks_the_helix_within_2cm(tmp_path):
-    """The README's demo: python launch.py --duration 40 (default settings)."""
+def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
+    """The README's demo: python launch.py --duration 40 (default settings). Measured
+    (lockstep: the same on any machine): whole run 4.66 cm RMS, 21.5 cm max (the start,
+    from rest); joined the path (within 2 cm from then on) at 3.6 s; the last 10 s
+    0.019 cm mean. Each bound sits near what a regression would cross."""
     out = tmp_path / "run"
     proc, port = run_launch(out, "--duration", "40")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert wait_no_processes(port) == []
     rec, states, thrusts = check_recording(out / "run.mcap", 400)
-    rms, mx = rms_against_path(states, HelixPath())
-    assert rms <= 0.02, f"RMS {rms * 100:.2f} cm"
+    t, e = errors_against_path(states, HelixPath())
+    rms, mx = rms_max(e)
+    print(f"\nwhole run RMS {rms * 100:.3f} cm, max {mx * 100:.2f} cm; last 10 s mean "
+          f"{e[t >= 30].mean() * 100:.4f} cm")  # fmt: skip
+    assert rms <= 0.055 and mx <= 0.24, (rms, mx)
+    assert e[t >= 30].mean() <= 0.0004  # the last 10 s: 0.019 cm
+    assert np.all(e[t >= 5] <= 0.02)  # joined by 5 s (3.6 s)
     s = load_summary(out)
     for key in (
         "controller",
         "steps",
         "rms_position_error_m",
         "max_position_error_m",
+        "joined_s",
+        "joined_rms_position_error_m",
+        "joined_max_position_error_m",
         "solve_ms",
         "step_latency_ms",
         "deadline_misses",
@@ -136,12 +158,18 @@ def test_default_run_tracks_the_helix_within_2cm(tmp_path):
     # the summary's numbers are the recording's
     assert s["rms_position_error_m"] == pytest.approx(rms, rel=1e-9, abs=1e-12)
     assert s["max_position_error_m"] == pytest.approx(mx, rel=1e-9, abs=1e-12)
+    joined = t >= s["joined_s"] - 1e-9
+    assert np.all(e[joined] <= s["join_bound_m"]) and e[~joined][-1] > s["join_bound_m"]
+    assert (s["joined_rms_position_error_m"], s["joined_max_position_error_m"]) == pytest.approx(
+        rms_max(e[joined]), rel=1e-9, abs=1e-12
+    )
+    assert 3.0 <= s["joined_s"] <= 5.0
     lat = [(th["plans_in_ns"] - th["state_stamp_ns"]) / 1e6 for th in thrusts]
     assert s["step_latency_ms"]["p50"] == pytest.approx(float(np.percentile(lat, 50)))
     assert set(s["solve_ms"]) == set(SUBSYSTEM_NAMES)
     for v in s["solve_ms"].values():
         assert 0 < v["p50"] <= v["p99"] <= v["max"] < 10_000  # loose sanity bound only
-    assert "RMS position err" in proc.stdout
+    assert "whole run: RMS" in proc.stdout and "joined the path   at" in proc.stdout
     # Foxglove's own reader (@mcap/core) reads the run's file; foxglove.* messages validate
     from test_foxglove_js import run_check
 
@@ -157,7 +185,7 @@ def test_csv_reference_tracks_within_3cm(tmp_path, shape):
     proc, port = run_launch(out, "--reference", str(csv), "--duration", "30", "--robot", "csvbot")
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, states, _ = check_recording(out / "run.mcap", 300, robot="csvbot")
-    rms, _ = rms_against_path(states, CsvPath(csv))
+    rms, _ = rms_after(states, CsvPath(csv))
     assert rms <= 0.03, f"RMS {rms * 100:.2f} cm"
 
 
@@ -169,7 +197,7 @@ def test_paper_formulation_runs_across_processes(tmp_path):
     rec, states, _ = check_recording(out / "run.mcap", 150)
     plans = [e.data for e in rec.by_topic()["dmpc/rov0/plan/surge"]]
     assert {p["round"] for p in plans} == {0} and all(p["final"] for p in plans)
-    rms, _ = rms_against_path(states, HelixPath())
+    rms, _ = rms_after(states, HelixPath())
     assert rms <= 0.02
 
 
@@ -285,7 +313,7 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
     for p in plans:
         u = np.asarray(p["u"], float)
         assert u.shape == u_shape and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
-    rms, _ = rms_against_path([e.data for e in by["dmpc/rov0/state"]], HelixPath())
+    rms, _ = rms_after([e.data for e in by["dmpc/rov0/state"]], HelixPath())
     assert rms <= bound
     s = load_summary(out)
     assert s["controller"] == controller and set(s["solve_ms"]) == {controller}
@@ -302,7 +330,7 @@ def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller)
     rec = read_recording(str(out / "run.mcap"))
     by = rec.by_topic()
     states = [e.data for e in by["dmpc/rov0/state"]]
-    rms, _ = rms_against_path(states, HelixPath())
+    rms, _ = rms_after(states, HelixPath())
     assert rms <= 0.05, f"RMS {rms * 100:.2f} cm"
     # the disturbance really acted: the recorded thrust messages carry it
     dist = np.array([e.data["disturbance"] for e in by["dmpc/rov0/thrust"]])

@@ -29,11 +29,8 @@ def recordings(tmp_path_factory):
 
 
 def rms_from(mcap):
-    st = [
-        m.data
-        for m in read_messages(str(mcap), valid_only=True)
-        if m.topic.endswith("/truth") and m.data["t"] >= 10 - 1e-9
-    ]
+    """The whole run's RMS error against the path, from the recorded ground truth."""
+    st = [m.data for m in read_messages(str(mcap), valid_only=True) if m.topic.endswith("/truth")]
     e = [np.linalg.norm(np.subtract(s["eta"][:3], s["eta_ref"][:3])) for s in st]
     return float(np.sqrt(np.mean(np.square(e))))
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from common.bus.keys import FoxgloveTopics  # noqa: F401  (defined with every other key expression)
 from common.model.params import ThrusterGeometry
+from common.tracking import JOIN_BOUND_M
 
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 FRAME_TRANSFORM = "foxglove.FrameTransform"
@@ -359,6 +360,15 @@ def metrics_schema() -> dict:
             "seq": {"type": "integer", "description": "the step k"},
             "t": {**num, "description": "simulated time of the step, s"},
             "error_path_cm": {**num, "description": "|true position - the path's|, cm"},
+            "error_path_rms_cm": {**num, "description": "RMS of error_path_cm, the run so far"},
+            "error_path_max_cm": {**num, "description": "max of error_path_cm, the run so far"},
+            "joined_s": {
+                **num,
+                "description": "since when error_path_cm has stayed within join_bound_cm, s "
+                "(left out while it is beyond): the robot's join time if it stays",
+            },
+            "join_bound_cm": {**num, "description": "the bound of joined_s, cm"},
+            "joined_rms_cm": {**num, "description": "RMS of error_path_cm since joined_s"},
             "error_target_cm": {
                 **num,
                 "description": "|true position - the controllers' target's|, cm",
@@ -396,6 +406,30 @@ class StepMetrics:
         self.target: dict = {}  #: seq -> the target's position
         self.solve: dict = {}  #: seq -> {controller: ms}
         self.misses = 0
+        #: the path error so far: squares' sum, count, max; since the join: start, sum, count
+        self._whole = [0.0, 0, 0.0]
+        self._joined: list | None = None
+
+    def _track(self, t: float, err_cm: float) -> dict:
+        """The run-so-far figures of the path error (whole run, and since it joined)."""
+        w = self._whole
+        w[0] += err_cm**2
+        w[1] += 1
+        w[2] = max(w[2], err_cm)
+        out = {"error_path_rms_cm": math.sqrt(w[0] / w[1]), "error_path_max_cm": w[2]}
+        bound = 100 * JOIN_BOUND_M
+        out["join_bound_cm"] = bound
+        if not err_cm <= bound:
+            self._joined = None
+            return out
+        if self._joined is None:
+            self._joined = [t, 0.0, 0]
+        j = self._joined
+        j[1] += err_cm**2
+        j[2] += 1
+        out["joined_s"] = j[0]
+        out["joined_rms_cm"] = math.sqrt(j[1] / j[2])
+        return out
 
     def _keep(self, book: dict, seq: int, value) -> None:
         if seq not in book:
@@ -439,6 +473,7 @@ class StepMetrics:
         if k in self.truth:
             position, on_path = self.truth[k]
             msg["error_path_cm"] = 100 * math.dist(position, on_path)
+            msg.update(self._track(msg["t"], msg["error_path_cm"]))
             if k in self.target:
                 msg["error_target_cm"] = 100 * math.dist(position, self.target[k])
         return msg
