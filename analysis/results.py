@@ -86,6 +86,8 @@ ROWS: tuple[Row, ...] = (
          "--dmpc paper --weights paper", IDEAL, "formulations"),
     _row("paper_tuned", "the paper's formulation, tuned weights", "--dmpc paper", IDEAL,
          "formulations"),
+    _row("coop_kinematic", "cooperative, the paper's weights and reference",
+         "--weights paper --target kinematic", IDEAL, "formulations"),
     _row("one_round", "cooperative, one round, full step", "--rounds 1 --mixing 1", IDEAL,
          "formulations"),
     _row("horizon_1", "DMPC, horizon N = 1", "--horizon 1", IDEAL, "readme", "formulations"),
@@ -101,6 +103,8 @@ ROWS: tuple[Row, ...] = (
     _row("force_cmpc", "CMPC, the paper's force", "--controller cmpc --disturbance paper",
          "the paper's force; exact sensors, the disturbance estimator on", "readme",
          "conditions"),
+    _row("force_bsc", "backstepping, the paper's force", "--controller bsc --disturbance paper",
+         "the paper's force; exact sensors", "conditions"),
     _row("heavier", "DMPC, robot 20 % heavier than its model", f"--plant-params {HEAVIER}",
          "true robot 20 % heavier; exact sensors, estimator on", "readme", "conditions"),
     _row("heavier_cmpc", "CMPC, robot 20 % heavier", f"--plant-params {HEAVIER} "
@@ -201,6 +205,8 @@ def run_row(row: Row, out: Path, duration: float | None) -> dict:
     }
     if summary is not None:
         entry["figures"]["join_bound_m"] = summary.get("join_bound_m")
+        last = ((summary.get("tracking") or {}).get("path") or {}).get("last") or {}
+        entry["figures"]["last_10s_mean_m"] = last.get("mean_m")
     return entry
 
 
@@ -328,9 +334,31 @@ def _bound(data) -> str:
     return _cm(next(iter(bounds))) if len(bounds) == 1 else "the stated bound"
 
 
+def headline(data: dict) -> str:
+    """The README's opening figures: the default run, whole and joined."""
+    e = next((e for e in data["rows"] if e["name"] == "default"), None)
+    if e is None:
+        raise ValueError("the results file has no default row")
+    f = e["figures"]
+    if e["status"] != "completed":
+        return f"The default run (`{e['command']}`) did not complete: {cell_outcome(e)}."
+    return (
+        f"The default run (`{e['command']}`: the DMPC helix demo, 40 s; {e['conditions']}; "
+        f"lockstep; {e['date']}, `{e['commit']}`) is off the path by "
+        f"**{_cm(f['rms_position_error_m'])} RMS and {_cm(f['max_position_error_m'])} max "
+        f"over the whole run**, its start from rest included. The robot **joined the path "
+        f"at {f['joined_s']:.1f} s** (within {_cm(f['join_bound_m'])} from then on) and "
+        f"kept **{_cm(f['joined_rms_position_error_m'])} RMS, "
+        f"{_cm(f['joined_max_position_error_m'])} max** from then on; over the last 10 s, "
+        f"{_cm(f.get('last_10s_mean_m'))} on average."
+    )
+
+
 def table(data: dict, name: str) -> str:
-    """The generated table ``name`` (readme, formulations or conditions), from results.json
-    alone."""
+    """The generated block ``name`` (headline, readme, formulations or conditions), from
+    results.json alone."""
+    if name == "headline":
+        return headline(data)
     entries = [e for e in data["rows"] if name in e["tables"]]
     if not entries:
         raise ValueError(f"no row of the results file is in table {name!r}")

@@ -28,7 +28,7 @@ def test_every_generated_table_in_the_tree_is_the_committed_results_file():
         for name, text in blocks.items():
             assert text == results.table(COMMITTED, name) + "\n", f"{rel}: table {name!r}"
             seen.add(name)
-    assert seen == {"readme", "formulations", "conditions"}
+    assert seen == {"headline", "readme", "formulations", "conditions"}
 
 
 def test_the_committed_results_have_every_row_with_its_command_date_and_conditions():
