@@ -31,7 +31,7 @@ from common.process import priority
 from common.process.cli import Parser, positive_float
 from common.process.lifecycle import log, node_process
 
-from .procs import Supervisor
+from .procs import StartError, Supervisor
 from .restart import LEASE_S, Restarter
 from .run import exit_code
 from .specs import process_specs
@@ -117,6 +117,38 @@ class Joined:
             self.ended.set()
 
 
+def watch_roles(node, sup, restarter, joined, roles, specs, cfg, stop) -> str | None:
+    """Start the processes of ``roles`` (``specs``) and supervise them until the run ends
+    or Ctrl-C; the one-line error that ends them early, or None."""
+    for spec in specs:
+        sup.start(spec)
+    logs = sup.out_dir / "logs"
+    log(ROLE, f"joined the run of {cfg.robot} with {', '.join(roles)}; logs in {logs}")
+    missing = node.wait_alive(
+        set(roles), cfg.startup_timeout, lambda: bool(stop) or bool(sup.failed())
+    )
+    for r, c in sup.failed():
+        if c != 0:
+            tail = sup.tail(r) or "no output"
+            return f"{r} exited with code {c} before it was ready: {tail}"
+    if missing and not stop:
+        tails = [f"{r}: {sup.tail(r)}" for r in sorted(missing) if sup.tail(r)]
+        last = f" (their last lines: {'; '.join(tails)})" if tails else ""
+        return f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}{last}"
+    error = None
+    while error is None and not stop and not joined.ended.is_set():
+        if time.monotonic() - joined.last > RUN_SILENT_S + LEASE_S:
+            return f"no word from the run for {RUN_SILENT_S + LEASE_S:g} s"
+        restarter.seq = joined.seq
+        error = restarter.check()
+        for r, c in sup.failed():
+            proc = sup.procs.get(r)
+            if proc is not None and not proc.spec.restartable and c != 0:
+                error = f"{r} exited with code {c}: {sup.tail(r)}"
+        time.sleep(0.2)
+    return error
+
+
 def join(args) -> int:
     roles = [r for r in args.roles.split(",") if r]
     if not roles or len(set(roles)) != len(roles):
@@ -127,9 +159,15 @@ def join(args) -> int:
         raise ValueError("give the run's router: --connect ENDPOINT")
     for ep in args.connect:
         check_endpoint(ep)
+    from common.security.certs import cert_roles
     from common.security.tls import Secure
 
     secure = Secure(args.secure, ROLE, robot) if args.secure else None
+    if secure:  # this host's certificates, before anything starts (one line each)
+        secure.check()
+        for role in roles:
+            if role in cert_roles():  # (a role that is none is refused below, by the run)
+                Secure(args.secure, role, robot).check()
     conf = make_config((), args.connect, args.zenoh_config, "client", secure)
     # the run's router may not be up yet: keep trying to reach it for the whole --timeout
     conf.insert_json5("connect/timeout_ms", str(int(args.timeout * 1000)))
@@ -171,24 +209,10 @@ def join(args) -> int:
         )  # fmt: skip
         error = None
         try:
-            for spec in specs:
-                sup.start(spec)
-            log(ROLE, f"joined the run of {robot} with {', '.join(roles)}; logs in {out / 'logs'}")
-            missing = node.wait_alive(
-                set(roles), cfg.startup_timeout, lambda: bool(stop) or bool(sup.failed())
-            )
-            if missing and not stop:
-                error = f"not ready after {cfg.startup_timeout:g} s: {', '.join(sorted(missing))}"
-            while error is None and not stop and not joined.ended.is_set():
-                if time.monotonic() - joined.last > RUN_SILENT_S + LEASE_S:
-                    error = f"no word from the run for {RUN_SILENT_S + LEASE_S:g} s"
-                    break
-                restarter.seq = joined.seq
-                error = restarter.check()
-                for r, c in sup.failed():
-                    if not sup.procs[r].spec.restartable and c != 0:
-                        error = f"{r} exited with code {c}: {sup.tail(r)}"
-                time.sleep(0.2)
+            try:
+                error = watch_roles(node, sup, restarter, joined, roles, specs, cfg, stop)
+            except StartError as exc:  # (the others are stopped below)
+                error = str(exc)
             restarter.flush_events()
             if error is not None:
                 node.event("error", error, "error")

@@ -33,6 +33,13 @@ class Proc:
     popen: subprocess.Popen
     lines: list = field(default_factory=list)
     beat_fd: int | None = None  #: the read end of its heartbeat pipe
+    pump: threading.Thread | None = None  #: the thread that logs its output
+    #: a beat of its has come: its main loop runs, so it handles SIGINT (``stop``)
+    beaten: bool = False
+
+
+class StartError(RuntimeError):
+    """A process could not be started (its one-line reason names it)."""
 
 
 class Supervisor:
@@ -50,7 +57,18 @@ class Supervisor:
     def start(self, spec: ProcSpec, attempt: int = 0) -> None:
         """Start (attempt 0) or restart (attempt n: its log is appended to) a process: a
         control-tier process in the warm-up tier, told to take the control tier as it
-        declares itself ready; the recorder in its own tier."""
+        declares itself ready; the recorder in its own tier. StartError (one line) when it
+        cannot be started; nothing of it is left running then."""
+        try:
+            self._start(spec, attempt)
+        except OSError as exc:
+            what = "restarted" if attempt else "started"
+            raise StartError(
+                f"{spec.role} could not be {what}: {exc.strerror or exc}"
+                + (f" ({exc.filename})" if exc.filename else "")
+            ) from None
+
+    def _start(self, spec: ProcSpec, attempt: int) -> None:
         env = dict(os.environ, DMPC_SUPERVISED="1", PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = str(HERE) + os.pathsep + env.get("PYTHONPATH", "")
         env.pop(priority.READY_ENV, None)
@@ -61,35 +79,61 @@ class Supervisor:
         warm = spec.tier == "control" and tiers.enabled and tiers.permitted
         if warm:
             env[priority.READY_ENV] = tiers.control.encode()
-        log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
-        if attempt:
-            log.write(f"--- launch.py: restart {attempt} ---\n")
-        p = subprocess.Popen(
-            spec.argv,
-            cwd=os.getcwd(),  # the user's: relative paths in its flags mean what they say
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            text=True,
-            bufsize=1,
-            pass_fds=(beat_w,),
-        )
-        os.close(beat_w)
+        try:
+            log = open(self.out_dir / "logs" / f"{spec.role}.log", "a" if attempt else "w")
+            if attempt:
+                log.write(f"--- launch.py: restart {attempt} ---\n")
+            try:
+                p = subprocess.Popen(
+                    spec.argv,
+                    cwd=os.getcwd(),  # the user's: relative paths in its flags mean what they say
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    text=True,
+                    bufsize=1,
+                    pass_fds=(beat_w,),
+                )
+            except BaseException:
+                log.close()
+                raise
+        except BaseException:
+            os.close(beat_r)
+            raise
+        finally:
+            os.close(beat_w)
         os.set_blocking(beat_r, False)
         if tiers.enabled:  # before it has started a thread of its own: they inherit it
-            priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
+            try:
+                priority.apply(p.pid, tiers.warmup if warm else getattr(tiers, spec.tier))
+            except OSError:  # not left running outside the supervisor's reach
+                self._abandon(p, beat_r, log)
+                raise
             tiers.roles[spec.role] = "warmup, then control" if warm else spec.tier
         proc = Proc(spec, p, beat_fd=beat_r)
         old = self.procs.get(spec.role)
         self.procs[spec.role] = proc
         if old is not None and old.beat_fd is not None:
             self._close_beats(old)
-        threading.Thread(target=self._pump, args=(proc, log), daemon=True).start()
+        proc.pump = threading.Thread(target=self._pump, args=(proc, log), daemon=True)
+        proc.pump.start()
         if self._beat_reader is None:
             self._beat_reader = threading.Thread(target=self._read_beats, daemon=True)
             self._beat_reader.start()
+
+    @staticmethod
+    def _abandon(p: subprocess.Popen, beat_r: int, log) -> None:
+        """Kill and reap a process just started that cannot be supervised."""
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
+        p.stdout.close()
+        os.close(beat_r)
+        log.close()
 
     def _read_beats(self) -> None:
         """Every 0.1 s, the beats waiting on each process's pipe (a few bytes)."""
@@ -106,6 +150,7 @@ class Supervisor:
                     data = b""
                 if data:
                     self.beats[role] = time.monotonic()
+                    proc.beaten = True
                 elif proc.popen.poll() is not None:  # it has exited: no more beats
                     self._close_beats(proc)
             time.sleep(0.1)
@@ -143,22 +188,37 @@ class Supervisor:
             if p.popen.poll() is not None and p.spec.critical
         ]
 
+    def started(self, role: str) -> bool:
+        return role in self.procs
+
     def wait(self, role: str, timeout: float) -> int | None:
+        """``role``'s exit code once it has exited, waiting up to ``timeout`` s; None while
+        it runs, and for a role never started (after ``timeout``, so that a loop on it does
+        not spin: ``started`` tells the two apart)."""
+        proc = self.procs.get(role)
+        if proc is None:
+            time.sleep(max(0.0, timeout))
+            return None
         try:
-            return self.procs[role].popen.wait(timeout)
+            return proc.popen.wait(timeout)
         except subprocess.TimeoutExpired:
             return None
 
     def stop(self, roles=None, grace: float = 3.0) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL, each after ``grace`` seconds."""
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``grace`` seconds. A process
+        that has not beaten yet gets SIGTERM first: it may still be importing, before it
+        handles SIGINT, and Python would end it in a KeyboardInterrupt traceback (in the
+        run's log); SIGTERM ends it silently then, and stops it as SIGINT does once it
+        handles both (``common.process.lifecycle.Stop``)."""
         procs = [self.procs[r] for r in (roles or list(self.procs)) if r in self.procs]
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             alive = [p for p in procs if p.popen.poll() is None]
             if not alive:
                 return
             for p in alive:
+                first = sig == signal.SIGINT and not p.beaten
                 try:
-                    os.killpg(p.popen.pid, sig)
+                    os.killpg(p.popen.pid, signal.SIGTERM if first else sig)
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + grace
@@ -169,7 +229,9 @@ class Supervisor:
                     pass
 
     def kill(self, role: str) -> None:
-        """SIGKILL a process group at once (a hung process) and reap it."""
+        """SIGKILL a process group at once (a hung process) and reap it (none: nothing)."""
+        if role not in self.procs:
+            return
         p = self.procs[role].popen
         try:
             os.killpg(p.pid, signal.SIGKILL)
@@ -181,5 +243,12 @@ class Supervisor:
             pass
 
     def tail(self, role: str, n: int = 3) -> str:
-        lines = [s for s in self.procs[role].lines if s.strip()] if role in self.procs else []
+        """The last ``n`` non-blank lines of ``role``'s output, in one line ("" for a role
+        never started); of an exited process, once its last line is read (bounded)."""
+        proc = self.procs.get(role)
+        if proc is None:
+            return ""
+        if proc.pump is not None and proc.popen.poll() is not None:
+            proc.pump.join(1.0)
+        lines = [s for s in proc.lines if s.strip()]
         return " | ".join(lines[-n:])

@@ -51,13 +51,16 @@ def router(args) -> int:
     import zenoh
 
     from common.security.access import access_control
-    from common.security.tls import Secure
+    from common.security.tls import Secure, check_secure_endpoints, router_hosts
 
     robots = [check_robot(r) for r in (args.robot or ["rov0"])]
     listen = args.listen or [f"{'tls' if args.secure else 'tcp'}/127.0.0.1:7447"]
     for ep in listen:
         check_endpoint(ep)
     secure = Secure(args.secure, ROLE, robots[0]) if args.secure else None
+    if secure:  # its certificate names every host it listens on, before it opens
+        check_secure_endpoints(listen)
+        secure.check(router_hosts(listen))
     access = access_control(robots) if secure else None
     conf = make_config(listen, (), args.zenoh_config, "router", secure, access)
     if secure:

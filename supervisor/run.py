@@ -28,7 +28,7 @@ from common.process.lifecycle import log, native_stdout_to_stderr, node_process
 from common.reference.path import check_path, load_path
 from common.security.tls import Secure
 
-from .procs import Supervisor
+from .procs import StartError, Supervisor
 from .progress import Progress
 from .restart import Restarter
 from .specs import connect_endpoint, process_roles, process_specs
@@ -73,12 +73,19 @@ class LaunchConfig:
             from common.process.cli import parse_address
 
             check_listen("--foxglove", *parse_address(self.run.foxglove))
-        if self.run.secure:  # every certificate there before a process starts
-            from common.security.tls import check_secure_endpoints
+        if self.run.secure:  # every certificate checked before a process starts
+            from common.security.tls import check_secure_endpoints, router_hosts
 
             check_secure_endpoints(self.endpoints)
+            # the router's certificate names the host of every --listen endpoint, and the
+            # host its processes connect to (TLS refuses the connection otherwise)
+            listen = self.listen or ("tls/127.0.0.1:0",)
+            hosts = () if self.router else router_hosts(listen, connect_endpoint(listen[0]))
+            remote = set(self.run.remote_roles)  # their certificates are on their hosts
             for role in (self.own_role, *process_roles(self.run)):
-                Secure(self.run.secure, role, self.run.robot).files()
+                if role not in remote:
+                    secure = Secure(self.run.secure, role, self.run.robot)
+                    secure.check(hosts if role == "router" else ())
         return self
 
 
@@ -113,23 +120,10 @@ def run(config: LaunchConfig) -> int:
             log("launch", f"run directory {out}; {where}")
             log("launch", f"priorities: {tiers.describe()}")
             specs = process_specs(cfg, children, out / "run.mcap")
-            # the recorder first, and ready before any other starts: it records every
-            # process's start (its ready event lists what it reads) however fast that is
-            recorder = [s for s in specs if s.role == "recorder"]
-            for spec in recorder:
-                sup.start(spec)
-            remote = set(cfg.remote_roles)
-            if remote:
-                log("launch", f"waiting for {', '.join(sorted(remote))} from other hosts")
-            if watch.until_ready(stop, t_start, {s.role for s in recorder}):
-                for spec in specs:
-                    if spec.role != "recorder" and spec.role not in remote:
-                        sup.start(spec)
-                if watch.until_ready(stop, t_start, set(sup.procs) | remote):
-                    took = time.monotonic() - t_start
-                    n = len(sup.procs) + len(remote)
-                    log("launch", f"all {n} processes ready after {took:.1f} s")
-            watch.until_end(stop)
+            try:
+                start_and_watch(watch, sup, specs, stop, t_start)
+            except StartError as exc:  # (the others are stopped below)
+                watch.fail(str(exc))
         finally:
             announcer.stop()  # the joined hosts stop their roles
             # controllers and plant first, the recorder last so that it records their ends;
@@ -140,10 +134,39 @@ def run(config: LaunchConfig) -> int:
     rec = sup.procs.get("recorder")
     rec_code = rec.popen.returncode if rec is not None else None
     wall_s = time.monotonic() - t_start
-    summarise_run(cfg, out, sup, watch.error, bool(stop), wall_s, provenance)
-    code = exit_code(watch.error, bool(stop), rec_code)
-    keep_serving(cfg, sup, bool(stop))
+    try:  # (Ctrl-C is Python's own again here)
+        summarise_run(cfg, out, sup, watch.error, bool(stop), wall_s, provenance)
+        code = exit_code(watch.error, bool(stop), rec_code)
+        keep_serving(cfg, sup, bool(stop))
+    except KeyboardInterrupt:
+        sup.stop()
+        return exit_code(None, True, None)
     return code
+
+
+def start_and_watch(watch: Watch, sup: Supervisor, specs, stop, t_start: float) -> None:
+    """Start the run's processes and watch it to its end. The recorder first, and ready
+    before any other starts: it records every process's start (its ready event lists what
+    it reads) however fast that is; a recorder that cannot start or connect fails the run
+    at once (naming it, with its last lines), and nothing else is started."""
+    cfg = watch.cfg
+    recorder = [s for s in specs if s.role == "recorder"]
+    for spec in recorder:
+        sup.start(spec)
+    remote = set(cfg.remote_roles)
+    if remote:
+        log("launch", f"waiting for {', '.join(sorted(remote))} from other hosts")
+    if watch.until_ready(stop, t_start, {s.role for s in recorder}):
+        for spec in specs:
+            if spec.role != "recorder" and spec.role not in remote:
+                sup.start(spec)
+        if watch.until_ready(stop, t_start, set(sup.procs) | remote):
+            took = time.monotonic() - t_start
+            n = len(sup.procs) + len(remote)
+            log("launch", f"all {n} processes ready after {took:.1f} s")
+    elif not stop:
+        watch.fail(watch.exited_before_ready("no other process was started"))
+    watch.until_end(stop)
 
 
 def keep_serving(cfg: RunConfig, sup: Supervisor, interrupted: bool) -> None:
@@ -305,14 +328,27 @@ class Watch:
         if stop or self.sup.failed():
             return False
         if missing:
-            self.fail(f"not ready after {timeout:g} s: {', '.join(sorted(missing))}")
+            tails = [f"{r}: {self.sup.tail(r)}" for r in sorted(missing) if self.sup.tail(r)]
+            last = f" (their last lines: {'; '.join(tails)})" if tails else ""
+            self.fail(f"not ready after {timeout:g} s: {', '.join(sorted(missing))}{last}")
             return False
         return True
+
+    def exited_before_ready(self, then: str) -> str | None:
+        """The one line of a process that exited before the run was ready, or None."""
+        for r, c in self.sup.failed():
+            return f"{r} exited with code {c} before it was ready ({then}): " + (
+                self.sup.tail(r) or "no output"
+            )
+        return None
 
     def until_end(self, stop) -> None:
         """Until the plant exits, something fails, or Ctrl-C; then the restart events and
         the recorder's end."""
         while self.error is None and not stop:
+            if not self.sup.started("plant"):  # (a failed start has said why: this is a guard)
+                self.fail("plant was never started")
+                break
             code = self.sup.wait("plant", 0.2)
             if code is not None:
                 if code != 0:
@@ -330,7 +366,10 @@ class Watch:
         """Before the plant's finished event, a controller or the recorder that dies or
         hangs is restarted; after it the others end on their own (code 0)."""
         if not self.finished:
-            self.fail(self.restarter.check())
+            try:
+                self.fail(self.restarter.check())
+            except StartError as exc:  # a restart that could not start
+                self.fail(str(exc))
         procs = self.sup.procs
         for r, c in self.sup.failed():
             if r == "plant":

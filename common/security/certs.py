@@ -84,6 +84,41 @@ def _names(hosts) -> list:
     return out
 
 
+def san_names(cert) -> list[str]:
+    """The host names and IP addresses a certificate names (its subject alternative names)."""
+    try:
+        sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return []
+    return [*sans.get_values_for_type(x509.DNSName)] + [
+        str(a) for a in sans.get_values_for_type(x509.IPAddress)
+    ]
+
+
+def names_host(cert, host: str) -> bool:
+    """Whether TLS takes ``cert`` as the certificate of ``host`` (a name or an IP address):
+    an IP address must be among its IP names, a host name among its DNS names (case aside;
+    ``*.example.org`` names one label in its place), as a client checks it."""
+    try:
+        ip = ipaddress.ip_address(host.strip("[]"))
+    except ValueError:
+        ip = None
+    try:
+        sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return False
+    if ip is not None:
+        return ip in sans.get_values_for_type(x509.IPAddress)
+    host = host.lower().rstrip(".")
+    for name in sans.get_values_for_type(x509.DNSName):
+        name = name.lower().rstrip(".")
+        if name == host:
+            return True
+        if name.startswith("*.") and "." in host and host.split(".", 1)[1] == name[2:]:
+            return True
+    return False
+
+
 def check_host(host: str) -> str:
     """A host name or IP address for the router's certificate (one-line ValueError)."""
     try:
