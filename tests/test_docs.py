@@ -67,3 +67,25 @@ def test_the_readme_draws_the_layout_as_it_is():
     assert packages <= drawn, packages - drawn
     for name in drawn:
         assert (ROOT / name).exists(), name
+
+
+#: the flags whose value a command in the docs names as a file of the checkout
+FILE_FLAGS = re.compile(
+    r"--(?:plant-params|config|sensors|reference|disturbance)[ =]([\w./-]+\.(?:toml|csv))"
+)
+
+
+def test_every_file_a_command_in_the_docs_names_is_in_the_checkout():
+    """A command written in README.md or docs/ runs as written from the checkout's root:
+    each file it gives to --plant-params, --config, --sensors, --reference or --disturbance
+    exists (placeholders in capitals, FILE.toml, are not files)."""
+    missing = []
+    for page in PAGES:
+        text = page.read_text()
+        fenced = re.findall(r"```\w*\n(.*?)```", text, flags=re.S)
+        inline = re.findall(r"`([^`\n]+)`", re.sub(r"```\w*\n.*?```", "", text, flags=re.S))
+        for span in [*fenced, *inline]:
+            for path in FILE_FLAGS.findall(span):
+                if not path.split("/")[-1].split(".")[0].isupper() and not (ROOT / path).exists():
+                    missing.append(f"{page.relative_to(ROOT)}: {path} in `{span}`")
+    assert not missing, missing

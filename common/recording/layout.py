@@ -57,7 +57,11 @@ def build(robot: str = "rov0") -> fl.Layout:
 
     error = plot(
         "position error (cm)",
-        [series(f"{m}.error_path_cm", "vs path"), series(f"{m}.error_target_cm", "vs target")],
+        [
+            series(f"{m}.error_path_cm", "vs path"),
+            series(f"{m}.error_target_cm", "vs target"),
+            series(f"{m}.error_path_rms_cm", "RMS vs path, run so far"),
+        ],
     )
     thrusts = plot(
         "thrust / its limit",
