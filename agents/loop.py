@@ -15,7 +15,7 @@ from common.model.params import INITIAL_STATE, RobotParams
 from common.model.plant_params import PlantParams
 from common.model.sensors import Sensors, fed_sensors
 from common.reference.run import RunReference
-from plant.core import Coverage, PlantSimulator
+from plant.core import Coverage, PlantError, PlantSimulator
 
 from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent, shift_plan
 from .rounds import converged
@@ -52,7 +52,11 @@ def run_loop(
 ) -> LoopResult:
     """One run of scheme ``controller`` (``common.control.registry``) on the plant
     ``plant`` (None: the model), with ``sensors`` (None: ideal) and, with ``estimator``,
-    the EKF between them and the controllers (``estimator.core``), as the processes do."""
+    the EKF between them and the controllers (``estimator.core``), as the processes do.
+
+    A step that leaves the model's domain raises the plant's ``PlantError``, given
+    ``t_s`` (that step's time, s) and ``t``, ``x`` (the times and true states flown until
+    then, the last one still inside the domain)."""
     from estimator.core import make_estimator
 
     true = plant or PlantParams(params, 0.0)
@@ -109,7 +113,12 @@ def run_loop(
                 statuses[c.name][p.status] = statuses[c.name].get(p.status, 0) + 1
                 samples[c.name] = c.samples(p.u.tolist())
         u5, _ = cover.command(k, x, samples)
-        res = sim.step(u5, k * settings.dt)
+        try:
+            res = sim.step(u5, k * settings.dt)
+        except PlantError as exc:  # the run ends here: when, and what it flew until then
+            exc.t_s = k * settings.dt
+            exc.t, exc.x = np.arange(len(xs)) * settings.dt, np.array(xs)
+            raise
         tau_cmd = res.tau_cmd
         saturated += bool(res.allocation.saturated)
         xs.append(sim.x.copy())
