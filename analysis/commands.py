@@ -35,7 +35,13 @@ def study_parser() -> Parser:
         "paper's}, DMPC with N in {1, 3, 6, 10}), each a recorded run, then write the report "
         "from the recordings.",
     )
-    ap.add_argument("--out", default=None, help="study directory (default runs/study-<timestamp>)")
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="study directory (default runs/study-<timestamp>); with --robustness, "
+        "docs/results/robustness is the committed results: the study writes its "
+        "robustness.json there and rewrites docs/robustness.md's table from it",
+    )
     ap.add_argument(
         "--robustness",
         action="store_true",
