@@ -12,7 +12,7 @@ plant the processes run, without the bus), two at a time, so that the study take
 and not hours. A run that leaves the model's domain (|roll| or |pitch| > 1.45 rad: it
 rolls over) fails; it stays in the results, and counts as worse than any run that tracked.
 
-Each run's figures (``analysis.tracking.error_windows``) are over every step it flew: the
+Each run's figures (``common.tracking.error_windows``) are over every step it flew: the
 RMS and max of |p - p_ref| over the whole run, and from when it joined the path (the first
 time after which the error stays within ``JOIN_BOUND_M`` to the end). Each cell's
 percentiles (median, 90th) are over all its runs: a failed run ranks above every tracked
@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.tracking import JOIN_BOUND_M, error_windows
+from common.tracking import JOIN_BOUND_M, error_windows
 
 CONTROLLERS = ("dmpc", "cmpc", "bsc")
 MISMATCH = (0.0, 0.1, 0.2, 0.3)

@@ -39,7 +39,7 @@ def position_errors(states: list[dict]) -> tuple[np.ndarray, np.ndarray]:
 def tracking_errors(states: list[dict]) -> dict:
     """The headline figures of summary.json, from the recorded position error |p - p_ref|
     against the user's reference (``eta_ref``, the path itself): RMS and max over the whole
-    run; ``joined_s``, when the robot joined the path (``analysis.tracking``: from then on
+    run; ``joined_s``, when the robot joined the path (``common.tracking``: from then on
     within ``join_bound_m``), and the RMS and max from then on."""
     w = error_windows(*position_errors(states))
     return {

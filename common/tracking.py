@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the robot has joined the path once its error stays within this for the rest of the run, m
-JOIN_BOUND_M = 0.02
+#: the robot has joined the path once its error stays within this for the rest of the run,
+#: m: a quarter of the start's 21 cm, above the 2-3 cm peaks of tracking under the paper's
+#: force (so that "joined" marks the end of the start, not a disturbance's peak)
+JOIN_BOUND_M = 0.05
 
 
 def join_time(t, e, bound: float = JOIN_BOUND_M) -> float | None:

@@ -200,7 +200,7 @@ def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_t
     tr = s["tracking"]
     assert tr["path"]["whole"]["max_m"] == pytest.approx(max(dpos_path(truth)), rel=1e-12)
     # the whole run's figures are the truth's; a 3 s run is still joining the path
-    assert s["max_position_error_m"] == tr["path"]["whole"]["max_m"] > 0.05
+    assert s["max_position_error_m"] == tr["path"]["whole"]["max_m"] > 0.10
     assert s["joined_s"] is None and tr["path"]["joined"]["rms_m"] is None
     # the helix's target starts off the path (it starts at the robot): warned once
     dev = [e for e in events if e["kind"] == "target_deviation"]
@@ -216,14 +216,14 @@ def dpos_path(truth: dict) -> list:
 
 def test_the_summary_windows_and_the_estimation_error_are_what_the_records_say():
     """tracking and estimation of summary.json on a synthetic record: 30 s, the true
-    position 5 cm off the path until t = 10 s and 1 cm after, the target 1 cm off the path
+    position 10 cm off the path until t = 10 s and 1 cm after, the target 1 cm off the path
     throughout on the other side, the estimate 3 mm off the truth, d_hat 0.5 N off."""
     from analysis.summary import summarise
 
     recs = []
     for k in range(301):
         t = k * DT
-        off = 0.05 if t < 10 - 1e-9 else 0.01
+        off = 0.10 if t < 10 - 1e-9 else 0.01
         truth = {"seq": k, "t": t, "eta": [off, 0, 0, 0, 0, 0], "nu": [0.0] * 6}
         truth.update(eta_ref=[0.0] * 6, nu_ref=[0.0] * 6, disturbance=[1.0, 0, 0, 0, 0, 0])
         state = {"seq": k, "t": t, "eta": [off, 0.003, 0, 0, 0, 0], "nu": [0.0] * 6}
@@ -234,19 +234,19 @@ def test_the_summary_windows_and_the_estimation_error_are_what_the_records_say()
     recs.insert(0, ("dmpc/rov0/path", 0, 0, path))
     s = summarise(recs, "dmpc", "x")
     tr = s["tracking"]
-    # joined at 10 s: from then on within 2 cm
-    assert s["joined_s"] == pytest.approx(10.0) and s["join_bound_m"] == 0.02
+    # joined at 10 s: from then on within the bound (5 cm)
+    assert s["joined_s"] == pytest.approx(10.0) and s["join_bound_m"] == 0.05
     assert tr["path"]["joined"] == pytest.approx({"rms_m": 0.01, "max_m": 0.01, "mean_m": 0.01})
-    assert tr["path"]["whole"]["max_m"] == pytest.approx(0.05)
-    assert tr["path"]["whole"]["mean_m"] == pytest.approx((100 * 0.05 + 201 * 0.01) / 301)
+    assert tr["path"]["whole"]["max_m"] == pytest.approx(0.10)
+    assert tr["path"]["whole"]["mean_m"] == pytest.approx((100 * 0.10 + 201 * 0.01) / 301)
     assert tr["path"]["last"]["mean_m"] == pytest.approx(0.01)
     assert tr["target"]["joined"]["rms_m"] == pytest.approx(0.02)
     assert tr["target_vs_path"]["whole"] == pytest.approx(
         {"rms_m": 0.01, "max_m": 0.01, "mean_m": 0.01}
     )
-    whole = np.sqrt((100 * 0.05**2 + 201 * 0.01**2) / 301)
+    whole = np.sqrt((100 * 0.10**2 + 201 * 0.01**2) / 301)
     assert s["rms_position_error_m"] == pytest.approx(whole)
-    assert s["max_position_error_m"] == pytest.approx(0.05)
+    assert s["max_position_error_m"] == pytest.approx(0.10)
     assert s["joined_rms_position_error_m"] == pytest.approx(0.01)
     assert s["joined_max_position_error_m"] == pytest.approx(0.01)
     assert s["estimation"]["position_rms_m"] == pytest.approx(0.003)

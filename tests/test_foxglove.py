@@ -337,10 +337,10 @@ def test_each_applied_step_gives_its_metrics_from_its_truth_target_plans_and_thr
 
 def test_the_metrics_carry_the_run_so_far_error_and_since_when_it_is_on_the_path():
     """error_path_rms_cm and _max_cm over every step so far; joined_s is the first step of
-    the newest stretch within the join bound (2 cm), joined_rms_cm the RMS over it; both
+    the newest stretch within the join bound (5 cm), joined_rms_cm the RMS over it; both
     left out while the error is beyond the bound."""
     d = fx.FoxgloveDeriver("dmpc/rov0")
-    errors = [0.10, 0.01, 0.05, 0.015, 0.01, 0.005]  # m: in at 0.1 s, out, back at 0.3 s
+    errors = [0.30, 0.01, 0.08, 0.015, 0.01, 0.005]  # m: in at 0.1 s, out, back at 0.3 s
     got = []
     for k, e in enumerate(errors):
         d.derive("truth", {"seq": k, "eta": [e, 0, 0, 0, 0, 0], "eta_ref": [0.0] * 6})
@@ -353,7 +353,7 @@ def test_the_metrics_carry_the_run_so_far_error_and_since_when_it_is_on_the_path
         so_far = 100 * np.asarray(errors[: k + 1])
         assert m["error_path_rms_cm"] == pytest.approx(np.sqrt(np.mean(so_far**2)))
         assert m["error_path_max_cm"] == pytest.approx(so_far.max())
-        assert m["join_bound_cm"] == pytest.approx(2.0)
+        assert m["join_bound_cm"] == pytest.approx(5.0)
     assert "joined_s" not in got[0] and "joined_s" not in got[2]
     assert got[1]["joined_s"] == pytest.approx(0.1)
     assert [m["joined_s"] for m in got[3:]] == pytest.approx([0.3, 0.3, 0.3])

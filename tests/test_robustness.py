@@ -13,6 +13,7 @@ from e2e import ROOT
 
 from analysis import robustness
 from common.model.params import RobotParams
+from common.tracking import JOIN_BOUND_M
 
 
 def test_a_mismatched_robot_differs_within_its_level_and_is_trimmed():
@@ -75,7 +76,7 @@ def test_a_run_that_never_joined_ranks_above_the_joined_and_below_a_failed_one()
 
 def _data(runs: list[dict]) -> dict:
     meta = {"seeds": 1, "duration_s": 40.0, "wall_s": 60.0, "jobs": 2, "date": "2026-12-21",
-            "commit": "abc", "join_bound_m": 0.02, "grid": robustness.grid()}  # fmt: skip
+            "commit": "abc", "join_bound_m": JOIN_BOUND_M, "grid": robustness.grid()}  # fmt: skip
     return {"format": robustness.FORMAT, "meta": meta, "runs": runs}
 
 
@@ -133,7 +134,7 @@ def test_the_study_runs_every_cell_and_counts_the_runs_that_fail(tmp_path, monke
     res = robustness.run_study(tmp_path, seeds=1, duration=12.0, jobs=2)
     data = json.loads((tmp_path / "robustness.json").read_text())
     assert data == res and data["format"] == robustness.FORMAT
-    assert data["meta"]["join_bound_m"] == 0.02 and data["meta"]["wall_s"] > 0
+    assert data["meta"]["join_bound_m"] == JOIN_BOUND_M and data["meta"]["wall_s"] > 0
     assert len(data["runs"]) == 2 * 2 * 2 * 2 == sum(c["runs"] for c in data["cells"])
     assert data["cells"] == robustness.aggregate(data["runs"], data["meta"]["grid"])
     for r in data["runs"]:
@@ -152,7 +153,7 @@ def test_the_study_runs_every_cell_and_counts_the_runs_that_fail(tmp_path, monke
     # 0.2 cm RMS from its joining, 3.6 s, to 12 s)
     cmpc, bsc = by[("cmpc", 0.0, "ideal", "none")], by[("bsc", 0.0, "ideal", "none")]
     assert cmpc["joined_s"] < 6.0 and cmpc["joined"]["rms_m"] < 0.005
-    assert bsc["joined_s"] is not None and bsc["joined"]["max_m"] < 0.02
+    assert bsc["joined_s"] is not None and bsc["joined"]["max_m"] < JOIN_BOUND_M
     assert cmpc["whole"]["max_m"] > cmpc["joined"]["max_m"]  # the start is in the whole run
     md = (tmp_path / "robustness.md").read_text()
     assert md.endswith(robustness.table_markdown(data))
