@@ -33,6 +33,7 @@ from common.process.lifecycle import ProcessConfig, log, node_process, process_p
 from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
 from common.reference.windows import (
     FALLBACK_KEEP,
+    LOCKSTEP_WINDOW_S,
     WINDOW_WALL_S,
     Planner,
     Window,
@@ -44,15 +45,16 @@ REPLAN_M = 0.10
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
-#: after a replan that did not succeed (on a loaded machine IPOPT's wall limit cut it
-#: short) the next one may come this soon; it goes on from the last one's iterate, s
+#: after a replan that did not succeed (its iterations, or on a loaded machine the realtime
+#: planner's wall limit, cut it short) the next one may come this soon (the run's time,
+#: counted in steps); it goes on from the last one's iterate, s
 REPLAN_RETRY_S = 1.0
 #: how long one window's solve may keep the loop from beating: on the wall clock IPOPT's
 #: wall limit and the setting up of the window around it; in lockstep, where a window has
 #: no wall limit (the plant waits for it: the run is the same however busy the machine),
-#: a bound for a machine many times slower than this one, s
+#: ``LOCKSTEP_WINDOW_S``, a bound for a machine many times slower than this one, s
 SOLVE_BUSY_S = WINDOW_WALL_S + 2.0
-LOCKSTEP_SOLVE_BUSY_S = 120.0
+LOCKSTEP_SOLVE_BUSY_S = LOCKSTEP_WINDOW_S
 #: a target further than this from the user's path somewhere is a warning, m
 TARGET_DEVIATION_M = 0.01
 
@@ -106,10 +108,10 @@ def run(config: ProcessConfig) -> int:
 
 def make_planner(cfg) -> Planner:
     """The run's planner (feasible or kinematic windows of the run's path). Only on the wall
-    clock has a window's optimisation a wall-time limit (``WINDOW_WALL_S``): a lockstep
-    plant waits for it, and a limit there would make the target depend on the machine's
-    load (found: a 30 s lockstep run beside other work tracked 49 cm off, its windows cut
-    short)."""
+    clock has a window's optimisation a wall-time limit (``WINDOW_WALL_S``); a ``Planner``
+    has none unless given one. A lockstep plant waits for its windows, and a limit there
+    would make the target depend on the machine's load (found: a 30 s lockstep run beside
+    other work tracked 49 cm off, its windows cut short)."""
     wall_s = WINDOW_WALL_S if cfg.clock == "realtime" else None
     return Planner(
         RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target, wall_s=wall_s

@@ -7,7 +7,10 @@ controllers' final
 plans (``plant.clock``), applies what ``plant.core.Coverage`` gives of them (their plans;
 late or missing ones shifted, then the safe hold) through allocation and saturation,
 integrates one period and publishes ``thrust``. A lockstep plan that does not come within
-``--plan-timeout`` ends the run with an error naming the controller furthest behind.
+``--plan-timeout`` ends the run with an error naming the controller furthest behind. A
+lockstep plant waits for the planner's windows (and for one it announced) as long as the
+planner may take for one (``LOCKSTEP_WINDOW_S``: its optimisation has no wall limit), so
+that how fast the planner is never changes the run.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from common.model.plant_params import load_plant_params
 from common.model.sensors import fed_sensors
 from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, node_process, process_parser
+from common.reference.windows import LOCKSTEP_WINDOW_S
 
 from .book import PlanBook
 from .clock import LockstepClock, RealtimeClock
@@ -197,7 +201,7 @@ class Stepper:
             heartbeat.step(k * DT)
             if self.stop:
                 return self.stopped(k)
-            if not self.wait_target(k, 0.0 if self.clock.timed(k) else self.cfg.plan_timeout):
+            if not self.wait_target(k, 0.0 if self.clock.timed(k) else self.target_timeout):
                 if self.stop:
                     return self.stopped(k)
                 if self.targets.covers(k):  # an announced window that never came
@@ -229,6 +233,14 @@ class Stepper:
         text = f"{K} steps done, {self.misses} deadline misses"
         self.node.event("finished", text, seq=K, t=K * DT, data=data)
         return 0
+
+    @property
+    def target_timeout(self) -> float:
+        """Lockstep: how long the plant waits for step k's target (a window not yet
+        planned, or one the planner announced) before the run fails, s: as long as the
+        planner may take for a window, which has no wall limit there (the plant going on
+        with the old target instead would make the run depend on the planner's speed)."""
+        return max(self.cfg.plan_timeout, LOCKSTEP_WINDOW_S)
 
     def wait_target(self, k: int, timeout: float) -> bool:
         """Wait (at most ``timeout`` s) until the planner's windows cover step k's horizon

@@ -84,6 +84,25 @@ def test_a_window_the_solver_does_not_finish_falls_back_to_a_feasible_continuati
     assert nxt.ok and nxt.k0 == 110
 
 
+def test_iterations_bound_a_window_and_only_the_realtime_planner_adds_a_wall_limit():
+    """A window's optimisation stops at its iterations: a Planner (tests, the in-process
+    loop) and the lockstep planner process's have no wall-time limit, so a busy machine
+    cannot cut one short; only the realtime planner process gives IPOPT WINDOW_WALL_S.
+    A limit given is IPOPT's own: a tiny one cuts the first window short."""
+    import inspect
+
+    from common.config import RunConfig
+    from common.reference.windows import WINDOW_WALL_S, WindowProblem
+    from planner.process import make_planner
+
+    for cls in (Planner, WindowProblem):
+        assert inspect.signature(cls).parameters["wall_s"].default is None, cls
+    assert make_planner(RunConfig()).problem.wall_s is None
+    assert make_planner(RunConfig(clock="realtime")).problem.wall_s == WINDOW_WALL_S
+    cut = Planner(P, HelixPath(), DT, N, wall_s=1e-3).first(INITIAL_STATE)
+    assert cut.status.startswith("fallback(Maximum_WallTime_Exceeded"), cut.status
+
+
 def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
     planner = Planner(P, HelixPath(), DT, N)
     planner.first(INITIAL_STATE)

@@ -26,12 +26,18 @@ is followed, its weight ramped in from there) and makes the windows:
 * ``replan(k0, x)``: a window from state x (where the robot is), not from the old target;
 * ``new_path(k0, path)``: the rest of the run follows ``path``, joined from the target.
 
+A window's optimisation is bounded by IPOPT's iterations (``max_iter``) and by nothing
+else unless it is given a wall-time limit (``wall_s``): only the planner process of a
+wall-clock run is (``WINDOW_WALL_S``), so that everywhere else (a lockstep run, the
+in-process loop, the tests) the target is the same however busy the machine.
+
 A window whose solve does not succeed (IPOPT stops at an acceptable level, its iteration
-cap or ``WINDOW_WALL_S``) is replaced by the best feasible continuation: IPOPT's last
-iterate if the model flies it (defect below ``DEFECT_OK``, states within ``SANE_STATE``),
-else the previous solution's inputs integrated from the window's state, else (that runs
-away) a hover where the state is; ``Window.status`` says which. A replan that ends
-neither solved nor on a feasible iterate is not made: the target stays.
+cap or, on the wall clock, ``WINDOW_WALL_S``) is replaced by the best feasible
+continuation: IPOPT's last iterate if the model flies it (defect below ``DEFECT_OK``,
+states within ``SANE_STATE``), else the previous solution's inputs integrated from the
+window's state, else (that runs away) a hover where the state is; ``Window.status`` says
+which. A replan that ends neither solved nor on a feasible iterate is not made: the
+target stays.
 """
 
 from __future__ import annotations
@@ -59,9 +65,17 @@ from common.reference.path import Path3D, kinematic_reference
 COMMIT = 100
 #: samples solved of each window: the kept ones and a look-ahead of 6 s
 SOLVE = 160
-#: the most wall time one window's optimisation may take, s (a window is due 10 s ahead;
-#: one IPOPT cannot finish, on a loaded machine, falls back: see ``Planner._fallback``)
+#: the most wall time one window's optimisation may take in a wall-clock run, s (a window
+#: is due 10 s ahead; one IPOPT cannot finish, on a loaded machine, falls back: see
+#: ``Planner._fallback``). Only the realtime planner process passes it: by default a window
+#: has no wall limit, only its iterations
 WINDOW_WALL_S = 4.0
+#: how long a lockstep window may take at most (no wall limit: 500 iterations), s: the
+#: planner's allowance for its loop to be silent during one, and how long a lockstep plant
+#: waits for a window before it fails the run (or drops one announced); a bound for a
+#: machine many times slower and busier than this one (a window takes 0.4 s here, a
+#: replan up to 3.5 s), not a limit a load reaches
+LOCKSTEP_WINDOW_S = 120.0
 #: the largest body velocities a window may ask for [u, v, w] m/s and [p, q, r] rad/s:
 #: well beyond the helix's (0.27 m/s, 0.5 rad/s) and what the thrusters reach
 SPEED_MAX = (1.5, 1.5, 1.5, 3.0, 3.0, 3.0)
@@ -126,11 +140,13 @@ class Window:
 
 
 class WindowProblem:
-    """The windowed trajectory optimisation, built once: ``solve(x0, u_prev, pos, w, guess)``."""
+    """The windowed trajectory optimisation, built once: ``solve(x0, u_prev, pos, w, guess)``.
+    Bounded by ``max_iter`` IPOPT iterations; ``wall_s`` adds a wall-time limit (None, the
+    default: none, so the same answer however busy the machine)."""
 
     def __init__(
         self, params: RobotParams, dt: float, steps: int, settings: FeasibleSettings,
-        max_iter: int = 500, wall_s: float | None = WINDOW_WALL_S,
+        max_iter: int = 500, wall_s: float | None = None,
     ):  # fmt: skip
         self.params, self.dt, self.steps, self.settings = params, dt, steps, settings
         self.wall_s = wall_s  #: IPOPT's wall-time limit of a window (None: none)
@@ -170,8 +186,8 @@ class WindowProblem:
                 "ipopt.sb": "yes",
                 "ipopt.max_iter": max_iter,
                 "ipopt.mu_strategy": "adaptive",
-                # the planner process's deadline; None: iterations only, the same answer
-                # however busy the machine (the in-process loop, tests)
+                # the realtime planner's deadline; None: iterations only, the same answer
+                # however busy the machine (lockstep, the in-process loop, tests)
                 **({"ipopt.max_wall_time": wall_s} if wall_s is not None else {}),
             },
         )
@@ -244,7 +260,9 @@ class WindowProblem:
 
 
 class Planner:
-    """The run's target, window by window (see the module's text)."""
+    """The run's target, window by window (see the module's text). Each window's
+    optimisation takes at most ``max_iter`` iterations and, only if ``wall_s`` is given (the
+    realtime planner process), that much wall time."""
 
     def __init__(
         self,
@@ -257,7 +275,7 @@ class Planner:
         settings: FeasibleSettings = FeasibleSettings(),
         target: str = "feasible",
         max_iter: int = 500,
-        wall_s: float | None = WINDOW_WALL_S,
+        wall_s: float | None = None,
     ):
         if not 1 <= commit <= solve:
             raise ValueError(f"a window keeps 1..{solve} of its samples, got {commit}")
@@ -336,8 +354,9 @@ class Planner:
         to the target's there; None if its optimisation does not succeed (a continuation
         from a state off the target is no better than the target itself, which stays).
         The last iterate of one that did not succeed is the next replan's warm start (for
-        ``UNFINISHED_AGE`` samples): on a loaded machine, where IPOPT's wall limit cuts a
-        replan short, the next attempt goes on from where it stopped."""
+        ``UNFINISHED_AGE`` samples): where a replan is cut short (its iterations, or on a
+        loaded machine the realtime planner's wall limit), the next attempt goes on from
+        where it stopped."""
         _, u_prev = self._target_at(k0)
         kept, solution, count = list(self.kept), self._solution, self.count
         w = self._window(k0, np.asarray(x, dtype=float), u_prev, "replan")
@@ -547,7 +566,7 @@ def planned_target(
     """The target of a whole run as the planner process gives it, window after window:
     states (samples+1, 12), inputs (samples, 5), the user's reference (eta, nu) on the same
     samples, and the windows. No wall-time limit: the same target however busy the machine."""
-    planner = Planner(params, path, dt, reach, target=target, wall_s=None)
+    planner = Planner(params, path, dt, reach, target=target)
     windows = [planner.first(x0)]
     while windows[-1].k0 + planner.commit < samples:
         windows.append(planner.ahead())
