@@ -91,8 +91,9 @@ def main(argv=None) -> int:
     rows = []
     for i, r in enumerate(ramps, 1):
         rows.append(measure(r))
-        print(f"[join] {i}/{len(ramps)} ramp {r:g} s: joined "
-              f"{rows[-1]['joined_s']} s", flush=True)  # fmt: skip
+        j = rows[-1]["joined_s"]
+        joined = "never" if j is None else f"at {j:.1f} s"
+        print(f"[join] {i}/{len(ramps)} ramp {r:g} s: joined {joined}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "join.json").write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows))
