@@ -34,7 +34,10 @@ def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
     zen = ["--connect", connect, "--mode", "client"]
 
     def cmd(module: str, role: str, *extra) -> list[str]:
-        return [PYTHON, "-m", module, role, *settings, *extra, *zen]
+        # -P: the current directory is not put first on the child's path, so every process
+        # runs launch.py's own code (PYTHONPATH, procs.py) even where the user's directory
+        # holds another checkout's packages of the same names
+        return [PYTHON, "-P", "-m", module, role, *settings, *extra, *zen]
 
     recorder = cmd("recorder", "recorder", "--out", str(mcap))
     specs = [ProcSpec("recorder", recorder, restartable=True, tier="record")]

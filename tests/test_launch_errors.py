@@ -239,3 +239,19 @@ def test_ctrl_c_while_the_run_starts_stops_every_process(tmp_path):
     assert "Traceback" not in err, err[-3000:]
     assert err.strip().splitlines()[-1] == "launch.py: interrupted; every process stopped"
     assert left_behind(str(out), f"127.0.0.1:{port}") == []
+
+
+def test_every_process_runs_launch_pys_code_whatever_the_current_directory_holds(tmp_path):
+    """A user who starts a run from inside another checkout (its plant/, agents/ ... beside
+    them) still runs launch.py's own code in every process: the children do not put the
+    current directory first on their path. Here the directory's plant and agents packages
+    would fail the run at once."""
+    for pkg in ("plant", "agents"):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text("")
+        (tmp_path / pkg / "__main__.py").write_text("raise SystemExit('the decoy ran')\n")
+    out = tmp_path / "run"
+    p = subprocess.run(launch_cmd(out, free_port(), "--duration", "2"), cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0 and "decoy" not in p.stderr, p.stderr[-2000:]
+    assert (out / "summary.json").exists()
