@@ -43,7 +43,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from unittest import mock
@@ -124,6 +124,19 @@ QUICK = BenchConfig(
     cmpc_ipopt_compiled=False,
     floor_steps=100,
     stop_pairs=1,
+)
+#: every part once, as short as it can be and still hold each part's structure: the test
+#: suite's case of this benchmark (its figures are not the benchmark's)
+SMOKE = replace(
+    QUICK,
+    collect_s=3.0,
+    problems=8,
+    launch_s=6.0,
+    horizons=(1, 6),
+    horizon_s=1.0,
+    rounds_s=6.0,
+    messages=200,
+    floor_steps=80,
 )
 
 
@@ -1490,12 +1503,17 @@ def main(argv=None) -> int:
         default=str(ROOT / "runs" / "bench"),
         help="output directory (speed.json, PNGs, launch runs)",
     )
-    ap.add_argument(
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument(
         "--quick", action="store_true", help="fewer problems, shorter runs, fewer N and K"
+    )
+    mode.add_argument(
+        "--smoke", action="store_true", help="every part once, as short as it runs (a test)"
     )
     args = ap.parse_args(argv)
     out = Path(args.out)
-    report = run_benchmark(QUICK if args.quick else FULL, out, args.quick)
+    cfg = SMOKE if args.smoke else QUICK if args.quick else FULL
+    report = run_benchmark(cfg, out, args.quick or args.smoke)
     print(report["table"])
     print(
         f"\nwall time {report['wall_time_s']:.0f} s; {out / 'speed.json'}"

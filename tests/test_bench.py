@@ -1,4 +1,5 @@
-"""bench.speed end to end (``python -m bench.speed --quick``, ~40 s with a warm JIT cache):
+"""bench.speed end to end (``python -m bench.speed --smoke``: every part once, as short
+as it runs):
 the table, the JSON and the plots are written, and the figures are sane. Structure and
 sanity only, never speed."""
 
@@ -19,10 +20,10 @@ def positive(stats: dict) -> bool:
     return stats["n"] > 0 and 0 < stats["p50"] <= stats["p99"] <= stats["max"]
 
 
-def test_quick_speed_benchmark_writes_table_json_and_plots(tmp_path):
+def test_speed_benchmark_smoke_run_writes_table_json_and_plots(tmp_path):
     out = tmp_path / "bench"
     proc = subprocess.run(
-        [sys.executable, "-m", "bench.speed", "--quick", "--out", str(out)],
+        [sys.executable, "-m", "bench.speed", "--smoke", "--out", str(out)],
         check=False,
         cwd=ROOT,
         capture_output=True,
