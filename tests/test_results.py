@@ -112,7 +112,7 @@ def test_update_docs_merges_rows_and_rewrites_only_the_generated_blocks(tmp_path
     assert readme.startswith("# x\n\nbefore\n") and readme.endswith(f"{end}\nafter\n")
     blocks = results.generated_blocks(readme)
     assert blocks["readme"] == results.table(merged, "readme") + "\n"
-    assert "3 cm RMS" in blocks["readme"] and "rolled over at t = 3.2 s" in blocks["readme"]
+    assert "| 3 / 6 cm |" in blocks["readme"] and "rolled over at t = 3.2 s" in blocks["readme"]
     cond = results.generated_blocks((tmp_path / "docs" / "conditions.md").read_text())
     assert "rolled over" in cond["conditions"] and "stale" not in readme
     with pytest.raises(ValueError, match="quick"):
