@@ -195,7 +195,7 @@ def run_row(row: Row, out: Path, duration: float | None) -> dict:
         "conditions": row.conditions,
         "tables": list(row.tables),
         "date": dt.date.today().isoformat(),
-        "commit": _commit(),
+        "commit": checkout_commit(),
         "exit_code": rc,
         **outcome(rc, stderr, summary),
         "wall_s": round(wall, 1),
@@ -209,7 +209,7 @@ def run_row(row: Row, out: Path, duration: float | None) -> dict:
     return entry
 
 
-def _commit() -> str:
+def checkout_commit() -> str:
     """The checkout's commit, '+' when its tracked files differ from it ('unknown' outside
     a git checkout)."""
     try:
@@ -254,7 +254,7 @@ def run_rows(rows, out: Path, quick: bool, jobs: int, echo=print) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     meta = {
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": _commit(),
+        "commit": checkout_commit(),
         "quick": quick,
         "machine": machine(),
     }

@@ -43,13 +43,13 @@ import datetime as dt
 import json
 import math
 import multiprocessing
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from analysis.results import checkout_commit
 from common.tracking import JOIN_BOUND_M, error_windows
 
 CONTROLLERS = ("dmpc", "cmpc", "bsc")
@@ -174,17 +174,6 @@ def _work(args):
     return run_cell(*args)
 
 
-def _commit() -> str:
-    """The checkout's commit, '+' when its tracked files differ from it."""
-    try:
-        git = {"cwd": ROOT, "capture_output": True, "text": True, "check": True}
-        head = subprocess.run(["git", "rev-parse", "--short=10", "HEAD"], **git).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], **git).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+" if dirty else "")
-
-
 def _order(g: dict):
     """The sort key of a run or cell in ``g``'s order (robustness.json's ``meta.grid``)."""
 
@@ -230,7 +219,7 @@ def run_study(out: Path, seeds: int, duration: float, jobs: int) -> dict:
         "wall_s": round(time.monotonic() - t0, 1),
         "jobs": jobs,
         "date": date,
-        "commit": _commit(),
+        "commit": checkout_commit(),
         "join_bound_m": JOIN_BOUND_M,
         "grid": g,
     }
