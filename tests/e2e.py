@@ -13,8 +13,9 @@ from common.bus.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the largest error from 5 s on that a default helix run may have, m: once on the path (it
-#: joins at 3.6 s) the default run's is 0.020 cm at most (lockstep), and the realtime runs
-#: beside a CPU hog measured no more (their faults and floods included); 3x that
+#: joins at 3.4 s) the default run's is 0.022 cm at most (lockstep, 2026-12-21), and the
+#: realtime runs beside a CPU hog measured no more (their faults and floods included); 2.8x
+#: that
 ONCE_ON_PATH_MAX_M = 0.0006
 
 

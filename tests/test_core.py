@@ -148,7 +148,8 @@ def position_error(result, path, settle=10.0):
 def test_dmpc_coop_loop_tracks_the_helix(helix20):
     res = run_dmpc(P, MPCSettings(), helix20)
     rms, mx = position_error(res, HelixPath())
-    assert rms < 0.02 and mx < 0.04
+    # from 10 s on: measured 0.0193 cm RMS, 0.0194 cm max (2026-12-21)
+    assert rms < 0.0004 and mx < 0.0004, (rms, mx)
     u_lim = np.asarray(P.tau_max)
     assert np.all(np.abs(res.u) <= u_lim + 1e-9) and np.all(np.isfinite(res.u))
 
@@ -156,7 +157,7 @@ def test_dmpc_coop_loop_tracks_the_helix(helix20):
 def test_dmpc_paper_formulation_tracks_the_feasible_reference(helix20):
     res = run_dmpc(P, paper_settings(target="feasible"), helix20)
     rms, _ = position_error(res, HelixPath())
-    assert rms < 0.02
+    assert rms < 0.0012, rms  # from 10 s on: measured 0.0624 cm (2026-12-21)
 
 
 def test_an_agent_restarted_mid_run_rejoins_and_tracking_holds(helix20):
@@ -164,7 +165,8 @@ def test_an_agent_restarted_mid_run_rejoins_and_tracking_holds(helix20):
     target's inputs and its peers' plans; the loop keeps tracking."""
     res = run_dmpc(P, MPCSettings(), helix20, restart={"heave": 80, "yaw": 120})
     rms, mx = position_error(res, HelixPath())
-    assert rms < 0.02 and mx < 0.04
+    # from 10 s on: measured 0.0193 cm RMS, 0.0194 cm max, as without the restarts (2026-12-21)
+    assert rms < 0.0004 and mx < 0.0004, (rms, mx)
     assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= np.asarray(P.tau_max) + 1e-9)
 
 
@@ -178,7 +180,8 @@ def test_the_loop_recovers_from_an_outage_of_every_agent(helix20):
     assert res.held_steps == 13 - (6 - 1)  # the plan of step 94 covers 95..99
     assert np.abs(res.x[:, 3:5]).max() < 1.3
     path = HelixPath().position(res.t)
-    assert np.linalg.norm(res.x[-1, :3] - path[-1]) < 0.02  # back on the path at 20 s
+    # back on the path at 20 s: measured 0.18 cm off (2026-12-21)
+    assert np.linalg.norm(res.x[-1, :3] - path[-1]) < 0.004
     assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= np.asarray(P.tau_max) + 1e-9)
 
 
@@ -251,16 +254,19 @@ def test_centralised_mpc_plan_respects_limits(helix20):
 
 
 def test_fast_solver_and_ipopt_track_equally(helix20):
-    """The same closed loop with the compiled Gauss-Newton SQP and with IPOPT: RMS errors
-    within 10 % or 2 mm of each other, whichever is larger (the equivalence bar)."""
+    """The same closed loop with the compiled Gauss-Newton SQP and with IPOPT: the same
+    RMS error from 10 s on (measured 0.0624 cm each, 7.4e-9 m apart, 2026-12-21): they
+    find the same optimum at every step, so any gap beyond the solvers' tolerances is a
+    regression of one of them."""
     settings = paper_settings(target="feasible")
     fast = position_error(run_dmpc(P, settings, helix20), HelixPath())[0]
     ref = position_error(run_dmpc(P, settings.with_(solver="ipopt"), helix20), HelixPath())[0]
-    assert abs(fast - ref) <= max(0.1 * ref, 0.002)
+    assert abs(fast - ref) <= 2e-8, (fast, ref)
 
 
 def test_backstepping_loop_tracks_the_feasible_target(helix20):
-    """Backstepping in one process (no Zenoh): within 10 cm, worse than MPC."""
+    """Backstepping in one process (no Zenoh): measured 0.87 cm RMS from 10 s on
+    (2026-12-21), worse than MPC."""
     from agents.backstepping import BacksteppingController
     from plant.core import PlantSimulator
 
@@ -274,7 +280,7 @@ def test_backstepping_loop_tracks_the_feasible_target(helix20):
         xs.append(sim.x.copy())
     t = np.arange(len(xs)) * DT
     e = np.linalg.norm(np.array(xs)[:, :3] - HelixPath().position(t), axis=1)[t >= 10]
-    assert np.sqrt(np.mean(e**2)) < 0.10
+    assert np.sqrt(np.mean(e**2)) < 0.018  # measured 0.87 cm (2026-12-21)
 
 
 @pytest.mark.parametrize("horizon", [1, 3])
@@ -303,15 +309,17 @@ def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     assert s.mixing == pytest.approx(0.15)
     res = run_dmpc(P, s, ref)
     assert np.all(np.isfinite(res.u))
-    # it follows the target (which itself banks up to 1.2 rad in the start-up)
-    assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
+    # it follows the target (which itself banks up to 1.2 rad in the start-up): measured
+    # 0.068 cm off it at 3 s (2026-12-21)
+    assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.0015
     # alpha = 0.5 used to roll the robot over here; the MPC's soft attitude bound now
     # keeps it in the model's domain, but it still leaves the target
     bad = run_dmpc(P, s.with_(mixing=0.5, neighbours=0), ref)
     assert np.linalg.norm(bad.x[-1, :3] - ref.x_target[ref.steps, :3]) > 0.05
     assert np.abs(bad.x[:, 3:5]).max() < 1.45
     paired = run_dmpc(P, s.with_(mixing=0.5), ref)
-    assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.01
+    # measured 0.0081 cm off the target at 3 s (2026-12-21)
+    assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.0002
 
 
 def test_ipopt_with_compiled_functions_is_the_same_solver(tmp_path):

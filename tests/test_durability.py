@@ -522,7 +522,8 @@ def test_an_hour_long_mission_starts_as_fast_as_a_short_one_and_stops_on_ctrl_c(
     assert to_step0 < 60, to_step0
     assert code == 130 and "Traceback" not in run.stderr()
     summary = json.loads((run.out / "summary.json").read_text())
-    # on the path by 5 s (3.6 s in the default run), then as the default run (0.019 cm)
+    # on the path by 5 s (3.4 s in the default run), then as the default run (the last
+    # 10 s: 0.019 cm mean, 2026-12-21)
     assert summary["steps"] >= 250 and summary["joined_s"] <= 5.0
     assert summary["tracking"]["path"]["last"]["mean_m"] < 0.0005
     rec = read_recording(str(run.out / "run.mcap"))

@@ -134,8 +134,8 @@ def test_a_constant_unknown_force_leaves_no_steady_error_with_the_estimator(
 ):
     """Offset-free: an unknown constant force on the nominal robot (a CSV the controllers
     do not see), perfect sensors. Without the estimator the MPC keeps a steady error
-    (measured: DMPC 19 cm, CMPC 3.4 mm); with it, the mean error over the last 5 s is under
-    1 mm (measured 0.56 and 0.37 mm) and a fifth of that at most."""
+    (measured, 2026-12-21: the mean over the last 5 s DMPC 4.9 mm, CMPC 3.3 mm); with it,
+    that mean is 0.27 and 0.16 mm, about a twentieth."""
     csv = tmp_path / "force.csv"
     csv.write_text("t,X,Y,Z,K,M,N\n0,3.0,1.0,2.0,0.1,0,0\n")
     s = MPCSettings()
@@ -145,7 +145,9 @@ def test_a_constant_unknown_force_leaves_no_steady_error_with_the_estimator(
         e = np.linalg.norm(r.x[:, :3] - helix20.eta_ref[: len(r.x), :3], axis=1)
         errs[est] = float(np.mean(e[r.t >= r.t[-1] - 5]))
     assert errs[False] > 0.002, errs  # the force does offset the plain MPC
-    assert errs[True] < 0.001 and errs[True] < 0.2 * errs[False], errs
+    # measured 0.27 mm (DMPC) and 0.16 mm (CMPC), 0.054 and 0.050 of the plain MPC's
+    assert errs[True] < {"dmpc": 0.0006, "cmpc": 0.0004}[controller], errs
+    assert errs[True] < 0.12 * errs[False], errs
 
 
 def test_a_run_with_sensors_goes_through_the_estimator_and_no_controller_reads_truth(tmp_path):
@@ -369,8 +371,8 @@ def test_partners_meet_a_sway_force_that_one_input_agents_do_not(tmp_path):
     0.99 against 3.3 cm, the others at most 1.01 cm). The force banks the robot to the
     71.6 degree bound, where the outcome of one run turns on the machine's rounding: at
     phase 3.0 the partners rolled over on one of the project's 2-core machines and not on
-    another (docs/robustness.md); a roll-over counts as an infinite RMS, and a second one
-    fails the test."""
+    another (docs/robustness.md); a roll-over counts as an infinite RMS, and any roll-over
+    of the partners fails the test (a roll-over is worse than any tracked run)."""
     from common.reference.path import load_path
     from common.reference.run import build_run_reference, default_cache_dir
     from plant.core import PlantError
@@ -396,8 +398,8 @@ def test_partners_meet_a_sway_force_that_one_input_agents_do_not(tmp_path):
             rms[neighbours].append(float(np.sqrt(np.mean(e[r.t >= 10] ** 2))))
     print(rms)
     assert np.median(rms[1]) < 0.5 * np.median(rms[0]), rms
-    tracked = [v for v in rms[1] if np.isfinite(v)]
-    assert len(tracked) >= 3 and max(tracked) < 0.02, rms
+    # every partnered run tracked (none rolled over); the worst measured 1.01 cm (2026-12-21)
+    assert np.all(np.isfinite(rms[1])) and max(rms[1]) < 0.02, rms
 
 
 def test_the_final_measurement_is_answered_when_the_end_of_the_run_comes_first():

@@ -139,7 +139,9 @@ def test_a_deadlocked_agent_loop_is_restarted_within_seconds(tmp_path):
     t = np.array([x["t"] for x in states])
     p = np.array([x["eta"][:3] for x in states])
     e = np.linalg.norm(p - HelixPath().position(t), axis=1)[t >= 10.0]
-    assert float(np.sqrt(np.mean(e**2))) <= 0.001  # lockstep: the plant waited for it
+    # lockstep: the plant waited for it; measured 0.0193 cm RMS from 10 s on, as without
+    # the freeze (2026-12-21)
+    assert float(np.sqrt(np.mean(e**2))) <= 0.0004
 
 
 def test_a_deadlocked_plant_fails_the_run_in_one_line(tmp_path):

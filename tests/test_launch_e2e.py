@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 from e2e import (
+    ONCE_ON_PATH_MAX_M,
     ROOT,
     agent_pid,
     first_copies,
@@ -123,9 +124,10 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
 
 def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
     """The README's demo: python launch.py --duration 40 (default settings). Measured
-    (lockstep: the same on any machine): whole run 4.66 cm RMS, 21.5 cm max (the start,
-    from rest); joined the path (within 2 cm from then on) at 3.6 s; the last 10 s
-    0.019 cm mean. Each bound sits near what a regression would cross."""
+    (lockstep: the same on any machine, 2026-12-21): whole run 4.66 cm RMS, 21.5 cm max
+    (the start, from rest); joined the path (within 5 cm from then on) at 3.4 s; from 5 s
+    on 0.022 cm at most; the last 10 s 0.019 cm mean. Each bound sits near what a
+    regression would cross."""
     out = tmp_path / "run"
     proc, port = run_launch(out, "--duration", "40")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -137,7 +139,7 @@ def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
           f"{e[t >= 30].mean() * 100:.4f} cm")  # fmt: skip
     assert rms <= 0.055 and mx <= 0.24, (rms, mx)
     assert e[t >= 30].mean() <= 0.0004  # the last 10 s: 0.019 cm
-    assert np.all(e[t >= 5] <= 0.02)  # joined by 5 s (3.6 s)
+    assert np.all(e[t >= 5] <= ONCE_ON_PATH_MAX_M)  # on the path from 5 s: 0.022 cm at most
     s = load_summary(out)
     for key in (
         "controller",
@@ -178,6 +180,11 @@ def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
     assert js["messages"] == len(rec.entries) and js["foxglove_validated"] > 0
 
 
+#: RMS error bound from 10 s on of each CSV path's 30 s run, m: measured (lockstep)
+#: 0.0022 cm on the weave, 0.038 cm on the fast circle (2026-12-21)
+CSV_RMS_MAX_M = {"weave": 5e-5, "fast_circle": 0.0008}
+
+
 @pytest.mark.parametrize("shape", ["weave", "fast_circle"])
 def test_csv_reference_tracks_within_3cm(tmp_path, shape):
     csv = write_csv(tmp_path / f"{shape}.csv", PATHS[shape], 31.0)
@@ -186,7 +193,7 @@ def test_csv_reference_tracks_within_3cm(tmp_path, shape):
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, states, _ = check_recording(out / "run.mcap", 300, robot="csvbot")
     rms, _ = rms_after(states, CsvPath(csv))
-    assert rms <= 0.03, f"RMS {rms * 100:.2f} cm"
+    assert rms <= CSV_RMS_MAX_M[shape], f"RMS {rms * 100:.4f} cm"
 
 
 def test_paper_formulation_runs_across_processes(tmp_path):
@@ -198,7 +205,7 @@ def test_paper_formulation_runs_across_processes(tmp_path):
     plans = [e.data for e in rec.by_topic()["dmpc/rov0/plan/surge"]]
     assert {p["round"] for p in plans} == {0} and all(p["final"] for p in plans)
     rms, _ = rms_after(states, HelixPath())
-    assert rms <= 0.02
+    assert rms <= 0.0005, rms  # from 10 s on: measured 0.023 cm (2026-12-21)
 
 
 def test_a_cold_cache_compiles_into_cache_dir_within_the_startup_timeout(tmp_path):
@@ -296,11 +303,14 @@ def test_a_hung_agent_is_a_plan_that_never_comes(tmp_path):
 
 @pytest.mark.parametrize(
     "controller, u_shape, bound",
-    [("cmpc", (6, 5), 0.02), ("bsc", (5,), 0.10)],  # cmpc: N lists of 5; bsc: one list of 5
+    # cmpc: N lists of 5; bsc: one list of 5. RMS from 10 s on of the 20 s run, measured
+    # (lockstep, 2026-12-21): cmpc 0.0193 cm, bsc 0.87 cm
+    [("cmpc", (6, 5), 0.0004), ("bsc", (5,), 0.018)],
 )
 def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
     """--controller cmpc (centralised MPC) and bsc (backstepping): one process deciding
-    all five inputs, with the same messages as the agents; cmpc within 2 cm, bsc 10 cm."""
+    all five inputs, with the same messages as the agents; from 10 s on cmpc within
+    0.04 cm RMS, bsc 1.8 cm."""
     out = tmp_path / "run"
     proc, port = run_launch(out, "--controller", controller, "--duration", "20")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -314,10 +324,15 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
         u = np.asarray(p["u"], float)
         assert u.shape == u_shape and np.all(np.isfinite(u)) and np.all(np.abs(u) <= umax + 1e-9)
     rms, _ = rms_after([e.data for e in by["dmpc/rov0/state"]], HelixPath())
-    assert rms <= bound
+    assert rms <= bound, rms
     s = load_summary(out)
     assert s["controller"] == controller and set(s["solve_ms"]) == {controller}
     assert wait_no_processes(port) == []
+
+
+#: RMS error bound from 10 s on under the paper's force (40 s), m: measured (lockstep, the
+#: estimator in the loop) 1.04 cm DMPC, 0.65 cm CMPC (2026-12-21)
+PAPER_FORCE_RMS_MAX_M = {"dmpc": 0.02, "cmpc": 0.013}
 
 
 @pytest.mark.parametrize("controller", ["dmpc", "cmpc"])
@@ -331,7 +346,7 @@ def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller)
     by = rec.by_topic()
     states = [e.data for e in by["dmpc/rov0/state"]]
     rms, _ = rms_after(states, HelixPath())
-    assert rms <= 0.05, f"RMS {rms * 100:.2f} cm"
+    assert rms <= PAPER_FORCE_RMS_MAX_M[controller], f"RMS {rms * 100:.2f} cm"
     # the disturbance really acted: the recorded thrust messages carry it
     dist = np.array([e.data["disturbance"] for e in by["dmpc/rov0/thrust"]])
     assert np.abs(dist[:, :3]).max() > 4.9

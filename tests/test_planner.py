@@ -115,8 +115,9 @@ def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
     assert np.array_equal(w.x[0], x)
     dev = w.deviation()
     assert dev[0] == pytest.approx(np.linalg.norm([0.3, -0.2, 0.1]), abs=0.01)
-    # back on the path within the ramp (5 s) and a little more
-    assert dev[70:].max() < 0.01, dev[70:].max()
+    # back on the path within the ramp (5 s) and a little more: measured 0.0196 cm at most
+    # from then on (2026-12-21)
+    assert dev[70:].max() < 0.0004, dev[70:].max()
 
 
 def test_a_replan_cut_short_is_tried_again_from_where_it_stopped():

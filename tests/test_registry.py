@@ -121,7 +121,8 @@ def test_a_plan_in_its_controllers_shape_passes_and_any_other_is_refused(name):
 
 def test_the_pd_baseline_tracks_the_target_in_process():
     """The PD core alone on the helix's feasible target (ideal model, perfect state, 20 s):
-    with the target's inputs fed forward it stays within millimetres (0.3 cm measured)."""
+    with the target's inputs fed forward it stays on it (0.011 cm at most measured,
+    2026-12-21)."""
     from agents.core import RefWindow
     from common.model.params import INITIAL_STATE
     from common.reference.path import HelixPath
@@ -136,7 +137,7 @@ def test_the_pd_baseline_tracks_the_target_in_process():
         plan = pd.plan(k, sim.x, RefWindow(*ref.window(k)))
         sim.step(plan.u, k * DT)
         err.append(np.linalg.norm(sim.x[:3] - ref.x_target[k + 1, :3]))
-    assert max(err) < 0.005, max(err)
+    assert max(err) < 0.00025, max(err)
 
 
 def test_a_controller_added_through_the_registry_runs_across_processes(tmp_path):

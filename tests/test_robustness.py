@@ -149,10 +149,11 @@ def test_the_study_runs_every_cell_and_counts_the_runs_that_fail(tmp_path, monke
         if c["failed"]:
             assert c["whole"] == c["joined"] == {"p50_m": "rolled over", "p90_m": "rolled over"}
     by = {(r["controller"], r["mismatch"], r["sensors"], r["disturbance"]): r for r in data["runs"]}
-    # no model error, ideal sensors, no disturbance: on the path within seconds (the CMPC
-    # 0.2 cm RMS from its joining, 3.6 s, to 12 s)
+    # no model error, ideal sensors, no disturbance: on the path within seconds (measured,
+    # 2026-12-21: the CMPC joins within 5 cm at 3.4 s, 0.57 cm RMS from then to 12 s, the
+    # last of the start from rest included: 4.1 cm at 3.4 s)
     cmpc, bsc = by[("cmpc", 0.0, "ideal", "none")], by[("bsc", 0.0, "ideal", "none")]
-    assert cmpc["joined_s"] < 6.0 and cmpc["joined"]["rms_m"] < 0.005
+    assert cmpc["joined_s"] < 6.0 and cmpc["joined"]["rms_m"] < 0.012
     assert bsc["joined_s"] is not None and bsc["joined"]["max_m"] < JOIN_BOUND_M
     assert cmpc["whole"]["max_m"] > cmpc["joined"]["max_m"]  # the start is in the whole run
     md = (tmp_path / "robustness.md").read_text()

@@ -71,7 +71,8 @@ def test_every_agent_stops_at_the_same_round_and_the_plant_reads_only_final_plan
     assert KEYS.plan_any in ready["plant"] and KEYS.round_any not in ready["plant"]
     for c in SUBSYSTEM_NAMES:
         assert KEYS.round_any in ready[c] and KEYS.plan_any not in ready[c]
-    assert s["tracking"]["target"]["whole"]["max_m"] < 0.001
+    # on its target throughout: measured 0.033 cm at most (2026-12-21)
+    assert s["tracking"]["target"]["whole"]["max_m"] < 0.0007
     # each step's reference names the rounds of the plans applied the step before
     refs = {e.data["seq"]: e.data for e in rec.entries if KEYS.parse(e.topic)[0] == "reference"}
     for k in range(1, 100):
