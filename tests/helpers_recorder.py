@@ -86,11 +86,15 @@ def recorder_process(port: int, out: Path, robot: str = "rov0", extra=()):
 
 
 @contextlib.contextmanager
-def recording_session(tmp_path: Path, robot: str = "rov0", extra=()):
-    """A router session, a recorder connected to it and alive: yields (session, proc, out)."""
+def recording_session(tmp_path: Path, robot: str = "rov0", extra=(), before=None):
+    """A router session, a recorder connected to it and alive: yields (session, proc, out).
+    ``before(session)``, if given, runs on the session before the recorder starts (e.g. the
+    liveliness token of another role, there from the recorder's start as in a run)."""
     port = free_port()
     out = tmp_path / "run.mcap"
     with router_session(port) as session:
+        if before is not None:
+            before(session)
         watch = AliveWatch(session, Keys(robot).alive("recorder"))
         with recorder_process(port, out, robot, extra) as proc:
             if not watch.wait_alive(WAIT_S):

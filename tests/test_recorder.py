@@ -205,9 +205,16 @@ def test_finished_event_from_another_source_does_not_stop_it(tmp_path):
 
 def test_a_process_still_running_after_the_finished_event_is_recorded_until_it_leaves(tmp_path):
     """The estimator's final state follows the plant's end on another key; on a loaded
-    machine by more than a second. The recorder records until the others have left."""
-    with recording_session(tmp_path) as (session, proc, out):
-        token = session.liveliness().declare_token(KEYS.alive("estimator"))
+    machine by more than a second. The recorder records until the others have left. (The
+    estimator's token is there before the recorder starts, as in a run: declared just
+    before the plant's end, it reached a loaded recorder after the end, which then left.)"""
+    tokens = []
+
+    def estimator_alive(session):
+        tokens.append(session.liveliness().declare_token(KEYS.alive("estimator")))
+
+    with recording_session(tmp_path, before=estimator_alive) as (session, proc, out):
+        token = tokens[0]
         session.put(KEYS.event("plant"), event_payload("finished"), congestion_control=BLOCK)
         time.sleep(2.5)  # well past the moment the recorder lingers once all have left
         late = state_payload(30)
