@@ -8,7 +8,7 @@ from collections import defaultdict
 import numpy as np
 
 from common.bus.keys import SUPERVISORS, kind_of, parse_key
-from common.tracking import error_windows, join_time
+from common.tracking import error_windows, join_time, stats
 
 #: the estimation error is measured over t >= this (the estimator's start-up excluded), s
 SETTLE_TIME_S = 10.0
@@ -61,22 +61,9 @@ def _window_stats(t: np.ndarray, e: np.ndarray, joined: float | None) -> dict:
     run), ``joined`` (from ``joined``, the robot's join time: ``tracking_errors``) and
     ``last`` (the final LAST_WINDOW_S)."""
 
-    def stats(mask):
-        if not mask.any():
-            return {"rms_m": None, "max_m": None, "mean_m": None}
-        v = e[mask]
-        return {
-            "rms_m": float(np.sqrt(np.mean(v**2))),
-            "max_m": float(v.max()),
-            "mean_m": float(v.mean()),
-        }
-
     after = t >= joined - 1e-9 if joined is not None else np.zeros_like(t, dtype=bool)
-    return {
-        "whole": stats(np.ones_like(t, dtype=bool)),
-        "joined": stats(after),
-        "last": stats(t >= t[-1] - LAST_WINDOW_S - 1e-9) if t.size else stats(t > 0),
-    }
+    last = t >= t[-1] - LAST_WINDOW_S - 1e-9 if t.size else np.zeros_like(t, dtype=bool)
+    return {"whole": stats(e), "joined": stats(e[after]), "last": stats(e[last])}
 
 
 def tracking_report(truths: list[dict], targets: dict | None) -> dict:

@@ -35,7 +35,9 @@ def join_time(t, e, bound: float = JOIN_BOUND_M) -> float | None:
     return None if last == t.size - 1 else float(t[last + 1])
 
 
-def _stats(v: np.ndarray) -> dict:
+def stats(v) -> dict:
+    """``rms_m``, ``max_m`` and ``mean_m`` of the errors ``v`` (m); None each when empty."""
+    v = np.asarray(v, dtype=float)
     if v.size == 0:
         return {"rms_m": None, "max_m": None, "mean_m": None}
     return {
@@ -52,8 +54,8 @@ def error_windows(t, e, bound: float = JOIN_BOUND_M) -> dict:
     joined = join_time(t, e, bound)
     after = e[t >= joined - 1e-9] if joined is not None else e[:0]
     return {
-        "whole": _stats(e),
-        "joined": _stats(after),
+        "whole": stats(e),
+        "joined": stats(after),
         "joined_s": joined,
         "join_bound_m": bound,
     }
