@@ -25,7 +25,14 @@ import numpy as np
 
 from common.bus import messages as M
 from common.bus.intake import Intake, ends_run
-from common.bus.messages import EVENT, PATH_REQUEST, STATE, PathMessage, TargetMessage
+from common.bus.messages import (
+    EVENT,
+    PATH_REQUEST,
+    STATE,
+    PathMessage,
+    TargetCheckMessage,
+    TargetMessage,
+)
 from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process import heartbeat
@@ -91,7 +98,7 @@ def run(config: ProcessConfig) -> int:
         node.subscribe(node.keys.state, io.on_state)
         node.subscribe(node.keys.event_any, io.on_event)
         node.subscribe(node.keys.path_request, io.on_request)
-        for key in (node.keys.target, node.keys.path):
+        for key in (node.keys.target, node.keys.target_check, node.keys.path):
             node.publisher(key)
         node.declare_ready()
         if demand.worst > 1:
@@ -207,7 +214,16 @@ class PlannerIO:
 
 
 class Planning:
-    """The planner's loop: windows ahead of the plant, and re-plans."""
+    """The planner's loop: windows ahead of the plant, and re-plans.
+
+    A window ahead (it continues the target: it does not depend on the state) is solved on
+    a thread of its own, so that the loop keeps checking the states meanwhile (CasADi
+    lets go of the interpreter while IPOPT iterates). Everything else that solves (a
+    replan, a path request) first waits for that solve: the ``Planner`` does one thing at a
+    time. In lockstep the loop checks every state in order and answers each with a
+    ``target_check`` before it solves anything from it; the plant waits for that verdict
+    before its next step, so a replan's step and its state are those of the run, however
+    busy the machine is."""
 
     def __init__(self, node, io: PlannerIO, planner: Planner, stop, target: str, first):
         self.node, self.io, self.planner, self.stop = node, io, planner, stop
@@ -215,9 +231,16 @@ class Planning:
         #: how long a solve may keep the loop from beating (the window's wall limit's)
         limited = planner.problem is None or planner.problem.wall_s is not None
         self.busy_s = SOLVE_BUSY_S if limited else LOCKSTEP_SOLVE_BUSY_S
+        #: lockstep: every state is checked, and the verdict sent (``target_check``)
+        self.verdicts = not limited
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)
+        self.checked = -1  #: the newest step whose state was checked
+        self._ahead: threading.Thread | None = None  #: the window ahead being solved
+        self._ahead_from = 0  #: its first step (the loop waits for it when the plant is there)
+        self._ahead_index = 0  #: its number (the checks do not see it until then)
+        self._ahead_error: BaseException | None = None
         for w in first:
             self.send(w)
 
@@ -225,6 +248,8 @@ class Planning:
         resend_at = time.monotonic() + 1.0
         while not self.stop and not self.io.ended.is_set():
             heartbeat.beat()
+            if self._ahead_error is not None:
+                raise self._ahead_error
             self.io.changed.wait(0.2)
             self.io.changed.clear()
             state = self.io.state()
@@ -237,29 +262,76 @@ class Planning:
             if state.get("final"):
                 return
             k = state["seq"]
+            if k <= self.checked:
+                continue  # (a lockstep plant sends the next state after the verdict)
+            self.checked = k
             heartbeat.step(state["t"])
+            if self._ahead is not None and k >= self._ahead_from:
+                self.settle()  # the plant is in it: from here on the checks use it
             for req in self.io.take_requests():
+                self.settle()
                 with heartbeat.busy(self.busy_s):  # checking a path is a solve's work too
                     self.request(self.join_step(k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
-                self.last_replan = k
-                self.announce(k + 1)
-                with heartbeat.busy(self.busy_s):
-                    w = self.planner.replan(k + 1, x)
-                if w is not None:
-                    self.send(w)
-                else:  # the announced window will not come: the plant stops waiting for it
-                    text = (
-                        f"the replan from step {k + 1} did not succeed: the target stays; "
-                        f"tried again in {REPLAN_RETRY_S:g} s if the robot is still far off"
-                    )
-                    self.node.event("replan_failed", text, "warning", k, k * DT)
-                    self.withdraw(self.planner.count)
-                    # tried again soon (from its iterate), not a whole replan period later
-                    self.last_replan = k - round((REPLAN_EVERY_S - REPLAN_RETRY_S) / DT)
-            if k >= self.planner.last.k0:  # the plant is in the newest window: the next
-                self.send(self.ahead())
+                self.replan(k, x)
+            else:
+                self.verdict(k, -1)
+            if self._ahead is None and k >= self.planner.last.k0:  # the plant is in the
+                self.solve_ahead()  # newest window: the next one, beside the loop
+
+    def verdict(self, k: int, window: int) -> None:
+        """Lockstep: the plant may go on to step k + 1 (with ``window`` >= 0, once that
+        window, planned from step k + 1, has come)."""
+        if self.verdicts:
+            msg = TargetCheckMessage(seq=k, t=k * DT, window=window)
+            self.node.send(self.node.keys.target_check, msg)
+
+    def replan(self, k: int, x: np.ndarray) -> None:
+        """A window from state x of step k, from step k + 1 on (the plant waits for it
+        there, in lockstep); one that does not succeed is withdrawn."""
+        self.settle()
+        self.last_replan = k
+        self.announce(k + 1)
+        self.verdict(k, self.planner.count)
+        with heartbeat.busy(self.busy_s):
+            w = self.planner.replan(k + 1, x)
+        if w is not None:
+            self.send(w)
+            return
+        # the announced window will not come: the plant stops waiting for it
+        text = (
+            f"the replan from step {k + 1} did not succeed: the target stays; "
+            f"tried again in {REPLAN_RETRY_S:g} s if the robot is still far off"
+        )
+        self.node.event("replan_failed", text, "warning", k, k * DT)
+        self.withdraw(self.planner.count)
+        # tried again soon (from its iterate), not a whole replan period later
+        self.last_replan = k - round((REPLAN_EVERY_S - REPLAN_RETRY_S) / DT)
+
+    def solve_ahead(self) -> None:
+        """The next window, continuing the target, solved and sent on a thread of its own
+        (``settle`` waits for it)."""
+
+        def work():
+            try:
+                self.send(self.planner.ahead())
+            except BaseException as exc:  # noqa: BLE001 - raised again in the loop
+                self._ahead_error = exc
+
+        self._ahead_from, self._ahead_index = self.planner.last.end, self.planner.count
+        self._ahead = threading.Thread(target=work, name="planner-ahead", daemon=True)
+        self._ahead.start()
+
+    def settle(self) -> None:
+        """Wait for the window ahead being solved (the loop beats meanwhile)."""
+        if self._ahead is None:
+            return
+        with heartbeat.busy(self.busy_s):
+            self._ahead.join()
+        self._ahead = None
+        if self._ahead_error is not None:
+            raise self._ahead_error
 
     def join_step(self, k: int) -> int:
         """The step a new path starts at, the state being at step k: as far ahead as the
@@ -296,7 +368,8 @@ class Planning:
         self.send(w)
 
     def ahead(self) -> Window:
-        """The next window, continuing the target (one solve: the loop says it is busy)."""
+        """The next window, continuing the target, solved here (the loop says it is busy)."""
+        self.settle()
         with heartbeat.busy(self.busy_s):
             return self.planner.ahead()
 
@@ -315,7 +388,7 @@ class Planning:
 
     def far(self, k: int, x: np.ndarray) -> bool:
         """Whether the state at step k is far enough from the target to plan from it."""
-        w = self.planner.covering(k)
+        w = self.covering(k)
         if w is None or k - self.last_replan < REPLAN_EVERY_S / DT or self.io.holding:
             return False  # (under the safe hold the robot is held: plan once it is free)
         gap = float(np.linalg.norm(x[:3] - w.x[k - w.k0, :3]))
@@ -327,6 +400,13 @@ class Planning:
         )
         self.node.event("replan", text, "warning", k, k * DT, data={"gap_m": gap})
         return True
+
+    def covering(self, k: int) -> Window | None:
+        """The newest kept window with step k in it, of those the loop has settled (not
+        the one being solved: whether that is done yet is a matter of time)."""
+        newest = self._ahead_index if self._ahead is not None else math.inf
+        kept = self.planner.kept
+        return next((w for w in reversed(kept) if w.k0 <= k <= w.end and w.index < newest), None)
 
     def send(self, w: Window, again: bool = False) -> None:
         msg = TargetMessage(

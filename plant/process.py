@@ -9,8 +9,10 @@ late or missing ones shifted, then the safe hold) through allocation and saturat
 integrates one period and publishes ``thrust``. A lockstep plan that does not come within
 ``--plan-timeout`` ends the run with an error naming the controller furthest behind. A
 lockstep plant waits for the planner's windows (and for one it announced) as long as the
-planner may take for one (``LOCKSTEP_WINDOW_S``: its optimisation has no wall limit), so
-that how fast the planner is never changes the run.
+planner may take for one (``LOCKSTEP_WINDOW_S``: its optimisation has no wall limit), and
+before each step for the planner's verdict on the state of the step before
+(``target_check``: whether it re-plans from it), so that how fast the planner is never
+changes the run.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from common.bus.messages import (
     REFERENCE,
     STATE,
     TARGET,
+    TARGET_CHECK,
     MeasurementMessage,
     ReferenceMessage,
     StateMessage,
@@ -90,6 +93,11 @@ def run(config: ProcessConfig) -> int:
             node.subscribe(
                 node.keys.target, lambda sample: intake.receive(sample, TARGET, targets.add)
             )
+            if cfg.clock != "realtime":  # the planner's verdicts: lockstep only
+                node.subscribe(
+                    node.keys.target_check,
+                    lambda sample: intake.receive(sample, TARGET_CHECK, targets.check),
+                )
             node.subscribe(
                 node.keys.event_any,
                 lambda sample: intake.receive(
@@ -204,6 +212,8 @@ class Stepper:
             if not self.wait_target(k, 0.0 if self.clock.timed(k) else self.target_timeout):
                 if self.stop:
                     return self.stopped(k)
+                if not self.clock.timed(k) and self.targets.unchecked(k):
+                    return self.unchecked(k)
                 if self.targets.covers(k):  # an announced window that never came
                     self.targets.forget_pending()
                     text = f"a window the planner announced did not come by step {k}"
@@ -255,6 +265,14 @@ class Stepper:
             self.targets.changed.wait(min(left, 0.1))
             self.targets.changed.clear()
         return True
+
+    def unchecked(self, k: int) -> int:
+        text = (
+            f"the planner did not check the state of step {k - 1} against the target "
+            f"within {self.target_timeout:g} s"
+        )
+        self.node.event("error", text, "error", k, k * DT)
+        return 1
 
     def no_target(self, k: int) -> int:
         text = f"no target from the planner for step {k} (its horizon) in time"

@@ -38,6 +38,8 @@ class TargetBook:
         self.windows: list[TargetWindow] = []
         #: windows the planner announced (``target_pending``): number -> its first step
         self.pending: dict[int, int] = {}
+        #: the newest step whose state the planner has checked (``target_check``), -1: none
+        self.checked = -1
         self._lock = threading.Lock()
         self.changed = threading.Event()
 
@@ -78,6 +80,22 @@ class TargetBook:
                 self.pending[window] = from_step
         self.changed.set()
 
+    def check(self, msg: dict) -> None:
+        """File a decoded ``target_check``: the planner has checked the state of step
+        ``seq``; with a ``window`` it is planning that window from step seq + 1 on."""
+        k, window = msg["seq"], msg["window"]
+        if window >= 0:
+            self.announce(window, k + 1)
+        with self._lock:
+            self.checked = max(self.checked, k)
+        self.changed.set()
+
+    def unchecked(self, k: int) -> bool:
+        """Lockstep: whether step k must still wait for the planner's verdict on the state
+        of step k - 1 (step 0 has none to wait for)."""
+        with self._lock:
+            return self.checked < k - 1
+
     def withdraw(self, window: int) -> None:
         """The announced window ``window`` will not come."""
         with self._lock:
@@ -89,10 +107,11 @@ class TargetBook:
             self.pending.clear()
 
     def ready(self, k: int) -> bool:
-        """Whether step k's horizon is here and no announced window that starts at or
-        before k is still to come."""
+        """Lockstep: whether the planner has checked the state of step k - 1, step k's
+        horizon is here and no announced window that starts at or before k is still to
+        come."""
         with self._lock:
-            waiting = any(start <= k for start in self.pending.values())
+            waiting = self.checked < k - 1 or any(start <= k for start in self.pending.values())
         return not waiting and self.covers(k)
 
     def covers(self, k: int) -> bool:

@@ -190,6 +190,7 @@ VALID = {
     "event": event(),
     "path": path(),
     "target": target(3),
+    "target_check": {"seq": 3, "t": 0.3, "stamp_ns": STAMP, "window": -1},
     "path_request": path_request(),
     "heartbeat": {"seq": 5, "t": 0.0, "stamp_ns": STAMP, "role": "surge", "loop_age_s": 0.1},
     "run": {
@@ -211,6 +212,7 @@ KEY_OF = {
     "event": KEYS.event("plant"),
     "path": KEYS.path,
     "target": KEYS.target,
+    "target_check": KEYS.target_check,
     "path_request": KEYS.path_request,
     "heartbeat": KEYS.heartbeat("surge"),
     "run": KEYS.run,

@@ -23,8 +23,15 @@ from common.recording.mcap_io import read_run
 #: and the third, planned while the plant flies the second (from t = 10 s)
 DURATION = "12"
 HOGS = 2
-#: the runs compared: the default DMPC, and the paper's disturbance (with the estimator)
-CASES = {"default": [], "paper-disturbance": ["--disturbance", "paper"]}
+#: the runs compared: the default DMPC, the paper's disturbance (with the estimator), and
+#: backstepping under it, which falls behind its target so far that the planner re-plans
+#: from the robot's state (at 1.8 s and 6.8 s of these 12 s): whether and where it does is
+#: the planner's verdict on each step's state, which the plant waits for
+CASES = {
+    "default": [],
+    "paper-disturbance": ["--disturbance", "paper"],
+    "replanning": ["--controller", "bsc", "--disturbance", "paper"],
+}
 
 
 def launch_together(runs: dict, timeout: float = 300.0) -> dict:
@@ -105,10 +112,10 @@ def check_the_same(name: str, first, second) -> None:
 
 
 def test_lockstep_runs_repeat_bit_for_bit_from_their_run_toml_beside_cpu_hogs(tmp_path):
-    """Two 12 s lockstep runs (the default DMPC; the paper's disturbance, and so the
-    estimator), side by side; then each one's own run.toml again, side by side, beside two
-    CPU hogs: the same target windows, none cut short, no stale plan, and at every step
-    the same applied thrust, bit for bit."""
+    """Three 12 s lockstep runs (the default DMPC; the paper's disturbance, and so the
+    estimator; backstepping under it, re-planned twice), side by side; then each one's own
+    run.toml again, side by side, beside two CPU hogs: the same target windows, none cut
+    short, no stale plan, and at every step the same applied thrust, bit for bit."""
     firsts = {n: (tmp_path / n / "first", ["--duration", DURATION, *a]) for n, a in CASES.items()}
     for name, (code, err) in launch_together(firsts).items():
         assert code == 0, f"{name}: {err}"
@@ -125,6 +132,8 @@ def test_lockstep_runs_repeat_bit_for_bit_from_their_run_toml_beside_cpu_hogs(tm
         assert code == 0, f"{name} (rerun): {err}"
     for name in CASES:
         check_the_same(name, firsts[name][0], again[name][0])
+    replans = [w for w in recorded(firsts["replanning"][0])["windows"] if w[2] == "replan"]
+    assert len(replans) >= 2, replans
 
 
 class _Running:
@@ -164,7 +173,10 @@ def test_a_lockstep_plant_waits_for_a_window_longer_than_the_plan_timeout():
     stepper.cfg, stepper.targets, stepper.stop = SimpleNamespace(plan_timeout=0.3), book, _Running()
     stepper.clock = LockstepClock(None, stepper.stop, 0.3)
     assert stepper.target_timeout == LOCKSTEP_WINDOW_S
+    assert not stepper.wait_target(1, 0.0)  # the planner has not checked step 0's state
+    book.check({"seq": 4, "window": -1})  # it has checked the states up to step 4's
     assert stepper.wait_target(4, 0.0)  # before the announced window: the old one
+    assert not stepper.wait_target(5, 0.0)  # the announced one is still to come
     late = threading.Timer(1.0, lambda: book.add(_window(1, 5)))
     t0 = time.monotonic()
     late.start()
@@ -174,3 +186,7 @@ def test_a_lockstep_plant_waits_for_a_window_longer_than_the_plan_timeout():
         late.cancel()
     assert time.monotonic() - t0 >= 0.9 and book.window(5)[0].shape == (7, 12)
     assert [w.index for w in book.windows] == [0, 1]
+    book.check({"seq": 9, "window": 2})  # a replan from step 10: the verdict announces it
+    assert stepper.wait_target(9, 0.0) and not stepper.wait_target(10, 0.0)
+    assert book.add(_window(2, 10))
+    assert stepper.wait_target(10, 0.0) and not stepper.wait_target(11, 0.0)

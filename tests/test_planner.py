@@ -313,6 +313,7 @@ def test_a_lockstep_plant_waits_for_a_window_the_planner_announced():
 
     book = TargetBook(horizon=3)
     book.add(_msg(0, 0, n=50))
+    book.check({"seq": 40, "window": -1})  # the planner's verdicts on the states to step 40
     book.announce(1, 20)  # window 1 from step 20 is being planned
     assert book.ready(19) and not book.ready(20) and book.covers(20)
     book.add(_msg(1, 20, n=50, level=5.0))

@@ -41,6 +41,9 @@ class Keys:
         self.path = f"{self.root}/path"
         #: planner -> plant: the target, a window of it ahead of the plant at a time
         self.target = f"{self.root}/target"
+        #: planner -> plant, lockstep, every step: its verdict on the step's state (the
+        #: target stays, or a window from the next step is being planned)
+        self.target_check = f"{self.root}/target_check"
         #: anyone (``launch.py goto``) -> planner: a new path for the rest of the run
         self.path_request = f"{self.root}/path/request"
         self.thrust = f"{self.root}/thrust"  #: plant -> all, applied thrust every step

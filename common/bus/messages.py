@@ -741,6 +741,22 @@ class TargetMessage(Message):
     solve_ms: float = spec("number", "wall time of its optimisation, ms")
 
 
+@dataclass(frozen=True, kw_only=True)
+class TargetCheckMessage(Message):
+    """The planner's verdict on the state of step ``seq``, sent in lockstep only, once per
+    state: it has compared the state with the target, and either leaves the target as it
+    is (``window`` -1) or is planning window ``window`` from the state, from step seq + 1
+    on. A lockstep plant does not begin step seq + 1 before it has the verdict (and, with a
+    window, that window): whether and when the target is re-planned is then a matter of
+    the run's steps, never of how fast the planner or the machine is."""
+
+    window: int = spec(
+        "int",
+        "the window being planned from step seq + 1 (a replan), or -1: the target stays",
+        bound=(-1, MAX_SEQ),
+    )
+
+
 #: bounds of a requested path's rows: t (s, within a year) and x, y, z
 PATH_POINT_BOUND = (3.2e7,) + STATE_BOUND[:3]
 
@@ -805,14 +821,17 @@ MEASUREMENT = MessageType(
 EVENT = MessageType(EventMessage, "event", max_bytes=MAX_EVENT_PAYLOAD_BYTES)
 PATH = MessageType(PathMessage, "path", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 TARGET = MessageType(TargetMessage, "target", stepped=True)
+TARGET_CHECK = MessageType(
+    TargetCheckMessage, "target_check", stepped=True, max_bytes=MAX_FIXED_PAYLOAD_BYTES
+)
 PATH_REQUEST = MessageType(PathRequestMessage, "path_request", max_bytes=MAX_PATH_PAYLOAD_BYTES)
 HEARTBEAT = MessageType(HeartbeatMessage, "heartbeat", max_bytes=1024)
 RUN = MessageType(RunMessage, "run", max_bytes=MAX_FIXED_PAYLOAD_BYTES)
 TYPES = {
     m.name: m
     for m in (
-        STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, PATH_REQUEST,
-        HEARTBEAT, RUN,
+        STATE, TRUTH, MEASUREMENT, REFERENCE, PLAN, THRUST, EVENT, PATH, TARGET, TARGET_CHECK,
+        PATH_REQUEST, HEARTBEAT, RUN,
     )
 }  # fmt: skip
 

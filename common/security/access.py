@@ -22,7 +22,7 @@ from common.security.certs import DEFAULT_ROBOT, common_name
 PUBLISHES: dict[str, tuple[str, ...]] = {
     "plant": ("state", "measurement", "truth", "reference", "thrust"),
     "estimator": ("state",),
-    "planner": ("target", "path"),
+    "planner": ("target", "target_check", "path"),
     "recorder": (),
     "viewer": (),  # the live view: it serves Foxglove, it publishes nothing on the bus
     "launch": ("run",),  # launch.py on a fleet's router: the run's settings, its events
@@ -37,7 +37,7 @@ VIEWED = (
 )  # fmt: skip
 #: keys a role reads (declares subscribers on, and is delivered)
 SUBSCRIBES: dict[str, tuple[str, ...]] = {
-    "plant": ("plan/*", "target", "event/*"),
+    "plant": ("plan/*", "target", "target_check", "event/*"),
     "estimator": ("measurement", "event/*"),
     "planner": ("state", "path/request", "event/*"),
     "recorder": ("**",),
