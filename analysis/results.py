@@ -221,24 +221,43 @@ def checkout_commit() -> str:
     return head + ("+" if dirty else "")
 
 
-def machine() -> dict:
-    """The machine the rows ran on, and its CPU-speed reference (``bench.cpu``)."""
+#: the packages whose versions the figures depend on
+PACKAGES = ("casadi", "numpy", "daqp", "eclipse-zenoh")
+
+
+def machine(reference: dict | None = None) -> dict:
+    """The machine the rows ran on, the versions of ``PACKAGES`` and its CPU-speed
+    reference (``bench.cpu``; ``reference`` when it was measured already)."""
     info = {
         "platform": platform.platform(),
-        "processor": _cpu_model(),
+        "processor": cpu_model(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
+        "packages": {name: package_version(name) for name in PACKAGES},
     }
-    try:
-        from bench.cpu import speed_reference
+    if reference is None:
+        try:
+            from bench.cpu import speed_reference
 
-        info["cpu_reference"] = speed_reference(repeats=100)
-    except ImportError:  # an install without the benchmarks
-        info["cpu_reference"] = None
+            reference = speed_reference(repeats=100)
+        except ImportError:  # an install without the benchmarks
+            pass
+    info["cpu_reference"] = reference
     return info
 
 
-def _cpu_model() -> str:
+def package_version(name: str) -> str:
+    """The installed version of a distribution, or 'not installed'."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "not installed"
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (else what the platform module knows)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

@@ -3,17 +3,19 @@ speed V and radius R, solve the trim (constant body velocities and attitude, nu_
 no sway force) that needs the smallest fraction s of the generalised-force limits, banking
 and side-slipping as it likes (|phi|, |theta| <= 1.2 rad). s <= 1: feasible.
 
-    python -m bench.envelope
+    python -m bench.envelope [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from bench.record import stamp
 from common.model.dynamics import coriolis, damping, restoring, rotation_J1
 from common.model.params import RobotParams
 
@@ -56,10 +58,13 @@ def min_force_fraction(
     return best
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.envelope", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("--json", help="also write the table here")
-    args = ap.parse_args()
+    ap.add_argument("--out", type=Path, help="also write DIR/envelope.json (the rows, dated)")
+    args = ap.parse_args(argv)
     p = RobotParams()
     rows = []
     print(
@@ -86,6 +91,14 @@ def main() -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
+    if args.out:
+        conditions = (
+            "the steady-turn trim needing the smallest fraction of the force limits, "
+            "|roll|, |pitch| <= 1.2 rad, side-slip free; the model's nominal parameters"
+        )
+        args.out.mkdir(parents=True, exist_ok=True)
+        record = stamp("envelope", argv, conditions, {"rows": rows})
+        (args.out / "envelope.json").write_text(json.dumps(record, indent=1) + "\n")
     return 0
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.record import stamp
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.reference.feasible import FeasibleSettings
 from common.reference.path import HelixPath
@@ -95,7 +96,13 @@ def main(argv=None) -> int:
         joined = "never" if j is None else f"at {j:.1f} s"
         print(f"[join] {i}/{len(ramps)} ramp {r:g} s: joined {joined}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "join.json").write_text(json.dumps(rows, indent=1) + "\n")
+    conditions = (
+        "the planner's target from rest at the helix's start, its first two windows (20 s), "
+        "in process, iterations only (the same on any machine)"
+    )
+    figures = {"rows": rows, "join_bound_m": JOIN_BOUND_M}
+    record = stamp("join", argv, conditions, figures)
+    (args.out / "join.json").write_text(json.dumps(record, indent=1) + "\n")
     print(table(rows))
     return 0
 

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.record import stamp
+
 ROOT = Path(__file__).resolve().parents[1]
 
 _SERVE = """
@@ -177,7 +179,21 @@ def main(argv=None) -> int:
     if why is not None:
         print(f"(namespace rows left out: {why})")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "links.json").write_text(json.dumps({"size": args.size, "rows": rows}, indent=1))
+    conditions = (
+        f"a {args.size}-byte message, client -> router -> client and back, "
+        f"{args.messages} round trips a case, side by side in one run"
+        + (f"; namespace rows left out: {why}" if why is not None else "")
+    )
+    figures = {
+        name: {
+            **r,
+            "p50_ratio": r["p50_ms"] / base["p50_ms"],
+            "p99_ratio": r["p99_ms"] / base["p99_ms"],
+        }
+        for name, r in rows.items()
+    }
+    record = {**stamp("links", argv, conditions, figures), "size": args.size, "rows": rows}
+    (args.out / "links.json").write_text(json.dumps(record, indent=1) + "\n")
     import shutil
 
     shutil.rmtree(certs, ignore_errors=True)

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from bench.cpu import describe_reference, speed_reference
 from bench.hog import start_hogs, stop_hogs
+from bench.record import stamp
 from common.bus.keys import kind_of
 from common.bus.transport import free_port
 from common.control import registry
@@ -302,6 +303,12 @@ def table(rows: list[dict], hogs: int) -> str:
     return "\n".join(lines)
 
 
+def headline(rows: list[dict]) -> dict:
+    """Each case's figures the docs quote, by case."""
+    keys = ("misses", "worst", "restart_back", "rms_cm", "latency_p50", "latency_p99")
+    return {r["case"]: {k: r.get(k) for k in keys} | {"exit": r["exit"]} for r in rows}
+
+
 def main(argv=None) -> int:
     cfg = build_parser().parse_args(argv)
     if cfg.cores:  # inherited by every process started from here
@@ -325,9 +332,16 @@ def main(argv=None) -> int:
         f"{describe_reference(ref)}\n\n" + table(rows, cfg.hogs)
     )
     print(text, flush=True)
+    cores = f"{len(os.sched_getaffinity(0))} of {os.cpu_count()} cores"
+    conditions = (
+        f"--clock realtime, {cfg.duration:g} s a case; loaded cases beside {cfg.hogs} CPU "
+        f"hog(s) at nice 0; {cores}; DMPC, helix, ideal model and perfect state, no "
+        "disturbance"
+    )
     (out / "load.json").write_text(
         json.dumps(
             {
+                **stamp("load", argv, conditions, headline(rows), ref),
                 "reference": ref,
                 "hogs": cfg.hogs,
                 "duration_s": cfg.duration,

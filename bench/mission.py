@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from bench.record import stamp
 from common.bus.transport import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,7 +69,7 @@ def second_half(samples: list) -> float:
     return samples[-1][1] - at_mid
 
 
-def measure(duration: float, minutes: float, out: Path) -> dict:
+def measure(duration: float, minutes: float, out: Path, argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
     err_path = out / "launch.err"
@@ -136,6 +137,19 @@ def measure(duration: float, minutes: float, out: Path) -> dict:
         res["steps_done"] = done.get("steps", steps)
         for k in ("rms_position_error_m", "joined_s", "joined_rms_position_error_m"):
             res[k] = done.get(k)
+    conditions = (
+        f"launch.py --duration {duration:g} (DMPC, helix, lockstep, ideal model and perfect "
+        f"state), stopped with Ctrl-C after {minutes:g} min of steps; memory sampled every 5 s"
+    )
+    growth = [m["growth"] for m in res["rss_mb"].values()]
+    figures = {
+        "ready_s": ready_s,
+        "step0_s": step0_s,
+        "max_rss_growth_mb": max(growth) if growth else None,
+        "summary_written": res["summary_written"],
+        "steps_done": res["steps_done"],
+    }
+    res = {**stamp("mission", argv, conditions, figures), **res}
     (out / "mission.json").write_text(json.dumps(res, indent=1))
     return res
 
@@ -154,7 +168,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.minutes <= 0:
         ap.error("--duration and --minutes must be positive")
-    r = measure(args.duration, args.minutes, args.out)
+    r = measure(args.duration, args.minutes, args.out, argv)
     ready = "never" if r["ready_s"] is None else f"{r['ready_s']:.1f} s"
     step0 = r["step0_s"] or float("nan")
     written = "written" if r["summary_written"] else "MISSING"

@@ -44,7 +44,6 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from unittest import mock
 
@@ -61,9 +60,11 @@ from agents.core import (
     shift_plan,
     wrap_heading_reference,
 )
+from analysis.results import cpu_model, package_version
 from analysis.summary import percentiles
 from bench import floor
 from bench.cpu import CpuSampler, cpu_per_step, describe_reference, message_cost, speed_reference
+from bench.record import stamp
 from common.bus.keys import kind_of
 from common.control.settings import MPCSettings
 from common.model.params import DT, INITIAL_STATE, RobotParams
@@ -148,26 +149,6 @@ def progress(text: str) -> None:
 # -- machine --------------------------------------------------------------------------------
 
 
-def _package_version(name: str) -> str:
-    """The installed version of a distribution, or 'not installed'."""
-    try:
-        return version(name)
-    except PackageNotFoundError:
-        return "not installed"
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (else what the platform module knows)."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def machine_info() -> dict:
     """CPU, cores and the versions that matter for the figures."""
     return {
@@ -179,8 +160,8 @@ def machine_info() -> dict:
         "python": platform.python_version(),
         "casadi": ca.__version__,
         "numpy": np.__version__,
-        "daqp": _package_version("daqp"),
-        "eclipse-zenoh": _package_version("eclipse-zenoh"),
+        "daqp": package_version("daqp"),
+        "eclipse-zenoh": package_version("eclipse-zenoh"),
         "platform": platform.platform(),
         "load_1min_start": load_average(),
     }
@@ -1426,8 +1407,36 @@ def write_plots(results: dict, cfg: BenchConfig, out: Path) -> list[str]:
 # -- the whole benchmark ------------------------------------------------------------------------
 
 
-def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
-    """Every phase in turn; returns the report (also written to out/speed.json)."""
+def headline(results: dict) -> dict:
+    """The figures the docs quote: part 3's DMPC solves against the compiled CMPC, part 2's
+    step latency across processes, part 6's every round at the default K, part 8's floor."""
+    cm = results["cmpc"]
+    central = cm["cmpc"].get("sqp_compiled") or cm["cmpc"]["sqp_sx"]
+    lat = results["launch"].get("step_latency_ms") or {}
+    every = results["rounds"].get(MPCSettings().rounds) or {}
+    floor_rows = (results.get("floor") or {}).get("rows") or [{}]
+    return {
+        "dmpc_solves_p50_ms": cm["dmpc_solve_sum_ms"]["p50"],
+        "cmpc_p50_ms": central["ms"]["p50"],
+        "cmpc_label": central["label"],
+        "dmpc_over_cmpc": central["ratio_solve_sum"],
+        "paper_dmpc_over_cmpc": cm["paper"]["ratio"],
+        "step_latency_p50_ms": lat.get("p50"),
+        "step_latency_p99_ms": lat.get("p99"),
+        "every_round_p50_ms": (every.get("step_latency_ms") or {}).get("p50"),
+        "rounds": MPCSettings().rounds,
+        "floor_p50_ms": floor_rows[-1].get("p50_ms"),
+        "floor_case": floor_rows[-1].get("case"),
+    }
+
+
+#: the conditions of every figure of this benchmark, in words
+CONDITIONS = "ideal model, perfect state, helix, lockstep; in one process and over Zenoh"
+
+
+def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False, argv=None) -> dict:
+    """Every phase in turn; returns the report (also written to out/speed.json, its top
+    the date, commit, machine, command and conditions of ``bench.record``)."""
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     params = RobotParams()
@@ -1473,8 +1482,10 @@ def run_benchmark(cfg: BenchConfig, out: Path, quick: bool = False) -> dict:
 
     table = markdown_table(machine, cfg, quick, results)
     plots = write_plots(results, cfg, out)
+    short = "smoke" if cfg == SMOKE else "quick"
+    conditions = CONDITIONS + (f" ({short}: shorter parts)" if quick else "")
     report = {
-        "machine": machine,
+        **stamp("speed", argv, conditions, headline(results), results["reference"], machine),
         "mode": "quick" if quick else "full",
         "config": asdict(cfg),
         "settings": {k: v for k, v in asdict(settings).items() if k != "weights"},
@@ -1513,7 +1524,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     cfg = SMOKE if args.smoke else QUICK if args.quick else FULL
-    report = run_benchmark(cfg, out, args.quick or args.smoke)
+    report = run_benchmark(cfg, out, args.quick or args.smoke, argv)
     print(report["table"])
     print(
         f"\nwall time {report['wall_time_s']:.0f} s; {out / 'speed.json'}"
