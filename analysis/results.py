@@ -336,8 +336,9 @@ def cell_whole(entry: dict) -> str:
 
 #: the note under a table with a row whose target was planned again from the robot
 REPLANNED = (
-    "† Re-planned from the robot's state (over 10 cm off): the step it re-plans from "
-    "depends on the planner's speed, so the figures can differ between runs, even lockstep."
+    "† Re-planned from the robot's state (over 10 cm off from its target) that many times. "
+    "Lockstep, such a run repeats too: the plant waits for the planner's verdict on each "
+    "step's state."
 )
 
 
