@@ -454,24 +454,24 @@ def results_markdown(data: dict) -> str:
     return "\n".join(lines)
 
 
-def block(name: str) -> tuple[str, str]:
-    return f"<!-- results:{name}:begin -->", f"<!-- results:{name}:end -->"
+def block(name: str, kind: str = "results") -> tuple[str, str]:
+    return f"<!-- {kind}:{name}:begin -->", f"<!-- {kind}:{name}:end -->"
 
 
-def generated_blocks(text: str) -> dict[str, str]:
+def generated_blocks(text: str, kind: str = "results") -> dict[str, str]:
     """name -> the text between a generated block's markers in ``text``."""
     out = {}
-    for m in re.finditer(r"<!-- results:(\w+):begin -->\n(.*?)<!-- results:\1:end -->", text,
-                         re.S):  # fmt: skip
+    pattern = rf"<!-- {kind}:(\w+):begin -->\n(.*?)<!-- {kind}:\1:end -->"
+    for m in re.finditer(pattern, text, re.S):
         out[m[1]] = m[2]
     return out
 
 
-def render_into(text: str, data: dict) -> str:
-    """``text`` with each generated block rewritten from ``data``."""
-    for name in generated_blocks(text):
-        begin, end = block(name)
-        new = f"{begin}\n{table(data, name)}\n{end}"
+def render_into(text: str, render, kind: str = "results") -> str:
+    """``text`` with each generated block of ``kind`` rewritten: ``render(name)`` its text."""
+    for name in generated_blocks(text, kind):
+        begin, end = block(name, kind)
+        new = f"{begin}\n{render(name)}\n{end}"
         text = re.sub(re.escape(begin) + r".*?" + re.escape(end), lambda _m, n=new: n, text,
                       flags=re.S)  # fmt: skip
     return text
@@ -499,7 +499,7 @@ def update_docs(new: dict, root: Path = ROOT) -> list[Path]:
     for rel in DOC_FILES:
         path = root / rel
         text = path.read_text()
-        new_text = render_into(text, data)
+        new_text = render_into(text, lambda name: table(data, name))
         if new_text != text:
             path.write_text(new_text)
             changed.append(path)
@@ -537,6 +537,14 @@ def results_parser() -> Parser:
                     help="merge the results into docs/results/results.json and rewrite the "
                     "README's and docs' generated tables")  # fmt: skip
     ap.add_argument(
+        "--bench",
+        nargs="*",
+        metavar="[NAME=]FILE",
+        help="with --update-docs: commit these benchmarks' results files (what their own "
+        "command writes into its --out DIR) as docs/results/bench/NAME.json and rewrite the "
+        "docs' bench tables; the rows are not run (no FILE: rewrite from the committed files)",
+    )
+    ap.add_argument(
         "--from",
         dest="source",
         metavar="FILE.json",
@@ -548,8 +556,19 @@ def results_parser() -> Parser:
 def results(args: argparse.Namespace) -> int:
     if args.jobs < 1 or args.jobs > 8:
         raise ValueError(f"--jobs must be 1..8, got {args.jobs}")
-    if args.source and not args.update_docs:
-        raise ValueError("--from goes with --update-docs")
+    if (args.source or args.bench is not None) and not args.update_docs:
+        raise ValueError("--from and --bench go with --update-docs")
+    if args.bench is not None:
+        from analysis import bench_tables
+
+        files = bench_tables.parse_files(args.bench)
+        if args.source is None:
+            changed = bench_tables.update_docs(files)
+            print("[results] updated " + ", ".join(str(p.relative_to(ROOT)) for p in changed))
+            return 0
+        bench_files = files
+    else:
+        bench_files = None
     if args.source:
         try:
             data = json.loads(Path(args.source).read_text())
@@ -570,6 +589,8 @@ def results(args: argparse.Namespace) -> int:
         print(f"[results] {out / 'results.json'}, {out / 'results.md'}"
               + (f"; not completed: {', '.join(failed)}" if failed else ""))  # fmt: skip
     if args.update_docs:
-        changed = update_docs(data)
+        from analysis import bench_tables
+
+        changed = update_docs(data) + bench_tables.update_docs(bench_files)
         print("[results] updated " + ", ".join(str(p.relative_to(ROOT)) for p in changed))
     return 0

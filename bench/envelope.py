@@ -58,6 +58,34 @@ def min_force_fraction(
     return best
 
 
+#: the turns tried: speed V (m/s), radius R (m), descent Vz (m/s)
+TURNS = (
+    (0.25, 0.5, 0.1),
+    (0.2, 0.3, 0.0),
+    (0.25, 0.3, 0.0),
+    (0.3, 0.3, 0.0),
+    (0.3, 0.4, 0.0),
+    (0.3, 0.5, 0.0),
+    (0.3, 0.5, 0.1),
+    (0.3, 1.0, 0.0),
+)
+
+
+def table(rows: list[dict]) -> str:
+    """The Markdown table of the turns tried (``main``'s rows)."""
+    lines = [
+        "| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s "
+        "| roll (rad) | pitch (rad) | side-slip (rad) | feasible |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['V']} | {r['R']} | {r['Vz']} | {r['s']:.2f} | {r['phi']:.2f} "
+            f"| {r['theta']:.2f} | {r['beta']:.2f} | {'yes' if r['s'] <= 1 else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m bench.envelope", description=__doc__.splitlines()[0]
@@ -67,34 +95,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     p = RobotParams()
     rows = []
-    print(
-        "| speed V (m/s) | radius R (m) | descent (m/s) | force fraction s "
-        "| roll (rad) | pitch (rad) | side-slip (rad) | feasible |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    for V, R, Vz in [
-        (0.25, 0.5, 0.1),
-        (0.2, 0.3, 0.0),
-        (0.25, 0.3, 0.0),
-        (0.3, 0.3, 0.0),
-        (0.3, 0.4, 0.0),
-        (0.3, 0.5, 0.0),
-        (0.3, 0.5, 0.1),
-        (0.3, 1.0, 0.0),
-    ]:
+    for V, R, Vz in TURNS:
         s, phi, th, beta = min_force_fraction(p, V, R, Vz)
         rows.append({"V": V, "R": R, "Vz": Vz, "s": s, "phi": phi, "theta": th, "beta": beta})
-        print(
-            f"| {V} | {R} | {Vz} | {s:.2f} | {phi:.2f} | {th:.2f} | {beta:.2f} "
-            f"| {'yes' if s <= 1 else 'no'} |"
-        )
+    print(table(rows))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
     if args.out:
         conditions = (
             "the steady-turn trim needing the smallest fraction of the force limits, "
-            "|roll|, |pitch| <= 1.2 rad, side-slip free; the model's nominal parameters"
+            "roll and pitch within 1.2 rad, side-slip free; the model's nominal parameters"
         )
         args.out.mkdir(parents=True, exist_ok=True)
         record = stamp("envelope", argv, conditions, {"rows": rows})
