@@ -106,7 +106,8 @@ def run(config: ProcessConfig) -> int:
                     "vertical": demand.vertical}  # fmt: skip
             node.event("path_infeasible", demand.text(), "warning", data=data, stderr=False)
         try:
-            Planning(node, io, planner, stop, cfg.target, [first, second]).run()
+            lockstep = cfg.clock != "realtime"
+            Planning(node, io, planner, stop, cfg.target, [first, second], lockstep).run()
             return 130 if stop else 0
         finally:
             io.intake.close()
@@ -225,14 +226,16 @@ class Planning:
     before its next step, so a replan's step and its state are those of the run, however
     busy the machine is."""
 
-    def __init__(self, node, io: PlannerIO, planner: Planner, stop, target: str, first):
+    def __init__(
+        self, node, io: PlannerIO, planner: Planner, stop, target: str, first, lockstep: bool
+    ):
         self.node, self.io, self.planner, self.stop = node, io, planner, stop
         self.target = target
         #: how long a solve may keep the loop from beating (the window's wall limit's)
         limited = planner.problem is None or planner.problem.wall_s is not None
         self.busy_s = SOLVE_BUSY_S if limited else LOCKSTEP_SOLVE_BUSY_S
         #: lockstep: every state is checked, and the verdict sent (``target_check``)
-        self.verdicts = not limited
+        self.verdicts = lockstep
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)

@@ -190,3 +190,22 @@ def test_a_lockstep_plant_waits_for_a_window_longer_than_the_plan_timeout():
     assert stepper.wait_target(9, 0.0) and not stepper.wait_target(10, 0.0)
     assert book.add(_window(2, 10))
     assert stepper.wait_target(10, 0.0) and not stepper.wait_target(11, 0.0)
+
+
+def test_every_target_kind_gets_a_verdict_on_every_state_in_lockstep(tmp_path):
+    """The kinematic target (no optimisation: the planner has no wall limit to tell it
+    from a lockstep run) answers every state too: 3 s lockstep, the paper's scheme on it,
+    completes with one ``target_check`` per step, and every window a verdict announces (a
+    replan) comes from the step after it."""
+    from e2e import run_launch
+
+    out = tmp_path / "kinematic"
+    proc, _ = run_launch(out, "--duration", "3", "--dmpc", "paper", "--target", "kinematic")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    messages = list(read_run(out).messages(valid_only=True))
+    checks = [m.data for m in messages if m.topic.endswith("/target_check")]
+    windows = {m.data["window"]: m.data["seq"] for m in messages if m.topic.endswith("/target")}
+    steps = round(3 / DT)
+    assert [c["seq"] for c in checks] == list(range(steps)), [c["seq"] for c in checks][:10]
+    for c in checks:
+        assert c["window"] == -1 or windows.get(c["window"]) == c["seq"] + 1, (c, windows)
