@@ -300,8 +300,9 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
 def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     """alpha = 0.5 fails at N = 20 for agents that optimise their own input alone (the
     Jacobi iteration of five agents loses stability on long horizons); the default,
-    min(0.5, 3/N), tracks, and so does alpha = 0.5 for agents that optimise with a partner
-    (the default neighbourhood)."""
+    min(0.5, 3/N), tracks. One horizon of ``python -m bench.mixing``, which also flies
+    other N and alpha = 0.5 for agents that optimise with a partner (the default
+    neighbourhood: it tracks too, 0.0081 cm off the target at 3 s, 2026-12-21)."""
     ref = build_run_reference(
         P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c")
     )
@@ -313,13 +314,11 @@ def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
     # 0.068 cm off it at 3 s (2026-12-21)
     assert np.linalg.norm(res.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.0015
     # alpha = 0.5 used to roll the robot over here; the MPC's soft attitude bound now
-    # keeps it in the model's domain, but it still leaves the target
+    # keeps it in the model's domain (measured 1.26 rad at most), but it still leaves the
+    # target: measured 9.0 cm off it at 3 s (2026-12-21)
     bad = run_dmpc(P, s.with_(mixing=0.5, neighbours=0), ref)
     assert np.linalg.norm(bad.x[-1, :3] - ref.x_target[ref.steps, :3]) > 0.05
     assert np.abs(bad.x[:, 3:5]).max() < 1.45
-    paired = run_dmpc(P, s.with_(mixing=0.5), ref)
-    # measured 0.0081 cm off the target at 3 s (2026-12-21)
-    assert np.linalg.norm(paired.x[-1, :3] - ref.x_target[ref.steps, :3]) < 0.0002
 
 
 def test_ipopt_with_compiled_functions_is_the_same_solver(tmp_path):
