@@ -127,17 +127,19 @@ QUICK = BenchConfig(
     stop_pairs=1,
 )
 #: every part once, as short as it can be and still hold each part's structure: the test
-#: suite's case of this benchmark (its figures are not the benchmark's)
+#: suite's case of this benchmark (its figures are not the benchmark's); 3 s launch runs
+#: (the default exchange still stops early in some of their 30 steps), two short horizons,
+#: 10 steps a floor row after its warm-up
 SMOKE = replace(
     QUICK,
-    collect_s=3.0,
-    problems=8,
-    launch_s=6.0,
-    horizons=(1, 6),
-    horizon_s=1.0,
-    rounds_s=6.0,
-    messages=200,
-    floor_steps=80,
+    collect_s=2.0,
+    problems=4,
+    launch_s=3.0,
+    horizons=(1, 2),
+    horizon_s=0.5,
+    rounds_s=3.0,
+    messages=50,
+    floor_steps=floor.WARMUP_STEPS + 10,
 )
 
 
