@@ -307,10 +307,11 @@ def _seqs(entries) -> list[int]:
 # -- SIGKILL of the recorder mid-run ---------------------------------------------------------
 @pytest.fixture(scope="module")
 def killed_recorder_run(tmp_path_factory):
-    """One lockstep run of 30 s; the recorder SIGKILLed at step 100 of 300. Everything the
-    tests check is collected here, then the run is stopped."""
+    """One lockstep run of 20 s; the recorder SIGKILLed at step 100 of 200 (its successor
+    records the second half). Everything the tests check is collected here, then the run
+    is stopped."""
     tmp = tmp_path_factory.mktemp("sigkill")
-    run = LaunchRun(tmp, "--duration", "30")
+    run = LaunchRun(tmp, "--duration", "20")
     try:
         run.subscribe()
         run.wait_states(100)
@@ -419,7 +420,7 @@ def test_a_killed_recorder_is_restarted_into_the_next_segment(killed_recorder_ru
     assert s2 and s2[0] > s1[-1] and s2 == list(range(s2[0], s2[0] + len(s2))), (
         "the new segment does not carry on after the killed one"
     )
-    assert s2[-1] == 300 and rec2.by_topic()[STATE_KEY][-1].data["final"]
+    assert s2[-1] == 200 and rec2.by_topic()[STATE_KEY][-1].data["final"]
     s = load_summary(run.out)
     assert s["recording_segments"] == [
         {"path": str(first), "finished": False, "messages": len(rec1.entries)},

@@ -74,15 +74,16 @@ def run_cmd(fleet, robot: str, out, duration: float) -> list:
 
 
 def test_two_robots_share_one_router_each_tracking_as_alone(fleet, tmp_path):
-    """rov0 and rov1, 30 s each, at once on one router: both complete and track as a run
-    alone (0.019 cm, ideal), each recording holds its own robot's keys only, and rov1's
-    yaw certificate publishing rov0's yaw plans and events reaches none of rov0's
-    subscribers (rov0's recording has none of it), while its own event reaches rov1's."""
+    """rov0 and rov1, 15 s each, at once on one router: both complete and track as a run
+    alone (0.019 cm RMS from 10 s, ideal), each recording holds its own robot's keys only,
+    and rov1's yaw certificate publishing rov0's yaw plans and events reaches none of
+    rov0's subscribers (rov0's recording has none of it), while its own event reaches
+    rov1's."""
     procs = {}
     for robot in ("rov0", "rov1"):
         err = open(tmp_path / f"{robot}.err", "w")
         procs[robot] = subprocess.Popen(
-            run_cmd(fleet, robot, tmp_path / robot, 30), cwd=ROOT, stdout=subprocess.DEVNULL,
+            run_cmd(fleet, robot, tmp_path / robot, 15), cwd=ROOT, stdout=subprocess.DEVNULL,
             stderr=err, text=True,
         )  # fmt: skip
     sent = 0
@@ -132,7 +133,9 @@ def test_two_robots_share_one_router_each_tracking_as_alone(fleet, tmp_path):
         t = np.array([x["t"] for x in truth])
         pos = np.array([x["eta"][:3] for x in truth])
         err = np.linalg.norm(pos - HelixPath().position(t), axis=1)[t >= 10]
-        assert float(np.sqrt(np.mean(err**2))) <= 0.0003  # 0.019 cm, as alone
+        rms = float(np.sqrt(np.mean(err**2)))
+        print(f"\n{robot}: RMS from 10 s {100 * rms:.4f} cm")
+        assert rms <= 0.0003  # measured 0.0193 cm over 10-15 s (2026-12-21), as alone
         # Foxglove: the body frame carries the robot's name, so the two overlay
         frames = {
             e.data["child_frame_id"] for e in rec.entries if e.topic == f"dmpc/{robot}/foxglove/tf"

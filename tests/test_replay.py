@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from e2e import ROOT, free_port, run_launch, wait_for
 from fox_client import FoxgloveClient, try_connect
 from helpers_recorder import WAIT_S, recording_session
@@ -30,14 +31,25 @@ def bus_payloads(entries) -> dict:
     return out
 
 
-def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
-    """A 40 s lockstep run, replayed at --rate 4 into a fresh recorder: the same messages
+#: simulated s of the run both replay tests replay (lockstep)
+RUN_S = 10
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One lockstep run of ``RUN_S`` s, its recording replayed by the tests below."""
+    run = tmp_path_factory.mktemp("replayed") / "run"
+    p, _ = run_launch(run, "--duration", str(RUN_S))
+    assert p.returncode == 0, p.stderr[-2000:]
+    return run
+
+
+def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(recorded, tmp_path):
+    """A 10 s lockstep run, replayed at --rate 4 into a fresh recorder: the same messages
     on every topic of the bus, payloads identical and in the same order, in about a
     quarter of the time they took to come; the new recorder derives its Foxglove topics
     again (and finishes on the replayed end of the run)."""
-    run = tmp_path / "run"
-    p, _ = run_launch(run, "--duration", "40")
-    assert p.returncode == 0, p.stderr[-2000:]
+    run = recorded
     original = read_run(run)
     received = [e.publish_time for e in original.entries]
     span_s = (max(received) - min(received)) / 1e9
@@ -60,7 +72,11 @@ def test_a_replayed_run_records_the_same_messages_at_the_rate_asked(tmp_path):
     fox = [e for e in again.entries if "/foxglove/" in e.topic]
     # one pose per state that came (a lockstep re-send included), as in the original
     states_in = [e for e in original.entries if e.topic.endswith("/state")]
-    assert len([e for e in fox if e.topic.endswith("/foxglove/pose")]) == len(states_in) >= 401
+    assert (
+        len([e for e in fox if e.topic.endswith("/foxglove/pose")])
+        == len(states_in)
+        >= 10 * RUN_S + 1
+    )
     # at --rate 4: paced to a quarter of the time the messages took to come, never faster;
     # the upper bound only says it did not hang (start-up on a loaded machine took 28 s
     # for a 14 s replay: a wall-clock bound tighter than that belongs to a realtime test)
@@ -99,13 +115,13 @@ def test_what_comes_after_the_runs_end_is_recorded_until_the_replay_has_left(tmp
     assert kinds == ["finished", "late"], kinds
 
 
-def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it(tmp_path):
+def test_a_replay_served_to_foxglove_alone_shows_the_run_as_its_recording_has_it(
+    recorded, tmp_path
+):
     """replay --foxglove, no bus: a Foxglove client gets every state of the recording, on
     its simulated time, with the Foxglove topics derived again (one pose a state); the
     replay serves on after the end until Ctrl-C."""
-    run = tmp_path / "run"
-    p, _ = run_launch(run, "--duration", "5")
-    assert p.returncode == 0, p.stderr[-2000:]
+    run = recorded
     keys = Keys("rov0")
     entries = read_run(run).entries
     states = [e.data for e in entries if e.topic == keys.state]

@@ -14,13 +14,14 @@ from common.recording.mcap_io import read_messages
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
+    """Four short lockstep runs (the report's figures need the runs, not their length)."""
     base = tmp_path_factory.mktemp("study")
     runs = {}
     for name, flags in {
-        "dmpc": ["--duration", "12"],
-        "bsc": ["--controller", "bsc", "--duration", "12"],
-        "cmpc": ["--controller", "cmpc", "--duration", "12"],
-        "dmpc_dist": ["--duration", "12", "--disturbance", "paper"],
+        "dmpc": ["--duration", "6"],
+        "bsc": ["--controller", "bsc", "--duration", "6"],
+        "cmpc": ["--controller", "cmpc", "--duration", "6"],
+        "dmpc_dist": ["--duration", "6", "--disturbance", "paper"],
     }.items():
         proc, _ = run_launch(base / name, *flags)
         assert proc.returncode == 0, proc.stderr[-2000:]
