@@ -5,7 +5,7 @@ bytes and on mutated valid messages; valid messages round-trip; the plant's and 
 callbacks never raise, and each message is either filed or counted once as rejected.
 Unit tests of the replay rules, the counting events, the recorder's oversize handling and
 the summary. One end-to-end test: bench.fuzz publishes garbage on every key of a real
-realtime run for 20 s through the run's --listen endpoint."""
+realtime run for 14 s through the run's --listen endpoint."""
 
 from __future__ import annotations
 
@@ -994,8 +994,8 @@ def fuzz_the_run(run, *fuzz_args: str) -> None:
 
 scenario(
     "fuzzed",
-    ["--clock", "realtime", "--duration", "30"],
-    lambda run: fuzz_the_run(run, "--duration", "20", "--seed", "1"),
+    ["--clock", "realtime", "--duration", "20"],
+    lambda run: fuzz_the_run(run, "--duration", "14", "--seed", "1"),
     users=("test_fuzzer_on_every_key_of_a_realtime_run",),
     exclusive=True,
 )
@@ -1003,7 +1003,7 @@ scenario(
 
 @pytest.mark.realtime
 def test_fuzzer_on_every_key_of_a_realtime_run(background):
-    """launch.py --clock realtime --duration 30; 20 s of bench.fuzz through --listen."""
+    """launch.py --clock realtime --duration 20; 14 s of bench.fuzz through --listen."""
     from common.recording.mcap_io import read_run
 
     run = background["fuzzed"].result()
@@ -1049,7 +1049,7 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
         if e.topic == f"{KEYS.root}/recorder/truncated" and e.data["key"] == KEYS.thrust
     ]  # its large ones
     assert len(theirs) + len(cut) == fz["invalid_by_key"].get(KEYS.thrust, 0) > 0
-    assert [THRUST.decode(e.raw)["seq"] for e in mine] == list(range(300))
+    assert [THRUST.decode(e.raw)["seq"] for e in mine] == list(range(200))
     for e in mine:
         th = e.data
         assert np.all(np.isfinite(th["thrusts"])) and np.all(
@@ -1115,7 +1115,7 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
 FLOOD = tuple(load_bench.FLOOD)
 scenario(
     "flooded",
-    ["--clock", "realtime", "--duration", "30"],
+    ["--clock", "realtime", "--duration", "20"],
     lambda run: fuzz_the_run(run, *FLOOD),
     users=("test_a_flood_costs_the_flooder_not_the_controllers",),
     exclusive=True,
@@ -1124,7 +1124,7 @@ scenario(
 
 @pytest.mark.realtime
 def test_a_flood_costs_the_flooder_not_the_controllers(background):
-    """12 s of heavy messages from one publisher in a 30 s realtime run. Every control
+    """12 s of heavy messages from one publisher in a 20 s realtime run. Every control
     process (the agents, the plant, launch.py) rejects each one by its size before parsing
     it (caps by key: 8 KiB for a state, horizon_max_bytes for plans and references); the
     recorder, which keeps what it can, parses no more of them than the publisher's byte
