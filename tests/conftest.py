@@ -73,7 +73,11 @@ def background(request, tmp_path_factory):
             slots.release()
 
     def schedule():
-        for name, r in runs.items():
+        # the shared runs first, side by side, then the exclusive ones one at a time: two
+        # shared runs declared apart (one between exclusive ones) would each run alone
+        order = sorted(runs, key=lambda name: picked[name]["exclusive"])
+        for name in order:
+            r = runs[name]
             n = (
                 PARALLEL_RUNS if picked[name]["exclusive"] else 1
             )  # an exclusive run takes every slot
@@ -113,6 +117,8 @@ def pytest_configure(config):
     if n < 0:
         raise pytest.UsageError("--cpu-hog N: N must be 0 or more")
     config._cpu_hogs = start_hogs(n)
+    if hasattr(config.option, "loadscopereorder"):  # xdist: files in collection order
+        config.option.loadscopereorder = False  # (SLOW_FILES below)
 
 
 def pytest_unconfigure(config):
@@ -126,3 +132,49 @@ def pytest_report_header(config):
     return (
         f"cpu hogs: {n} busy-loop process{'es' if n != 1 else ''} beside the tests" if n else None
     )
+
+
+# -- the lockstep part on two workers -------------------------------------------------------
+
+#: the slowest files of the lockstep part (``-m 'not realtime'``), about slowest first (the
+#: sum of their tests' times in the README's command, 2026-12-21: docs/testing.md).
+#: ``-n 2 --dist loadfile`` hands each worker a whole file at a time, in collection order:
+#: started first, the slow files share the two workers out and the short ones fill the
+#: gaps at the end. (xdist's default order, by number of tests, put the slowest files,
+#: with few tests each, last: test_bench, test_fleet, test_lockstep_load.)
+SLOW_FILES = (
+    "test_launch_e2e.py",
+    "test_estimator.py",
+    "test_core.py",
+    "test_hosts.py",
+    "test_durability.py",
+    "test_bench.py",
+    "test_lockstep_load.py",
+    "test_planner.py",
+    "test_heartbeat.py",
+    "test_fleet.py",
+    "test_security.py",
+    "test_report.py",
+    "test_install.py",
+    "test_replay.py",
+    "test_robustness.py",
+    "test_results.py",
+    "test_runfile.py",
+    "test_cli.py",
+)
+
+
+def _under_xdist(config) -> bool:
+    return config.pluginmanager.hasplugin("xdist") and (
+        hasattr(config, "workerinput") or getattr(config.option, "dist", "no") != "no"
+    )
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config, items):
+    """Under xdist, the slow files first (``SLOW_FILES``), each file's tests in their own
+    order, the others after them as collected."""
+    if not _under_xdist(config):
+        return
+    rank = {name: i for i, name in enumerate(SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
