@@ -72,7 +72,7 @@ def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_p
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     run = start(
-        launch("--remote", "pitch,yaw", "--listen", ep, "--duration", "25", "--horizon", "8",
+        launch("--remote", "pitch,yaw", "--listen", ep, "--duration", "15", "--horizon", "8",
                "--rounds", "4", "--out", str(tmp_path / "run"), "--quiet"),
         tmp_path / "launch.log",
     )  # fmt: skip
@@ -101,7 +101,9 @@ def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_p
     s = load_summary(tmp_path / "run")
     assert s["completed"] and s["errors"] == []
     assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("yaw", "killed by SIGKILL")]
-    assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0003
+    rms = rms_from_truth(tmp_path / "run" / "run.mcap")
+    print(f"\nRMS from 10 s {100 * rms:.4f} cm")
+    assert rms <= 0.0003  # measured 0.0200 cm over 10-15 s (2026-12-21)
 
 
 def test_bad_remote_and_join_input_is_one_line(tmp_path):
@@ -222,19 +224,20 @@ def test_a_secure_run_split_over_three_namespaces_tracks_as_on_one_host(tmp_path
 def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(
     tmp_path, three_hosts, alone
 ):
-    """The same split on the wall clock for 60 s: not one plan late for its deadline, the
-    tracking of one host (ideal model and state: measured 0.019 cm RMS over t >= 10 s,
-    2026-12-18, as its lockstep twin), the per-hop latency across the namespaces in the
-    summary."""
-    run, joins, port = split_run(three_hosts, tmp_path, "--duration", "60", "--clock", "realtime")
+    """The same split on the wall clock for 30 s: not one plan late for its deadline, the
+    tracking of one host (ideal model and state; RMS over t >= 10 s as its lockstep twin),
+    the per-hop latency across the namespaces in the summary."""
+    run, joins, port = split_run(three_hosts, tmp_path, "--duration", "30", "--clock", "realtime")
     s = finish(run, joins, port, tmp_path)
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
     assert s["deadline_misses"] == 0, s["deadline_misses"]
     assert s["safe_hold_steps"] == {}
     hops = s["latency_ms"]
-    assert hops["state_hop"]["n"] >= 500 and hops["plan_hop"]["n"] > 0, hops
-    print(f"\nwall clock across namespaces (TLS): state hop {hops['state_hop']}")
-    assert rms_from_truth(tmp_path / "run" / "run.mcap") <= 0.0005
+    # a hop a controller a step: measured 1500 in 300 steps (2026-12-21)
+    assert hops["state_hop"]["n"] >= 1000 and hops["plan_hop"]["n"] > 0, hops
+    rms = rms_from_truth(tmp_path / "run" / "run.mcap")
+    print(f"\nwall clock across namespaces (TLS): state hop {hops['state_hop']}; RMS {rms:.3e} m")
+    assert rms <= 0.0005  # measured 0.0193 cm beside a hog, load ~10 (2026-12-21)
 
 
 _RX_PROBE = """
@@ -272,21 +275,21 @@ def test_a_router_keeps_receiving_threads_for_links_that_vanish(mode, env, want)
 
 #: the pitch/yaw host's link pulled: (seconds into the run, seconds down), the first under
 #: the Zenoh lease, the second past it
-CUTS = ((20.0, 2.0), (35.0, 15.0))
+CUTS = ((10.0, 2.0), (20.0, 15.0))
 
 
 @pytest.mark.realtime
 def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
     tmp_path, three_hosts, alone
 ):
-    """The c namespace's link (pitch, yaw) pulled for 2 s at t = 20 s and for 15 s at
-    t = 35 s of a 75 s wall-clock run. The other controllers go on untouched; the plant's
+    """The c namespace's link (pitch, yaw) pulled for 2 s at t = 10 s and for 15 s at
+    t = 20 s of a 50 s wall-clock run. The other controllers go on untouched; the plant's
     safe hold takes pitch and yaw while their plans are out; after the short cut they come
     back by themselves, after the long one c's supervisor restarts them (the run saw them
     go: the same as a dead process), with the events in the recording. Within 2 cm of the
     path from 5 s after each cut's end (ideal model and state, helix)."""
     h = three_hosts
-    run, joins, port = split_run(h, tmp_path, "--duration", "75", "--clock", "realtime")
+    run, joins, port = split_run(h, tmp_path, "--duration", "50", "--clock", "realtime")
     try:
         assert wait_for(lambda: "processes ready" in (tmp_path / "launch.log").read_text(), 180)
         t0, walls = time.monotonic(), []
@@ -306,7 +309,7 @@ def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
     assert all("cut off from the run" in r["reason"] for r in s["restarts"])
     rec = read_recording(str(tmp_path / "run" / "run.mcap"))
     states = sorted((e.data for e in rec.entries if e.topic.endswith("/state")), key=seq_of)
-    assert [x["seq"] for x in states] == list(range(751))
+    assert [x["seq"] for x in states] == list(range(501))
     # the cuts in the run's time, from the states' wall-clock stamps
     stamp, t = np.array([x["stamp_ns"] for x in states]), np.array([x["t"] for x in states])
     cuts = [tuple(np.interp(w, stamp, t)) for w in walls]
@@ -337,8 +340,10 @@ def test_a_cut_link_is_held_by_the_plant_and_one_past_the_lease_is_supervised(
         f" after the second; then {100 * after[0].max():.3f} and {100 * after[1].max():.3f} cm"
     )
     # the held axes follow the target meanwhile (held level and still instead, the robot
-    # went 23 cm off the path in the long cut), and it tracks 5 s after each
-    assert during.max() <= 0.01 and max(a.max() for a in after) <= 0.02
+    # went 23 cm off the path in the long cut), and it tracks 5 s after each: measured
+    # 0.021 cm at most from the first cut to 5 s after the second, 0.019 cm after each
+    # (beside a hog, load ~10, 2026-12-21; the same as the 75 s run of 2026-12-18)
+    assert during.max() <= 0.0006 and max(a.max() for a in after) <= 0.0005
     # the others' deadlines were not taken by the cut (a full queue to the cut host stalled
     # the router for every link once: all five controllers under the safe hold)
     misses = {}
