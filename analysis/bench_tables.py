@@ -27,8 +27,6 @@ DOC_FILES = ("README.md", "docs/results.md", "docs/speed.md", "docs/realtime.md"
 FILES = {
     "speed": "speed",
     "load": "load",
-    "load_3hogs": "load",
-    "load_1core": "load",
     "mission": "mission",
     "join": "join",
     "envelope": "envelope",
@@ -67,10 +65,19 @@ def _ms(v) -> str:
     return "-" if v is None else f"{v:.3g} ms"
 
 
+def _machine(r: dict) -> str:
+    """'2 cores; 1-min load 3.2 at the start' (the machine is shared: other work skews)."""
+    ref = r["machine"].get("cpu_reference") or {}
+    load = ref.get("load_1min")
+    return f"{r['machine']['cores']} cores" + (
+        "" if load is None else f"; 1-min load {load} at the start"
+    )
+
+
 def _source(name: str, r: dict) -> str:
     return (
         f"Generated from `docs/results/bench/{name}.json`: `{r['command']}`, "
-        f"{r['date']}, commit `{r['commit']}`; {r['conditions']}."
+        f"{r['date']}, commit `{r['commit']}`; {r['conditions']} ({_machine(r)})."
     )
 
 
@@ -201,14 +208,8 @@ def summary(records: dict) -> str:
         r = records.get(name)
         if r is None:
             raise ValueError(f"docs/results/bench/{name}.json is missing")
-        cells = (
-            what,
-            f"`{r['command']}`",
-            r["conditions"],
-            result(r),
-            r["date"],
-            f"`{r['commit']}`",
-        )
+        conditions = f"{r['conditions']} ({_machine(r)})"
+        cells = (what, f"`{r['command']}`", conditions, result(r), r["date"], f"`{r['commit']}`")
         rows.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
     return "\n".join([head, *rows]) + "\n\nGenerated from `docs/results/bench/*.json`."
 
@@ -219,8 +220,6 @@ BLOCKS = {
     "speed_headline": ("speed", speed_headline),
     "speed_floor": ("speed", speed_floor),
     "load": ("load", lambda r: _own_table("load", r)),
-    "load_3hogs": ("load_3hogs", lambda r: _own_table("load_3hogs", r)),
-    "load_1core": ("load_1core", lambda r: _own_table("load_1core", r)),
     "mission": ("mission", mission),
     "join": ("join", join),
     "envelope": ("envelope", envelope),

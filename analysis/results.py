@@ -2,6 +2,7 @@
 
     transformer-dmpc results [--quick] [--rows NAME,...] [--jobs 2] --out DIR
     transformer-dmpc results --update-docs [--from DIR/results.json]
+    transformer-dmpc results --update-docs --bench [NAME=]FILE ...   (analysis.bench_tables)
 
 Each row is a user's own command: ``python launch.py`` with the flags written in the row
 (the results command adds only ``--out``, ``--listen`` on a free loopback port and
