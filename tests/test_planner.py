@@ -38,16 +38,21 @@ def test_windows_join_continuously_in_state_and_input(helix40):
 def test_the_windows_track_the_path_as_closely_as_one_optimisation_of_the_whole_run(
     helix40, tmp_path
 ):
-    x, u, eta, nu, _ = helix40
+    """Over the first 20 s (two windows and the start of a third; one optimisation of the
+    whole 40 s takes twice as long as of 20 s and compares alike: 1.9e-4 m against
+    4.4e-4 m RMS from 10 s, 2026-12-21)."""
+    K = 200  # the samples compared: 20 s
+    x, u, eta, nu = (a[: K + N + 1] for a in helix40[:4])
     whole = build_run_reference(
-        P, HelixPath(), INITIAL_STATE, DT, 40.0, N, "feasible", tmp_path, windowed=False
+        P, HelixPath(), INITIAL_STATE, DT, K * DT, N, "feasible", tmp_path, windowed=False
     )
     late = whole.t >= 10
     dev_w = np.linalg.norm(x[:, :3] - whole.eta_ref[:, :3], axis=1)[late]
     dev_o = np.linalg.norm(whole.x_target[:, :3] - whole.eta_ref[:, :3], axis=1)[late]
     rms_w, rms_o = np.sqrt(np.mean(dev_w**2)), np.sqrt(np.mean(dev_o**2))
     print(f"target vs path RMS t >= 10 s: windows {rms_w:.2e} m, whole run {rms_o:.2e} m")
-    # measured 1.9e-4 m against 4.4e-4 m (the whole run's target strays at its end)
+    # measured 1.93e-4 m against 6.9e-4 m (the whole run's target strays at its end), the
+    # windows' largest 1.94e-4 m (2026-12-21)
     assert rms_w <= rms_o
     assert dev_w.max() < 5e-4
     # the user's reference is the same, its heading continuous across the windows
@@ -57,7 +62,7 @@ def test_the_windows_track_the_path_as_closely_as_one_optimisation_of_the_whole_
     F = discrete_dynamics(P, DT, 4)
 
     def defect(x, u):
-        return max(np.abs(np.asarray(F(x[k], u[k])).ravel() - x[k + 1]).max() for k in range(400))
+        return max(np.abs(np.asarray(F(x[k], u[k])).ravel() - x[k + 1]).max() for k in range(K))
 
     assert defect(x, u) <= 1.1 * defect(whole.x_target, whole.u_target)
 
