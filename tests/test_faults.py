@@ -106,11 +106,12 @@ def misses_by_controller(thrusts) -> dict:
     return out
 
 
-def kill_heave_after_10s(run) -> None:
-    """SIGKILL heave 10 s in; then follow its successor's scheduling tier from /proc: the
-    nice values of its threads as soon as it is seen, and once it plans again."""
+def kill_heave_after_5s(run) -> None:
+    """SIGKILL heave 5 s in (on the path since 3.4 s); then follow its successor's
+    scheduling tier from /proc: the nice values of its threads as soon as it is seen, and
+    once it plans again."""
     assert run.ready(), run.stderr()[-2000:]
-    time.sleep(10.0)  # real time: sim time follows the wall clock
+    time.sleep(5.0)  # real time: sim time follows the wall clock
     old = agent_pid(run.port, "heave")
     others = {name: agent_pid(run.port, name) for name in ("surge", "roll", "pitch", "yaw")}
     assert old
@@ -136,8 +137,8 @@ def kill_heave_after_10s(run) -> None:
 
 scenario(
     "killed",
-    ["--duration", "40", "--clock", "realtime"],
-    kill_heave_after_10s,
+    ["--duration", "25", "--clock", "realtime"],
+    kill_heave_after_5s,
     users=("test_a_killed_agent_is_restarted_and_tracking_recovers",),
     # its claim is about the other controllers' deadlines beside one CPU hog: a second
     # realtime run beside it would take them (measured: 6-8 misses each at a 56 ms p50)
@@ -146,16 +147,15 @@ scenario(
 
 
 def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
-    """SIGKILL of an agent 10 s into a 40 s real-time run: launch.py restarts it,
-    the plant covers the gap, the run completes, and the RMS position error over the last
-    10 s is within 3 cm."""
+    """SIGKILL of an agent 5 s into a 25 s real-time run: launch.py restarts it, the
+    plant covers the gap, the run completes, and tracking is back over the last 10 s."""
     run = background["killed"].result()
     err = run.stderr()
     assert run.returncode == 0, err[-3000:]
     assert "Traceback" not in err
     assert run.left == []
     s = load_summary(run.out)
-    assert s["completed"] and s["steps"] == 400
+    assert s["completed"] and s["steps"] == 250
     assert [(r["role"], r["attempt"], r["reason"]) for r in s["restarts"]] == [
         ("heave", 1, "killed by SIGKILL")
     ]
@@ -163,7 +163,7 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     events = [m.data for m in msgs if "/event/" in m.topic]
     assert any(e["kind"] == "restart" and e["source"] == "launch" for e in events)
     states = sorted((m.data for m in msgs if m.topic.endswith("/state")), key=lambda x: x["seq"])
-    assert [x["seq"] for x in states] == list(range(401))
+    assert [x["seq"] for x in states] == list(range(251))
     # the restart is recorded at the step of the kill (launch.py polls every 0.2 s), on a
     # slow machine too, where the plant's clock may have slipped before it
     at_kill = max(x["seq"] for x in states if x["stamp_ns"] <= run.data["kill_ns"])
@@ -189,8 +189,10 @@ def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     else:  # documented fallback: one tier for all controllers
         assert run.data["warming"] == run.data["ready"]
     t, e = position_errors(states)
-    last10 = e[t >= 30.0 - 1e-9]
-    assert np.sqrt(np.mean(last10**2)) <= 0.03
+    last10 = np.sqrt(np.mean(e[t >= 15.0 - 1e-9] ** 2))
+    print(f"\nkilled heave: RMS over the last 10 s {100 * last10:.4f} cm")
+    # measured 0.0193 cm beside a hog on a loaded machine (2026-12-21), as without the kill
+    assert last10 <= 0.0005
     thrusts = [m.data for m in msgs if m.topic.endswith("/thrust")]
     assert all(
         np.all(np.isfinite(th["u_cmd"]))
