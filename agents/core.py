@@ -102,6 +102,8 @@ class Plan:
     iterations: int
     peer_seq: dict = field(default_factory=dict)
     stale: bool = False  #: built on a peer plan older than the previous step
+    #: the plant-wide cost of the plans it applies with its peers' (combined rounds)
+    cost: float | None = None
 
 
 #: roll and pitch beyond this are penalised in every MPC's cost (the feasible targets keep
@@ -438,6 +440,22 @@ class SubsystemAgent:
             U[:, s.input_index] = shift_plan(pp.u, max(gap, 0))
             used[n] = pp.seq
         return U, used, stale
+
+    def best_response(
+        self, x0, U: np.ndarray, window: RefWindow, disturbance=None
+    ) -> tuple[np.ndarray, SolveResult]:
+        """Its best response to the common plans U (N x 5; ``window``'s heading already
+        wrapped to x0's): U with the rows it optimises (its own input and its partners')
+        replaced by its solution within their limits, U itself if the solve fails; and the
+        solver's result. What ``agents.combine`` combines."""
+        p = self.b.pack(x0, U, window, disturbance)
+        res = self.solver.solve(U[:, self.rows].T.ravel(), p)
+        V = np.array(U, dtype=float, copy=True)
+        if res.usable:
+            for m, j in enumerate(self.rows):
+                z = res.z[m * self.N : (m + 1) * self.N]
+                V[:, j] = np.clip(z, -self.b.umax[j], self.b.umax[j])
+        return V, res
 
     def plan(
         self,

@@ -17,7 +17,16 @@ from common.model.sensors import Sensors, fed_sensors
 from common.reference.run import RunReference
 from plant.core import Coverage, PlantError, PlantSimulator
 
-from .core import SUBSYSTEMS, PeerPlan, RefWindow, SubsystemAgent, shift_plan
+from .combine import Combination
+from .core import (
+    SUBSYSTEMS,
+    PeerPlan,
+    Plan,
+    RefWindow,
+    SubsystemAgent,
+    shift_plan,
+    wrap_heading_reference,
+)
 from .rounds import converged
 
 
@@ -49,10 +58,13 @@ def run_loop(
     estimator: bool = False,
     x0=INITIAL_STATE,
     plant_substeps: int = 10,
+    observe=None,
 ) -> LoopResult:
     """One run of scheme ``controller`` (``common.control.registry``) on the plant
     ``plant`` (None: the model), with ``sensors`` (None: ideal) and, with ``estimator``,
     the EKF between them and the controllers (``estimator.core``), as the processes do.
+    ``observe(k, x, window, disturbance, latest)``, if given, sees every step's inputs
+    before the controllers plan (``latest``: the agents' newest plans, a copy).
 
     A step that leaves the model's domain raises the plant's ``PlantError``, given
     ``t_s`` (that step's time, s) and ``t``, ``x`` (the times and true states flown until
@@ -96,8 +108,10 @@ def run_loop(
         if k == K:
             break
         window = RefWindow(*ref.window(k))
+        if observe is not None:
+            observe(k, np.array(x, dtype=float), window, disturbance, dict(latest))
         if all(c.exchanges for c in ctrls):
-            rounds = exchange_rounds(
+            rounds = rounds_of(settings)(
                 cores, k, x, window, settings.rounds, latest, disturbance, settings.round_tol
             )
             for plans in rounds:
@@ -172,7 +186,7 @@ def run_dmpc(
             u5, out = cover.command(k, x, {n: None for n in SUBSYSTEMS})
             held += bool(out)
         else:
-            for plans in exchange_rounds(
+            for plans in rounds_of(settings)(
                 agents, k, x, window, settings.rounds, latest, tol=settings.round_tol
             ):
                 for n, p in plans.items():
@@ -221,3 +235,64 @@ def exchange_rounds(
         if converged(now, before, tol):
             return
         before = now
+
+
+def rounds_of(settings: MPCSettings):
+    """The exchange of the settings' ``combine``: ``exchange_rounds`` (each agent mixes
+    its own plan) or ``combined_rounds``."""
+    return combined_rounds if settings.combine == "subspace" else exchange_rounds
+
+
+def combined_rounds(
+    agents: dict,
+    k: int,
+    x,
+    window: RefWindow,
+    rounds: int,
+    latest: dict,
+    disturbance=None,
+    tol: float = 0.0,
+):
+    """Yield every agent's plans of each round of step k, combined (``agents.combine``):
+    each round every agent's best response to the common plans, then the combination
+    that every agent computes alike (here once: the same numbers give the same plans),
+    until no plan changes by ``tol`` or more or ``rounds`` are done. Round 0 starts from
+    the newest plans, shifted (at step 0: Algorithm 1's centralised solve). Each plan's
+    ``cost`` is the plant-wide cost of the combined plans; it never rises."""
+    names = list(agents)
+    first = agents[names[0]]
+    x = np.asarray(x, dtype=float)
+    window = RefWindow(wrap_heading_reference(window.x_ref, x[5]), window.u_ref)
+    b = first.b
+    if getattr(first, "combination", None) is None:
+        first.combination = Combination(b)
+    comb = first.combination
+    U = np.zeros((first.N, len(SUBSYSTEMS)))
+    if not all(n in latest for n in names):
+        first.initialise(x, window, disturbance)
+    for n, sub in SUBSYSTEMS.items():
+        pp = latest.get(n)
+        if pp is not None and 0 <= k - pp.seq < len(pp.u):
+            U[:, sub.input_index] = shift_plan(pp.u, k - pp.seq)
+        else:
+            U[:, sub.input_index] = first.peers_initial[n]
+    p = b.pack(x, U, window, disturbance)
+    cost = comb.cost(U, p)
+    history: list[np.ndarray] = []
+    for r in range(rounds):
+        answers = {n: agents[n].best_response(x, U, window, disturbance) for n in names}
+        new, cost, _ = comb.step(U, [v for v, _ in answers.values()], history, p, cost)
+        x_pred = np.asarray(first._rollout(p, new.T)).T
+        plans = {}
+        for n, (_, res) in answers.items():
+            i = agents[n].sub.input_index
+            status = res.status if res.usable else f"fallback({res.status})"
+            plans[n] = Plan(n, k, r, new[:, i].copy(), x_pred, res.solve_ms, status,
+                            res.iterations, cost=cost)  # fmt: skip
+            latest[n] = PeerPlan(k, r, new[:, i].copy())
+        yield plans
+        change = float(np.max(np.abs(new - U)))
+        history.append(new - U)
+        U = new
+        if change == 0.0 or (tol > 0 and change < tol):
+            return

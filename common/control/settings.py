@@ -62,6 +62,11 @@ class MPCSettings:
     mixing: float | None = (
         None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
     )
+    #: coop: how a round's plans are combined: "mixing" (each agent moves its own plan by
+    #: ``mixing`` of its best response) or "subspace" (every agent computes the same
+    #: combination of all best responses and the steps before, the plant-wide cost never
+    #: rising: ``agents.combine``; in process only, so far)
+    combine: str = "mixing"
     #: coop: how many partners' inputs each subsystem optimises with its own (it applies
     #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
     neighbours: int = 1
@@ -102,6 +107,8 @@ class MPCSettings:
             raise ValueError(f"rounds must be in 1..50, got {self.rounds}")
         if not (0.0 < self.mixing <= 1.0):
             raise ValueError(f"mixing must be in (0, 1], got {self.mixing}")
+        if self.combine not in ("mixing", "subspace"):
+            raise ValueError(f"combine must be 'mixing' or 'subspace', got {self.combine!r}")
         if not (self.round_tol >= 0.0):
             raise ValueError(f"round_tol must be >= 0, got {self.round_tol}")
         if not (0 <= self.neighbours <= 4):

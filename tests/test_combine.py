@@ -1,0 +1,120 @@
+"""The combined rounds (``agents.combine``, ``agents.loop.combined_rounds``): in process,
+iterations only, the same figures on any machine."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from e2e import ROOT
+
+from agents.combine import Combination
+from agents.core import (
+    SUBSYSTEMS,
+    CentralisedMPC,
+    PeerPlan,
+    RefWindow,
+    SubsystemAgent,
+    shift_plan,
+    wrap_heading_reference,
+)
+from agents.loop import combined_rounds, exchange_rounds, run_loop
+from common.control.settings import MPCSettings
+from common.model.params import DT, INITIAL_STATE, RobotParams
+from common.model.plant_params import load_plant_params
+from common.model.sensors import load_sensors
+from common.reference.path import load_path
+from common.reference.run import build_run_reference, default_cache_dir
+
+P = RobotParams()
+SETTINGS = MPCSettings(combine="subspace")
+
+
+@pytest.fixture(scope="module")
+def hard_state():
+    """The hard case's state at t = 8 s (robot 20 % heavier, the paper's force, exact
+    sensors, estimator on), with the agents' newest plans there: k, x, window, d, plans."""
+    ref = build_run_reference(
+        P, load_path("helix"), INITIAL_STATE, DT, 9.0, SETTINGS.horizon, "feasible",
+        str(default_cache_dir()),
+    )  # fmt: skip
+    kept = []
+
+    def observe(k, x, window, disturbance, latest):
+        if k == 80:
+            kept.append((k, x, window, disturbance, latest))
+
+    plant = load_plant_params(str(ROOT / "docs/examples/heavier20.toml"))
+    run_loop("dmpc", P, SETTINGS, ref, plant, "paper", load_sensors("ideal", 0), True,
+             observe=observe)  # fmt: skip
+    return kept[0]
+
+
+def rounds_costs(state, combine: str, rounds: int) -> tuple[list, float]:
+    """J after each of ``rounds`` rounds (no early stop) from the state's plans, shifted,
+    and the CMPC's J there (solved to 200 iterations)."""
+    k, x, window, d, latest = state
+    s = replace(SETTINGS, combine=combine)
+    agents = {n: SubsystemAgent(n, P, s) for n in SUBSYSTEMS}
+    mine = {n: PeerPlan(v.seq, v.round, v.u.copy()) for n, v in latest.items()}
+    for a in agents.values():
+        a.own = PeerPlan(mine[a.name].seq, 0, mine[a.name].u.copy())
+    wrapped = RefWindow(wrap_heading_reference(window.x_ref, x[5]), window.u_ref)
+    U0 = np.zeros((s.horizon, 5))
+    for n, sub in SUBSYSTEMS.items():
+        U0[:, sub.input_index] = shift_plan(latest[n].u, k - latest[n].seq)
+    comb = Combination(agents["surge"].b)
+    p = agents["surge"].b.pack(x, U0, wrapped, d)
+    Uc, _ = CentralisedMPC(P, replace(s, max_iter=200)).solve(x, wrapped, U0, d)
+    run = combined_rounds if combine == "subspace" else exchange_rounds
+    costs = [comb.cost(U0, p)]
+    for plans in run(agents, k, x, window, rounds, mine, d, 0.0):
+        U = np.zeros_like(U0)
+        for n, sub in SUBSYSTEMS.items():
+            U[:, sub.input_index] = plans[n].u
+        costs.append(comb.cost(U, p))
+        if combine == "subspace":  # what the plans carry is that cost
+            assert all(pl.cost == pytest.approx(costs[-1], rel=1e-12) for pl in plans.values())
+    return costs, comb.cost(Uc, p)
+
+
+def test_combined_rounds_never_raise_the_cost_and_reach_the_centralised_optimum(hard_state):
+    """From the same plans, up to 10 rounds: the combined rounds' plant-wide cost never
+    rises; after 5 rounds it is within 2.5e-6 of the CMPC's optimum (measured 8.7e-7) and
+    it ends at it (7.4e-10, after 8 rounds: no combination lowered it further). The agents
+    mixing their own plans (alpha 0.5) end 1.1e-4 above it after 10 rounds."""
+    costs, j_cmpc = rounds_costs(hard_state, "subspace", 10)
+    assert all(b <= a for a, b in zip(costs, costs[1:], strict=False)), costs
+    gaps = [c / j_cmpc - 1 for c in costs]
+    assert gaps[5] <= 2.5e-6, gaps
+    assert -1e-9 <= gaps[-1] <= 2.5e-9, gaps
+    mixed, _ = rounds_costs(hard_state, "mixing", 10)
+    assert mixed[-1] / j_cmpc - 1 >= 3e-5, mixed
+
+
+def test_a_move_that_raises_the_cost_is_not_taken(hard_state):
+    """Responses that are all worse than the plans they answer (a push to the input
+    limits) leave the plans as they were, at their cost."""
+    k, x, window, d, latest = hard_state
+    agent = SubsystemAgent("surge", P, SETTINGS)
+    comb = Combination(agent.b)
+    wrapped = RefWindow(wrap_heading_reference(window.x_ref, x[5]), window.u_ref)
+    U = np.zeros((SETTINGS.horizon, 5))
+    for n, sub in SUBSYSTEMS.items():
+        U[:, sub.input_index] = shift_plan(latest[n].u, k - latest[n].seq)
+    p = agent.b.pack(x, U, wrapped, d)
+    j = comb.cost(U, p)
+    bad = []
+    for i in range(5):
+        V = U.copy()
+        V[:, i] = P.tau_max[i]
+        bad.append(V)
+    assert all(comb.cost(V, p) > j for V in bad)
+    new, j_new, _ = comb.step(U, bad, [], p, j)
+    assert j_new <= j and comb.cost(new, p) == pytest.approx(j_new, rel=1e-12)
+
+
+def test_combine_is_checked():
+    with pytest.raises(ValueError, match="combine must be 'mixing' or 'subspace'"):
+        MPCSettings(combine="average").validate()
