@@ -565,7 +565,8 @@ def results(args: argparse.Namespace) -> int:
         files = bench_tables.parse_files(args.bench)
         if args.source is None:
             changed = bench_tables.update_docs(files)
-            print("[results] updated " + ", ".join(str(p.relative_to(ROOT)) for p in changed))
+            names = ", ".join(str(p.relative_to(ROOT)) for p in changed)
+            print(f"[results] updated {names}" if changed else "[results] nothing to update")
             return 0
         bench_files = files
     else:
