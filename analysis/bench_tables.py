@@ -22,7 +22,7 @@ from bench.record import missing
 BENCH_DIR = ROOT / "docs" / "results" / "bench"
 #: the files whose bench blocks come from them
 DOC_FILES = ("README.md", "docs/results.md", "docs/speed.md", "docs/realtime.md",
-             "docs/deployment.md", "docs/cli.md")  # fmt: skip
+             "docs/deployment.md", "docs/cli.md", "docs/architecture.md")  # fmt: skip
 #: committed name -> the benchmark whose file it is
 FILES = {
     "speed": "speed",
@@ -31,6 +31,7 @@ FILES = {
     "join": "join",
     "envelope": "envelope",
     "links": "links",
+    "convergence": "convergence",
 }
 KIND = "bench"
 
@@ -135,6 +136,12 @@ def envelope(r: dict) -> str:
     return envelope_table(r["figures"]["rows"]) + "\n\n" + _source("envelope", r)
 
 
+def convergence(r: dict) -> str:
+    from bench.convergence import table as convergence_table
+
+    return convergence_table(r["figures"]) + "\n\n" + _source("convergence", r)
+
+
 def mission(r: dict) -> str:
     f = r["figures"]
     written = "written" if f["summary_written"] else "NOT written"
@@ -224,6 +231,7 @@ BLOCKS = {
     "join": ("join", join),
     "envelope": ("envelope", envelope),
     "links": ("links", links),
+    "convergence": ("convergence", convergence),
 }
 
 
