@@ -80,7 +80,7 @@ class RunConfig:
     neighbours: int = setting(
         _MPC.neighbours,
         "coop: partners' inputs each subsystem optimises with its own (applying only its "
-        "own); 0: its own alone",
+        "own), nearest first (common/control/registry.py); 0: its own alone, 4: all peers'",
         parse=int_in(0, 4),
     )
     weights: str = setting("tuned", "MPC weight set", choices=tuple(sorted(WEIGHT_SETS)))

@@ -160,3 +160,19 @@ def test_a_controller_added_through_the_registry_runs_across_processes(tmp_path)
     config = json.loads(run.metadata["dmpc.run"]["config"])  # the run's settings, recorded
     assert config == {k: v for k, v in summary["config"].items() if k in config}
     assert config["controller"] == "pd" and config["duration"] == 8.0
+
+
+def test_neighbours_means_that_many_partners_up_to_all_four_peers():
+    """Each subsystem lists all four peers as partners, nearest first, and ``--neighbours
+    k`` makes it optimise its own input and its first k partners' (4: all five)."""
+    from agents.core import SUBSYSTEMS, SubsystemAgent
+    from common.control.settings import MPCSettings
+
+    for c in registry.SUBSYSTEMS:
+        assert sorted(c.partners) == sorted(registry.peers_of(c.name)), c.name
+    for k in range(5):
+        agent = SubsystemAgent("surge", RobotParams(), MPCSettings(neighbours=k, jit=False))
+        partners = registry.controller("surge").partners[:k]
+        assert agent.rows == [0] + [SUBSYSTEMS[p].input_index for p in partners], k
+    with pytest.raises(ValueError, match="neighbours must be in 0..4"):
+        MPCSettings(neighbours=5).validate()

@@ -64,10 +64,19 @@ _SUB = "agents.core:subsystem_agent"
 #: The subsystems' neighbourhoods follow the robot's geometry. Nothing pushes sideways: a
 #: sway force is met by turning into it and pushing with surge (yaw and surge), or by
 #: rolling and pushing with heave (roll and heave); depth at a pitch angle is heave's and
-#: pitch's together.
+#: pitch's together. Each lists all four peers, nearest first: ``--neighbours`` takes the
+#: first 0-4 of them (4: every agent optimises all five inputs and applies its own).
 CONTROLLERS = (
     Controller(
-        "surge", "dmpc", (0,), HORIZON, _SUB, "surge force X, velocity u", 0, True, ("yaw", "pitch")
+        "surge",
+        "dmpc",
+        (0,),
+        HORIZON,
+        _SUB,
+        "surge force X, velocity u",
+        0,
+        True,
+        ("yaw", "pitch", "heave", "roll"),
     ),
     Controller(
         "heave",
@@ -78,16 +87,40 @@ CONTROLLERS = (
         "heave force Z, velocity w",
         2,
         True,
-        ("roll", "pitch"),
+        ("roll", "pitch", "surge", "yaw"),
     ),
     Controller(
-        "roll", "dmpc", (2,), HORIZON, _SUB, "roll moment K, rate p", 3, True, ("heave", "yaw")
+        "roll",
+        "dmpc",
+        (2,),
+        HORIZON,
+        _SUB,
+        "roll moment K, rate p",
+        3,
+        True,
+        ("heave", "yaw", "pitch", "surge"),
     ),
     Controller(
-        "pitch", "dmpc", (3,), HORIZON, _SUB, "pitch moment M, rate q", 4, True, ("heave", "surge")
+        "pitch",
+        "dmpc",
+        (3,),
+        HORIZON,
+        _SUB,
+        "pitch moment M, rate q",
+        4,
+        True,
+        ("heave", "surge", "roll", "yaw"),
     ),
     Controller(
-        "yaw", "dmpc", (4,), HORIZON, _SUB, "yaw moment N, rate r", 5, True, ("surge", "roll")
+        "yaw",
+        "dmpc",
+        (4,),
+        HORIZON,
+        _SUB,
+        "yaw moment N, rate r",
+        5,
+        True,
+        ("surge", "roll", "pitch", "heave"),
     ),
     Controller(
         "cmpc", "cmpc", ALL_INPUTS, HORIZON, "agents.core:centralised_mpc", "centralised NMPC"
