@@ -189,7 +189,7 @@ def main(argv=None) -> int:
         ap.error(f"--every must be at least 1, got {args.every}")
     if not 1.0 <= args.duration <= 600.0:
         ap.error(f"--duration must be in 1..600 s, got {args.duration:g}")
-    from agents.core import CentralisedMPC, SubsystemAgent
+    from agents.core import SUBSYSTEMS, CentralisedMPC, SubsystemAgent
     from common.model.params import RobotParams
 
     root = Path(__file__).resolve().parents[1]
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
         ap.error("no state kept: --every is longer than the run")
     agents = {
         name: {n: SubsystemAgent(n, RobotParams(), replace(settings, combine=name))
-               for n in ("surge", "heave", "roll", "pitch", "yaw")}
+               for n in SUBSYSTEMS}
         for name in COMBINES
     }  # fmt: skip
     cmpc = CentralisedMPC(RobotParams(), replace(settings, max_iter=CMPC_ITERATIONS))
