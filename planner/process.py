@@ -107,7 +107,8 @@ def run(config: ProcessConfig) -> int:
             node.event("path_infeasible", demand.text(), "warning", data=data, stderr=False)
         try:
             lockstep = cfg.clock != "realtime"
-            Planning(node, io, planner, stop, cfg.target, [first, second], lockstep).run()
+            steps = int(round(cfg.duration / DT))
+            Planning(node, io, planner, stop, cfg.target, [first, second], lockstep, steps).run()
             return 130 if stop else 0
         finally:
             io.intake.close()
@@ -227,8 +228,9 @@ class Planning:
     busy the machine is."""
 
     def __init__(
-        self, node, io: PlannerIO, planner: Planner, stop, target: str, first, lockstep: bool
-    ):
+        self, node, io: PlannerIO, planner: Planner, stop, target: str, first, lockstep: bool,
+        steps: int,
+    ):  # fmt: skip
         self.node, self.io, self.planner, self.stop = node, io, planner, stop
         self.target = target
         #: how long a solve may keep the loop from beating (the window's wall limit's)
@@ -236,6 +238,10 @@ class Planning:
         self.busy_s = SOLVE_BUSY_S if limited else LOCKSTEP_SOLVE_BUSY_S
         #: lockstep: every state is checked, and the verdict sent (``target_check``)
         self.verdicts = lockstep
+        #: the run's last step: a window from it or later is never flown (the one before
+        #: reaches its horizon), so none is planned (one still being solved when the run
+        #: ends would be in one recording and not in another)
+        self.steps = steps
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)
@@ -280,8 +286,9 @@ class Planning:
                 self.replan(k, x)
             else:
                 self.verdict(k, -1)
-            if self._ahead is None and k >= self.planner.last.k0:  # the plant is in the
-                self.solve_ahead()  # newest window: the next one, beside the loop
+            last = self.planner.last
+            if self._ahead is None and last.k0 <= k and last.end < self.steps:
+                self.solve_ahead()  # the plant is in the newest window: the next one
 
     def verdict(self, k: int, window: int) -> None:
         """Lockstep: the plant may go on to step k + 1 (with ``window`` >= 0, once that
