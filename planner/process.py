@@ -7,8 +7,10 @@ windows (``common.reference.windows``) and, with each, ``path`` (the user's path
 target over the window, for display).
 Before the plant steps it sends the first two windows, again every second until the
 first state comes (a window sent before the plant subscribed is not lost). Then, whenever
-the plant has entered the newest window's kept part, it plans the next one, so one window
-always lies ahead. When the state is further than ``REPLAN_M`` from the target and no
+the plant has entered the newest window's kept part, it plans the next one (on a thread,
+``Planning``; none from the run's last step on), so one window always lies ahead. In
+lockstep it answers every state with a ``target_check``, its verdict, which the plant
+waits for before its next step. When the state is further than ``REPLAN_M`` from the target and no
 controller is under the safe hold, the next window starts from the state (at most one
 every ``REPLAN_EVERY_S``; a replan that does not succeed leaves the target as it was, and
 is tried again ``REPLAN_RETRY_S`` later from the newest state, continuing its iterate).
