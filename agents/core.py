@@ -216,11 +216,18 @@ class ProblemBuilder:
         """A soft bound on roll and pitch: zero within ``ATTITUDE_SOFT_MAX`` (beyond every
         feasible target's attitude, so normal tracking never feels it), then growing
         linearly (a squared hinge in the cost) so steeply that no plan banks the robot out
-        of the model's domain while it recovers from far off its target."""
+        of the model's domain while it recovers from far off its target. With the
+        settings' ``attitude_smooth`` (rad) the hinge's kink is rounded over that width:
+        an iteration over blocks of inputs (the combined rounds) stalls on the kink."""
+        eps = self.s.attitude_smooth
         res = []
         for x in xs[1:]:
             for j in (3, 4):
-                res.append(ATTITUDE_WEIGHT * ca.fmax(0, ca.fabs(x[j]) - ATTITUDE_SOFT_MAX))
+                if eps > 0:  # the hinge smoothed over eps: eps log(1 + exp(h / eps))
+                    h = ca.sqrt(x[j] ** 2 + 1e-6) - ATTITUDE_SOFT_MAX
+                    res.append(ATTITUDE_WEIGHT * eps * ca.log1p(ca.exp(h / eps)))
+                else:
+                    res.append(ATTITUDE_WEIGHT * ca.fmax(0, ca.fabs(x[j]) - ATTITUDE_SOFT_MAX))
         return ca.vertcat(*res)
 
     def with_own(self, i, z):

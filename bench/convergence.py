@@ -42,7 +42,9 @@ WITHIN = 0.01
 CMPC_ITERATIONS = 200
 
 
-def kept_states(duration: float, every: int, root: Path) -> tuple[list, object]:
+def kept_states(
+    duration: float, every: int, root: Path, smooth: float = 0.0
+) -> tuple[list, object]:
     """Run the hard case with the DMPC (combined rounds) in process; (k, x, window,
     disturbance, newest plans) every ``every`` steps from step ``every`` on, and the
     settings."""
@@ -54,7 +56,7 @@ def kept_states(duration: float, every: int, root: Path) -> tuple[list, object]:
     from common.reference.path import load_path
     from common.reference.run import build_run_reference, default_cache_dir
 
-    settings = MPCSettings(combine="subspace")
+    settings = MPCSettings(combine="subspace", attitude_smooth=smooth)
     ref = build_run_reference(
         RobotParams(), load_path("helix"), INITIAL_STATE, DT, duration, settings.horizon,
         "feasible", str(default_cache_dir()),
@@ -181,12 +183,18 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=30, help="rounds at each state (1-50)")
     ap.add_argument("--every", type=int, default=20, help="keep a state every this many steps")
     ap.add_argument("--duration", type=float, default=40.0, help="the run's simulated time, s")
+    ap.add_argument(
+        "--attitude-smooth", type=float, default=0.0,
+        help="the attitude penalty's hinge rounded over this width, rad (0: the hinge)",
+    )  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("runs/bench-convergence"), help="output dir")
     args = ap.parse_args(argv)
     if not 1 <= args.rounds <= 50:
         ap.error(f"--rounds must be in 1..50, got {args.rounds}")
     if args.every < 1:
         ap.error(f"--every must be at least 1, got {args.every}")
+    if not 0.0 <= args.attitude_smooth <= 0.1:
+        ap.error(f"--attitude-smooth must be in 0..0.1 rad, got {args.attitude_smooth:g}")
     if not 1.0 <= args.duration <= 600.0:
         ap.error(f"--duration must be in 1..600 s, got {args.duration:g}")
     from agents.core import SUBSYSTEMS, CentralisedMPC, SubsystemAgent
@@ -194,7 +202,7 @@ def main(argv=None) -> int:
 
     root = Path(__file__).resolve().parents[1]
     print(f"[convergence] the hard case, {args.duration:g} s, in process ...", flush=True)
-    kept, settings = kept_states(args.duration, args.every, root)
+    kept, settings = kept_states(args.duration, args.every, root, args.attitude_smooth)
     if not kept:
         ap.error("no state kept: --every is longer than the run")
     agents = {
@@ -223,7 +231,9 @@ def main(argv=None) -> int:
         "robot 20 % heavier than its model, the paper's force, exact sensors, estimator on, "
         f"helix; states every {args.every} steps of a {args.duration:g} s DMPC run; each "
         f"combination {args.rounds} rounds from the same plans, no early stop; the CMPC "
-        f"solved to {CMPC_ITERATIONS} iterations; in process, iterations only"
+        f"solved to {CMPC_ITERATIONS} iterations; the attitude penalty "
+        + (f"smoothed over {args.attitude_smooth:g} rad" if args.attitude_smooth else "a hinge")
+        + "; in process, iterations only"
     )
     args.out.mkdir(parents=True, exist_ok=True)
     record = stamp("convergence", argv, conditions, figures)

@@ -118,3 +118,28 @@ def test_a_move_that_raises_the_cost_is_not_taken(hard_state):
 def test_combine_is_checked():
     with pytest.raises(ValueError, match="combine must be 'mixing' or 'subspace'"):
         MPCSettings(combine="average").validate()
+
+
+def test_the_smoothed_attitude_penalty_rounds_the_hinge_and_keeps_its_slope():
+    """``attitude_smooth`` eps: the penalty's residual is eps log(1 + exp(h / eps)) of the
+    roll h beyond 1.25 rad: within 1e-4 eps of the hinge 0.1 rad either side of the kink
+    (4.5e-5 eps), never below it, and at the kink eps log 2 (times the weight)."""
+    import casadi as ca
+
+    from agents.core import ATTITUDE_SOFT_MAX, ATTITUDE_WEIGHT, ProblemBuilder
+
+    eps = 0.01
+    b = ProblemBuilder(P, replace(SETTINGS, attitude_smooth=eps))
+    x = ca.MX.sym("x", 12)
+    f = ca.Function("pen", [x], [b._attitude_residual([x, x])[0]])
+    for roll in (0.0, 1.0, ATTITUDE_SOFT_MAX - 0.1, ATTITUDE_SOFT_MAX + 0.1, 1.4, -1.4):
+        v = np.zeros(12)
+        v[3] = roll
+        hinge = ATTITUDE_WEIGHT * max(0.0, abs(roll) - ATTITUDE_SOFT_MAX)
+        smooth = float(f(v))
+        assert hinge <= smooth <= hinge + 1e-4 * ATTITUDE_WEIGHT * eps, (roll, smooth)
+    v = np.zeros(12)
+    v[3] = ATTITUDE_SOFT_MAX
+    assert float(f(v)) == pytest.approx(ATTITUDE_WEIGHT * eps * np.log(2), rel=1e-3)
+    with pytest.raises(ValueError, match="attitude_smooth must be in 0..0.1 rad"):
+        MPCSettings(attitude_smooth=0.5).validate()

@@ -78,6 +78,11 @@ class MPCSettings:
     #: and tracks exactly as with 3 (0.85 cm); at 0.03 that is 1.04 cm, at 1 N 0.91 cm
     #: and 2.9 cm on a robot 20 % heavier than its model (1.8 cm with 3 rounds)
     round_tol: float = 0.01
+    #: the roll and pitch penalty's hinge rounded over this width, rad (0: the hinge
+    #: itself; ``agents.core.ProblemBuilder``). Measured in process (python -m
+    #: bench.convergence --attitude-smooth 0.01): the combined rounds' worst gap to the
+    #: CMPC's optimum after 10 rounds 4.7e-5 against 1.7e-2 with the hinge
+    attitude_smooth: float = 0.0
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
@@ -107,6 +112,8 @@ class MPCSettings:
             raise ValueError(f"rounds must be in 1..50, got {self.rounds}")
         if not (0.0 < self.mixing <= 1.0):
             raise ValueError(f"mixing must be in (0, 1], got {self.mixing}")
+        if not (0.0 <= self.attitude_smooth <= 0.1):
+            raise ValueError(f"attitude_smooth must be in 0..0.1 rad, got {self.attitude_smooth}")
         if self.combine not in ("mixing", "subspace"):
             raise ValueError(f"combine must be 'mixing' or 'subspace', got {self.combine!r}")
         if not (self.round_tol >= 0.0):
