@@ -24,7 +24,6 @@ so all agents start from the same first plans without an extra process.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,7 +43,7 @@ from common.model.dynamics import (
     rk4,
 )
 from common.model.params import RobotParams
-from common.reference.run import default_cache_dir
+from common.reference.run import code_cache_dir
 
 from .solver import SOLVERS, GaussNewtonSQP, SolveResult, compile_functions
 
@@ -318,10 +317,7 @@ def _make_solver(settings: MPCSettings, residual: ca.Function, lb, ub, compiled:
 def jit_cache_dir(settings: MPCSettings | None = None) -> Path:
     """Where compiled MPC code is kept between runs: the settings' ``jit_cache``, else
     $DMPC_JIT_CACHE, else the user cache."""
-    if settings is not None and settings.jit_cache:
-        return Path(settings.jit_cache)
-    env = os.environ.get("DMPC_JIT_CACHE")
-    return Path(env) if env else default_cache_dir() / "jit"
+    return code_cache_dir(settings.jit_cache if settings is not None else None)
 
 
 class CentralisedMPC:

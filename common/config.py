@@ -158,7 +158,8 @@ class RunConfig:
     )
     cache_dir: str | None = setting(
         None,
-        "where compiled controller code is kept between runs (unset: $DMPC_JIT_CACHE, else "
+        "where built solvers are kept between runs (the controllers' compiled code, the "
+        "planner's window solver; unset: $DMPC_JIT_CACHE, else "
         "~/.cache/transformer-dmpc/jit)",
     )
     flush_interval: float = setting(

@@ -40,6 +40,7 @@ from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
+from common.reference.run import code_cache_dir
 from common.reference.windows import (
     FALLBACK_KEEP,
     LOCKSTEP_WINDOW_S,
@@ -81,12 +82,11 @@ def run(config: ProcessConfig) -> int:
     cfg = config.run
     t0 = time.perf_counter()
     planner = make_planner(cfg)
-    first = planner.first(INITIAL_STATE)
-    second = planner.ahead()
+    first = planner.first(INITIAL_STATE)  # the next one is solved on the loop's thread
     took = time.perf_counter() - t0
     log(
         "planner",
-        f"target '{cfg.reference}' ({cfg.target}): first windows ready in {took:.1f} s "
+        f"target '{cfg.reference}' ({cfg.target}): first window ready in {took:.1f} s "
         f"({planner.commit * DT:g} s kept of {planner.steps * DT:g} s solved each)",
     )
     demand = thrust_demand(RobotParams(), planner.segments[0].path, cfg.duration, DT)
@@ -110,7 +110,7 @@ def run(config: ProcessConfig) -> int:
         try:
             lockstep = cfg.clock != "realtime"
             steps = int(round(cfg.duration / DT))
-            Planning(node, io, planner, stop, cfg.target, [first, second], lockstep, steps).run()
+            Planning(node, io, planner, stop, cfg.target, [first], lockstep, steps).run()
             return 130 if stop else 0
         finally:
             io.intake.close()
@@ -125,8 +125,9 @@ def make_planner(cfg) -> Planner:
     other work tracked 49 cm off, its windows cut short)."""
     wall_s = WINDOW_WALL_S if cfg.clock == "realtime" else None
     return Planner(
-        RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target, wall_s=wall_s
-    )
+        RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target,
+        wall_s=wall_s, cache_dir=code_cache_dir(cfg.cache_dir),
+    )  # fmt: skip
 
 
 #: path requests waiting at most; more are rejected as rate_limited
@@ -254,6 +255,8 @@ class Planning:
         self._ahead_error: BaseException | None = None
         for w in first:
             self.send(w)
+        if self.planner.last.end < self.steps:
+            self.solve_ahead()  # the next window while the run starts (it needs it later)
 
     def run(self) -> None:
         resend_at = time.monotonic() + 1.0

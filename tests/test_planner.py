@@ -108,6 +108,40 @@ def test_iterations_bound_a_window_and_only_the_realtime_planner_adds_a_wall_lim
     assert cut.status.startswith("fallback(Maximum_WallTime_Exceeded"), cut.status
 
 
+def test_a_cached_window_solver_solves_as_the_built_one_and_a_bad_file_is_rebuilt(tmp_path):
+    """The planner keeps its built window solver (``cached_nlpsol``): loaded back, it gives
+    the same windows bit for bit. Another problem or other options get a file of their
+    own; a file that does not load is built again and replaced."""
+    import casadi as ca
+
+    from common.reference.windows import cached_nlpsol
+
+    built, loaded = (
+        Planner(P, HelixPath(), DT, N, cache_dir=tmp_path / "w").first(INITIAL_STATE)
+        for _ in range(2)
+    )  # the first builds and keeps it, the second loads it
+    assert len(list((tmp_path / "w").glob("window-*.casadi"))) == 1
+    assert np.array_equal(loaded.x, built.x) and np.array_equal(loaded.u, built.u)
+    x, p = ca.MX.sym("x", 2), ca.MX.sym("p")
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
+
+    def solve(a: float, o=opts) -> float:
+        nlp = {"x": x, "p": p, "f": ca.sumsqr(x - a * p), "g": x[0] + x[1]}
+        sol = cached_nlpsol("toy", nlp, o, tmp_path)(x0=0, p=1.0, lbg=0, ubg=1)
+        return float(sol["x"][0])
+
+    assert solve(0.25) == pytest.approx(0.25) and solve(0.25) == pytest.approx(0.25)
+    assert solve(0.4) == pytest.approx(0.4)  # another problem, not the old one's file
+    solve(0.4, {**opts, "ipopt.max_iter": 50})
+    files = sorted(tmp_path.glob("toy-*.casadi"))
+    assert len(files) == 3
+    for f in files:
+        f.write_text("not a solver")
+    assert solve(0.25) == pytest.approx(0.25)
+    assert sum(f.read_text() != "not a solver" for f in files) == 1
+    assert not list(tmp_path.glob(".*.part"))
+
+
 def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
     planner = Planner(P, HelixPath(), DT, N)
     planner.first(INITIAL_STATE)

@@ -26,6 +26,16 @@ def default_cache_dir() -> Path:
     return Path(base) / "transformer-dmpc"
 
 
+def code_cache_dir(configured: str | Path | None = None) -> Path:
+    """Where built solver code is kept between runs (the controllers' compiled C, the
+    planner's built window solver): ``configured`` (``--cache-dir``), else
+    $DMPC_JIT_CACHE, else the user cache."""
+    if configured:
+        return Path(configured)
+    env = os.environ.get("DMPC_JIT_CACHE")
+    return Path(env) if env else default_cache_dir() / "jit"
+
+
 @dataclass
 class RunReference:
     t: np.ndarray  #: (K + N + 1,) sample times, s

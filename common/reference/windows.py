@@ -42,9 +42,12 @@ target stays.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -139,6 +142,34 @@ class Window:
         return np.linalg.norm(self.x[:, :3] - self.eta_ref[:, :3], axis=1)
 
 
+def cached_nlpsol(name: str, nlp: dict, options: dict, cache_dir) -> ca.Function:
+    """IPOPT on ``nlp`` (``ca.nlpsol``), kept in ``cache_dir`` (None: not kept) once
+    built. Building the window's solver expands its graph and its exact Hessian (about
+    3 s, the planner's start-up); loading it back takes a third of that. The file is
+    named by a hash of the problem's own graph, the options and CasADi's version, so a
+    changed problem is never loaded for the old one; a file that does not load is
+    built again."""
+    if cache_dir is None:
+        return ca.nlpsol(name, "ipopt", nlp, options)
+    graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    blob = graph.encode() + repr(sorted(options.items())).encode() + ca.__version__.encode()
+    path = Path(cache_dir) / f"{name}-{hashlib.sha256(blob).hexdigest()[:20]}.casadi"
+    if path.is_file():
+        try:
+            return ca.Function.deserialize(path.read_text())
+        except (OSError, RuntimeError, UnicodeDecodeError):
+            pass  # built again below (and the file replaced)
+    solver = ca.nlpsol(name, "ipopt", nlp, options)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(f".{path.name}.{os.getpid()}.part")
+        part.write_text(solver.serialize())
+        os.replace(part, path)  # whole or not at all: other processes may load it meanwhile
+    except OSError:
+        pass  # a cache that cannot be written costs the build next time, nothing else
+    return solver
+
+
 class WindowProblem:
     """The windowed trajectory optimisation, built once: ``solve(x0, u_prev, pos, w, guess)``.
     Bounded by ``max_iter`` IPOPT iterations; ``wall_s`` adds a wall-time limit (None, the
@@ -146,7 +177,7 @@ class WindowProblem:
 
     def __init__(
         self, params: RobotParams, dt: float, steps: int, settings: FeasibleSettings,
-        max_iter: int = 500, wall_s: float | None = None,
+        max_iter: int = 500, wall_s: float | None = None, cache_dir=None,
     ):  # fmt: skip
         self.params, self.dt, self.steps, self.settings = params, dt, steps, settings
         self.wall_s = wall_s  #: IPOPT's wall-time limit of a window (None: none)
@@ -170,27 +201,24 @@ class WindowProblem:
         cost += s.w_du * ca.sumsqr(U[:, 1:] - U[:, :-1]) + s.w_u * ca.sumsqr(U)
         cost += w_prev * s.w_du * ca.sumsqr(U[:, 0] - u_prev)
         self._g = ca.Function("defect", [ca.veccat(X, Xm, U)], [ca.veccat(g_mid, g_end)])
-        self.solver = ca.nlpsol(
-            "window",
-            "ipopt",
-            {
-                "x": ca.veccat(X, Xm, U),
-                "p": ca.veccat(P, W, u_prev, w_prev),
-                "f": cost,
-                "g": ca.veccat(g_mid, g_end),
-            },
-            {
-                "expand": True,
-                "ipopt.print_level": 0,
-                "print_time": False,
-                "ipopt.sb": "yes",
-                "ipopt.max_iter": max_iter,
-                "ipopt.mu_strategy": "adaptive",
-                # the realtime planner's deadline; None: iterations only, the same answer
-                # however busy the machine (lockstep, the in-process loop, tests)
-                **({"ipopt.max_wall_time": wall_s} if wall_s is not None else {}),
-            },
-        )
+        nlp = {
+            "x": ca.veccat(X, Xm, U),
+            "p": ca.veccat(P, W, u_prev, w_prev),
+            "f": cost,
+            "g": ca.veccat(g_mid, g_end),
+        }
+        options = {
+            "expand": True,
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": max_iter,
+            "ipopt.mu_strategy": "adaptive",
+            # the realtime planner's deadline; None: iterations only, the same answer
+            # however busy the machine (lockstep, the in-process loop, tests)
+            **({"ipopt.max_wall_time": wall_s} if wall_s is not None else {}),
+        }
+        self.solver = cached_nlpsol("window", nlp, options, cache_dir)
         umax = s.margin * np.asarray(params.tau_max)
         xlb = np.full((NX, n + 1), -np.inf)
         xlb[3:5, :] = -s.attitude_max
@@ -262,7 +290,8 @@ class WindowProblem:
 class Planner:
     """The run's target, window by window (see the module's text). Each window's
     optimisation takes at most ``max_iter`` iterations and, only if ``wall_s`` is given (the
-    realtime planner process), that much wall time."""
+    realtime planner process), that much wall time. ``cache_dir``: where its built solver
+    is kept between runs (``cached_nlpsol``; None: built every time)."""
 
     def __init__(
         self,
@@ -276,6 +305,7 @@ class Planner:
         target: str = "feasible",
         max_iter: int = 500,
         wall_s: float | None = None,
+        cache_dir=None,
     ):
         if not 1 <= commit <= solve:
             raise ValueError(f"a window keeps 1..{solve} of its samples, got {commit}")
@@ -288,7 +318,7 @@ class Planner:
         self.target = target
         self.steps = solve
         self.problem = (
-            WindowProblem(params, dt, solve, settings, max_iter, wall_s)
+            WindowProblem(params, dt, solve, settings, max_iter, wall_s, cache_dir)
             if target == "feasible"
             else None
         )
