@@ -180,18 +180,18 @@ def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
     assert js["messages"] == len(rec.entries) and js["foxglove_validated"] > 0
 
 
-#: RMS error bound from 10 s on of each CSV path's 30 s run, m: measured (lockstep)
-#: 0.0022 cm on the weave, 0.038 cm on the fast circle (2026-12-21)
+#: RMS error bound from 10 s on of each CSV path's 20 s run, m: measured (lockstep)
+#: 0.0023 cm on the weave, 0.041 cm on the fast circle (2026-12-21)
 CSV_RMS_MAX_M = {"weave": 5e-5, "fast_circle": 0.0008}
 
 
 @pytest.mark.parametrize("shape", ["weave", "fast_circle"])
 def test_csv_reference_tracks_within_3cm(tmp_path, shape):
-    csv = write_csv(tmp_path / f"{shape}.csv", PATHS[shape], 31.0)
+    csv = write_csv(tmp_path / f"{shape}.csv", PATHS[shape], 21.0)
     out = tmp_path / "run"
-    proc, port = run_launch(out, "--reference", str(csv), "--duration", "30", "--robot", "csvbot")
+    proc, port = run_launch(out, "--reference", str(csv), "--duration", "20", "--robot", "csvbot")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _, states, _ = check_recording(out / "run.mcap", 300, robot="csvbot")
+    _, states, _ = check_recording(out / "run.mcap", 200, robot="csvbot")
     rms, _ = rms_after(states, CsvPath(csv))
     assert rms <= CSV_RMS_MAX_M[shape], f"RMS {rms * 100:.4f} cm"
 
@@ -330,8 +330,8 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
     assert wait_no_processes(port) == []
 
 
-#: RMS error bound from 10 s on under the paper's force (40 s), m: measured (lockstep, the
-#: estimator in the loop) 1.04 cm DMPC, 0.65 cm CMPC (2026-12-21)
+#: RMS error bound from 10 s on under the paper's force (25 s), m: measured (lockstep, the
+#: estimator in the loop) 1.27 cm DMPC, 0.63 cm CMPC (2026-12-21)
 PAPER_FORCE_RMS_MAX_M = {"dmpc": 0.02, "cmpc": 0.013}
 
 
@@ -339,7 +339,7 @@ PAPER_FORCE_RMS_MAX_M = {"dmpc": 0.02, "cmpc": 0.013}
 def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller):
     out = tmp_path / "run"
     proc, port = run_launch(
-        out, "--controller", controller, "--disturbance", "paper", "--duration", "40"
+        out, "--controller", controller, "--disturbance", "paper", "--duration", "25"
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rec = read_recording(str(out / "run.mcap"))

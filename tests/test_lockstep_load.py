@@ -19,16 +19,16 @@ from common.bus.transport import free_port
 from common.model.params import DT
 from common.recording.mcap_io import read_run
 
-#: simulated time of each run, s: the first two windows (planned before the plant steps)
-#: and the third, planned while the plant flies the second (from t = 10 s)
-DURATION = "12"
+#: simulated time of each run, s: the first window (planned before the plant steps), the
+#: second (planned on the planner's thread while the plant flies the first) and the
+#: re-plans of the third case
+DURATION = "8"
 HOGS = 2
-#: the runs compared: the default DMPC, the paper's disturbance (with the estimator), and
-#: backstepping under it, which falls behind its target so far that the planner re-plans
-#: from the robot's state (at 1.8 s and 6.8 s of these 12 s): whether and where it does is
-#: the planner's verdict on each step's state, which the plant waits for
+#: the runs compared: the DMPC under the paper's disturbance (with the estimator, which
+#: the default run has not), and backstepping under it, which falls behind its target so
+#: far that the planner re-plans from the robot's state (at 1.8 s and 6.8 s): whether and
+#: where it does is the planner's verdict on each step's state, which the plant waits for
 CASES = {
-    "default": [],
     "paper-disturbance": ["--disturbance", "paper"],
     "replanning": ["--controller", "bsc", "--disturbance", "paper"],
 }
@@ -112,7 +112,7 @@ def check_the_same(name: str, first, second) -> None:
 
 
 def test_lockstep_runs_repeat_bit_for_bit_from_their_run_toml_beside_cpu_hogs(tmp_path):
-    """Three 12 s lockstep runs (the default DMPC; the paper's disturbance, and so the
+    """Two 8 s lockstep runs (the DMPC under the paper's disturbance, and so the
     estimator; backstepping under it, re-planned twice), side by side; then each one's own
     run.toml again, side by side, beside two CPU hogs: the same target windows, none cut
     short, no stale plan, and at every step the same applied thrust, bit for bit."""

@@ -252,6 +252,9 @@ scenario(
     ["--duration", "60", "--clock", "realtime"],
     send_paths_at_15_and_20_s,
     users=("test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing",),
+    # beside another realtime run and a CPU hog its windows ran out of wall time (IPOPT's
+    # limit on the wall clock) and the target fell behind the plant: alone, as the others
+    exclusive=True,
 )
 
 
