@@ -43,6 +43,8 @@ T_BOUNDS = (-1.0, 2.0)
 WEIGHT_ITERATIONS = 10
 #: the weights' starting point: the convex combination's (1/5 each)
 T_START = 0.2
+#: the most directions of a round: five best responses and the steps before
+MAX_DIRECTIONS = 5 + MEMORY
 
 
 class Combination:
@@ -52,18 +54,13 @@ class Combination:
     def __init__(self, b, cache_dir=None):
         self.b = b
         self.N = b.N
-        r = b.central_residual()
-        z = ca.MX.sym("z", r.size1_in(0))
-        p = ca.MX.sym("p", r.size1_in(1))
-        rz = r(z, p)
-        self._cost = ca.Function("plant_cost", [z, p], [ca.dot(rz, rz)])
-        self._residual = r
+        self._residual = b.central_residual()
         self._cache = cache_dir
         self._solvers: dict[int, GaussNewtonSQP] = {}
 
     def cost(self, U: np.ndarray, p: np.ndarray) -> float:
         """The plant-wide cost J of plans U (N x 5) with the problem data p."""
-        return float(self._cost(np.asarray(U, dtype=float).ravel(), p))
+        return self.b.cost_of(U, p)
 
     def _solver(self, n: int) -> GaussNewtonSQP:
         if n not in self._solvers:
@@ -107,3 +104,102 @@ class Combination:
             if j_new < best[0]:  # (NaN never) never a higher cost
                 best = (j_new, new, np.asarray(t, dtype=float))
         return best[1], best[0], best[2]
+
+
+class Cooperation:
+    """One agent's side of the combined rounds, the same in an agent process and in the
+    in-process loop (``agents.loop.combined_rounds``).
+
+    Round r of step k, at every agent:
+
+    1. ``respond``: its best response V to the common plans U_r (its own input and its
+       partners', optimised on the plant-wide cost). Its round message carries its own
+       column of U_r (what it applies if the exchange ends before), J(U_r) and V's rows.
+    2. After the exchange, ``combine``: U_r assembled from the messages (each agent's own
+       column as that agent reported it: the columns an agent has wrong, after a restart
+       or a lost message, are put right at the next round) and, with every response in,
+       U_{r+1} (``Combination.step``). All agents have the same numbers, so all get the
+       same U_{r+1}, and all stop at the same round: when no input changed by ``tol`` or
+       more, or after the last round. Its own column of the last U is its final plan.
+
+    Step k + 1 starts from the last U shifted by one sample (``start``); at step 0 from
+    Algorithm 1's centralised solve; an agent with no plans of the step before (started or
+    restarted mid-run) from its peers' newest plans, shifted, and the target's inputs for
+    its own."""
+
+    def __init__(self, agent):
+        from .core import jit_cache_dir
+
+        self.agent = agent
+        self.name = agent.name
+        self.i = agent.sub.input_index
+        self.N = agent.N
+        # the weights' problems compiled to C like the agents' own (a round's combination
+        # then costs about what a solve does), each size built now, not mid-run
+        cache = jit_cache_dir(agent.s) if agent.s.jit else None
+        self.combination = Combination(agent.b, cache)
+        for n in range(1, MAX_DIRECTIONS + 1):
+            self.combination._solver(n)
+        self.last: tuple[int, np.ndarray] | None = None  #: (seq, U) of the newest step
+        self.history: list[np.ndarray] = []  #: this step's combined moves
+
+    def start(self, k: int, x, window, disturbance, newest: dict) -> np.ndarray:
+        """U_0 of step k (N x 5); ``newest``: each peer's newest plan (name -> PeerPlan)."""
+        from .core import SUBSYSTEMS, shift_plan
+
+        self.history = []
+        if self.last is not None and 0 < k - self.last[0] < self.N:
+            return shift_plan(self.last[1], k - self.last[0])
+        agent = self.agent
+        if k == 0:
+            agent.initialise(x, window, disturbance)
+        U = np.array(window.u_ref, dtype=float, copy=True)
+        for n, sub in SUBSYSTEMS.items():
+            pp = newest.get(n)
+            if k == 0 and agent.peers_initial:
+                U[:, sub.input_index] = agent.peers_initial[n]
+            elif pp is not None and 0 <= k - pp.seq < len(pp.u):
+                U[:, sub.input_index] = shift_plan(pp.u, k - pp.seq)
+        return np.clip(U, -agent.b.umax, agent.b.umax)
+
+    def respond(self, x, U: np.ndarray, window, disturbance):
+        """(V, the solver's result, p, J(U)): its best response to U (``window``'s heading
+        wrapped to x's), the problem data and the common plans' cost."""
+        V, res = self.agent.best_response(x, U, window, disturbance)
+        p = self.agent.b.pack(x, U, window, disturbance)
+        return V, res, p, self.combination.cost(U, p)
+
+    def rows(self, V: np.ndarray) -> dict:
+        """V's columns of the inputs this agent optimises, by subsystem (its message's
+        ``response``)."""
+        from .core import SUBSYSTEMS
+
+        names = {s.input_index: n for n, s in SUBSYSTEMS.items()}
+        return {names[j]: V[:, j].copy() for j in self.agent.rows}
+
+    def combine(self, U: np.ndarray, reported: dict, responses: dict, p, tol: float):
+        """(U_{r+1}, its cost J, whether the exchange stops): from the common plans U as
+        this agent had them, every agent's own column as reported (name -> (N,)) and the
+        responses (name -> {subsystem: (N,)}, each the rows that agent optimised)."""
+        from .core import SUBSYSTEMS
+
+        U = np.array(U, dtype=float, copy=True)
+        for n, u in reported.items():
+            U[:, SUBSYSTEMS[n].input_index] = u
+        cost = self.combination.cost(U, p)
+        full = []
+        for n in SUBSYSTEMS:  # the same order at every agent
+            if n not in responses:
+                continue
+            V = U.copy()
+            for m, u in responses[n].items():
+                V[:, SUBSYSTEMS[m].input_index] = u
+            full.append(V)
+        new, cost, _ = self.combination.step(U, full, self.history, p, cost)
+        change = float(np.max(np.abs(new - U)))
+        self.history.append(new - U)
+        return new, cost, change == 0.0 or (tol > 0 and change < tol)
+
+    def finish(self, k: int, U: np.ndarray) -> None:
+        """Step k ends with the common plans U (its own column applied)."""
+        self.last = (k, np.array(U, dtype=float, copy=True))

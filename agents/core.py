@@ -85,6 +85,8 @@ class PeerPlan:
     seq: int
     round: int
     u: np.ndarray
+    #: combined rounds: its best response to the round's common plans, by subsystem
+    response: dict | None = None
 
 
 @dataclass
@@ -101,8 +103,10 @@ class Plan:
     iterations: int
     peer_seq: dict = field(default_factory=dict)
     stale: bool = False  #: built on a peer plan older than the previous step
-    #: the plant-wide cost of the plans it applies with its peers' (combined rounds)
+    #: the plant-wide cost of the plans it applies with its peers', as it has them
     cost: float | None = None
+    #: combined rounds: its best response to the round's common plans (name -> (N,))
+    response: dict | None = None
 
 
 #: roll and pitch beyond this are penalised in every MPC's cost (the feasible targets keep
@@ -299,6 +303,24 @@ class ProblemBuilder:
         )
         return ca.Function("r_central", [z, self.p], [r])
 
+    def plant_cost(self) -> ca.Function:
+        """J(z, p): the plant-wide cost of all five inputs z (U, N x 5, row by row), the
+        centralised MPC's objective (its residual's squared norm); built once."""
+        if getattr(self, "_plant_cost", None) is None:
+            r = self.central_residual()
+            z = ca.MX.sym("z", r.size1_in(0))
+            p = ca.MX.sym("p", r.size1_in(1))
+            rz = r(z, p)
+            f = ca.Function(f"plant_cost_N{self.N}", [z, p], [ca.dot(rz, rz)])
+            cache = jit_cache_dir(self.s) if self.s.jit else None  # compiled C, or SX
+            self._plant_cost = compile_functions(f.name(), [f], cache)[0]
+        return self._plant_cost
+
+    def cost_of(self, U, p) -> float:
+        """The plant-wide cost J of plans U (N x 5) with the problem data p."""
+        j = self.plant_cost()(np.asarray(U, dtype=float).ravel(), p)
+        return float(np.asarray(j).reshape(-1)[0])
+
     def rollout_function(self) -> ca.Function:
         """X (12, N+1) predicted from x0 with inputs U (5, N)."""
         U = self.sym("U", NU, self.N)
@@ -369,9 +391,11 @@ class CentralisedMPC:
             U = np.clip(window.u_ref if guess is None else guess, -self.b.umax, self.b.umax)
             status = f"fallback({res.status})"
         self._last = (seq, U)
-        x_pred = self.predict(x0, U, window, disturbance)
+        p = self.b.pack(x0, U, window, disturbance)
+        x_pred = np.asarray(self._rollout(p, np.asarray(U, dtype=float).T)).T
         x_pred, status = finite_prediction(x_pred, x0, status)
-        return Plan(self.name, seq, 0, U, x_pred, res.solve_ms, status, res.iterations)
+        cost = self.b.cost_of(U, p)
+        return Plan(self.name, seq, 0, U, x_pred, res.solve_ms, status, res.iterations, cost=cost)
 
 
 class SubsystemAgent:
@@ -506,8 +530,9 @@ class SubsystemAgent:
         x_pred, status = finite_prediction(np.array(self._rollout(p, U.T)).T, x0, status)
         self.own = PeerPlan(seq, round_, u_new)
         return Plan(
-            self.name, seq, round_, u_new, x_pred, res.solve_ms, status, res.iterations, used, stale
-        )
+            self.name, seq, round_, u_new, x_pred, res.solve_ms, status, res.iterations, used,
+            stale, cost=self.b.cost_of(U, p),
+        )  # fmt: skip
 
 
 def finite_prediction(x_pred: np.ndarray, x0: np.ndarray, status: str) -> tuple[np.ndarray, str]:

@@ -112,7 +112,10 @@ class AgentIO:
             check_seq("plan", seq, self.newest, ahead=2)
             what = f"plan of {peer.name} round {rnd}"
             if first_copy(self.inbox.get(slot) is not None, msg, what):
-                self.inbox.put(slot, PeerPlan(seq, rnd, u), latest_key=peer.name)
+                response = msg.get("response")
+                if response is not None:  # (decode checked its names, lengths and limits)
+                    response = {n: np.asarray(v, dtype=float) for n, v in response.items()}
+                self.inbox.put(slot, PeerPlan(seq, rnd, u, response), latest_key=peer.name)
 
     def on_event(self, sample) -> None:
         self.intake.receive(sample, EVENT, self._on_event)

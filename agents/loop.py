@@ -17,7 +17,7 @@ from common.model.sensors import Sensors, fed_sensors
 from common.reference.run import RunReference
 from plant.core import Coverage, PlantError, PlantSimulator
 
-from .combine import Combination
+from .combine import Cooperation
 from .core import (
     SUBSYSTEMS,
     PeerPlan,
@@ -253,46 +253,41 @@ def combined_rounds(
     disturbance=None,
     tol: float = 0.0,
 ):
-    """Yield every agent's plans of each round of step k, combined (``agents.combine``):
-    each round every agent's best response to the common plans, then the combination
-    that every agent computes alike (here once: the same numbers give the same plans),
-    until no plan changes by ``tol`` or more or ``rounds`` are done. Round 0 starts from
-    the newest plans, shifted (at step 0: Algorithm 1's centralised solve). Each plan's
-    ``cost`` is the plant-wide cost of the combined plans; it never rises."""
+    """Yield every agent's plans after each round of step k, combined (``agents.combine``
+    ``Cooperation``, the agent processes' protocol): each round every agent's best
+    response to the common plans, then the combination that every agent computes alike
+    (here once: in one process every agent has the same numbers), until no input changes
+    by ``tol`` or more or ``rounds`` are done. The plans after round r are the agents'
+    columns of the combined plans U_{r+1}, each with their cost J (it never rises) and
+    the agent's response in round r; the last are the step's final plans. (Over the bus
+    an agent's round-r message carries U_r, the plans it responded to: the plans yielded
+    here after round r are its round r + 1 message's, or its final plan.)"""
     names = list(agents)
     first = agents[names[0]]
     x = np.asarray(x, dtype=float)
     window = RefWindow(wrap_heading_reference(window.x_ref, x[5]), window.u_ref)
-    b = first.b
-    if getattr(first, "combination", None) is None:
-        first.combination = Combination(b)
-    comb = first.combination
-    U = np.zeros((first.N, len(SUBSYSTEMS)))
-    if not all(n in latest for n in names):
-        first.initialise(x, window, disturbance)
-    for n, sub in SUBSYSTEMS.items():
-        pp = latest.get(n)
-        if pp is not None and 0 <= k - pp.seq < len(pp.u):
-            U[:, sub.input_index] = shift_plan(pp.u, k - pp.seq)
-        else:
-            U[:, sub.input_index] = first.peers_initial[n]
-    p = b.pack(x, U, window, disturbance)
-    cost = comb.cost(U, p)
-    history: list[np.ndarray] = []
+    for a in agents.values():
+        if getattr(a, "cooperation", None) is None:
+            a.cooperation = Cooperation(a)
+    coop = first.cooperation
+    U = coop.start(k, x, window, disturbance, latest)
     for r in range(rounds):
-        answers = {n: agents[n].best_response(x, U, window, disturbance) for n in names}
-        new, cost, _ = comb.step(U, [v for v, _ in answers.values()], history, p, cost)
-        x_pred = np.asarray(first._rollout(p, new.T)).T
+        answers = {n: agents[n].cooperation.respond(x, U, window, disturbance) for n in names}
+        p = answers[names[0]][2]
+        responses = {n: agents[n].cooperation.rows(V) for n, (V, _, _, _) in answers.items()}
+        reported = {n: U[:, agents[n].sub.input_index] for n in names}
+        U, cost, stop = coop.combine(U, reported, responses, p, tol)
+        last = stop or r == rounds - 1
+        x_pred = np.asarray(first._rollout(p, U.T)).T
         plans = {}
-        for n, (_, res) in answers.items():
+        for n, (_, res, _, _) in answers.items():
             i = agents[n].sub.input_index
             status = res.status if res.usable else f"fallback({res.status})"
-            plans[n] = Plan(n, k, r, new[:, i].copy(), x_pred, res.solve_ms, status,
-                            res.iterations, cost=cost)  # fmt: skip
-            latest[n] = PeerPlan(k, r, new[:, i].copy())
+            plans[n] = Plan(n, k, r, U[:, i].copy(), x_pred, res.solve_ms, status,
+                            res.iterations, cost=cost, response=responses[n])  # fmt: skip
+            latest[n] = PeerPlan(k, r, U[:, i].copy())
+        if last:
+            coop.finish(k, U)
         yield plans
-        change = float(np.max(np.abs(new - U)))
-        history.append(new - U)
-        U = new
-        if change == 0.0 or (tol > 0 and change < tol):
+        if last:
             return

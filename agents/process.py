@@ -21,7 +21,8 @@ from common.model.params import RobotParams
 from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
-from .core import shift_plan
+from .combine import Cooperation
+from .core import Plan, RefWindow, finite_prediction, shift_plan, wrap_heading_reference
 from .io import AgentIO, step_inputs, window_of
 from .rounds import LatePeers, converged, wanted
 
@@ -63,7 +64,8 @@ def run(config: ProcessConfig) -> int:
             node.publisher(node.keys.round(name))
         node.declare_ready()
         try:
-            loop = Exchange(node, inbox, stop, core, cfg) if ctrl.exchanges else None
+            exchange = CombinedExchange if settings.combine == "subspace" else Exchange
+            loop = exchange(node, inbox, stop, core, cfg) if ctrl.exchanges else None
             for k, state, ref in steps(inbox, stop, node, loop and loop.resend):
                 window = window_of(ref)
                 # the first step may initialise (the paper's scheme solves the centralised
@@ -215,6 +217,62 @@ class Exchange:
         return peer_plans, late
 
 
+class CombinedExchange(Exchange):
+    """One subsystem's combined rounds of a step (``agents.combine.Cooperation``): each
+    round its best response to the common plans on ``round/<name>`` (with its own column
+    of them and their cost), then, with its peers' of the round in (bounded waits), the
+    combination every agent computes alike; the last one's own column, final, on
+    ``plan/<name>``."""
+
+    def __init__(self, node, inbox: Inbox, stop, core, cfg):
+        super().__init__(node, inbox, stop, core, cfg)
+        self.coop = Cooperation(core)
+
+    def step(self, k: int, state: dict, window, final_rounds: dict) -> None:
+        x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
+        d = DisturbanceEstimate.from_state(state)
+        window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
+        newest = {p: pp for p in self.peers if (pp := self.inbox.latest(p)) is not None}
+        U = self.coop.start(k, x0, window, d, newest)
+        i = self.coop.i
+        missing = False  # a peer's column of U was not reported in the round before
+        for r in range(self.rounds):
+            ready_ns = time.time_ns()
+            V, res, p, cost = self.coop.respond(x0, U, window, d)
+            mine = self.coop.rows(V)
+            status = res.status if res.usable else f"fallback({res.status})"
+            x_pred, status = finite_prediction(np.asarray(self.core._rollout(p, U.T)).T, x0, status)
+            plan = Plan(self.name, k, r, U[:, i].copy(), x_pred, res.solve_ms, status,
+                        res.iterations, cost=cost, response=mine)  # fmt: skip
+            self.node.send(self.round_key, plan_message(plan, state, ready_ns, False, missing))
+            want = [(k, r, q) for q in self.peers]
+            wait_on = self._to_wait_for(k, r + 1, want)
+            if wait_on:
+                self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
+            if self.stop:
+                return
+            got = {q: pp for q in self.peers if (pp := self.inbox.get(("plan", k, r, q)))}
+            late = sorted(set(self.peers) - set(got))
+            self.late.update(k, late, set(got))
+            if late and not self.was_late:
+                text = f"step {k} round {r}: {', '.join(late)} late, combined without them"
+                self.node.event("stale", text, "warning", k, state["t"], data={"late": late})
+            self.was_late, missing = bool(late), bool(late)
+            reported = {q: pp.u for q, pp in got.items()}
+            responses = {q: pp.response for q, pp in got.items() if pp.response}
+            responses[self.name] = mine
+            U, cost, stop = self.coop.combine(U, reported, responses, p, self.tol)
+            if stop or r == self.rounds - 1:
+                x_pred, status = finite_prediction(
+                    np.asarray(self.core._rollout(p, U.T)).T, x0, status
+                )
+                final = Plan(self.name, k, r, U[:, i].copy(), x_pred, res.solve_ms, status,
+                             res.iterations, cost=cost)  # fmt: skip
+                self.coop.finish(k, U)
+                self.final(k, r, final, state, ready_ns, missing)
+                return
+
+
 def steps(inbox: Inbox, stop, node, on_resend=None):
     """Yield (k, state, reference window) for every step to plan, in order; when behind
     (realtime) skip to the newest state. Ends on the final state, a signal or close. While
@@ -266,4 +324,8 @@ def plan_message(plan, state: dict, ready_ns: int, final=True, stale=False) -> P
         stale=bool(stale),
         state_recv_ns=state["_recv_ns"],
         ready_ns=ready_ns,
+        cost=plan.cost,
+        response=None
+        if plan.response is None
+        else {n: v.tolist() for n, v in plan.response.items()},
     )

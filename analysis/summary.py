@@ -228,6 +228,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         "latency_ms": {name: percentiles(v) for name, v in hops.items()},
         "deadline_misses": misses,
         **rounds_used(plans),
+        **cost_rises(plans),
         **deliveries(records, len(thrusts)),
         "saturated_steps": sum(1 for th in thrusts if th.get("saturated")),
         "completed": bool(finished),
@@ -309,6 +310,29 @@ def rounds_used(plans) -> dict:
         "rounds_used": dict(sorted(used.items(), key=lambda kv: int(kv[0]))),
         "rounds_disagree": disagree,
     }
+
+
+#: a cost is said to rise when it grows by more than this fraction (rounding aside)
+COST_RISE_REL = 1e-9
+
+
+def cost_rises(plans) -> dict:
+    """``cost_rises``: the steps in which some controller's plant-wide cost (its plans'
+    ``cost``, round by round, then its final plan's) rose from one to the next, of
+    ``cost_steps``, the steps whose plans carry a cost. Combined rounds never let it rise;
+    agents that mix their own plans each see it rise and fall."""
+    seqs: dict = defaultdict(list)  # (controller, seq) -> [(order, cost)]
+    for p in plans:
+        c, k, r = p.get("cost"), p.get("seq"), p.get("round")
+        if isinstance(c, (int, float)) and isinstance(r, int):
+            seqs[(p.get("controller"), k)].append((r + (0.5 if p.get("final") else 0.0), c))
+    risen, steps = set(), set()
+    for (_, k), costs in seqs.items():
+        steps.add(k)
+        costs = [c for _, c in sorted(costs)]
+        if any(b > a * (1 + COST_RISE_REL) + 1e-12 for a, b in zip(costs, costs[1:], strict=False)):
+            risen.add(k)
+    return {"cost_rises": len(risen), "cost_steps": len(steps)}
 
 
 def fault_fields(events, thrusts, plans) -> dict:
@@ -473,6 +497,13 @@ def _rounds_line(summary: dict) -> list:
     return [f"rounds a step     {parts}" + (f" ({disagree} steps disagreed)" if disagree else "")]
 
 
+def _cost_line(summary: dict) -> list:
+    n, of = summary.get("cost_rises"), summary.get("cost_steps")
+    if not of:
+        return []
+    return [f"plant-wide cost   rose in {n} of {of} steps (from one round to the next)"]
+
+
 def format_table(summary: dict) -> str:
     """A human-readable table of the summary."""
     f = _fmt
@@ -488,6 +519,7 @@ def format_table(summary: dict) -> str:
         f"max {f(summary['step_latency_ms']['max'], 1, ' ms')}",
         f"deadline misses   {summary['deadline_misses']}",
         *_rounds_line(summary),
+        *_cost_line(summary),
         *_deliveries_line(summary),
         *_fault_lines(summary),
         "solve time        " + ("-" if not summary["solve_ms"] else ""),

@@ -83,6 +83,19 @@ class RunConfig:
         "own), nearest first (common/control/registry.py); 0: its own alone, 4: all peers'",
         parse=int_in(0, 4),
     )
+    combine: str = setting(
+        _MPC.combine,
+        "coop: how a round's plans are combined: each agent moves its own plan by --mixing "
+        "of its best response, or every agent computes the same combination of all best "
+        "responses, the plant-wide cost never rising (docs/architecture.md)",
+        choices=("mixing", "subspace"),
+    )
+    attitude_smooth: float = setting(
+        _MPC.attitude_smooth,
+        "the roll and pitch penalty's hinge rounded over this width (0: the hinge itself)",
+        "rad",
+        parse=float_in(0.0, 0.1),
+    )
     weights: str = setting("tuned", "MPC weight set", choices=tuple(sorted(WEIGHT_SETS)))
     target: str = setting(
         _MPC.target,
@@ -274,6 +287,8 @@ class RunConfig:
             mixing=self.mixing_alpha,
             neighbours=self.neighbours,
             round_tol=self.round_tol,
+            combine=self.combine,
+            attitude_smooth=self.attitude_smooth,
             weights=WEIGHT_SETS[self.weights],
             target=self.target,
             solver=self.solver,

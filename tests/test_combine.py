@@ -143,3 +143,77 @@ def test_the_smoothed_attitude_penalty_rounds_the_hinge_and_keeps_its_slope():
     assert float(f(v)) == pytest.approx(ATTITUDE_WEIGHT * eps * np.log(2), rel=1e-3)
     with pytest.raises(ValueError, match="attitude_smooth must be in 0..0.1 rad"):
         MPCSettings(attitude_smooth=0.5).validate()
+
+
+def test_a_plans_cost_and_response_are_checked_like_its_inputs():
+    """``cost`` is a finite number not below 0; ``response`` maps subsystems to N inputs
+    within their limits: anything else is a one-line MessageError with its reason."""
+    from common.bus import messages as M
+
+    n = SETTINGS.horizon
+    base = {
+        "seq": 3, "t": 3 * DT, "controller": "heave", "round": 0, "final": False,
+        "u": [0.5] * n, "x_pred": [[0.0] * 12] * (n + 1), "solve_ms": 0.2, "status": "ok",
+        "iterations": 2, "peer_seq": {}, "stale": False, "cost": 2.0, "stamp_ns": 1,
+        "response": {"heave": [0.5] * n, "roll": [0.1] * n},
+    }  # fmt: skip
+    assert M.PLAN.decode(M.PLAN.encode(base))["response"]["roll"] == [0.1] * n
+    for change, reason in (
+        ({"cost": -1.0}, M.LIMIT),
+        ({"cost": "1"}, M.TYPE),
+        ({"response": {"cmpc": [0.5] * n}}, M.UNKNOWN_CONTROLLER),
+        ({"response": {"roll": [0.1] * (n - 1)}}, M.SHAPE),
+        ({"response": {"roll": [1e6] * n}}, M.LIMIT),
+        ({"response": {"roll": [True] * n}}, M.TYPE),
+        ({"response": [[0.1] * n]}, M.TYPE),
+        ({"response": {}}, M.SHAPE),
+    ):
+        payload = M.codec.encode({**base, **change})
+        with pytest.raises(M.MessageError) as err:
+            M.PLAN.decode(payload)
+        assert err.value.reason == reason, (change, err.value)
+        assert "\n" not in str(err.value)
+
+
+def test_agent_processes_agree_on_every_combination_and_the_cost_never_rises(tmp_path):
+    """launch.py --combine subspace under the paper's force (lockstep, 5 s): every round
+    the five agents report the same plant-wide cost of the same common plans; it never
+    rises from round to round, nor to the final plans; each step starts from the final
+    plans of the step before, shifted; each round message carries its agent's best
+    response (its own input and its partner's); all stop at the same round. The summary
+    counts no rise in 50 steps."""
+    from e2e import load_summary, run_launch
+
+    from common.control import registry
+    from common.recording.mcap_io import read_recording
+
+    out = tmp_path / "run"
+    proc, _ = run_launch(out, "--combine", "subspace", "--disturbance", "paper",
+                         "--duration", "5")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    by = read_recording(str(out / "run.mcap")).by_topic()
+    names = list(SUBSYSTEMS)
+    rounds = {n: {(e.data["seq"], e.data["round"]): e.data for e in by[f"dmpc/rov0/round/{n}"]}
+              for n in names}  # fmt: skip
+    finals = {n: {e.data["seq"]: e.data for e in by[f"dmpc/rov0/plan/{n}"]} for n in names}
+    for k in range(50):
+        last = {finals[n][k]["round"] for n in names}
+        assert len(last) == 1, (k, last)
+        costs = []
+        for r in range(last.pop() + 1):
+            here = [rounds[n][(k, r)]["cost"] for n in names]
+            assert max(here) - min(here) <= 1e-12 * max(here), (k, r, here)
+            costs.append(here[0])
+            for n in names:
+                rows = {n, *registry.controller(n).partners[: SETTINGS.neighbours]}
+                assert set(rounds[n][(k, r)]["response"]) == rows, (n, k, r)
+        costs.append(finals[names[0]][k]["cost"])
+        assert all(b <= a for a, b in zip(costs, costs[1:], strict=False)), (k, costs)
+        for n in names:
+            assert "response" not in finals[n][k]
+            if k > 0:  # U_0 is the step before's final plans, shifted by a sample
+                u0, before = rounds[n][(k, 0)]["u"], finals[n][k - 1]["u"]
+                assert u0[:-1] == before[1:] and u0[-1] == before[-1], (n, k)
+    s = load_summary(out)
+    assert (s["cost_rises"], s["cost_steps"]) == (0, 50)
+    assert "plant-wide cost   rose in 0 of 50 steps" in proc.stdout

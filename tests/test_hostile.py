@@ -90,7 +90,9 @@ def reference(k: int) -> dict:
     }
 
 
-def plan(k: int, controller: str = "heave", rnd: int = 2, final: bool = True, u=None) -> dict:
+def plan(
+    k: int, controller: str = "heave", rnd: int = 2, final: bool = True, u=None, **extra
+) -> dict:
     if u is None:
         u = (
             [[0.5] * 5] * N
@@ -113,6 +115,7 @@ def plan(k: int, controller: str = "heave", rnd: int = 2, final: bool = True, u=
         "iterations": 2,
         "peer_seq": {"surge": k - 1},
         "stale": False,
+        **extra,
     }
 
 
@@ -185,7 +188,8 @@ def path_request() -> dict:
 VALID = {
     "state": state(3),
     "reference": reference(3),
-    "plan": plan(3),
+    # a combined round's message: its cost and best response too
+    "plan": plan(3, final=False, cost=1.5, response={"heave": [0.5] * N, "roll": [-0.1] * N}),
     "thrust": thrust(3),
     "event": event(),
     "path": path(),

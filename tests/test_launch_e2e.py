@@ -157,6 +157,7 @@ def test_default_run_joins_the_helix_and_tracks_it(tmp_path):
         assert key in s
     assert s["controller"] == "dmpc" and s["steps"] == 400 and s["deadline_misses"] == 0
     assert s["completed"] and s["errors"] == []
+    assert s["cost_steps"] == 400  # every plan carries its plant-wide cost
     # the summary's numbers are the recording's
     assert s["rms_position_error_m"] == pytest.approx(rms, rel=1e-9, abs=1e-12)
     assert s["max_position_error_m"] == pytest.approx(mx, rel=1e-9, abs=1e-12)

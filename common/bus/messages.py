@@ -260,6 +260,26 @@ class MessageType:
                     f"plan: unknown controller {msg['controller'][:64]!r}", UNKNOWN_CONTROLLER
                 )
             _check_plan_inputs(msg["controller"], msg["u"])
+            if msg.get("cost") is not None and msg["cost"] < 0:
+                raise MessageError("plan.cost: a cost is not negative", LIMIT)
+            if msg.get("response") is not None:
+                _check_response(msg["response"], len(msg["u"]))
+
+
+def _check_response(response, n: int) -> None:
+    """A combined round's ``response``: for some of the subsystems, n numbers each within
+    that subsystem's input limit."""
+    if not isinstance(response, dict):
+        raise MessageError("plan.response: expected an object of input sequences", TYPE)
+    if not 1 <= len(response) <= 5:
+        raise MessageError("plan.response: expected 1 to 5 inputs", SHAPE)
+    for name, u in response.items():
+        c = registry.BY_NAME.get(name)
+        if c is None or len(c.inputs) != 1:
+            raise MessageError(
+                f"plan.response: {name[:64]!r} is not a subsystem", UNKNOWN_CONTROLLER
+            )
+        number_array(f"plan.response.{name}", u, (n,), TAU_MAX[c.inputs[0]])
 
 
 def _check_plan_inputs(controller: str, u) -> None:
@@ -638,6 +658,21 @@ class PlanMessage(Message):
         required=False,
     )
     resent: bool | None = spec("bool", RESENT_DOC, required=False)
+    cost: float | None = spec(
+        "number",
+        "the plant-wide cost J (the centralised MPC's objective) of the plans this one is "
+        "applied with: its own and its peers' as this controller has them (combined rounds: "
+        "the common plans of the round, the same at every agent; it never rises from one "
+        "round to the next)",
+        required=False,
+    )
+    response: dict | None = spec(
+        "any",
+        "combined rounds (--combine subspace): this agent's best response to the round's "
+        "common plans, by controller: N numbers for each input it optimised (its own and its "
+        "partners'), within their limits",
+        required=False,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -65,7 +65,7 @@ class MPCSettings:
     #: coop: how a round's plans are combined: "mixing" (each agent moves its own plan by
     #: ``mixing`` of its best response) or "subspace" (every agent computes the same
     #: combination of all best responses and the steps before, the plant-wide cost never
-    #: rising: ``agents.combine``; in process only, so far)
+    #: rising: ``agents.combine``)
     combine: str = "mixing"
     #: coop: how many partners' inputs each subsystem optimises with its own (it applies
     #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
