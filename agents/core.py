@@ -361,6 +361,7 @@ class CentralisedMPC:
         # compiled=False for Algorithm 1's one initial solve, where compiling would cost more
         self.solver = _make_solver(settings, self.b.central_residual(), lb, -lb, compiled=compiled)
         self._rollout = self.b.rollout_function()
+        self.b.plant_cost()  # built (compiled) now, not in the first step
         self.N = N
         self._last: tuple[int, np.ndarray] | None = None
 
@@ -424,6 +425,7 @@ class SubsystemAgent:
         rollout = self.b.rollout_function()
         cache = jit_cache_dir(settings) if (settings.jit and settings.solver == "sqp") else None
         self._rollout = compile_functions(f"rollout_N{self.N}", [rollout], cache)[0]
+        self.b.plant_cost()  # built (compiled) now, not in the first step
         self._central = None
         self.own: PeerPlan | None = None  # own latest plan (after mixing)
         self.peers_initial: dict[str, np.ndarray] = {}

@@ -43,7 +43,7 @@ def process_specs(cfg: RunConfig, connect: str, mcap: Path) -> list[ProcSpec]:
     specs = [ProcSpec("recorder", recorder, restartable=True, tier="record")]
     # below the loop (a window of 0.4 s CPU is due every 10 s); not restarted: a new
     # planner would start the target over from the run's start
-    specs.append(ProcSpec("planner", cmd("planner", "planner"), tier="record"))
+    specs.append(ProcSpec("planner", cmd("planner", "planner"), tier="plan"))
     if cfg.estimating:  # restarted, it starts over from the next measurement
         specs.append(ProcSpec("estimator", cmd("estimator", "estimator"), restartable=True))
     for name in cfg.controllers:

@@ -177,6 +177,8 @@ def test_every_process_of_a_run_is_in_its_tier(tmp_path, given, rt):
     s = load_summary(out)["priorities"]
     assert s["enabled"] and s["permitted"]
     assert s["tiers"]["control"] == {"nice": priority.CONTROL_NICE, "rt": rt}
+    assert s["tiers"]["plan"] == {"nice": priority.PLAN_NICE, "rt": None}
+    assert s["roles"]["planner"] == "plan"  # above other work, below the loop
     assert (
         s["roles"]["recorder"] == "record"
         and s["roles"]["heave"] == "warmup, then control"

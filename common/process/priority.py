@@ -18,8 +18,11 @@ warmup     a controller or the plant from its start until nice ``WARMUP_NICE`` (
            build): a restart does not starve the running
            loop; it is promoted to control as it declares
            its liveliness token
-record     the recorder, the planner (its windows are     nice ``RECORD_NICE`` (0)
-           due seconds ahead)
+plan       the planner (a window ahead is due seconds     nice ``PLAN_NICE`` (-5)
+           ahead, but a replan or a new path's is due
+           at the next step: beside other work at nice 0
+           it must still get most of a core)
+record     the recorder                                   nice ``RECORD_NICE`` (0)
 background ``launch.py report``, anything that only reads nice ``BACKGROUND_NICE`` (10)
 ========== ============================================== ==========================
 
@@ -53,6 +56,9 @@ CONTROL_NICE = -10  #: nice value of the control tier, when permitted
 AUTO_RT_PRIORITY = 10
 WARMUP_NICE = 10  #: of a (re)started process until it is ready
 RECORD_NICE = 0  #: of the recorder
+#: of the planner: a CFS weight three times that of work at nice 0 (beside a CPU hog and
+#: another run its windows ran out of their wall time at nice 0)
+PLAN_NICE = -5
 BACKGROUND_NICE = 10  #: of the report and other readers
 #: the environment variable that tells a started process its tier once it is ready
 READY_ENV = "DMPC_READY_PRIORITY"
@@ -92,6 +98,7 @@ class Tiers:
     background: Tier
     permitted: bool  #: whether priorities above the launcher's could be set
     enabled: bool = True  #: False: every process keeps the launcher's scheduling
+    plan: Tier = field(default_factory=lambda: Tier(PLAN_NICE))  #: the planner's
     note: str = ""
     roles: dict = field(default_factory=dict)  #: role -> tier name, filled as they start
 
@@ -103,7 +110,7 @@ class Tiers:
             "permitted": self.permitted,
             "note": self.note,
             "roles": dict(self.roles),
-            "tiers": {k: d[k] for k in ("control", "warmup", "record", "background")},
+            "tiers": {k: d[k] for k in ("control", "plan", "warmup", "record", "background")},
         }
 
     def describe(self) -> str:
@@ -111,7 +118,8 @@ class Tiers:
             return "priorities off: every process at the launcher's scheduling"
         text = (
             f"control tier {self.control.describe()} (plant, controllers, router), "
-            f"recorder {self.record.describe()}, warm-up {self.warmup.describe()}"
+            f"planner {self.plan.describe()}, recorder {self.record.describe()}, "
+            f"warm-up {self.warmup.describe()}"
         )
         return text + (f" ({self.note})" if self.note else "")
 
@@ -187,6 +195,7 @@ def plan_tiers(
             permitted=False,
             enabled=False,
             note=note or "scheduling tiers need Linux",
+            plan=same,
         )
     note = ""
     if rt_priority is None and realtime:
@@ -213,6 +222,7 @@ def plan_tiers(
         Tier(max(base, RECORD_NICE)),
         Tier(max(base, BACKGROUND_NICE)),
         permitted=False,
+        plan=own,
         note=(
             "no privilege to raise priorities (root or CAP_SYS_NICE): "
             f"the control tier stays at nice {base}"
@@ -228,6 +238,7 @@ def _permitted(control: Tier, note: str = "") -> Tiers:
         Tier(BACKGROUND_NICE),
         permitted=True,
         note=note,
+        plan=Tier(PLAN_NICE),
     )
 
 
