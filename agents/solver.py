@@ -12,6 +12,7 @@ residual ``r`` built in CasADi. Two solvers share that interface:
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import math
 import os
@@ -68,26 +69,34 @@ class SolveResult:
 def compiled_library(src: Path, cache: Path, flags=CFLAGS) -> Path | None:
     """``src`` (generated C) compiled by the machine's compiler to a shared library in
     ``cache``, named by a hash of the source, the flags and CasADi's version, so that only
-    the first run of a configuration compiles; None if no compiler works. Written to a
-    temporary name and renamed: concurrent processes may compile the same code."""
+    the first run of a configuration compiles; None if no compiler works. Compiled under a
+    lock of its own and written to a temporary name, then renamed: of the processes that
+    need the same library at once, one compiles and the others wait for it."""
     code = src.read_bytes()
     key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()).hexdigest()
     so = cache / f"{src.stem}-{key[:20]}.so"
     if so.is_file():
         return so
     cache.mkdir(parents=True, exist_ok=True)
-    part = cache / f".{so.name}.{os.getpid()}.part"
-    try:
-        subprocess.run(
-            [os.environ.get("CC", "cc"), *flags, str(src), "-o", str(part), "-lm"],
-            check=True,
-            capture_output=True,
-            timeout=1800,
-        )
-    except (OSError, subprocess.SubprocessError):
-        part.unlink(missing_ok=True)
-        return None
-    os.replace(part, so)
+    # one compiler per library: the five agents of a run build the same rollout and cost,
+    # and a process that finds another compiling waits for its library instead of
+    # compiling it again (a lock dies with its holder: a killed compile frees it)
+    with open(cache / f".{so.name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if so.is_file():
+            return so
+        part = cache / f".{so.name}.{os.getpid()}.part"
+        try:
+            subprocess.run(
+                [os.environ.get("CC", "cc"), *flags, str(src), "-o", str(part), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=1800,
+            )
+        except (OSError, subprocess.SubprocessError):
+            part.unlink(missing_ok=True)
+            return None
+        os.replace(part, so)
     return so
 
 
