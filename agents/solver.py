@@ -69,49 +69,61 @@ class SolveResult:
 def compiled_library(src: Path, cache: Path, flags=CFLAGS) -> Path | None:
     """``src`` (generated C) compiled by the machine's compiler to a shared library in
     ``cache``, named by a hash of the source, the flags and CasADi's version, so that only
-    the first run of a configuration compiles; None if no compiler works. Compiled under a
-    lock of its own and written to a temporary name, then renamed: of the processes that
-    need the same library at once, one compiles and the others wait for it."""
-    code = src.read_bytes()
-    key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()).hexdigest()
-    so = cache / f"{src.stem}-{key[:20]}.so"
+    the first run of a configuration compiles; None if no compiler works."""
+    return library(src.stem, src.read_bytes(), cache, lambda _tmp: src, flags)
+
+
+def library(stem: str, material: bytes, cache: Path, generate, flags=CFLAGS) -> Path | None:
+    """The shared library ``stem`` in ``cache``, named by a hash of ``material`` (what
+    determines its code: the source, or the functions' own serialised graphs), the flags
+    and CasADi's version; on a miss ``generate(tmp)`` writes its C source into the
+    directory ``tmp`` and returns its path, which the machine's compiler builds. None if no
+    compiler works. Compiled under a lock of its own and written to a temporary name, then
+    renamed: of the processes that need the same library at once, one compiles and the
+    others wait for it (a lock dies with its holder: a killed compile frees it)."""
+    blob = material + " ".join(flags).encode() + ca.__version__.encode()
+    so = cache / f"{stem}-{hashlib.sha256(blob).hexdigest()[:20]}.so"
     if so.is_file():
         return so
     cache.mkdir(parents=True, exist_ok=True)
-    # one compiler per library: the five agents of a run build the same rollout and cost,
-    # and a process that finds another compiling waits for its library instead of
-    # compiling it again (a lock dies with its holder: a killed compile frees it)
     with open(cache / f".{so.name}.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if so.is_file():
             return so
         part = cache / f".{so.name}.{os.getpid()}.part"
-        try:
-            subprocess.run(
-                [os.environ.get("CC", "cc"), *flags, str(src), "-o", str(part), "-lm"],
-                check=True,
-                capture_output=True,
-                timeout=1800,
-            )
-        except (OSError, subprocess.SubprocessError):
-            part.unlink(missing_ok=True)
-            return None
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                src = generate(Path(tmp))
+                subprocess.run(
+                    [os.environ.get("CC", "cc"), *flags, str(src), "-o", str(part), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    timeout=1800,
+                )
+            except (OSError, subprocess.SubprocessError):
+                part.unlink(missing_ok=True)
+                return None
         os.replace(part, so)
     return so
 
 
 def compile_functions(name: str, functions, cache_dir: str | Path | None):
-    """The CasADi functions compiled to C (``compiled_library``) and loaded back through
-    ctypes (``CompiledFunction``). Returns the interpreted functions unchanged if
-    ``cache_dir`` is None or no compiler works."""
+    """The CasADi functions compiled to C (``library``) and loaded back through ctypes
+    (``CompiledFunction``). Returns the interpreted functions unchanged if ``cache_dir``
+    is None or no compiler works. The library is named by the functions' serialised
+    graphs: generating their C (most of an agent's start-up) is done only to compile it."""
     if cache_dir is None:
         return [f.expand() for f in functions]  # SX evaluates ~5x faster than MX
-    with tempfile.TemporaryDirectory() as tmp:
+
+    def generate(tmp: Path) -> Path:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         for f in functions:
             cg.add(f)
-        cg.generate(tmp + os.sep)
-        so = compiled_library(Path(tmp) / f"{name}.c", Path(cache_dir))
+        cg.generate(str(tmp) + os.sep)
+        return tmp / f"{name}.c"
+
+    graphs = "\n".join(f.serialize() for f in functions).encode()
+    so = library(name, graphs, Path(cache_dir), generate)
     if so is None:
         return [f.expand() for f in functions]
     out = []
