@@ -66,13 +66,13 @@ def rms_from_truth(mcap) -> float:
 
 def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_path):
     """launch.py --remote pitch,yaw waits for them; launch.py join starts them with the
-    run's own settings (a non-default horizon and rounds it was not told), supervises them
+    run's own settings (rounds and a round tolerance it was not told), supervises them
     (yaw SIGKILLed mid-run is restarted by join: an event of the run), and stops when the
     run ends. The run tracks as one on one host does."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     run = start(
-        launch("--remote", "pitch,yaw", "--listen", ep, "--duration", "15", "--horizon", "8",
+        launch("--remote", "pitch,yaw", "--listen", ep, "--duration", "15", "--round-tol", "0.02",
                "--rounds", "4", "--out", str(tmp_path / "run"), "--quiet"),
         tmp_path / "launch.log",
     )  # fmt: skip
@@ -87,7 +87,7 @@ def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_p
         yaw = [
             pid
             for pid, c in command_lines().items()
-            if "-m agents yaw" in c and ep in c and "--horizon 8" in c and "--rounds 4" in c
+            if "-m agents yaw" in c and ep in c and "--round-tol 0.02" in c and "--rounds 4" in c
         ]
         assert len(yaw) == 1, "yaw not started with the run's settings"
         time.sleep(2.0)
@@ -103,7 +103,7 @@ def test_roles_joined_from_another_host_take_part_and_are_supervised_there(tmp_p
     assert [(r["role"], r["reason"]) for r in s["restarts"]] == [("yaw", "killed by SIGKILL")]
     rms = rms_from_truth(tmp_path / "run" / "run.mcap")
     print(f"\nRMS from 10 s {100 * rms:.4f} cm")
-    assert rms <= 0.0003  # measured 0.0200 cm over 10-15 s (2026-12-21)
+    assert rms <= 0.0003  # measured 0.0193 cm over 10-15 s (2026-12-21)
 
 
 def test_bad_remote_and_join_input_is_one_line(tmp_path):
