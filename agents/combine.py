@@ -32,6 +32,7 @@ import numpy as np
 
 from common.model.dynamics import NU
 
+from .core import SUBSYSTEMS, jit_cache_dir, shift_plan
 from .solver import GaussNewtonSQP
 
 #: the combined steps of the rounds before that are directions of the next (per step)
@@ -128,8 +129,6 @@ class Cooperation:
     its own."""
 
     def __init__(self, agent):
-        from .core import jit_cache_dir
-
         self.agent = agent
         self.name = agent.name
         self.i = agent.sub.input_index
@@ -145,8 +144,6 @@ class Cooperation:
 
     def start(self, k: int, x, window, disturbance, newest: dict) -> np.ndarray:
         """U_0 of step k (N x 5); ``newest``: each peer's newest plan (name -> PeerPlan)."""
-        from .core import SUBSYSTEMS, shift_plan
-
         self.history = []
         if self.last is not None and 0 < k - self.last[0] < self.N:
             return shift_plan(self.last[1], k - self.last[0])
@@ -172,8 +169,6 @@ class Cooperation:
     def rows(self, V: np.ndarray) -> dict:
         """V's columns of the inputs this agent optimises, by subsystem (its message's
         ``response``)."""
-        from .core import SUBSYSTEMS
-
         names = {s.input_index: n for n, s in SUBSYSTEMS.items()}
         return {names[j]: V[:, j].copy() for j in self.agent.rows}
 
@@ -181,8 +176,6 @@ class Cooperation:
         """(U_{r+1}, its cost J, whether the exchange stops): from the common plans U as
         this agent had them, every agent's own column as reported (name -> (N,)) and the
         responses (name -> {subsystem: (N,)}, each the rows that agent optimised)."""
-        from .core import SUBSYSTEMS
-
         U = np.array(U, dtype=float, copy=True)
         for n, u in reported.items():
             U[:, SUBSYSTEMS[n].input_index] = u
