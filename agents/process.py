@@ -138,13 +138,10 @@ class Exchange:
                 if self.tol <= 0:
                     continue
                 # the peers' plans of this round: every agent tests the same plans
-                mine = [(k, r, p) for p in self.peers]
-                wait_on = self._to_wait_for(k, r + 1, mine)
-                if wait_on:
-                    self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
-                if self.stop:
+                got = self._await_round(k, r)
+                if got is None:
                     return
-                now = {p: pp.u for p in self.peers if (pp := self.inbox.get(("plan", k, r, p)))}
+                now = {p: pp.u for p, pp in got.items()}
                 # a peer that missed this wait is late as at any other (not waited for
                 # again until its readmission): with the exchange stopping at round 0, no
                 # later round would say so, and every step would wait for it in vain
@@ -182,6 +179,16 @@ class Exchange:
         tests, the same plans: the run is deterministic and they stop at the same round);
         on the wall clock not those of a peer late before until its readmission is due."""
         return want if self.lockstep else self.late.to_wait_for(k, r, want)
+
+    def _await_round(self, k: int, r: int) -> dict | None:
+        """The peers' plans of round r of step k (peer -> PeerPlan) once they are in, or
+        the bounded wait for those worth waiting for is over; None if stopped."""
+        wait_on = self._to_wait_for(k, r + 1, [(k, r, p) for p in self.peers])
+        if wait_on:
+            self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
+        if self.stop:
+            return None
+        return {p: pp for p in self.peers if (pp := self.inbox.get(("plan", k, r, p)))}
 
     def _all_in(self, wait_on) -> bool:
         return all(self.inbox.get(("plan",) + w) is not None for w in wait_on)
@@ -245,13 +252,9 @@ class CombinedExchange(Exchange):
             plan = Plan(self.name, k, r, U[:, i].copy(), x_pred, res.solve_ms, status,
                         res.iterations, cost=cost, response=mine)  # fmt: skip
             self.node.send(self.round_key, plan_message(plan, state, ready_ns, False, missing))
-            want = [(k, r, q) for q in self.peers]
-            wait_on = self._to_wait_for(k, r + 1, want)
-            if wait_on:
-                self.inbox.wait_for(lambda w=wait_on: self._all_in(w), self.timeout)
-            if self.stop:
+            got = self._await_round(k, r)
+            if got is None:
                 return
-            got = {q: pp for q in self.peers if (pp := self.inbox.get(("plan", k, r, q)))}
             late = sorted(set(self.peers) - set(got))
             self.late.update(k, late, set(got))
             if late and not self.was_late:
