@@ -44,6 +44,7 @@ from common.reference.run import code_cache_dir
 from common.reference.windows import (
     FALLBACK_KEEP,
     LOCKSTEP_WINDOW_S,
+    WINDOW_CPU_S,
     WINDOW_WALL_S,
     Planner,
     Window,
@@ -55,8 +56,8 @@ REPLAN_M = 0.10
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
-#: after a replan that did not succeed (its iterations, or on a loaded machine the realtime
-#: planner's wall limit, cut it short) the next one may come this soon (the run's time,
+#: after a replan that did not succeed (its iterations, or the realtime planner's time
+#: limits, cut it short) the next one may come this soon (the run's time,
 #: counted in steps); it goes on from the last one's iterate, s
 REPLAN_RETRY_S = 1.0
 #: how long one window's solve may keep the loop from beating: on the wall clock IPOPT's
@@ -119,14 +120,16 @@ def run(config: ProcessConfig) -> int:
 
 def make_planner(cfg) -> Planner:
     """The run's planner (feasible or kinematic windows of the run's path). Only on the wall
-    clock has a window's optimisation a wall-time limit (``WINDOW_WALL_S``); a ``Planner``
-    has none unless given one. A lockstep plant waits for its windows, and a limit there
-    would make the target depend on the machine's load (found: a 30 s lockstep run beside
-    other work tracked 49 cm off, its windows cut short)."""
-    wall_s = WINDOW_WALL_S if cfg.clock == "realtime" else None
+    clock has a window's optimisation time limits (``WINDOW_CPU_S`` of processor time,
+    ``WINDOW_WALL_S`` of wall time); a ``Planner`` has none unless given them. A lockstep
+    plant waits for its windows, and a limit there would make the target depend on the
+    machine's load (found: a 30 s lockstep run beside other work tracked 49 cm off, its
+    windows cut short)."""
+    realtime = cfg.clock == "realtime"
     return Planner(
         RobotParams(), load_path(cfg.reference), DT, cfg.horizon, target=cfg.target,
-        wall_s=wall_s, cache_dir=code_cache_dir(cfg.cache_dir),
+        wall_s=WINDOW_WALL_S if realtime else None, cpu_s=WINDOW_CPU_S if realtime else None,
+        cache_dir=code_cache_dir(cfg.cache_dir),
     )  # fmt: skip
 
 
@@ -285,7 +288,7 @@ class Planning:
             for req in self.io.take_requests():
                 self.settle()
                 with heartbeat.busy(self.busy_s):  # checking a path is a solve's work too
-                    self.request(self.join_step(k), req)
+                    self.request(self.join_step(self.newest(state)["seq"]), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
                 self.replan(k, x)
@@ -306,6 +309,9 @@ class Planning:
         """A window from state x of step k, from step k + 1 on (the plant waits for it
         there, in lockstep); one that does not succeed is withdrawn."""
         self.settle()
+        newest = self.newest({"seq": k})  # (realtime: the plant went on meanwhile)
+        if newest["seq"] > k:
+            k, x = newest["seq"], np.concatenate([newest["eta"], newest["nu"]])
         self.last_replan = k
         self.announce(k + 1)
         self.verdict(k, self.planner.count)
@@ -348,15 +354,31 @@ class Planning:
         if self._ahead_error is not None:
             raise self._ahead_error
 
+    def newest(self, state: dict) -> dict:
+        """On the wall clock the newest state, which is newer than ``state`` if the loop
+        waited for a solve meanwhile; in lockstep ``state`` (the plant waits for its
+        verdict)."""
+        if self.verdicts:
+            return state
+        now = self.io.state()
+        if now is None or now.get("final") or now["seq"] <= state["seq"]:
+            return state
+        return now
+
     def join_step(self, k: int) -> int:
         """The step a new path starts at, the state being at step k: as far ahead as the
-        plant steps while a window is solved (three times the slowest of the last two, a
-        join being harder, and 0.5 s for the bus), so that the window is there before the
-        plant (a realtime plant that gets it later switches when it comes)."""
+        plant steps while the joining window is solved, so that it is there before the
+        plant (a realtime plant that gets it later switches when it comes). On the wall
+        clock that is the window's wall-time cap (IPOPT returns by then, however busy the
+        machine); in lockstep three times the slowest window sent (a join is harder). And
+        0.5 s for the bus."""
         solve_s = max([w.solve_s for w in self.sent] + [0.5])
-        lead = math.ceil(self.io.steps_per_s() * (3 * solve_s + 0.5)) + 1
+        cap = self.planner.problem.wall_s if self.planner.problem is not None else None
+        lead_s = 3 * solve_s if cap is None else max(3 * solve_s, cap)
+        lead = math.ceil(self.io.steps_per_s() * (lead_s + 0.5)) + 1
         while k + lead > self.planner.last.end:  # the target planned that far first
             self.send(self.ahead())
+            k = self.newest({"seq": k})["seq"]
         return k + lead
 
     def request(self, k0: int, req: dict) -> None:

@@ -138,3 +138,19 @@ def path_errors(out: Path):
     t = np.array([d["t"] for d in rows])
     e = np.array([np.linalg.norm(np.subtract(d["eta"][:3], d["eta_ref"][:3])) for d in rows])
     return t, e
+
+
+def missed_deadlines(out: Path) -> str:
+    """Where a realtime run's plans came after the deadline, for a failing assertion to
+    say: each step's controllers, its state-to-plans latency, and the plant's clock slips."""
+    from common.recording.mcap_io import read_messages
+
+    lines, slips = [], []
+    for m in read_messages(str(out / "run.mcap"), valid_only=True):
+        d = m.data
+        if m.topic.endswith("/thrust") and d.get("deadline_miss"):
+            late = (d["plans_in_ns"] - d["state_stamp_ns"]) / 1e6
+            lines.append(f"step {d['seq']}: {','.join(sorted(d['deadline_miss']))} ({late:.0f} ms)")
+        elif "/event/" in m.topic and d.get("kind") == "clock_slip":
+            slips.append(f"step {d.get('seq')}: {d.get('text')}")
+    return "; ".join(lines[:40] + slips[:10]) or "no step missed its deadline"

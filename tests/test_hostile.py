@@ -21,7 +21,7 @@ import numpy as np
 import orjson
 import pytest
 from background import scenario
-from e2e import ONCE_ON_PATH_MAX_M, ROOT, load_summary, path_errors
+from e2e import ONCE_ON_PATH_MAX_M, ROOT, load_summary, missed_deadlines, path_errors
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -1030,7 +1030,8 @@ def test_fuzzer_on_every_key_of_a_realtime_run(background):
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
     t, e = path_errors(out)
     print(f"max error from 5 s {e[t >= 5].max() * 100:.3f} cm")
-    assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M and s["deadline_misses"] == 0
+    assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M
+    assert s["deadline_misses"] == 0, missed_deadlines(out)
     assert fz["total"] > 500 and fz["gave_up"] == 0
 
     # every thrust the plant applied is finite and within the limits (the fuzzer's own are
@@ -1175,5 +1176,5 @@ def test_a_flood_costs_the_flooder_not_the_controllers(background):
     # the loop keeps its deadlines and its tracking
     t, e = path_errors(run.out)
     print(f"max error from 5 s {e[t >= 5].max() * 100:.3f} cm")
-    assert s["deadline_misses"] == 0
+    assert s["deadline_misses"] == 0, missed_deadlines(run.out)
     assert e[t >= 5].max() <= ONCE_ON_PATH_MAX_M

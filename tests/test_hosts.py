@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from e2e import ROOT, command_lines, free_port, load_summary, wait_for
+from e2e import ROOT, command_lines, free_port, load_summary, missed_deadlines, wait_for
 from netns import hosts, in_ns, link, netns_available
 
 from common.recording.mcap_io import read_recording
@@ -230,7 +230,7 @@ def test_a_secure_wall_clock_run_over_three_namespaces_misses_no_deadline(
     run, joins, port = split_run(three_hosts, tmp_path, "--duration", "30", "--clock", "realtime")
     s = finish(run, joins, port, tmp_path)
     assert s["completed"] and s["errors"] == [] and s["restarts"] == []
-    assert s["deadline_misses"] == 0, s["deadline_misses"]
+    assert s["deadline_misses"] == 0, missed_deadlines(tmp_path / "run")
     assert s["safe_hold_steps"] == {}
     hops = s["latency_ms"]
     # a hop a controller a step: measured 1500 in 300 steps (2026-12-21)

@@ -89,23 +89,30 @@ def test_a_window_the_solver_does_not_finish_falls_back_to_a_feasible_continuati
     assert nxt.ok and nxt.k0 == 110
 
 
-def test_iterations_bound_a_window_and_only_the_realtime_planner_adds_a_wall_limit():
+def test_iterations_bound_a_window_and_only_the_realtime_planner_adds_time_limits():
     """A window's optimisation stops at its iterations: a Planner (tests, the in-process
-    loop) and the lockstep planner process's have no wall-time limit, so a busy machine
-    cannot cut one short; only the realtime planner process gives IPOPT WINDOW_WALL_S.
-    A limit given is IPOPT's own: a tiny one cuts the first window short."""
+    loop) and the lockstep planner process's have no time limit, so a busy machine cannot
+    cut one short; only the realtime planner process gives IPOPT WINDOW_CPU_S of processor
+    time and WINDOW_WALL_S of wall time. A limit given is IPOPT's own: a tiny one of either
+    kind cuts the first window short."""
     import inspect
 
     from common.config import RunConfig
-    from common.reference.windows import WINDOW_WALL_S, WindowProblem
+    from common.reference.windows import WINDOW_CPU_S, WINDOW_WALL_S, WindowProblem
     from planner.process import make_planner
 
     for cls in (Planner, WindowProblem):
-        assert inspect.signature(cls).parameters["wall_s"].default is None, cls
-    assert make_planner(RunConfig()).problem.wall_s is None
-    assert make_planner(RunConfig(clock="realtime")).problem.wall_s == WINDOW_WALL_S
+        for limit in ("wall_s", "cpu_s"):
+            assert inspect.signature(cls).parameters[limit].default is None, (cls, limit)
+    lockstep = make_planner(RunConfig()).problem
+    assert lockstep.wall_s is None and lockstep.cpu_s is None
+    realtime = make_planner(RunConfig(clock="realtime")).problem
+    assert (realtime.cpu_s, realtime.wall_s) == (WINDOW_CPU_S, WINDOW_WALL_S)
+    assert WINDOW_WALL_S > WINDOW_CPU_S  # a busy machine gets the same work, later
     cut = Planner(P, HelixPath(), DT, N, wall_s=1e-3).first(INITIAL_STATE)
     assert cut.status.startswith("fallback(Maximum_WallTime_Exceeded"), cut.status
+    cut = Planner(P, HelixPath(), DT, N, cpu_s=1e-3).first(INITIAL_STATE)
+    assert cut.status.startswith("fallback(Maximum_CpuTime_Exceeded"), cut.status
 
 
 def test_a_cached_window_solver_solves_as_the_built_one_and_a_bad_file_is_rebuilt(tmp_path):
@@ -290,9 +297,11 @@ def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(backgro
     assert summary["planner"]["path_requests"] == {"accepted": 1, "rejected": 2}
     assert len(accepted) == 1 and accepted[0]["data"]["request"] == 8
     k0 = accepted[0]["data"]["from_step"]
-    # joined as far ahead of the plant as a window takes to plan (goto's start-up, about
-    # 2 s, then three times the slowest window, 1 to 3 s under load)
-    assert 200 <= k0 <= 350, k0
+    # joined as far ahead of the plant as a window may take to plan, its wall-time cap
+    # (after goto's start-up, about 2 s, and a window ahead first if the target ends sooner)
+    from common.reference.windows import WINDOW_WALL_S
+
+    assert 200 + WINDOW_WALL_S / DT <= k0 <= 400, k0
     truth = sorted((e.data for e in by["dmpc/rov0/truth"]), key=lambda d: d["seq"])
     helix = HelixPath()
     t = np.array([d["t"] for d in truth])

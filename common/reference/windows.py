@@ -27,12 +27,15 @@ is followed, its weight ramped in from there) and makes the windows:
 * ``new_path(k0, path)``: the rest of the run follows ``path``, joined from the target.
 
 A window's optimisation is bounded by IPOPT's iterations (``max_iter``) and by nothing
-else unless it is given a wall-time limit (``wall_s``): only the planner process of a
-wall-clock run is (``WINDOW_WALL_S``), so that everywhere else (a lockstep run, the
-in-process loop, the tests) the target is the same however busy the machine.
+else unless it is given time limits (``cpu_s``, ``wall_s``): only the planner process of a
+wall-clock run is, so that everywhere else (a lockstep run, the in-process loop, the tests)
+the target is the same however busy the machine. There the work of a window is bounded by
+the processor time it takes (``WINDOW_CPU_S``), which a busy machine does not shorten, and
+its lateness by a wall-time cap twice that (``WINDOW_WALL_S``): a machine that gives the
+planner half a core still gets the windows of an idle one, later.
 
 A window whose solve does not succeed (IPOPT stops at an acceptable level, its iteration
-cap or, on the wall clock, ``WINDOW_WALL_S``) is replaced by the best feasible
+cap or, on the wall clock, a time limit) is replaced by the best feasible
 continuation: IPOPT's last iterate if the model flies it (defect below ``DEFECT_OK``,
 states within ``SANE_STATE``), else the previous solution's inputs integrated from the
 window's state, else (that runs away) a hover where the state is; ``Window.status`` says
@@ -68,11 +71,16 @@ from common.reference.path import Path3D, kinematic_reference
 COMMIT = 100
 #: samples solved of each window: the kept ones and a look-ahead of 6 s
 SOLVE = 160
-#: the most wall time one window's optimisation may take in a wall-clock run, s (a window
-#: is due 10 s ahead; one IPOPT cannot finish, on a loaded machine, falls back: see
+#: the most processor time one window's optimisation may take in a wall-clock run, s: the
+#: work a window is allowed, the same on a busy machine as on an idle one (a window takes
+#: 0.5-0.9 s here, a replan or a join 1-3.5 s; one IPOPT cannot finish falls back: see
 #: ``Planner._fallback``). Only the realtime planner process passes it: by default a window
-#: has no wall limit, only its iterations
-WINDOW_WALL_S = 4.0
+#: has no time limit, only its iterations
+WINDOW_CPU_S = 4.0
+#: the most wall time one window's optimisation may take in a wall-clock run, s: a window
+#: is due 10 s ahead, and a machine that gives the planner half a core (a CPU hog beside
+#: the run's own load, measured) still finishes one within it
+WINDOW_WALL_S = 2 * WINDOW_CPU_S
 #: how long a lockstep window may take at most (no wall limit: 500 iterations), s: the
 #: planner's allowance for its loop to be silent during one, and how long a lockstep plant
 #: waits for a window before it fails the run (or drops one announced); a bound for a
@@ -172,15 +180,18 @@ def cached_nlpsol(name: str, nlp: dict, options: dict, cache_dir) -> ca.Function
 
 class WindowProblem:
     """The windowed trajectory optimisation, built once: ``solve(x0, u_prev, pos, w, guess)``.
-    Bounded by ``max_iter`` IPOPT iterations; ``wall_s`` adds a wall-time limit (None, the
-    default: none, so the same answer however busy the machine)."""
+    Bounded by ``max_iter`` IPOPT iterations; ``cpu_s`` and ``wall_s`` add limits on the
+    processor time (the process's) and the wall time it takes (None, the default: none,
+    so the same answer however busy the machine)."""
 
     def __init__(
         self, params: RobotParams, dt: float, steps: int, settings: FeasibleSettings,
         max_iter: int = 500, wall_s: float | None = None, cache_dir=None,
+        cpu_s: float | None = None,
     ):  # fmt: skip
         self.params, self.dt, self.steps, self.settings = params, dt, steps, settings
         self.wall_s = wall_s  #: IPOPT's wall-time limit of a window (None: none)
+        self.cpu_s = cpu_s  #: its processor-time limit (None: none)
         n = steps
         f = dynamics_function(params)
         X = ca.MX.sym("X", NX, n + 1)
@@ -214,9 +225,10 @@ class WindowProblem:
             "ipopt.sb": "yes",
             "ipopt.max_iter": max_iter,
             "ipopt.mu_strategy": "adaptive",
-            # the realtime planner's deadline; None: iterations only, the same answer
-            # however busy the machine (lockstep, the in-process loop, tests)
+            # the realtime planner's budget and deadline; None: iterations only, the same
+            # answer however busy the machine (lockstep, the in-process loop, tests)
             **({"ipopt.max_wall_time": wall_s} if wall_s is not None else {}),
+            **({"ipopt.max_cpu_time": cpu_s} if cpu_s is not None else {}),
         }
         self.solver = cached_nlpsol("window", nlp, options, cache_dir)
         umax = s.margin * np.asarray(params.tau_max)
@@ -289,9 +301,10 @@ class WindowProblem:
 
 class Planner:
     """The run's target, window by window (see the module's text). Each window's
-    optimisation takes at most ``max_iter`` iterations and, only if ``wall_s`` is given (the
-    realtime planner process), that much wall time. ``cache_dir``: where its built solver
-    is kept between runs (``cached_nlpsol``; None: built every time)."""
+    optimisation takes at most ``max_iter`` iterations and, only if ``cpu_s`` or ``wall_s``
+    is given (the realtime planner process), that much processor or wall time.
+    ``cache_dir``: where its built solver is kept between runs (``cached_nlpsol``; None:
+    built every time)."""
 
     def __init__(
         self,
@@ -306,6 +319,7 @@ class Planner:
         max_iter: int = 500,
         wall_s: float | None = None,
         cache_dir=None,
+        cpu_s: float | None = None,
     ):
         if not 1 <= commit <= solve:
             raise ValueError(f"a window keeps 1..{solve} of its samples, got {commit}")
@@ -318,7 +332,7 @@ class Planner:
         self.target = target
         self.steps = solve
         self.problem = (
-            WindowProblem(params, dt, solve, settings, max_iter, wall_s, cache_dir)
+            WindowProblem(params, dt, solve, settings, max_iter, wall_s, cache_dir, cpu_s)
             if target == "feasible"
             else None
         )
