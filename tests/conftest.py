@@ -50,6 +50,30 @@ def alone(background):
             slots.release()
 
 
+@pytest.fixture(autouse=True)
+def _beside_the_runs(request):
+    """A realtime test of its own (not a background run's, not ``alone``) takes one of the
+    background runs' slots while it runs, so that it never runs beside an exclusive run:
+    found on CI, a fuzzed run that must keep every deadline missed 64 while foreground
+    tests launched runs of their own beside it."""
+    names = request.fixturenames
+    if (
+        request.node.get_closest_marker("realtime") is None
+        or "background" in names
+        or "alone" in names
+    ):
+        yield
+        return
+    request.getfixturevalue("background")
+    slots, claim = runs_slots
+    with claim:
+        slots.acquire()
+    try:
+        yield
+    finally:
+        slots.release()
+
+
 @pytest.fixture(scope="session")
 def background(request, tmp_path_factory):
     """The background runs (tests/background.py) that the selected tests use, started at
