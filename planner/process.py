@@ -321,11 +321,14 @@ class Planning:
             self.send(w)
             return
         # the announced window will not come: the plant stops waiting for it
+        failed = self.planner.failed
         text = (
-            f"the replan from step {k + 1} did not succeed: the target stays; "
+            f"the replan from step {k + 1} did not succeed ({failed.status}, "
+            f"{failed.solve_s:.1f} s): the target stays; "
             f"tried again in {REPLAN_RETRY_S:g} s if the robot is still far off"
         )
-        self.node.event("replan_failed", text, "warning", k, k * DT)
+        data = {"status": failed.status, "solve_s": failed.solve_s}
+        self.node.event("replan_failed", text, "warning", k, k * DT, data=data)
         self.withdraw(self.planner.count)
         # tried again soon (from its iterate), not a whole replan period later
         self.last_replan = k - round((REPLAN_EVERY_S - REPLAN_RETRY_S) / DT)

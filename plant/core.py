@@ -152,6 +152,15 @@ class PlantSimulator:
         return StepResult(x_next, alloc, w0, tau_cmd)
 
 
+#: a held axis follows the controllers' target only while the robot is this close to it
+#: (position), m: the planner plans the target again from the robot beyond 0.10 m. Found:
+#: after every agent was stopped for 2 s the target was 45 cm ahead; two were back a second
+#: before the other three, whose held axes then chased it at full surge and heave thrust,
+#: and the robot rolled over (roll -1.2 rad, roll and yaw moments alternating at their
+#: limits)
+FOLLOW_GAP_M = 0.10
+
+
 class SafeHold:
     """The plant's safe fallback for a controller whose plans have run out (``--clock
     realtime``: no plan for longer than its horizon). A PD law on the measured state, with
@@ -169,7 +178,9 @@ class SafeHold:
       23 cm off), and it would come back to a target that had left it.
 
     The plant takes from it only the inputs of the controllers that are out; the others
-    keep their plans. Released when every controller is back."""
+    keep their plans. Released when every controller is back. A held axis follows only a
+    target within ``FOLLOW_GAP_M`` of the robot; from a target further off (it ran on
+    while every controller was out) it holds: following it is a chase at full thrust."""
 
     def __init__(self, params: RobotParams, omega=(1.0, 1.0, 2.0, 2.0, 2.0)):
         self.params = params
@@ -240,8 +251,9 @@ class Coverage:
         """plans: controller -> its step-k samples (a list over the horizon, each a number or
         a list for several inputs) or None; ``target``: (x_ref, u_ref), the controllers'
         target at step k, if the plant has it. Returns (u5, controllers under the safe
-        hold): while some controller still plans, a held one's inputs follow the target
-        (``SafeHold.follow``); when none does, each holds its pose."""
+        hold): while some controller still plans and the target is within
+        ``FOLLOW_GAP_M``, a held one's inputs follow it (``SafeHold.follow``); else each
+        holds its pose."""
         u5 = np.zeros(5)
         out = []
         for c, u in plans.items():
@@ -252,7 +264,11 @@ class Coverage:
                 u5[self.inputs_of[c]] = samples[k - seq0]
             else:
                 out.append(c)
-        following = target is not None and len(out) < len(plans)
+        following = (
+            target is not None
+            and len(out) < len(plans)
+            and np.linalg.norm(np.subtract(x[:3], target[0][:3])) <= FOLLOW_GAP_M
+        )
         for c in plans:
             hold = self.holds[c]
             if c in out:

@@ -75,6 +75,18 @@ def test_a_held_axis_follows_the_target_while_others_plan_and_holds_when_none_do
     held = SafeHold(P)
     held.engage(x)
     assert out == ["heave", "pitch"] and u5[3] == pytest.approx(held.inputs(x)[3])
+    # a target further off than FOLLOW_GAP_M (it ran on while the robot was held) is not
+    # chased: the held axis holds its pose though another controller plans
+    from plant.core import FOLLOW_GAP_M
+
+    for gap, follows in ((FOLLOW_GAP_M - 0.01, True), (FOLLOW_GAP_M + 0.01, False)):
+        far = X[40] + np.r_[gap, 0, 0, 0, 0.1, 0, np.zeros(6)]  # off in north, pitch
+        cover = Coverage(P, {"heave": [1], "pitch": [3]})
+        u5, out = cover.command(40, far, {"heave": [1.0] * 6, "pitch": None}, (X[40], U[40]))
+        held = SafeHold(P)
+        held.engage(far)
+        want = hold.follow(far, X[40], U[40]) if follows else held.inputs(far)
+        assert out == ["pitch"] and u5[3] == pytest.approx(want[3]), (gap, follows)
 
 
 def test_safe_hold_inputs_are_finite_for_any_state():

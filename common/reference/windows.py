@@ -338,6 +338,7 @@ class Planner:
         )
         self.segments = [PathSegment(path, 0)]
         self.failed_replans = 0  #: replans whose optimisation did not succeed (none sent)
+        self.failed: Window | None = None
         #: the last iterate of the newest solve, and of a replan that did not succeed
         #: (the next replan's warm start): k0, X, U
         self._iterate: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -410,6 +411,7 @@ class Planner:
         self.kept, self._solution, self.count = kept, solution, count
         self._unfinished = self._iterate
         self.failed_replans += 1
+        self.failed = w  #: the last replan that did not succeed (its status, its time)
         return None
 
     @property
