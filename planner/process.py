@@ -39,6 +39,7 @@ from common.bus.transport import Inbox, faults_from_args
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
+from common.reference.feasible import thrust_demand
 from common.reference.path import PathError, SampledPath, check_samples, load_path, waypoint_path
 from common.reference.run import code_cache_dir
 from common.reference.windows import (
@@ -48,7 +49,6 @@ from common.reference.windows import (
     WINDOW_WALL_S,
     Planner,
     Window,
-    thrust_demand,
 )
 
 #: the state further than this from the target (position) starts a window from the state, m
@@ -288,7 +288,8 @@ class Planning:
             for req in self.io.take_requests():
                 self.settle()
                 with heartbeat.busy(self.busy_s):  # checking a path is a solve's work too
-                    self.request(self.join_step(self.newest(state)["seq"]), req)
+                    now = self.newer_state(k)
+                    self.request(self.join_step(now["seq"] if now else k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if self.far(k, x):
                 self.replan(k, x)
@@ -309,9 +310,9 @@ class Planning:
         """A window from state x of step k, from step k + 1 on (the plant waits for it
         there, in lockstep); one that does not succeed is withdrawn."""
         self.settle()
-        newest = self.newest({"seq": k})  # (realtime: the plant went on meanwhile)
-        if newest["seq"] > k:
-            k, x = newest["seq"], np.concatenate([newest["eta"], newest["nu"]])
+        now = self.newer_state(k)  # (realtime: the plant went on meanwhile)
+        if now is not None:
+            k, x = now["seq"], np.concatenate([now["eta"], now["nu"]])
         self.last_replan = k
         self.announce(k + 1)
         self.verdict(k, self.planner.count)
@@ -357,15 +358,13 @@ class Planning:
         if self._ahead_error is not None:
             raise self._ahead_error
 
-    def newest(self, state: dict) -> dict:
-        """On the wall clock the newest state, which is newer than ``state`` if the loop
-        waited for a solve meanwhile; in lockstep ``state`` (the plant waits for its
-        verdict)."""
-        if self.verdicts:
-            return state
-        now = self.io.state()
-        if now is None or now.get("final") or now["seq"] <= state["seq"]:
-            return state
+    def newer_state(self, k: int) -> dict | None:
+        """On the wall clock the newest state if it is newer than step k (the loop waited
+        for a solve meanwhile), else None; always None in lockstep (the plant waits for
+        the verdict on step k)."""
+        now = None if self.verdicts else self.io.state()
+        if now is None or now.get("final") or now["seq"] <= k:
+            return None
         return now
 
     def join_step(self, k: int) -> int:
@@ -381,7 +380,8 @@ class Planning:
         lead = math.ceil(self.io.steps_per_s() * (lead_s + 0.5)) + 1
         while k + lead > self.planner.last.end:  # the target planned that far first
             self.send(self.ahead())
-            k = self.newest({"seq": k})["seq"]
+            now = self.newer_state(k)
+            k = now["seq"] if now else k
         return k + lead
 
     def request(self, k0: int, req: dict) -> None:

@@ -121,7 +121,7 @@ def test_a_cached_window_solver_solves_as_the_built_one_and_a_bad_file_is_rebuil
     own; a file that does not load is built again and replaced."""
     import casadi as ca
 
-    from common.reference.windows import cached_nlpsol
+    from common.reference.feasible import cached_nlpsol
 
     built, loaded = (
         Planner(P, HelixPath(), DT, N, cache_dir=tmp_path / "w").first(INITIAL_STATE)
@@ -376,7 +376,7 @@ def test_a_lockstep_plant_waits_for_a_window_the_planner_announced():
 def test_the_force_a_path_asks_for_says_which_paths_cannot_be_flown():
     """The helix asks for 0.65 of the horizontal force the planner may use; the same
     helix at r = 0.3 m and 0.3 m/s for 1.20 of it: it cannot be flown."""
-    from common.reference.windows import thrust_demand
+    from common.reference.feasible import thrust_demand
 
     ok = thrust_demand(P, HelixPath(), 40.0)
     tight = thrust_demand(P, HelixPath(radius=0.3, omega=1.0), 40.0)

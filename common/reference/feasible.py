@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 import zipfile
@@ -224,3 +225,83 @@ def _write_cache(key: Path, xs, us) -> None:
         os.replace(part, key)
     finally:
         part.unlink(missing_ok=True)
+
+
+def cached_nlpsol(name: str, nlp: dict, options: dict, cache_dir) -> ca.Function:
+    """IPOPT on ``nlp`` (``ca.nlpsol``), kept in ``cache_dir`` (None: not kept) once
+    built. Building the window's solver expands its graph and its exact Hessian (about
+    3 s, the planner's start-up); loading it back takes a third of that. The file is
+    named by a hash of the problem's own graph, the options and CasADi's version, so a
+    changed problem is never loaded for the old one; a file that does not load is
+    built again."""
+    if cache_dir is None:
+        return ca.nlpsol(name, "ipopt", nlp, options)
+    graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    blob = graph.encode() + repr(sorted(options.items())).encode() + ca.__version__.encode()
+    path = Path(cache_dir) / f"{name}-{hashlib.sha256(blob).hexdigest()[:20]}.casadi"
+    if path.is_file():
+        try:
+            return ca.Function.deserialize(path.read_text())
+        except (OSError, RuntimeError, UnicodeDecodeError):
+            pass  # built again below (and the file replaced)
+    solver = ca.nlpsol(name, "ipopt", nlp, options)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(f".{path.name}.{os.getpid()}.part")
+        part.write_text(solver.serialize())
+        os.replace(part, path)  # whole or not at all: other processes may load it meanwhile
+    except OSError:
+        pass  # a cache that cannot be written costs the build next time, nothing else
+    return solver
+
+
+@dataclass
+class Demand:
+    """How much of the thrusters' force a path asks for, at its worst (``thrust_demand``)."""
+
+    horizontal: float  #: ratio of the horizontal force needed to what the thrusters give
+    t_horizontal: float  #: where (path time, s)
+    vertical: float  #: the same for depth
+    t_vertical: float
+
+    @property
+    def worst(self) -> float:
+        return max(self.horizontal, self.vertical)
+
+    def text(self) -> str:
+        """One line: by how much the path asks for more than the robot can do."""
+        if self.horizontal >= self.vertical:
+            what, ratio, t = "horizontal", self.horizontal, self.t_horizontal
+        else:
+            what, ratio, t = "vertical", self.vertical, self.t_vertical
+        return (
+            f"the path asks for {ratio:.2f} times the {what} force the thrusters can give "
+            f"within the planner's margin (at t = {t:.1f} s on the path): it cannot be flown "
+            "there, the target leaves it"
+        )
+
+
+def thrust_demand(
+    params: RobotParams, path: Path3D, t_end: float, dt: float = 0.1,
+    settings: FeasibleSettings = FeasibleSettings(),
+) -> Demand:  # fmt: skip
+    """A necessary condition for flying ``path`` up to ``t_end``: the force its
+    accelerations and the oil's drag take, against what the thrusters give within the
+    planner's margin. Horizontally the robot is taken at its easiest (surge's added mass and
+    damping, pushed by surge and by heave banked to the attitude bound); vertically, heave
+    against drag, inertia and the net weight. A ratio above 1 cannot be flown; one below
+    1 may still not be (the turn, the heading), which the planner's windows then show."""
+    t = np.arange(0.0, min(t_end, path.end_time) + dt / 2, dt)
+    _, vel, acc = path.derivatives(t)
+    m = params.mass_diag
+    lin, quad = np.asarray(params.linear_damping), np.asarray(params.quadratic_damping)
+    tau = settings.margin * np.asarray(params.tau_max)
+    vh = np.linalg.norm(vel[:, :2], axis=1)
+    fh = m[0] * acc[:, :2] + ((lin[0] + quad[0] * vh) * vel[:, :2].T).T
+    fh_max = math.hypot(tau[0], tau[1] * math.sin(settings.attitude_max))
+    w = vel[:, 2]
+    fv = m[2] * acc[:, 2] + (lin[2] + quad[2] * np.abs(w)) * w + (params.W - params.B)
+    rh = np.linalg.norm(fh, axis=1) / fh_max
+    rv = np.abs(fv) / tau[1]
+    ih, iv = int(np.argmax(rh)), int(np.argmax(rv))
+    return Demand(float(rh[ih]), float(t[ih]), float(rv[iv]), float(t[iv]))

@@ -45,12 +45,9 @@ target stays.
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -64,7 +61,7 @@ from common.model.dynamics import (
     inverse_dynamics,
 )
 from common.model.params import RobotParams
-from common.reference.feasible import FeasibleSettings
+from common.reference.feasible import FeasibleSettings, cached_nlpsol
 from common.reference.path import Path3D, kinematic_reference
 
 #: samples kept of each window (10 s at 0.1 s)
@@ -148,34 +145,6 @@ class Window:
     def deviation(self) -> np.ndarray:
         """The target's distance from the user's path at each of its samples, m."""
         return np.linalg.norm(self.x[:, :3] - self.eta_ref[:, :3], axis=1)
-
-
-def cached_nlpsol(name: str, nlp: dict, options: dict, cache_dir) -> ca.Function:
-    """IPOPT on ``nlp`` (``ca.nlpsol``), kept in ``cache_dir`` (None: not kept) once
-    built. Building the window's solver expands its graph and its exact Hessian (about
-    3 s, the planner's start-up); loading it back takes a third of that. The file is
-    named by a hash of the problem's own graph, the options and CasADi's version, so a
-    changed problem is never loaded for the old one; a file that does not load is
-    built again."""
-    if cache_dir is None:
-        return ca.nlpsol(name, "ipopt", nlp, options)
-    graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
-    blob = graph.encode() + repr(sorted(options.items())).encode() + ca.__version__.encode()
-    path = Path(cache_dir) / f"{name}-{hashlib.sha256(blob).hexdigest()[:20]}.casadi"
-    if path.is_file():
-        try:
-            return ca.Function.deserialize(path.read_text())
-        except (OSError, RuntimeError, UnicodeDecodeError):
-            pass  # built again below (and the file replaced)
-    solver = ca.nlpsol(name, "ipopt", nlp, options)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        part = path.with_name(f".{path.name}.{os.getpid()}.part")
-        part.write_text(solver.serialize())
-        os.replace(part, path)  # whole or not at all: other processes may load it meanwhile
-    except OSError:
-        pass  # a cache that cannot be written costs the build next time, nothing else
-    return solver
 
 
 class WindowProblem:
@@ -338,6 +307,7 @@ class Planner:
         )
         self.segments = [PathSegment(path, 0)]
         self.failed_replans = 0  #: replans whose optimisation did not succeed (none sent)
+        #: the last replan that did not succeed (its status and solve time are reported)
         self.failed: Window | None = None
         #: the last iterate of the newest solve, and of a replan that did not succeed
         #: (the next replan's warm start): k0, X, U
@@ -411,7 +381,7 @@ class Planner:
         self.kept, self._solution, self.count = kept, solution, count
         self._unfinished = self._iterate
         self.failed_replans += 1
-        self.failed = w  #: the last replan that did not succeed (its status, its time)
+        self.failed = w
         return None
 
     @property
@@ -626,55 +596,3 @@ def planned_target(
         mu = min(len(w.u), samples - w.k0)
         u[w.k0 : w.k0 + mu] = w.u[:mu]
     return x, u, eta, nu, windows
-
-
-@dataclass
-class Demand:
-    """How much of the thrusters' force a path asks for, at its worst (``thrust_demand``)."""
-
-    horizontal: float  #: ratio of the horizontal force needed to what the thrusters give
-    t_horizontal: float  #: where (path time, s)
-    vertical: float  #: the same for depth
-    t_vertical: float
-
-    @property
-    def worst(self) -> float:
-        return max(self.horizontal, self.vertical)
-
-    def text(self) -> str:
-        """One line: by how much the path asks for more than the robot can do."""
-        if self.horizontal >= self.vertical:
-            what, ratio, t = "horizontal", self.horizontal, self.t_horizontal
-        else:
-            what, ratio, t = "vertical", self.vertical, self.t_vertical
-        return (
-            f"the path asks for {ratio:.2f} times the {what} force the thrusters can give "
-            f"within the planner's margin (at t = {t:.1f} s on the path): it cannot be flown "
-            "there, the target leaves it"
-        )
-
-
-def thrust_demand(
-    params: RobotParams, path: Path3D, t_end: float, dt: float = 0.1,
-    settings: FeasibleSettings = FeasibleSettings(),
-) -> Demand:  # fmt: skip
-    """A necessary condition for flying ``path`` up to ``t_end``: the force its
-    accelerations and the oil's drag take, against what the thrusters give within the
-    planner's margin. Horizontally the robot is taken at its easiest (surge's added mass and
-    damping, pushed by surge and by heave banked to the attitude bound); vertically, heave
-    against drag, inertia and the net weight. A ratio above 1 cannot be flown; one below
-    1 may still not be (the turn, the heading), which the planner's windows then show."""
-    t = np.arange(0.0, min(t_end, path.end_time) + dt / 2, dt)
-    _, vel, acc = path.derivatives(t)
-    m = params.mass_diag
-    lin, quad = np.asarray(params.linear_damping), np.asarray(params.quadratic_damping)
-    tau = settings.margin * np.asarray(params.tau_max)
-    vh = np.linalg.norm(vel[:, :2], axis=1)
-    fh = m[0] * acc[:, :2] + ((lin[0] + quad[0] * vh) * vel[:, :2].T).T
-    fh_max = math.hypot(tau[0], tau[1] * math.sin(settings.attitude_max))
-    w = vel[:, 2]
-    fv = m[2] * acc[:, 2] + (lin[2] + quad[2] * np.abs(w)) * w + (params.W - params.B)
-    rh = np.linalg.norm(fh, axis=1) / fh_max
-    rv = np.abs(fv) / tau[1]
-    ih, iv = int(np.argmax(rh)), int(np.argmax(rv))
-    return Demand(float(rh[ih]), float(t[ih]), float(rv[iv]), float(t[iv]))
