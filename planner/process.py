@@ -10,10 +10,14 @@ first state comes (a window sent before the plant subscribed is not lost). Then,
 the plant has entered the newest window's kept part, it plans the next one (on a thread,
 ``Planning``; none from the run's last step on), so one window always lies ahead. In
 lockstep it answers every state with a ``target_check``, its verdict, which the plant
-waits for before its next step. When the state is further than ``REPLAN_M`` from the target and no
-controller is under the safe hold, the next window starts from the state (at most one
-every ``REPLAN_EVERY_S``; a replan that does not succeed leaves the target as it was, and
-is tried again ``REPLAN_RETRY_S`` later from the newest state, continuing its iterate).
+waits for before its next step. When the state is further than ``REPLAN_M`` from the target,
+the next window starts from the state (at most one every ``REPLAN_EVERY_S``; a replan that
+does not succeed leaves the target as it was, and is tried again ``REPLAN_RETRY_S`` later
+from the newest state, continuing its iterate). While every controller is under the
+plant's safe hold, the window starts as far ahead as the replan takes (``held_step``),
+from where the hold will have brought the robot by then (``plant.core.held_course``), and
+the path resumes from its point nearest the robot (the path waits for a held robot): the
+plant keeps the hold until the target is back at the robot.
 """
 
 from __future__ import annotations
@@ -50,9 +54,13 @@ from common.reference.windows import (
     Planner,
     Window,
 )
+from plant.core import PlantError, held_course
 
 #: the state further than this from the target (position) starts a window from the state, m
 REPLAN_M = 0.10
+#: a replan from a robot that every controller's hold has stopped resumes the path from
+#: its point nearest the robot, looked for back to the hold's start and this much before, s
+REWIND_S = 2.0
 #: after a replan, the next one waits at least this long: the replanned target joins the
 #: path over the ramp (5 s) and the controllers close the gap meanwhile, s
 REPLAN_EVERY_S = 5.0
@@ -97,7 +105,7 @@ def run(config: ProcessConfig) -> int:
     faults = faults_from_args(config.args, "planner")
     with node_process("planner", cfg.robot, config.zenoh, faults, cfg.clock) as (node, stop):
         stop.on_stop(inbox.close)
-        io = PlannerIO(inbox, node)
+        io = PlannerIO(inbox, node, cfg.controllers)
         node.subscribe(node.keys.state, io.on_state)
         node.subscribe(node.keys.event_any, io.on_event)
         node.subscribe(node.keys.path_request, io.on_request)
@@ -141,8 +149,9 @@ class PlannerIO:
     """The callbacks of the planner's subscriptions (Zenoh's threads): the newest state,
     the path requests not yet taken."""
 
-    def __init__(self, inbox: Inbox, node):
+    def __init__(self, inbox: Inbox, node, controllers=()):
         self.inbox = inbox
+        self.controllers = frozenset(controllers)  #: the run's controllers
         self.newest: dict | None = None
         self.requests: list[dict] = []
         self.request_key = node.keys.path_request
@@ -173,6 +182,12 @@ class PlannerIO:
     def holding(self) -> bool:
         with self._lock:
             return bool(self.held)
+
+    @property
+    def all_held(self) -> bool:
+        """Whether the safe hold has every controller's inputs (the robot is held still)."""
+        with self._lock:
+            return bool(self.controllers) and self.controllers <= self.held
 
     def on_request(self, sample) -> None:
         self.intake.receive(sample, PATH_REQUEST, self._file_request)
@@ -251,6 +266,7 @@ class Planning:
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)
+        self.held_since: int | None = None  #: the step since which every controller is held
         self.checked = -1  #: the newest step whose state was checked
         self._ahead: threading.Thread | None = None  #: the window ahead being solved
         self._ahead_from = 0  #: its first step (the loop waits for it when the plant is there)
@@ -291,6 +307,10 @@ class Planning:
                     now = self.newer_state(k)
                     self.request(self.join_step(now["seq"] if now else k), req)
             x = np.concatenate([state["eta"], state["nu"]])
+            if not self.io.all_held:
+                self.held_since = None
+            elif self.held_since is None:
+                self.held_since = k
             if self.far(k, x):
                 self.replan(k, x)
             else:
@@ -308,23 +328,41 @@ class Planning:
 
     def replan(self, k: int, x: np.ndarray) -> None:
         """A window from state x of step k, from step k + 1 on (the plant waits for it
-        there, in lockstep); one that does not succeed is withdrawn."""
+        there, in lockstep); with every controller held, from ``held_step(k)`` on, from
+        where the hold brings the robot. One that does not succeed is withdrawn."""
         self.settle()
         now = self.newer_state(k)  # (realtime: the plant went on meanwhile)
         if now is not None:
             k, x = now["seq"], np.concatenate([now["eta"], now["nu"]])
         self.last_replan = k
-        self.announce(k + 1)
+        k0, resume = k + 1, None
+        if self.io.all_held:
+            k0 = self.held_step(k)
+            try:
+                x = held_course(self.planner.params, x, k0 - k, DT)
+            except PlantError:  # (a model that leaves its domain: from where it is)
+                k0 = k + 1
+            since = self.held_since if self.held_since is not None else k
+            resume = self.planner.nearest_time(k0, x[:3], (k0 - since) * DT + REWIND_S)
+        self.announce(k0)
         self.verdict(k, self.planner.count)
         with heartbeat.busy(self.busy_s):
-            w = self.planner.replan(k + 1, x)
+            w = self.planner.replan(k0, x, resume)
         if w is not None:
             self.send(w)
+            if resume is not None:
+                text = (
+                    f"the robot is held: from step {k0} the path resumes from t = "
+                    f"{resume:.1f} s of it, its point nearest where the hold brings the robot"
+                )
+                log("planner", text)
+            if k0 > k + 1:  # from the held robot: if it came too late, again soon
+                self.last_replan = k0 + round((REPLAN_RETRY_S - REPLAN_EVERY_S) / DT)
             return
         # the announced window will not come: the plant stops waiting for it
         failed = self.planner.failed
         text = (
-            f"the replan from step {k + 1} did not succeed ({failed.status}, "
+            f"the replan from step {k0} did not succeed ({failed.status}, "
             f"{failed.solve_s:.1f} s): the target stays; "
             f"tried again in {REPLAN_RETRY_S:g} s if the robot is still far off"
         )
@@ -374,9 +412,29 @@ class Planning:
         clock that is the window's wall-time cap (IPOPT returns by then, however busy the
         machine); in lockstep three times the slowest window sent (a join is harder). And
         0.5 s for the bus."""
-        solve_s = max([w.solve_s for w in self.sent] + [0.5])
-        cap = self.planner.problem.wall_s if self.planner.problem is not None else None
-        lead_s = 3 * solve_s if cap is None else max(3 * solve_s, cap)
+        solve_s, cap = self.slowest_s(), self.cap_s()
+        return self.lead_step(k, 3 * solve_s if cap is None else max(3 * solve_s, cap))
+
+    def held_step(self, k: int) -> int:
+        """The step a replan from the held robot starts at, the state being at step k: three
+        times the slowest window sent ahead, within the wall-time cap. A replan that comes
+        later still finds the robot held (the plant holds it until the target is back at
+        it); the hold is not kept longer than the solve for a machine that is not busy."""
+        lead_s = 3 * self.slowest_s()
+        cap = self.cap_s()
+        return self.lead_step(k, lead_s if cap is None else min(lead_s, cap))
+
+    def slowest_s(self) -> float:
+        """The slowest window sent, s (0.5 s before any has been timed)."""
+        return max([w.solve_s for w in self.sent] + [0.5])
+
+    def cap_s(self) -> float | None:
+        """A window's wall-time cap (on the wall clock), s; None in lockstep."""
+        return self.planner.problem.wall_s if self.planner.problem is not None else None
+
+    def lead_step(self, k: int, lead_s: float) -> int:
+        """Step k plus as many steps as the plant takes in ``lead_s`` and 0.5 s for the bus,
+        with the target planned that far."""
         lead = math.ceil(self.io.steps_per_s() * (lead_s + 0.5)) + 1
         while k + lead > self.planner.last.end:  # the target planned that far first
             self.send(self.ahead())
@@ -429,8 +487,8 @@ class Planning:
     def far(self, k: int, x: np.ndarray) -> bool:
         """Whether the state at step k is far enough from the target to plan from it."""
         w = self.covering(k)
-        if w is None or k - self.last_replan < REPLAN_EVERY_S / DT or self.io.holding:
-            return False  # (under the safe hold the robot is held: plan once it is free)
+        if w is None or k - self.last_replan < REPLAN_EVERY_S / DT:
+            return False
         gap = float(np.linalg.norm(x[:3] - w.x[k - w.k0, :3]))
         if gap <= REPLAN_M:
             return False

@@ -180,7 +180,8 @@ class SafeHold:
     The plant takes from it only the inputs of the controllers that are out; the others
     keep their plans. Released when every controller is back. A held axis follows only a
     target within ``FOLLOW_GAP_M`` of the robot; from a target further off (it ran on
-    while every controller was out) it holds: following it is a chase at full thrust."""
+    while every controller was out) it holds: following it is a chase at full thrust, and
+    so is handing the axis back (``Coverage``)."""
 
     def __init__(self, params: RobotParams, omega=(1.0, 1.0, 2.0, 2.0, 2.0)):
         self.params = params
@@ -231,14 +232,33 @@ class SafeHold:
         return np.clip(u, -self.umax, self.umax)
 
 
+def held_course(params: RobotParams, x, steps: int, dt: float) -> np.ndarray:
+    """The state that ``SafeHold.inputs`` engaged at state x brings the robot to after
+    ``steps`` periods (the model of ``params``, no disturbance): where a robot held by the
+    plant will be (the planner plans a target from there)."""
+    sim, hold = PlantSimulator(params, x, dt, substeps=4), SafeHold(params)
+    hold.engage(x)
+    for k in range(max(0, steps)):
+        sim.step(hold.inputs(sim.x), k * dt)
+    return sim.x.copy()
+
+
 class Coverage:
     """What the plant applies of each controller at step k: its step-k plan; without one,
     its last plan shifted to step k while that lasts; after that the safe hold's input. The
     command is always finite and within the limits. ``inputs_of``: controller -> the indices
-    of [X, Z, K, M, N] it decides."""
+    of [X, Z, K, M, N] it decides.
+
+    A held controller whose plans come back gets its inputs back only once the robot is
+    within ``FOLLOW_GAP_M`` of the target (or the plant has no target): its plans chase a
+    target that ran on without the robot, and the planner plans the target again from the
+    held robot. Found: after every agent was stopped for 2 s the five came back to a target
+    50 cm off, chased it, and rolled the robot over within 0.4 s (roll 1.24 rad, heave
+    thrust +10 then -10 N, pitch and yaw moments at their limits)."""
 
     def __init__(self, params: RobotParams, inputs_of: dict):
         self.inputs_of = inputs_of
+        self.held: set[str] = set()  #: the controllers under the hold at the last step
         self.umax = np.asarray(params.tau_max, dtype=float)
         # one hold per controller: each holds the pose of the moment its own plans ran out
         self.holds = {c: SafeHold(params) for c in inputs_of}
@@ -256,19 +276,19 @@ class Coverage:
         holds its pose."""
         u5 = np.zeros(5)
         out = []
+        near = target is not None and (
+            np.linalg.norm(np.subtract(x[:3], target[0][:3])) <= FOLLOW_GAP_M
+        )
         for c, u in plans.items():
             if u is not None:
                 self.last[c] = (k, u)
             seq0, samples = self.last.get(c, (k, []))
-            if k - seq0 < len(samples):
-                u5[self.inputs_of[c]] = samples[k - seq0]
-            else:
+            if k - seq0 >= len(samples) or (c in self.held and target is not None and not near):
                 out.append(c)
-        following = (
-            target is not None
-            and len(out) < len(plans)
-            and np.linalg.norm(np.subtract(x[:3], target[0][:3])) <= FOLLOW_GAP_M
-        )
+            else:
+                u5[self.inputs_of[c]] = samples[k - seq0]
+        self.held = set(out)
+        following = near and len(out) < len(plans)
         for c in plans:
             hold = self.holds[c]
             if c in out:

@@ -89,6 +89,33 @@ def test_a_held_axis_follows_the_target_while_others_plan_and_holds_when_none_do
         assert out == ["pitch"] and u5[3] == pytest.approx(want[3]), (gap, follows)
 
 
+def test_a_controller_back_to_a_far_target_stays_held_until_the_target_is_back():
+    """A held controller whose plans come back while the robot is further than
+    FOLLOW_GAP_M from the target stays under the hold (its plans chase a target that ran on
+    without the robot) for as long as that lasts; one back to a target within the gap, or
+    with no target known, takes its inputs back at once, and is not held again while it
+    plans."""
+    from plant.core import FOLLOW_GAP_M, Coverage
+
+    x = np.zeros(12)
+    far = (np.r_[FOLLOW_GAP_M + 0.01, 0, 0, np.zeros(9)], np.zeros(5))
+    near = (np.r_[FOLLOW_GAP_M - 0.01, 0, 0, np.zeros(9)], np.zeros(5))
+    plan = [[0.5] * 5] * 10  # all five inputs 0.5, ten steps
+    for target, held in ((far, True), (near, False), (None, False)):
+        cover = Coverage(P, {"cmpc": [0, 1, 2, 3, 4]})
+        assert cover.command(0, x, {"cmpc": None}, target)[1] == ["cmpc"]
+        for k in range(1, 400):
+            u5, out = cover.command(k, x, {"cmpc": plan}, target)
+            assert out == (["cmpc"] if held else []), (target, k)
+            if not held:
+                assert u5 == pytest.approx([0.5] * 5)
+    cover = Coverage(P, {"cmpc": [0, 1, 2, 3, 4]})
+    cover.command(0, x, {"cmpc": None}, far)
+    assert cover.command(1, x, {"cmpc": plan}, far)[1] == ["cmpc"]
+    assert cover.command(2, x, {"cmpc": plan}, near)[1] == []  # the target is back
+    assert cover.command(3, x, {"cmpc": plan}, far)[1] == []  # it plans: not held again
+
+
 def test_safe_hold_inputs_are_finite_for_any_state():
     hold = SafeHold(P)
     rng = np.random.default_rng(3)
@@ -470,8 +497,11 @@ scenario(
 def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(background):
     """Realtime, every agent SIGSTOPped for 2 s and continued: the plant's safe hold holds
     the robot while the old target runs on; the planner sees the robot far from it and
-    plans the target from the robot's state, so the controllers do not chase a point
-    half a metre away; tracking is back within 2 cm of the path within 10 s."""
+    plans the target from where the hold brings the robot, the path resumed at its point
+    nearest the robot (a join of the robot's drift, not of the target's run-on); the plant
+    hands the agents their inputs back only once the target is back within FOLLOW_GAP_M
+    of the robot, so the controllers never chase a point half a metre away; tracking is
+    back within 2 cm of the path within 10 s."""
     run = background["outage"].result()
     assert run.returncode == 0, run.stderr()[-3000:]
     msgs = read_run(run.out).messages(valid_only=True)
@@ -488,6 +518,19 @@ def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(backgr
     for w in replanned:  # each starts at the robot (its state one step before), not the target
         robot = np.asarray(truth[w["seq"] - 1]["eta"][:3])
         assert np.linalg.norm(np.asarray(w["x"][0][:3]) - robot) < 0.05
+    # the path resumed near the robot: a join of its drift under the hold (measured 31 cm
+    # from the path, 2026-12-21), not of the 1 m and more the old target ran on
+    join = np.linalg.norm(np.subtract(replanned[0]["x"][0][:3], replanned[0]["eta_ref"][0][:3]))
+    assert join < 0.5, join
+    # every controller handed back its inputs with the robot within the gap of the target
+    from plant.core import FOLLOW_GAP_M
+
+    refs = {m.data["seq"]: m.data for m in msgs if m.topic.endswith("/reference")}
+    for a, b in zip(thrusts, thrusts[1:], strict=False):
+        for c in set(a.get("fallback") or {}) - set(b.get("fallback") or {}):
+            gap = np.linalg.norm(np.subtract(truth[b["seq"]]["eta"][:3],
+                                             refs[b["seq"]]["x_ref"][0][:3]))  # fmt: skip
+            assert gap <= FOLLOW_GAP_M, (c, b["seq"], gap)
     back = held[-1] * DT  # the agents plan again
     t = np.array([truth[k]["t"] for k in sorted(truth)])
     e = np.array([np.linalg.norm(np.subtract(truth[k]["eta"][:3], truth[k]["eta_ref"][:3]))

@@ -166,6 +166,46 @@ def test_a_replan_starts_from_the_given_state_and_rejoins_the_path():
     assert dev[70:].max() < 0.0004, dev[70:].max()
 
 
+def test_a_replan_that_resumes_the_path_joins_it_where_the_robot_stopped():
+    """A robot stopped on the path and held 4 s while the target ran on (it drifts 0.5 m
+    on as the hold brakes it: sway is not actuated): the replan from it with the path
+    resumed at its nearest point (``nearest_time``) follows the path from that point's
+    time and joins it within the ramp; without the resume the replan has to catch the
+    target up, over twice as far, and has not joined it 7 s later. A replan that does not
+    succeed leaves the path's clock as it was."""
+    from plant.core import held_course
+
+    planner = Planner(P, HelixPath(), DT, N)
+    planner.first(INITIAL_STATE)
+    planner.ahead()
+    stop, k0 = 100, 140  # held from step 100; the replan from step 140
+    x = planner.target_at(stop).copy()
+    x[:3] += [0.05, -0.05, 0.0]
+    x = held_course(P, x, k0 - stop, DT)  # the hold brings it to rest, level
+    assert np.abs(x[6:]).max() < 0.15 and np.abs(x[3:5]).max() < 0.05
+    t = planner.nearest_time(k0, x[:3], (k0 - stop) * DT + 2.0)
+    # the point where the robot stopped, within its drift during the stop, behind k0's
+    assert stop * DT - 0.5 <= t <= stop * DT + 1.5, t
+    assert planner.nearest_time(k0, x[:3], 0.0) == pytest.approx(k0 * DT)  # no look back
+    resumed = Planner(P, HelixPath(), DT, N)
+    resumed.kept, resumed._solution, resumed.count = list(planner.kept), planner._solution, 2
+    w = resumed.replan(k0, x, resume_s=t)
+    chased = planner.replan(k0, x)
+    assert w.ok and chased.ok and w.k0 == chased.k0 == k0
+    # its user's reference is the path from time t on; the chase's, from k0's time
+    ref = HelixPath().position(t + DT * np.arange(len(w.x)))
+    assert np.abs(w.eta_ref[:, :3] - ref).max() < 1e-9
+    # measured 2026-12-21: joins 41 and 108 cm long; 0.07 cm and 3.7 cm off 7 s on
+    assert w.deviation()[0] < 0.5 * chased.deviation()[0], (w.deviation()[0], chased.deviation()[0])
+    assert w.deviation()[70:].max() < 0.001, w.deviation()[70:].max()
+    assert chased.deviation()[70:].max() > 0.01
+    # a replan that does not succeed leaves the path's clock as it was
+    cut = Planner(P, HelixPath(), DT, N, max_iter=2)
+    cut.kept, cut._solution, cut.count = list(planner.kept), planner._solution, 2
+    segments = list(cut.segments)
+    assert cut.replan(k0, x, resume_s=t) is None and cut.segments == segments
+
+
 def test_a_replan_cut_short_is_tried_again_from_where_it_stopped():
     """A replan IPOPT could not finish (here its iteration cap, deterministic; in the
     planner process its wall limit on a loaded machine) is not sent; the next attempt,

@@ -24,6 +24,8 @@ is followed, its weight ramped in from there) and makes the windows:
 
 * ``ahead(k0)``: the window from sample k0, continuing the last one;
 * ``replan(k0, x)``: a window from state x (where the robot is), not from the old target;
+  with ``resume_s``, the path resumes from that time of it (``nearest_time``: where the
+  robot stopped, for a robot that was held while the target ran on);
 * ``new_path(k0, path)``: the rest of the run follows ``path``, joined from the target.
 
 A window's optimisation is bounded by IPOPT's iterations (``max_iter``) and by nothing
@@ -364,25 +366,47 @@ class Planner:
         x0, u_prev = self._target_at(k0)
         return self._window(k0, x0, u_prev, "ahead")
 
-    def replan(self, k0: int, x) -> Window | None:
+    def replan(self, k0: int, x, resume_s: float | None = None) -> Window | None:
         """A window from state ``x`` at sample k0 (where the robot is), its first input tied
         to the target's there; None if its optimisation does not succeed (a continuation
         from a state off the target is no better than the target itself, which stays).
-        The last iterate of one that did not succeed is the next replan's warm start (for
-        ``UNFINISHED_AGE`` samples): where a replan is cut short (its iterations, or on a
-        loaded machine the realtime planner's wall limit), the next attempt goes on from
-        where it stopped."""
+        With ``resume_s`` the path's clock is set back: from k0 on the target follows the
+        same path from its time ``resume_s`` (joined over the ramp), so a robot that was
+        held while the target ran on joins the path where it stopped, not where the
+        target got to. The last iterate of one that did not succeed is the next replan's
+        warm start (for ``UNFINISHED_AGE`` samples): where a replan is cut short (its
+        iterations, or on a loaded machine the realtime planner's wall limit), the next
+        attempt goes on from where it stopped."""
         _, u_prev = self._target_at(k0)
         kept, solution, count = list(self.kept), self._solution, self.count
+        segments = list(self.segments)
+        if resume_s is not None:
+            path = self.segment_at(k0).path
+            self.segments = [s for s in segments if s.from_k < k0]
+            self.segments.append(PathSegment(path, k0, float(resume_s)))
         w = self._window(k0, np.asarray(x, dtype=float), u_prev, "replan")
         if w.ok or w.status.endswith("feasible iterate)"):
             self._unfinished = None
             return w
         self.kept, self._solution, self.count = kept, solution, count
+        self.segments = segments
         self._unfinished = self._iterate
         self.failed_replans += 1
         self.failed = w
         return None
+
+    def nearest_time(self, k: int, position, back_s: float) -> float:
+        """The time of the path followed at sample k, at most ``back_s`` before its time
+        there (and not before 0), whose point is nearest ``position``: where a robot that
+        stopped on the path while the target ran on rejoins it."""
+        seg = self.segment_at(k)
+        t_now = float(seg.path_time(k, self.dt))
+        ts = np.arange(max(0.0, t_now - max(0.0, back_s)), t_now + self.dt / 2, self.dt)
+        if len(ts) == 0:
+            return t_now
+        eta, _ = kinematic_reference(seg.path, ts)
+        gaps = np.linalg.norm(eta[:, :3] - np.asarray(position, dtype=float)[:3], axis=1)
+        return float(ts[int(np.argmin(gaps))])
 
     @property
     def last(self) -> Window | None:
