@@ -267,6 +267,7 @@ class Planning:
         self.deviating = False
         self.last_replan = -(10**9)
         self.held_since: int | None = None  #: the step since which every controller is held
+        self.held_from: np.ndarray | None = None  #: the state there (the hold holds its pose)
         self.checked = -1  #: the newest step whose state was checked
         self._ahead: threading.Thread | None = None  #: the window ahead being solved
         self._ahead_from = 0  #: its first step (the loop waits for it when the plant is there)
@@ -308,9 +309,9 @@ class Planning:
                     self.request(self.join_step(now["seq"] if now else k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if not self.io.all_held:
-                self.held_since = None
+                self.held_since = self.held_from = None
             elif self.held_since is None:
-                self.held_since = k
+                self.held_since, self.held_from = k, x
             if self.far(k, x):
                 self.replan(k, x)
             else:
@@ -339,7 +340,7 @@ class Planning:
         if self.io.all_held:
             k0 = self.held_step(k)
             try:
-                x = held_course(self.planner.params, x, k0 - k, DT)
+                x = held_course(self.planner.params, x, k0 - k, DT, self.held_from)
             except PlantError:  # (a model that leaves its domain: from where it is)
                 k0 = k + 1
             since = self.held_since if self.held_since is not None else k

@@ -232,12 +232,13 @@ class SafeHold:
         return np.clip(u, -self.umax, self.umax)
 
 
-def held_course(params: RobotParams, x, steps: int, dt: float) -> np.ndarray:
-    """The state that ``SafeHold.inputs`` engaged at state x brings the robot to after
-    ``steps`` periods (the model of ``params``, no disturbance): where a robot held by the
-    plant will be (the planner plans a target from there)."""
+def held_course(params: RobotParams, x, steps: int, dt: float, engaged=None) -> np.ndarray:
+    """The state that ``SafeHold.inputs`` brings the robot to from state x after ``steps``
+    periods (the model of ``params``, no disturbance), the hold engaged at state
+    ``engaged`` (default x: the depth and heading it holds are that state's): where a
+    robot held by the plant will be (the planner plans a target from there)."""
     sim, hold = PlantSimulator(params, x, dt, substeps=4), SafeHold(params)
-    hold.engage(x)
+    hold.engage(x if engaged is None else engaged)
     for k in range(max(0, steps)):
         sim.step(hold.inputs(sim.x), k * dt)
     return sim.x.copy()

@@ -134,6 +134,10 @@ def run(config: LaunchConfig) -> int:
     rec = sup.procs.get("recorder")
     rec_code = rec.popen.returncode if rec is not None else None
     wall_s = time.monotonic() - t_start
+    # every process of the run has stopped: the summary reads the whole recording, a second
+    # of CPU and more, which at the control tier (SCHED_FIFO) would hold a core from every
+    # other process of that tier on the machine: another run's controllers and router
+    priority.lower_to(priority.BACKGROUND_NICE)
     try:  # (Ctrl-C is Python's own again here)
         summarise_run(cfg, out, sup, watch.error, bool(stop), wall_s, provenance)
         code = exit_code(watch.error, bool(stop), rec_code)

@@ -20,7 +20,9 @@ from common.reference.path import HelixPath
 from plant.core import PlantSimulator, SafeHold
 
 P = RobotParams()
-pytestmark = pytest.mark.realtime  # run beside a CPU hog by the README's test command
+#: the runs below are on the wall clock, beside a CPU hog in the README's test command;
+#: the in-process tests are not (they need no slot beside the runs)
+realtime = pytest.mark.realtime
 
 
 def test_safe_hold_levels_the_robot_and_holds_depth_and_heading():
@@ -185,6 +187,7 @@ scenario(
 )
 
 
+@realtime
 def test_a_killed_agent_is_restarted_and_tracking_recovers(background):
     """SIGKILL of an agent 5 s into a 25 s real-time run: launch.py restarts it, the
     plant covers the gap, the run completes, and tracking is back over the last 10 s."""
@@ -261,6 +264,7 @@ scenario(
 )
 
 
+@realtime
 def test_a_hung_agent_is_killed_and_restarted_and_the_safe_hold_covers_it(background):
     """SIGSTOP of an agent in a real-time run: the plant's safe hold takes its input once
     its last plan runs out; when its liveliness lapses (the Zenoh lease, 10 s) launch.py
@@ -329,6 +333,7 @@ scenario(
 )
 
 
+@realtime
 def test_dropped_and_delayed_plans_in_realtime(background):
     """10 % of plan messages dropped and 5 % delayed by one step (seeded injector
     in every controller's transport), --clock realtime: DMPC stays within 5 cm RMS, and no
@@ -474,7 +479,7 @@ AGENTS = ("surge", "heave", "roll", "pitch", "yaw")
 
 def stop_every_agent_for_2s(run) -> None:
     assert run.ready(), run.stderr()[-2000:]
-    time.sleep(12.0)
+    time.sleep(6.0)  # on the path since 3.4 s
     pids = [agent_pid(run.port, name) for name in AGENTS]
     assert all(pids)
     run.stopped_at = time.monotonic()
@@ -487,13 +492,14 @@ def stop_every_agent_for_2s(run) -> None:
 
 scenario(
     "outage",
-    ["--duration", "40", "--clock", "realtime"],
+    ["--duration", "28", "--clock", "realtime"],
     stop_every_agent_for_2s,
     users=("test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot",),
     exclusive=True,
 )
 
 
+@realtime
 def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(background):
     """Realtime, every agent SIGSTOPped for 2 s and continued: the plant's safe hold holds
     the robot while the old target runs on; the planner sees the robot far from it and
@@ -517,7 +523,8 @@ def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(backgr
     assert replanned
     for w in replanned:  # each starts at the robot (its state one step before), not the target
         robot = np.asarray(truth[w["seq"] - 1]["eta"][:3])
-        assert np.linalg.norm(np.asarray(w["x"][0][:3]) - robot) < 0.05
+        # from where the hold was predicted to bring it: measured 1.2 cm off (2026-12-21)
+        assert np.linalg.norm(np.asarray(w["x"][0][:3]) - robot) < 0.035
     # the path resumed near the robot: a join of its drift under the hold (measured 31 cm
     # from the path, 2026-12-21), not of the 1 m and more the old target ran on
     join = np.linalg.norm(np.subtract(replanned[0]["x"][0][:3], replanned[0]["eta_ref"][0][:3]))

@@ -98,8 +98,9 @@ def test_deadline_misses_are_counted_exactly_for_a_slowed_controller(tmp_path, a
     plan shifted, each in the recording and the summary."""
     out = tmp_path / "run"
     proc, port = run_launch(
-        out, "--duration", "6", "--clock", "realtime", "--dmpc", "paper", "--slow", "yaw:90:10"
-    )
+        out, "--duration", "6", "--clock", "realtime", "--dmpc", "paper", "--weights", "paper",
+        "--slow", "yaw:90:10",
+    )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     rec = read_recording(str(out / "run.mcap"))
     _, thrusts, _, events = topics(rec)

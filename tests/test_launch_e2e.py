@@ -198,15 +198,17 @@ def test_csv_reference_tracks_within_3cm(tmp_path, shape):
 
 
 def test_paper_formulation_runs_across_processes(tmp_path):
-    """--dmpc paper: one exchange per step, initialised by a centralised solve."""
+    """--dmpc paper --weights paper, the paper's scheme: one exchange per step, initialised
+    by a centralised solve; it tracks as the same scheme in one process does."""
     out = tmp_path / "run"
-    proc, _ = run_launch(out, "--dmpc", "paper", "--duration", "15")
+    proc, _ = run_launch(out, "--dmpc", "paper", "--weights", "paper", "--duration", "15")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rec, states, _ = check_recording(out / "run.mcap", 150)
     plans = [e.data for e in rec.by_topic()["dmpc/rov0/plan/surge"]]
     assert {p["round"] for p in plans} == {0} and all(p["final"] for p in plans)
     rms, _ = rms_after(states, HelixPath())
-    assert rms <= 0.0005, rms  # from 10 s on: measured 0.023 cm (2026-12-21)
+    # from 10 s on: measured 0.0624 cm (2026-12-21), as in one process (tests/test_core.py)
+    assert rms <= 0.0012, rms
 
 
 def test_a_cold_cache_compiles_into_cache_dir_within_the_startup_timeout(tmp_path):

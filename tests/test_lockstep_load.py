@@ -200,7 +200,9 @@ def test_every_target_kind_gets_a_verdict_on_every_state_in_lockstep(tmp_path):
     from e2e import run_launch
 
     out = tmp_path / "kinematic"
-    proc, _ = run_launch(out, "--duration", "3", "--dmpc", "paper", "--target", "kinematic")
+    proc, _ = run_launch(
+        out, "--duration", "3", "--dmpc", "paper", "--weights", "paper", "--target", "kinematic"
+    )  # (the paper's weights: the compiled code of the in-process paper tests)
     assert proc.returncode == 0, proc.stderr[-3000:]
     messages = list(read_run(out).messages(valid_only=True))
     checks = [m.data for m in messages if m.topic.endswith("/target_check")]

@@ -248,9 +248,10 @@ def _inner_helix_csv(path, t0: float, t_len: float = 45.0) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def send_paths_at_15_and_20_s(run) -> None:
-    """The driver of the ``path`` run: at t = 15 s two requests the planner must reject,
-    at t = 20 s ``launch.py goto`` with a new path (realtime: wall time is run time)."""
+def send_paths_at_8_and_12_s(run) -> None:
+    """The driver of the ``path`` run: at t = 8 s (on the path since 3.4 s) two requests
+    the planner must reject, at t = 12 s ``launch.py goto`` with a new path (realtime: wall
+    time is run time)."""
     import math
     import subprocess
     import sys
@@ -266,7 +267,7 @@ def send_paths_at_15_and_20_s(run) -> None:
     csv = run.tmp / "inner.csv"
     assert run.ready(), run.stderr()[-2000:]
     t_ready = time.monotonic()
-    time.sleep(15.0)
+    time.sleep(8.0)
     endpoint = f"tcp/127.0.0.1:{run.port}"
     bad = {
         "seq": 7,
@@ -283,7 +284,7 @@ def send_paths_at_15_and_20_s(run) -> None:
     with zenoh.open(make_config(connect=[endpoint], mode="client")) as s:
         s.put(Keys().path_request, PATH_REQUEST.encode(bad))
         s.put(Keys().path_request, PATH_REQUEST.encode(fast))
-    time.sleep(5.0)
+    time.sleep(4.0)
     # its phase that of the run's time when it arrives (goto starts in about a second)
     _inner_helix_csv(csv, time.monotonic() - t_ready + 1.0)
     goto = subprocess.run(
@@ -296,8 +297,8 @@ def send_paths_at_15_and_20_s(run) -> None:
 
 scenario(
     "path",
-    ["--duration", "60", "--clock", "realtime"],
-    send_paths_at_15_and_20_s,
+    ["--duration", "46", "--clock", "realtime"],
+    send_paths_at_8_and_12_s,
     users=("test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing",),
     # beside another realtime run and a CPU hog its windows ran out of wall time (IPOPT's
     # limit on the wall clock) and the target fell behind the plant: alone, as the others
@@ -305,11 +306,11 @@ scenario(
 )
 
 
-@pytest.mark.realtime  # on the wall clock, so that t = 20 s is when the request goes
+@pytest.mark.realtime  # on the wall clock, so that t = 12 s is when the request goes
 def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(background):
-    """A 60 s realtime run: at t = 15 s two requests it cannot follow (time not increasing;
+    """A 46 s realtime run: at t = 8 s two requests it cannot follow (time not increasing;
     a circle too tight for the thrusters) are rejected (bad_path) and change nothing; at
-    t = 20 s ``launch.py goto`` sends a new path (the helix 10 cm inside), which the planner joins
+    t = 12 s ``launch.py goto`` sends a new path (the helix 10 cm inside), which the planner joins
     from the target: the plant's eta_ref follows it from the step it is joined at, and the
     robot is on it within 10 s and within 2 cm of it after that (measured against the new
     path from its start)."""
@@ -341,7 +342,7 @@ def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(backgro
     # (after goto's start-up, about 2 s, and a window ahead first if the target ends sooner)
     from common.reference.windows import WINDOW_WALL_S
 
-    assert 200 + WINDOW_WALL_S / DT <= k0 <= 400, k0
+    assert 120 + WINDOW_WALL_S / DT <= k0 <= 300, k0
     truth = sorted((e.data for e in by["dmpc/rov0/truth"]), key=lambda d: d["seq"])
     helix = HelixPath()
     t = np.array([d["t"] for d in truth])

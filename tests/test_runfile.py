@@ -80,12 +80,14 @@ def test_a_runs_own_run_toml_repeats_it_exactly(tmp_path):
     the first one's run.toml: the same settings, and the same applied thrust at every step
     (lockstep). The summary and the recording say how the run was made."""
     first, second = tmp_path / "first", tmp_path / "second"
-    cfg_file = write(tmp_path, 'duration = 30\nhorizon = 8\nweights = "tuned"\n')
+    # settings beside the defaults that compile nothing new (a horizon of its own would
+    # compile five agents' code on a fresh clone: 35 s of the suite)
+    cfg_file = write(tmp_path, 'duration = 30\nround_tol = 0.02\nweights = "tuned"\n')
     for out, args in ((first, ["--config", cfg_file, "--duration", "4"]), (second, [])):
         p, _ = run_launch(out, *(args or ["--config", str(first / "run.toml")]))
         assert p.returncode == 0, p.stderr[-2000:]
     s1, s2 = load_summary(first), load_summary(second)
-    assert s1["config"]["duration"] == 4.0 and s1["config"]["horizon"] == 8
+    assert s1["config"]["duration"] == 4.0 and s1["config"]["round_tol"] == 0.02
     assert {k: v for k, v in s1["config"].items() if k != "out"} == {
         k: v for k, v in s2["config"].items() if k != "out"
     }

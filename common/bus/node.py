@@ -24,6 +24,11 @@ from common.process import heartbeat
 from common.process.lifecycle import log
 from common.process.priority import become_ready
 
+#: the keys whose messages a step waits for (their first level): sent express, each at once
+EXPRESS = frozenset(
+    ("state", "measurement", "reference", "plan", "round", "target", "target_check")
+)
+
 
 def congestion_for(clock: str) -> zenoh.CongestionControl:
     """How a process's publications meet a full queue on some link (a slow subscriber, a
@@ -119,13 +124,23 @@ class Node:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
-            # congestion: see congestion_for; express: send at once instead of waiting to
-            # batch with the next message (lower hop latency)
+            # congestion: see congestion_for; express (``express_key``): send at once
+            # instead of waiting to batch with the next message
             pub = self.session.declare_publisher(
-                key, congestion_control=self.congestion, express=True
+                key, congestion_control=self.congestion, express=self.express_key(key)
             )
             self._pubs[key] = pub
         return pub
+
+    def express_key(self, key: str) -> bool:
+        """Whether ``key``'s messages go express: those a step waits for (``EXPRESS``).
+        The others (the records: thrust, truth, events, heartbeats) are batched with
+        whatever goes next, so that a step's burst of them takes one of a link's
+        ``TX_QUEUE_BATCHES`` batches instead of one each: found, a realtime plant late by
+        a step sent its state, 5 deadline-miss events and its thrust express, and under
+        DROP three of them never reached the recorder."""
+        rel = key[len(self.keys.root) + 1 :] if key.startswith(self.keys.root + "/") else key
+        return rel.split("/")[0] in EXPRESS
 
     def publish(self, key: str, mtype: MessageType, msg: dict) -> dict:
         """Stamp, validate and publish msg on key; returns the message as sent."""
