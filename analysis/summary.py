@@ -162,6 +162,30 @@ def hop_latencies(states, plans, thrusts) -> dict:
     return out
 
 
+#: the plant's streams of one message a step, each numbered from 0 without a gap
+PER_STEP = ("state", "truth", "thrust", "reference")
+
+
+def unrecorded(records) -> dict:
+    """The steps missing from each of the plant's per-step streams (``PER_STEP``) below
+    the newest step the stream has: messages the bus lost on their way to the recorder
+    ({stream: [seq, ...]}, only the streams with a gap; empty for a whole recording)."""
+    seqs: dict = defaultdict(set)
+    for topic, _log_ns, _pub_ns, msg in records:
+        if isinstance(msg, dict) and isinstance(msg.get("seq"), int):
+            kind = kind_of(topic) or topic
+            if kind in PER_STEP:
+                seqs[kind].add(msg["seq"])
+    out = {}
+    for kind in PER_STEP:
+        have = seqs.get(kind)
+        if have:
+            missing = sorted(set(range(min(0, min(have)), max(have) + 1)) - have)
+            if missing:
+                out[kind] = missing
+    return out
+
+
 def _by_kind(records) -> tuple[list, list, list, list, list, dict, list]:
     """Sort records into states, truths, thrusts, events and plans (the first copy of each
     step's state, truth, thrust or plan only), the solve times by controller and the
@@ -231,6 +255,7 @@ def summarise(records, controller: str, mcap_path: str, extra: dict | None = Non
         **cost_rises(plans),
         **deliveries(records, len(thrusts)),
         "saturated_steps": sum(1 for th in thrusts if th.get("saturated")),
+        "unrecorded": unrecorded(records),
         "completed": bool(finished),
         "rejected_messages": rejected,
         "errors": [e["text"] for e in events if e.get("level") == "error"],
@@ -529,5 +554,9 @@ def format_table(summary: dict) -> str:
         f"max {f(s['max'], 1, ' ms')}"
         for n, s in summary["solve_ms"].items()
     ]
+    gaps = summary.get("unrecorded") or {}
+    if gaps:  # (the bus dropped them: a wall-clock run under overload)
+        text = ", ".join(f"{k} {len(v)} (first {v[0]})" for k, v in gaps.items())
+        lines.append(f"not recorded      {text}")
     lines.append(f"recording         {summary['mcap']}")
     return "\n".join(lines)

@@ -344,7 +344,7 @@ def test_dropped_and_delayed_plans_in_realtime(background):
     assert run.returncode == 0, run.stderr()[-3000:]
     assert run.left == []
     s = load_summary(run.out)
-    assert s["completed"] and s["steps"] == 300
+    assert s["completed"] and s["steps"] == 300, s["unrecorded"]
     t, e = path_errors(run.out)
     print(f"\ndropped and delayed plans: max error from 5 s {e[t >= 5].max() * 100:.3f} cm, "
           f"{s['deadline_misses']} deadline misses")  # fmt: skip

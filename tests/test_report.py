@@ -127,3 +127,22 @@ def test_summary_takes_the_first_copy_of_a_step():
     ]  # replays, far off
     s = summarise(recs, "dmpc", "x.mcap")
     assert s["rms_position_error_m"] == 0.0 and s["max_position_error_m"] == 0.0
+
+
+def test_the_summary_names_the_steps_a_stream_lost_on_the_way_to_the_recorder():
+    """A recording whose plant streams have gaps (messages dropped on the bus): the
+    summary lists each stream's missing steps; a whole recording lists none."""
+    from analysis.summary import summarise, unrecorded
+
+    def msg(k):
+        return {"seq": k, "t": k * 0.1, "plans_in_ns": 2, "state_stamp_ns": 1}
+
+    whole = [(f"dmpc/rov0/{kind}", 1, 1, msg(k)) for kind in ("thrust", "state") for k in range(10)]
+    assert unrecorded(whole) == {}
+    lost = [r for r in whole if not (r[0].endswith("thrust") and r[3]["seq"] in (3, 4))]
+    lost += [("dmpc/rov0/event/plant", 1, 1, msg(4))]  # not a per-step stream
+    assert unrecorded(lost) == {"thrust": [3, 4]}
+    states = [(r[0], r[1], r[2], {**r[3], "eta": [0] * 6, "eta_ref": [0] * 6, "nu": [0] * 6})
+              for r in lost if r[0].endswith("state")]  # fmt: skip
+    rest = [r for r in lost if not r[0].endswith("state")]
+    assert summarise(states + rest, "dmpc", "x.mcap")["unrecorded"] == {"thrust": [3, 4]}
