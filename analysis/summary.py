@@ -162,12 +162,12 @@ def hop_latencies(states, plans, thrusts) -> dict:
     return out
 
 
-#: the plant's streams of one message a step, each numbered from 0 without a gap
+#: the streams of one message a step, each numbered from 0 without a gap
 PER_STEP = ("state", "truth", "thrust", "reference")
 
 
 def unrecorded(records) -> dict:
-    """The steps missing from each of the plant's per-step streams (``PER_STEP``) below
+    """The steps missing from each per-step stream (``PER_STEP``) below
     the newest step the stream has: messages the bus lost on their way to the recorder
     ({stream: [seq, ...]}, only the streams with a gap; empty for a whole recording)."""
     seqs: dict = defaultdict(set)
@@ -180,7 +180,7 @@ def unrecorded(records) -> dict:
     for kind in PER_STEP:
         have = seqs.get(kind)
         if have:
-            missing = sorted(set(range(min(0, min(have)), max(have) + 1)) - have)
+            missing = sorted(set(range(max(have) + 1)) - have)
             if missing:
                 out[kind] = missing
     return out

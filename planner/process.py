@@ -1,8 +1,8 @@
 """The planner process: the controllers' target, computed a window ahead of the plant.
 
 It subscribes to ``state`` (what the controllers use: it never reads the truth), to
-``event`` (the plant's ``fallback`` and ``recovered``: whether its safe hold has some
-controller's inputs; the run's end) and to ``path/request``, and publishes ``target``
+``thrust`` (its ``fallback``: which controllers the plant's safe hold has), to ``event``
+(the run's end) and to ``path/request``, and publishes ``target``
 windows (``common.reference.windows``) and, with each, ``path`` (the user's path and the
 target over the window, for display).
 Before the plant steps it sends the first two windows, again every second until the
@@ -35,6 +35,7 @@ from common.bus.messages import (
     EVENT,
     PATH_REQUEST,
     STATE,
+    THRUST,
     PathMessage,
     TargetCheckMessage,
     TargetMessage,
@@ -108,6 +109,7 @@ def run(config: ProcessConfig) -> int:
         io = PlannerIO(inbox, node, cfg.controllers)
         node.subscribe(node.keys.state, io.on_state)
         node.subscribe(node.keys.event_any, io.on_event)
+        node.subscribe(node.keys.thrust, io.on_thrust)
         node.subscribe(node.keys.path_request, io.on_request)
         for key in (node.keys.target, node.keys.target_check, node.keys.path):
             node.publisher(key)
@@ -156,9 +158,10 @@ class PlannerIO:
         self.requests: list[dict] = []
         self.request_key = node.keys.path_request
         self.arrivals: deque = deque(maxlen=50)  # (seq, monotonic s) of the newest states
-        #: the controllers whose inputs the plant's safe hold has (its fallback and
-        #: recovered events say so)
-        self.held: set[str] = set()
+        #: the controllers whose inputs the plant's safe hold had at the newest step
+        #: (``thrust.fallback``: every step says it whole, so one lost is made up by the next)
+        self.held: frozenset = frozenset()
+        self._held_seq = -1
         self.changed = threading.Event()
         self.ended = threading.Event()
         self._lock = threading.Lock()
@@ -178,10 +181,14 @@ class PlannerIO:
                 self.arrivals.append((msg["seq"], time.monotonic()))
         self.changed.set()
 
-    @property
-    def holding(self) -> bool:
+    def on_thrust(self, sample) -> None:
+        self.intake.receive(sample, THRUST, self._file_thrust)
+
+    def _file_thrust(self, msg: dict) -> None:
         with self._lock:
-            return bool(self.held)
+            if msg["seq"] > self._held_seq:
+                self._held_seq = msg["seq"]
+                self.held = frozenset(msg.get("fallback") or {})
 
     @property
     def all_held(self) -> bool:
@@ -209,15 +216,6 @@ class PlannerIO:
         self.intake.receive(sample, EVENT, self._on_event)
 
     def _on_event(self, msg: dict) -> None:
-        data = msg.get("data")
-        if msg["source"] == "plant" and msg["kind"] in ("fallback", "recovered"):
-            who = data.get("controller") if isinstance(data, dict) else None
-            if isinstance(who, str):
-                with self._lock:
-                    if msg["kind"] == "fallback" and len(self.held) < 16:
-                        self.held.add(who)
-                    else:
-                        self.held.discard(who)
         if ends_run(msg):
             self.ended.set()
             self.changed.set()

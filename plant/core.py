@@ -24,7 +24,7 @@ from common.model.dynamics import (
     plant_step_function,
     rotation_matrix,
 )
-from common.model.params import RobotParams
+from common.model.params import DT, RobotParams
 
 #: the plant stops the run if |phi| or |theta| exceeds this (J2 is singular at pi/2), rad
 ATTITUDE_LIMIT = 1.45
@@ -159,6 +159,11 @@ class PlantSimulator:
 #: and the robot rolled over (roll -1.2 rad, roll and yaw moments alternating at their
 #: limits)
 FOLLOW_GAP_M = 0.10
+#: a held controller whose plans are back gets its inputs back after this long even if
+#: the target is not back at the robot, s: the planner plans the target from the held
+#: robot with a model that has no disturbance, and a force it does not know (a current,
+#: a push in sway, which the hold does not resist) can keep the robot off that target
+REJOIN_WAIT_S = 10.0
 
 
 class SafeHold:
@@ -251,15 +256,18 @@ class Coverage:
     of [X, Z, K, M, N] it decides.
 
     A held controller whose plans come back gets its inputs back only once the robot is
-    within ``FOLLOW_GAP_M`` of the target (or the plant has no target): its plans chase a
+    within ``FOLLOW_GAP_M`` of the target (or the plant has no target, or
+    ``REJOIN_WAIT_S`` has passed since they came back): its plans chase a
     target that ran on without the robot, and the planner plans the target again from the
     held robot. Found: after every agent was stopped for 2 s the five came back to a target
     50 cm off, chased it, and rolled the robot over within 0.4 s (roll 1.24 rad, heave
     thrust +10 then -10 N, pitch and yaw moments at their limits)."""
 
-    def __init__(self, params: RobotParams, inputs_of: dict):
+    def __init__(self, params: RobotParams, inputs_of: dict, dt: float = DT):
         self.inputs_of = inputs_of
         self.held: set[str] = set()  #: the controllers under the hold at the last step
+        self.rejoin_wait = round(REJOIN_WAIT_S / dt)
+        self.back: dict[str, int] = {}  #: held controller -> the step its plans came back
         self.umax = np.asarray(params.tau_max, dtype=float)
         # one hold per controller: each holds the pose of the moment its own plans ran out
         self.holds = {c: SafeHold(params) for c in inputs_of}
@@ -284,11 +292,19 @@ class Coverage:
             if u is not None:
                 self.last[c] = (k, u)
             seq0, samples = self.last.get(c, (k, []))
-            if k - seq0 >= len(samples) or (c in self.held and target is not None and not near):
+            if k - seq0 >= len(samples):
                 out.append(c)
+                self.back.pop(c, None)
+            elif c in self.held and target is not None and not near:
+                back = self.back.setdefault(c, k)
+                if k - back < self.rejoin_wait:
+                    out.append(c)
+                else:
+                    u5[self.inputs_of[c]] = samples[k - seq0]
             else:
                 u5[self.inputs_of[c]] = samples[k - seq0]
         self.held = set(out)
+        self.back = {c: b for c, b in self.back.items() if c in self.held}
         following = near and len(out) < len(plans)
         for c in plans:
             hold = self.holds[c]

@@ -94,22 +94,24 @@ def test_a_held_axis_follows_the_target_while_others_plan_and_holds_when_none_do
 def test_a_controller_back_to_a_far_target_stays_held_until_the_target_is_back():
     """A held controller whose plans come back while the robot is further than
     FOLLOW_GAP_M from the target stays under the hold (its plans chase a target that ran on
-    without the robot) for as long as that lasts; one back to a target within the gap, or
-    with no target known, takes its inputs back at once, and is not held again while it
-    plans."""
-    from plant.core import FOLLOW_GAP_M, Coverage
+    without the robot) until the target is within the gap, or REJOIN_WAIT_S have passed
+    (a force the planner's model lacks can keep the robot off any target it plans); one
+    back to a target within the gap, or with no target known, takes its inputs back at
+    once, and is not held again while it plans."""
+    from plant.core import FOLLOW_GAP_M, REJOIN_WAIT_S, Coverage
 
     x = np.zeros(12)
     far = (np.r_[FOLLOW_GAP_M + 0.01, 0, 0, np.zeros(9)], np.zeros(5))
     near = (np.r_[FOLLOW_GAP_M - 0.01, 0, 0, np.zeros(9)], np.zeros(5))
     plan = [[0.5] * 5] * 10  # all five inputs 0.5, ten steps
-    for target, held in ((far, True), (near, False), (None, False)):
+    wait = round(REJOIN_WAIT_S / DT)
+    for target, held_for in ((far, wait), (near, 0), (None, 0)):
         cover = Coverage(P, {"cmpc": [0, 1, 2, 3, 4]})
         assert cover.command(0, x, {"cmpc": None}, target)[1] == ["cmpc"]
-        for k in range(1, 400):
+        for k in range(1, wait + 50):
             u5, out = cover.command(k, x, {"cmpc": plan}, target)
-            assert out == (["cmpc"] if held else []), (target, k)
-            if not held:
+            assert out == (["cmpc"] if k <= held_for else []), (target, k)
+            if not out:
                 assert u5 == pytest.approx([0.5] * 5)
     cover = Coverage(P, {"cmpc": [0, 1, 2, 3, 4]})
     cover.command(0, x, {"cmpc": None}, far)
@@ -492,7 +494,7 @@ def stop_every_agent_for_2s(run) -> None:
 
 scenario(
     "outage",
-    ["--duration", "28", "--clock", "realtime"],
+    ["--duration", "32", "--clock", "realtime"],
     stop_every_agent_for_2s,
     users=("test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot",),
     exclusive=True,
@@ -529,11 +531,16 @@ def test_after_every_agent_stopped_2_s_the_target_restarts_from_the_robot(backgr
     # from the path, 2026-12-21), not of the 1 m and more the old target ran on
     join = np.linalg.norm(np.subtract(replanned[0]["x"][0][:3], replanned[0]["eta_ref"][0][:3]))
     assert join < 0.5, join
+    # planned ahead of the plant, from the held robot: its window starts seconds after
+    # the state it was planned on (an ordinary replan starts the step after)
+    assert replanned[0]["seq"] - replans[0]["seq"] >= 10, (replans[0]["seq"], replanned[0]["seq"])
     # every controller handed back its inputs with the robot within the gap of the target
     from plant.core import FOLLOW_GAP_M
 
     refs = {m.data["seq"]: m.data for m in msgs if m.topic.endswith("/reference")}
     for a, b in zip(thrusts, thrusts[1:], strict=False):
+        if b["seq"] not in refs or b["seq"] not in truth:
+            continue  # (not recorded: summary.json names such steps)
         for c in set(a.get("fallback") or {}) - set(b.get("fallback") or {}):
             gap = np.linalg.norm(np.subtract(truth[b["seq"]]["eta"][:3],
                                              refs[b["seq"]]["x_ref"][0][:3]))  # fmt: skip

@@ -132,9 +132,10 @@ def make_config(
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     conf.insert_json5("timestamping/enabled", "true")
-    # room for a burst on a healthy link: a run's messages are express (one per batch) and
-    # Zenoh's default queue holds 2 batches, so a wall-clock run's DROP publications were
-    # lost whenever a link's sending thread was a millisecond late
+    # room for a burst on a healthy link: the messages a step waits for are express (one
+    # per batch, ``node.EXPRESS``) and Zenoh's default queue holds 2 batches, so a
+    # wall-clock run's DROP publications were lost whenever a link's sending thread was a
+    # millisecond late
     # a client whose link came back reconnects within a second (Zenoh's default backs off
     # to 4 s between attempts), unless a --zenoh-config file says otherwise
     if mode == "client" and json.loads(conf.get_json("connect/retry")) is None:

@@ -380,10 +380,11 @@ class Planner:
         _, u_prev = self._target_at(k0)
         kept, solution, count = list(self.kept), self._solution, self.count
         segments = list(self.segments)
-        if resume_s is not None:
+        if resume_s is not None:  # (a path accepted from a later step stays)
             path = self.segment_at(k0).path
             self.segments = [s for s in segments if s.from_k < k0]
             self.segments.append(PathSegment(path, k0, float(resume_s)))
+            self.segments += [s for s in segments if s.from_k > k0]
         w = self._window(k0, np.asarray(x, dtype=float), u_prev, "replan")
         if w.ok or w.status.endswith("feasible iterate)"):
             self._unfinished = None
@@ -454,13 +455,15 @@ class Planner:
         X = np.hstack([eta_k, nu_k])
         U = np.zeros((n, NU))
         source = self._solution
+        going_on = False  # a replan after one cut short: that one's iterate
         if reason == "replan" and self._unfinished is not None:
             if 0 <= k0 - self._unfinished[0] <= UNFINISHED_AGE:
-                source = self._unfinished
+                source, going_on = self._unfinished, True
         # a solution of the old path is no guess for a new one (until a window of the new
-        # one succeeds, every window is guessed so)
+        # one succeeds, every window is guessed so; a replan that resumes the path is
+        # guessed so too, unless it goes on from an unfinished one)
         stale = self._solution is not None and self._solution[0] < self.segment_at(k0).from_k
-        if reason == "path" or stale:
+        if reason == "path" or (stale and not going_on):
             if self._solution is not None:
                 U[:] = self._solution[2][-1]
             X[:, 5] += 2 * np.pi * np.round((x0[5] - X[0, 5]) / (2 * np.pi))
