@@ -1,7 +1,7 @@
 """The planner process: the controllers' target, computed a window ahead of the plant.
 
 It subscribes to ``state`` (what the controllers use: it never reads the truth), to
-``thrust`` (its ``fallback``: which controllers the plant's safe hold has), to ``event``
+``reference`` (its ``held``: which controllers the plant's safe hold has), to ``event``
 (the run's end) and to ``path/request``, and publishes ``target``
 windows (``common.reference.windows``) and, with each, ``path`` (the user's path and the
 target over the window, for display).
@@ -34,8 +34,8 @@ from common.bus.intake import Intake, ends_run
 from common.bus.messages import (
     EVENT,
     PATH_REQUEST,
+    REFERENCE,
     STATE,
-    THRUST,
     PathMessage,
     TargetCheckMessage,
     TargetMessage,
@@ -109,7 +109,7 @@ def run(config: ProcessConfig) -> int:
         io = PlannerIO(inbox, node, cfg.controllers)
         node.subscribe(node.keys.state, io.on_state)
         node.subscribe(node.keys.event_any, io.on_event)
-        node.subscribe(node.keys.thrust, io.on_thrust)
+        node.subscribe(node.keys.reference, io.on_reference)
         node.subscribe(node.keys.path_request, io.on_request)
         for key in (node.keys.target, node.keys.target_check, node.keys.path):
             node.publisher(key)
@@ -159,7 +159,7 @@ class PlannerIO:
         self.request_key = node.keys.path_request
         self.arrivals: deque = deque(maxlen=50)  # (seq, monotonic s) of the newest states
         #: the controllers whose inputs the plant's safe hold had at the newest step
-        #: (``thrust.fallback``: every step says it whole, so one lost is made up by the next)
+        #: (``reference.held``: every step says it whole, so one lost is made up by the next)
         self.held: frozenset = frozenset()
         self._held_seq = -1
         self.changed = threading.Event()
@@ -181,14 +181,14 @@ class PlannerIO:
                 self.arrivals.append((msg["seq"], time.monotonic()))
         self.changed.set()
 
-    def on_thrust(self, sample) -> None:
-        self.intake.receive(sample, THRUST, self._file_thrust)
+    def on_reference(self, sample) -> None:
+        self.intake.receive(sample, REFERENCE, self._file_reference)
 
-    def _file_thrust(self, msg: dict) -> None:
+    def _file_reference(self, msg: dict) -> None:
         with self._lock:
             if msg["seq"] > self._held_seq:
                 self._held_seq = msg["seq"]
-                self.held = frozenset(msg.get("fallback") or {})
+                self.held = frozenset(msg.get("held") or {})
 
     @property
     def all_held(self) -> bool:

@@ -327,6 +327,7 @@ class Stepper:
                 x_ref=xr.tolist(),
                 u_ref=ur.tolist(),
                 final_rounds=dict(self.final_rounds),
+                held={c: 1 for c in sorted(self.holding)},
             )
             window = self.node.send(self.keys.reference, msg)
             self.targets.forget_before(k)

@@ -624,6 +624,13 @@ class ReferenceMessage(Message):
         required=False,
         bound=(0, 49),
     )
+    held: dict | None = spec(
+        "int_map",
+        "the controllers whose inputs the plant's safe hold had at step k - 1 (1 each; the "
+        "planner reads it: every step says it whole)",
+        required=False,
+        bound=(1, 1),
+    )
     resent: bool | None = spec("bool", RESENT_DOC, required=False)
 
 

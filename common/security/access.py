@@ -39,7 +39,7 @@ VIEWED = (
 SUBSCRIBES: dict[str, tuple[str, ...]] = {
     "plant": ("plan/*", "target", "target_check", "event/*"),
     "estimator": ("measurement", "event/*"),
-    "planner": ("state", "path/request", "event/*", "thrust"),
+    "planner": ("state", "path/request", "event/*", "reference"),
     "recorder": ("**",),
     "viewer": VIEWED,
     "launch": ("state", "event/*", "heartbeat/*"),
