@@ -264,8 +264,8 @@ class Planning:
         self.sent: list[Window] = []
         self.deviating = False
         self.last_replan = -(10**9)
-        self.held_since: int | None = None  #: the step since which every controller is held
-        self.held_from: np.ndarray | None = None  #: the state there (the hold holds its pose)
+        #: (step, state) since which every controller is held (the hold holds that pose)
+        self.held_at: tuple[int, np.ndarray] | None = None
         self.checked = -1  #: the newest step whose state was checked
         self._ahead: threading.Thread | None = None  #: the window ahead being solved
         self._ahead_from = 0  #: its first step (the loop waits for it when the plant is there)
@@ -307,9 +307,9 @@ class Planning:
                     self.request(self.join_step(now["seq"] if now else k), req)
             x = np.concatenate([state["eta"], state["nu"]])
             if not self.io.all_held:
-                self.held_since = self.held_from = None
-            elif self.held_since is None:
-                self.held_since, self.held_from = k, x
+                self.held_at = None
+            elif self.held_at is None:
+                self.held_at = (k, x)
             if self.far(k, x):
                 self.replan(k, x)
             else:
@@ -337,11 +337,11 @@ class Planning:
         k0, resume = k + 1, None
         if self.io.all_held:
             k0 = self.held_step(k)
+            since, engaged = self.held_at or (k, x)
             try:
-                x = held_course(self.planner.params, x, k0 - k, DT, self.held_from)
+                x = held_course(self.planner.params, x, k0 - k, DT, engaged)
             except PlantError:  # (a model that leaves its domain: from where it is)
                 k0 = k + 1
-            since = self.held_since if self.held_since is not None else k
             resume = self.planner.nearest_time(k0, x[:3], (k0 - since) * DT + REWIND_S)
         self.announce(k0)
         self.verdict(k, self.planner.count)

@@ -10,8 +10,8 @@ from background import scenario
 from common.model.dynamics import discrete_dynamics
 from common.model.params import DT, INITIAL_STATE, RobotParams
 from common.reference.path import HelixPath
-from common.reference.run import build_run_reference
-from common.reference.windows import Planner, continuity, planned_target
+from common.reference.run import build_run_reference, planned_target
+from common.reference.windows import Planner, continuity
 
 P = RobotParams()
 N = 6

@@ -86,9 +86,32 @@ def build_run_reference(
         fr = solve_feasible_reference(params, path, x0, dt, n, feasible, cache_dir=cache_dir)
         x_target, u_target = fr.x, fr.u
     elif target == "feasible":  # as the planner process plans it, window by window
-        from common.reference.windows import planned_target
-
         x_target, u_target, *_ = planned_target(params, path, x0, dt, n, horizon, target)
     else:
         raise ValueError(f"unknown target {target!r}")
     return RunReference(t, eta, nu, x_target, u_target, steps, horizon, target)
+
+
+def planned_target(
+    params: RobotParams, path: Path3D, x0, dt: float, samples: int, reach: int, target: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+    """The target of a whole run as the planner process gives it, window after window:
+    states (samples+1, 12), inputs (samples, 5), the user's reference (eta, nu) on the same
+    samples, and the windows. No wall-time limit: the same target however busy the machine."""
+    from common.model.dynamics import NU, NX
+    from common.reference.windows import Planner
+
+    planner = Planner(params, path, dt, reach, target=target)
+    windows = [planner.first(x0)]
+    while windows[-1].k0 + planner.commit < samples:
+        windows.append(planner.ahead())
+    x, u = np.zeros((samples + 1, NX)), np.zeros((samples, NU))
+    eta, nu = np.zeros((samples + 1, 6)), np.zeros((samples + 1, 6))
+    for w in windows:  # each from its start, the next overriding its look-ahead
+        m = min(len(w.x), samples + 1 - w.k0)
+        x[w.k0 : w.k0 + m], eta[w.k0 : w.k0 + m], nu[w.k0 : w.k0 + m] = (
+            w.x[:m], w.eta_ref[:m], w.nu_ref[:m],
+        )  # fmt: skip
+        mu = min(len(w.u), samples - w.k0)
+        u[w.k0 : w.k0 + mu] = w.u[:mu]
+    return x, u, eta, nu, windows

@@ -370,13 +370,11 @@ class Planner:
         """A window from state ``x`` at sample k0 (where the robot is), its first input tied
         to the target's there; None if its optimisation does not succeed (a continuation
         from a state off the target is no better than the target itself, which stays).
-        With ``resume_s`` the path's clock is set back: from k0 on the target follows the
-        same path from its time ``resume_s`` (joined over the ramp), so a robot that was
-        held while the target ran on joins the path where it stopped, not where the
-        target got to. The last iterate of one that did not succeed is the next replan's
-        warm start (for ``UNFINISHED_AGE`` samples): where a replan is cut short (its
-        iterations, or on a loaded machine the realtime planner's wall limit), the next
-        attempt goes on from where it stopped."""
+        With ``resume_s`` the same path is followed from its time ``resume_s`` on (joined
+        over the ramp): a robot held while the target ran on joins it where it stopped.
+        The last iterate of one that did not succeed is the next replan's warm start (for
+        ``UNFINISHED_AGE`` samples): where a replan is cut short (its iterations, or the
+        realtime planner's time limits), the next attempt goes on from where it stopped."""
         _, u_prev = self._target_at(k0)
         kept, solution, count = list(self.kept), self._solution, self.count
         segments = list(self.segments)
@@ -459,9 +457,8 @@ class Planner:
         if reason == "replan" and self._unfinished is not None:
             if 0 <= k0 - self._unfinished[0] <= UNFINISHED_AGE:
                 source, going_on = self._unfinished, True
-        # a solution of the old path is no guess for a new one (until a window of the new
-        # one succeeds, every window is guessed so; a replan that resumes the path is
-        # guessed so too, unless it goes on from an unfinished one)
+        # a solution of the old path (or of the path before a resumed replan) is no guess
+        # for a new one, until a window of it succeeds, unless a replan goes on from its own
         stale = self._solution is not None and self._solution[0] < self.segment_at(k0).from_k
         if reason == "path" or (stale and not going_on):
             if self._solution is not None:
@@ -601,25 +598,3 @@ def continuity(prev: Window, nxt: Window) -> tuple[float, np.ndarray]:
     dx = float(np.max(np.abs(nxt.x[0] - prev.x[i])))
     du = nxt.u[0] - prev.u[i - 1]
     return dx, du
-
-
-def planned_target(
-    params: RobotParams, path: Path3D, x0, dt: float, samples: int, reach: int, target: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[Window]]:
-    """The target of a whole run as the planner process gives it, window after window:
-    states (samples+1, 12), inputs (samples, 5), the user's reference (eta, nu) on the same
-    samples, and the windows. No wall-time limit: the same target however busy the machine."""
-    planner = Planner(params, path, dt, reach, target=target)
-    windows = [planner.first(x0)]
-    while windows[-1].k0 + planner.commit < samples:
-        windows.append(planner.ahead())
-    x, u = np.zeros((samples + 1, NX)), np.zeros((samples, NU))
-    eta, nu = np.zeros((samples + 1, 6)), np.zeros((samples + 1, 6))
-    for w in windows:  # each from its start, the next overriding its look-ahead
-        m = min(len(w.x), samples + 1 - w.k0)
-        x[w.k0 : w.k0 + m], eta[w.k0 : w.k0 + m], nu[w.k0 : w.k0 + m] = (
-            w.x[:m], w.eta_ref[:m], w.nu_ref[:m],
-        )  # fmt: skip
-        mu = min(len(w.u), samples - w.k0)
-        u[w.k0 : w.k0 + mu] = w.u[:mu]
-    return x, u, eta, nu, windows
