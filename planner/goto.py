@@ -3,9 +3,13 @@
     python launch.py goto --connect tcp/127.0.0.1:7447 path.csv
     python launch.py goto --connect tcp/127.0.0.1:7447 --waypoints 0,0.5,1 0.5,0.5,1 --speed 0.2
 
-A CSV has the header ``t,x,y,z`` (t from the request's receipt); waypoints are flown in
-straight legs from where the target is, at ``--speed``. Exit 0 when the planner accepted
-the path, 1 when it rejected it (its reason printed) or did not answer, 2 on bad input.
+A CSV has the header ``t,x,y,z``; waypoints are flown in straight legs from where the
+target is, at ``--speed``. A path that starts out of reach of the target is reached by a
+transfer first (``common.reference.transfer``), and its time 0 is when the transfer ends
+(``--clock joined``, the default) or the request's receipt (``--clock receipt``: the
+transfer then goes to where the path has got to). The answer says when the path begins.
+Exit 0 when the planner accepted the path, 1 when it rejected it (its reason printed) or
+did not answer, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from common.bus.messages import EVENT, PATH_REQUEST, PathRequestMessage
 from common.bus.transport import Inbox, add_zenoh_args, config_from_args, open_session
 from common.process.cli import Parser
 from common.reference.path import PathError, read_path_csv
+from common.reference.transfer import CLOCKS
 from common.security.tls import Secure
 
 #: how long to wait for the planner's answer, s (it answers at the plant's next step)
@@ -39,6 +44,13 @@ def goto_parser() -> Parser:
         help="waypoints (m, NED), flown in straight legs from the target's position",
     )
     ap.add_argument("--speed", type=float, help="speed along the waypoints, m/s")
+    ap.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="joined",
+        help="the path's time 0: once the target has reached its start (joined, the default; "
+        "by a transfer when the start is out of reach) or the request's receipt",
+    )
     ap.add_argument("--robot", default="rov0", help="the robot's name (default rov0)")
     ap.add_argument("--request-id", type=int, default=None, help="the request's number")
     ap.add_argument(
@@ -67,7 +79,9 @@ def request_of(args) -> PathRequestMessage:
         except PathError as exc:
             raise ValueError(str(exc)) from None
         points = [[float(a), *map(float, b)] for a, b in zip(t, xyz, strict=True)]
-        return PathRequestMessage(seq=seq, t=0.0, points=points, name=str(args.csv))
+        return PathRequestMessage(
+            seq=seq, t=0.0, points=points, name=str(args.csv), clock=args.clock
+        )
     if args.speed is None or not args.speed > 0:
         raise ValueError("--waypoints need a positive --speed (m/s)")
     pts = []
@@ -79,7 +93,9 @@ def request_of(args) -> PathRequestMessage:
         if len(xyz) != 3:
             raise ValueError(f"waypoint {w!r}: expected X,Y,Z in metres")
         pts.append(xyz)
-    return PathRequestMessage(seq=seq, t=0.0, waypoints=pts, speed=args.speed, name="waypoints")
+    return PathRequestMessage(
+        seq=seq, t=0.0, waypoints=pts, speed=args.speed, name="waypoints", clock=args.clock
+    )
 
 
 def goto(args) -> int:

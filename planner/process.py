@@ -457,11 +457,30 @@ class Planning:
             self.node.event("path_rejected", f"{name}: {exc}", "warning", k0, k0 * DT, data=data)
             return
         self.announce(k0)
-        text = f"{name}: followed from step {k0} (t = {k0 * DT:.1f} s), joined from the target"
-        data = {"request": n, "from_step": k0, "end_s": path.end_time}
-        self.node.event("path_accepted", text, "info", k0, k0 * DT, data=data)
-        with heartbeat.busy(self.busy_s):
-            w = self.planner.new_path(k0, path)
+        clock = req.get("clock") or "joined"
+        try:
+            with heartbeat.busy(self.busy_s):
+                w, begin = self.planner.new_path(k0, path, clock)
+        except PathError as exc:  # (a bad clock, or a path that ends before it is reached)
+            self.withdraw(self.planner.count)
+            self.io.inbox.reject(M.BAD_PATH, self.node.keys.path_request)
+            data = {"request": n, "reason": M.BAD_PATH, "text": str(exc)}
+            self.node.event("path_rejected", f"{name}: {exc}", "warning", k0, k0 * DT, data=data)
+            return
+        if begin > k0:
+            how = (
+                f"a {(begin - k0) * DT:.1f} s transfer from the target from step {k0}, then "
+                f"followed from step {begin} (t = {begin * DT:.1f} s)"
+            )
+        else:
+            how = f"followed from step {k0} (t = {k0 * DT:.1f} s), joined from the target"
+        ends = begin * DT + path.end_time - (0.0 if clock == "joined" else (begin - k0) * DT)
+        late = f"; it ends at t = {ends:.1f} s, after the run" if ends > self.steps * DT else ""
+        gap = float(np.linalg.norm(path.position(0.0)[0] - self.planner.target_at(k0)[:3]))
+        data = {"request": n, "from_step": k0, "begins_step": begin, "begins_s": begin * DT,
+                "transfer_s": (begin - k0) * DT, "start_gap_m": gap, "clock": clock,
+                "end_s": path.end_time}  # fmt: skip
+        self.node.event("path_accepted", f"{name}: {how}{late}", "info", k0, k0 * DT, data=data)
         self.send(w)
 
     def ahead(self) -> Window:

@@ -310,10 +310,11 @@ scenario(
 def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(background):
     """A 46 s realtime run: at t = 8 s two requests it cannot follow (time not increasing;
     a circle too tight for the thrusters) are rejected (bad_path) and change nothing; at
-    t = 12 s ``launch.py goto`` sends a new path (the helix 10 cm inside), which the planner joins
-    from the target: the plant's eta_ref follows it from the step it is joined at, and the
-    robot is on it within 10 s and within 2 cm of it after that (measured against the new
-    path from its start)."""
+    t = 12 s ``launch.py goto`` sends a new path (a helix 10 cm inside, its phase that of
+    t = 12 s: about 1 m from where the target is when it is joined, 8 s later). The
+    planner reaches it by a transfer and starts its clock there: the plant's eta_ref
+    leaves the helix at the join, runs smoothly to the path's start and follows the path
+    from the step the answer names; the robot keeps level and close to it all along."""
     import json
     import re
 
@@ -324,7 +325,7 @@ def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(backgro
     assert run.left == []
     goto, csv = run.data["goto"], run.data["csv"]
     assert goto.returncode == 0, goto.stdout + goto.stderr
-    assert "followed from step" in goto.stdout
+    assert "transfer from the target" in goto.stdout, goto.stdout
     by = read_recording(str(run.out / "run.mcap")).by_topic()
     events = [e.data for e in by["dmpc/rov0/event/planner"]]
     rejected = [e for e in events if e["kind"] == "path_rejected"]
@@ -337,34 +338,49 @@ def test_a_path_requested_mid_run_is_flown_and_a_bad_one_changes_nothing(backgro
     summary = json.loads((run.out / "summary.json").read_text())
     assert summary["planner"]["path_requests"] == {"accepted": 1, "rejected": 2}
     assert len(accepted) == 1 and accepted[0]["data"]["request"] == 8
-    k0 = accepted[0]["data"]["from_step"]
+    answer = accepted[0]["data"]
+    k0, begin = answer["from_step"], answer["begins_step"]
     # joined as far ahead of the plant as a window may take to plan, its wall-time cap
     # (after goto's start-up, about 2 s, and a window ahead first if the target ends sooner)
     from common.reference.windows import WINDOW_WALL_S
 
     assert 120 + WINDOW_WALL_S / DT <= k0 <= 300, k0
+    # the start out of reach: a transfer of the time the answer says, the clock from its end
+    assert 0.5 <= answer["start_gap_m"] <= 2.0 and answer["clock"] == "joined", answer
+    assert begin - k0 == round(answer["transfer_s"] / DT) and answer["transfer_s"] >= 4.0
+    assert begin * DT <= 40.0, answer  # (6 s of the path flown at least)
     truth = sorted((e.data for e in by["dmpc/rov0/truth"]), key=lambda d: d["seq"])
     helix = HelixPath()
     t = np.array([d["t"] for d in truth])
     ref = np.array([d["eta_ref"][:3] for d in truth])
-    pos = np.array([d["eta"][:3] for d in truth])
-    # eta_ref is the helix up to the new path's start (the bad requests changed nothing),
-    # the new path from there on: from k0, or, if the window came after the plant passed
-    # k0 (realtime does not wait), from when it came, within a second
+    pose = np.array([d["eta"] for d in truth])
+    # eta_ref is the helix until the join (the bad requests changed nothing), leaves it
+    # there (or, if the window came after the plant passed k0, realtime does not wait,
+    # within a second), without a jump, and is the new path from its begin on
+    left = ~np.isclose(np.linalg.norm(ref - helix.position(t), axis=1), 0.0, atol=1e-9)
+    switch = int(np.argmax(left))
+    print(f"\njoined at step {k0}, the plant switched at step {int(round(t[switch] / DT))}, "
+          f"the path begins at step {begin} ({answer['start_gap_m']:.2f} m off)")  # fmt: skip
+    assert k0 * DT - 1e-9 <= t[switch] <= k0 * DT + 1.0 + 1e-9 and left[switch:].all()
+    jumps = np.linalg.norm(np.diff(ref[switch:], axis=0), axis=1) / np.diff(t[switch:])
+    assert jumps.max() < 1.05 * 0.3, jumps.max()  # within the transfer's 0.2 m/s (the helix 0.27)
     rows = np.loadtxt(csv, delimiter=",", skiprows=1)
-    t_new = t - k0 * DT
+    t_new = t - begin * DT
     new = np.stack([np.interp(t_new, rows[:, 0], rows[:, i]) for i in (1, 2, 3)], axis=1)
-    on_new = np.linalg.norm(ref - new, axis=1) < 1e-3  # the spline through the samples
-    switch = int(np.argmax(on_new & (t >= k0 * DT - 1e-9)))
-    print(f"\njoined at step {k0}, the plant switched at step {int(round(t[switch] / DT))}")
-    assert t[switch] - k0 * DT <= 1.0 + 1e-9 and on_new[switch:].all()
-    before = np.arange(len(t)) < switch
-    assert np.allclose(ref[before], helix.position(t[before]), atol=1e-9)
-    err = np.linalg.norm(pos - ref, axis=1)
-    settled = t >= k0 * DT + 10.0
-    print(f"\nnew path from step {k0}: max error {100 * err[settled].max():.2f} cm after 10 s, "
-          f"RMS {100 * np.sqrt(np.mean(err[settled] ** 2)):.3f} cm")  # fmt: skip
-    assert settled.sum() >= 50 and err[settled].max() < 0.02
+    on = t >= begin * DT - 1e-9
+    assert on.sum() >= 60 and np.all(np.linalg.norm(ref[on] - new[on], axis=1) < 1e-3)
+    err = np.linalg.norm(pose[:, :3] - ref, axis=1)
+    transfer = (t >= k0 * DT) & ~on
+    settled = t >= begin * DT + 2.0
+    print(f"robot off its reference: at most {100 * err[transfer].max():.2f} cm in the "
+          f"transfer, {100 * err[settled].max():.2f} cm on the path from 2 s after its begin; "
+          f"|roll| <= {abs(pose[50:, 3]).max():.2f}, |pitch| <= {abs(pose[50:, 4]).max():.2f} rad "
+          f"after 5 s")  # fmt: skip
+    # measured 0.30 cm and 0.02 cm, |roll| 0.37 and |pitch| 0.67 rad (the start's, on
+    # the helix; 2026-12-24, 1.14 m off): joined at once, its clock running, such a path
+    # banked the target to the 1.25 rad bound
+    assert err[transfer].max() < 0.01 and err[settled].max() < 0.001
+    assert abs(pose[50:, 3]).max() < 0.6 and abs(pose[50:, 4]).max() < 0.8
 
 
 # -- the plant's book of windows ------------------------------------------------------------

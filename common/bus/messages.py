@@ -807,13 +807,14 @@ PATH_POINT_BOUND = (3.2e7,) + STATE_BOUND[:3]
 class PathRequestMessage(Message):
     """A new path for the rest of the run (``seq``: the request's number, the sender's
     own; ``t``: 0), either ``points`` or ``waypoints`` with a ``speed``. The planner joins
-    it from the current target and answers with a ``path_accepted`` or ``path_rejected``
-    event carrying the request's number (and a reason code when rejected)."""
+    it from the current target (a start out of reach by a transfer) and answers with a
+    ``path_accepted`` or ``path_rejected`` event carrying the request's number (and a
+    reason code when rejected)."""
 
     points: list | None = spec(
         "matrix",
-        "the path's samples [t, x, y, z]: t (s) from 0 at the request's receipt, strictly "
-        "increasing, at least 10 Hz; x, y, z (m, NED)",
+        "the path's samples [t, x, y, z]: t (s) from the path's time 0 (see clock), strictly "
+        "increasing from 0, at least 10 Hz; x, y, z (m, NED)",
         cols=4,
         bound=PATH_POINT_BOUND,
         required=False,
@@ -829,6 +830,12 @@ class PathRequestMessage(Message):
         "number", "the speed along the waypoints, m/s (with waypoints)", bound=10.0, required=False
     )
     name: str | None = spec("string", "a name for the path (shown in events)", required=False)
+    clock: str | None = spec(
+        "string",
+        "when the path's time 0 is: 'joined' (default: once the target has reached its "
+        "start, by a transfer when that is out of reach) or 'receipt' (the request's)",
+        required=False,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

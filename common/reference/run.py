@@ -93,17 +93,26 @@ def build_run_reference(
 
 
 def planned_target(
-    params: RobotParams, path: Path3D, x0, dt: float, samples: int, reach: int, target: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+    params: RobotParams, path: Path3D, x0, dt: float, samples: int, reach: int, target: str,
+    requests: tuple = (),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:  # fmt: skip
     """The target of a whole run as the planner process gives it, window after window:
     states (samples+1, 12), inputs (samples, 5), the user's reference (eta, nu) on the same
-    samples, and the windows. No wall-time limit: the same target however busy the machine."""
+    samples, and the windows. ``requests``: (step, path, reach) of paths requested during
+    the run, in order, each followed from its step on as ``launch.py goto`` asks the
+    planner to (its clock from the join; a transfer when its start is more than ``reach``
+    from the target). No wall-time limit: the same target however busy the machine."""
     from common.model.dynamics import NU, NX
     from common.reference.windows import Planner
 
     planner = Planner(params, path, dt, reach, target=target)
     windows = [planner.first(x0)]
+    pending = list(requests)
     while windows[-1].k0 + planner.commit < samples:
+        if pending and pending[0][0] < windows[-1].k0 + planner.commit:
+            k0, new, reach = pending.pop(0)
+            windows.append(planner.new_path(k0, new, reach=reach)[0])
+            continue
         windows.append(planner.ahead())
     x, u = np.zeros((samples + 1, NX)), np.zeros((samples, NU))
     eta, nu = np.zeros((samples + 1, 6)), np.zeros((samples + 1, 6))

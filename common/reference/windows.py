@@ -26,7 +26,8 @@ is followed, its weight ramped in from there) and makes the windows:
 * ``replan(k0, x)``: a window from state x (where the robot is), not from the old target;
   with ``resume_s``, the path resumes from that time of it (``nearest_time``: where the
   robot stopped, for a robot that was held while the target ran on);
-* ``new_path(k0, path)``: the rest of the run follows ``path``, joined from the target.
+* ``new_path(k0, path)``: the rest of the run follows ``path``, joined from the target
+  (by a transfer to its start, ``common.reference.transfer``, when that is out of reach).
 
 A window's optimisation is bounded by IPOPT's iterations (``max_iter``) and by nothing
 else unless it is given time limits (``cpu_s``, ``wall_s``): only the planner process of a
@@ -61,10 +62,12 @@ from common.model.dynamics import (
     discrete_dynamics,
     dynamics_function,
     inverse_dynamics,
+    rotation_matrix,
 )
 from common.model.params import RobotParams
 from common.reference.feasible import FeasibleSettings, cached_nlpsol
 from common.reference.path import Path3D, kinematic_reference
+from common.reference.transfer import REACH_M, plan_transfer
 
 #: samples kept of each window (10 s at 0.1 s)
 COMMIT = 100
@@ -114,6 +117,10 @@ class PathSegment:
     #: the time on the path at sample from_k, s (0 for a path given with the run; a
     #: requested path starts at its receipt)
     path_t0: float = 0.0
+    #: False: it continues the segment before (a transfer's end), its weight 1 at once
+    ramp: bool = True
+    #: its end point is held once it ends (a requested path; the run's own lasts the run)
+    hold_end: bool = False
 
     def path_time(self, k, dt: float):
         return self.path_t0 + (np.asarray(k, dtype=float) - self.from_k) * dt
@@ -327,7 +334,8 @@ class Planner:
 
     def reference(self, ks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The user's reference on samples ``ks``: positions (n, 3), the weight of each
-        (the ramp after each segment's start, zero past a path's end), eta_ref, nu_ref."""
+        (the ramp after each segment's start; past the run's own path's end zero), eta_ref,
+        nu_ref."""
         ks = np.asarray(ks)
         pos = np.zeros((len(ks), 3))
         weight = np.zeros(len(ks))
@@ -339,21 +347,41 @@ class Planner:
             if not sel.any():
                 continue
             tp = seg.path_time(ks[sel], self.dt)
-            e, v = kinematic_reference(seg.path, tp)
+            e, v = kinematic_reference(seg.path, tp, getattr(seg.path, "psi0", None))
             eta[sel], nu[sel] = e, v
             pos[sel] = e[:, :3]
             since = (ks[sel] - seg.from_k) * self.dt + (seg.path_t0 if seg.from_k == 0 else 0.0)
-            w = np.minimum(1.0, since / ramp) ** 2 if ramp > 0 else np.ones(len(tp))
-            weight[sel] = w * (tp <= seg.path.end_time + 1e-9)
+            w = np.minimum(1.0, since / ramp) ** 2 if ramp > 0 and seg.ramp else np.ones(len(tp))
+            # past its end the run's own path is not tracked (only the last horizon reaches
+            # there); a requested one's end is held (the run goes on)
+            weight[sel] = w * ((tp <= seg.path.end_time + 1e-9) | seg.hold_end)
         # the heading continuous across segments (each is unwrapped on its own)
         eta[:, 5] = np.unwrap(eta[:, 5])
         return pos, weight, eta, nu
 
-    def new_path(self, k0: int, path: Path3D) -> Window:
-        """From sample k0 on, follow ``path`` (its time 0 at k0), joined from the target."""
-        self.segments = [s for s in self.segments if s.from_k < k0] + [PathSegment(path, k0)]
+    def new_path(
+        self, k0: int, path: Path3D, clock: str = "joined", reach: float = REACH_M
+    ) -> tuple[Window, int]:
+        """From sample k0 on, follow ``path`` (its time 0 at k0), joined from the target, or
+        by a transfer from it when its start is more than ``reach`` off (``plan_transfer``:
+        its clock from the transfer's end, or with ``clock`` "receipt" from k0); the window
+        and the sample from which the path itself is followed."""
         x0, u_prev = self._target_at(k0)
-        return self._window(k0, x0, u_prev, "path")
+        v0 = rotation_matrix(*x0[3:6]) @ x0[6:9]
+        try:  # the target's acceleration (NED): its velocity a sample before
+            before = self.target_at(k0 - 1)
+            a0 = (v0 - rotation_matrix(*before[3:6]) @ before[6:9]) / self.dt
+        except ValueError:
+            a0 = np.zeros(3)
+        tr, t_path = plan_transfer(x0[:3], v0, a0, path, clock, self.dt, float(x0[5]), reach=reach)
+        keep = [s for s in self.segments if s.from_k < k0]
+        if tr is None:
+            self.segments, begin = keep + [PathSegment(path, k0, hold_end=True)], k0
+        else:
+            begin = k0 + round(tr.end_time / self.dt)
+            tail = PathSegment(path, begin, t_path, ramp=False, hold_end=True)
+            self.segments = keep + [PathSegment(tr, k0), tail]
+        return self._window(k0, x0, u_prev, "path"), begin
 
     # -- windows -----------------------------------------------------------------------
     def first(self, x0) -> Window:
@@ -379,9 +407,9 @@ class Planner:
         kept, solution, count = list(self.kept), self._solution, self.count
         segments = list(self.segments)
         if resume_s is not None:  # (a path accepted from a later step stays)
-            path = self.segment_at(k0).path
+            at = self.segment_at(k0)
             self.segments = [s for s in segments if s.from_k < k0]
-            self.segments.append(PathSegment(path, k0, float(resume_s)))
+            self.segments.append(PathSegment(at.path, k0, float(resume_s), hold_end=at.hold_end))
             self.segments += [s for s in segments if s.from_k > k0]
         w = self._window(k0, np.asarray(x, dtype=float), u_prev, "replan")
         if w.ok or w.status.endswith("feasible iterate)"):
