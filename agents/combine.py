@@ -180,18 +180,23 @@ class Cooperation:
         for n, u in reported.items():
             U[:, SUBSYSTEMS[n].input_index] = u
         cost = self.combination.cost(U, p)
+        # a peer that did not report this round is not moved: what it applies (its plans
+        # shifted, or the plant's safe hold when it is cut off) is not a partner's to set
+        # (moving it, three agents flew a robot cut off from two into a roll-over)
+        present = set(reported) | {self.name}
         full = []
         for n in SUBSYSTEMS:  # the same order at every agent
             if n not in responses:
                 continue
             V = U.copy()
             for m, u in responses[n].items():
-                V[:, SUBSYSTEMS[m].input_index] = u
+                if m in present:
+                    V[:, SUBSYSTEMS[m].input_index] = u
             full.append(V)
         new, cost, _ = self.combination.step(U, full, self.history, p, cost)
         change = float(np.max(np.abs(new - U)))
         self.history.append(new - U)
-        return new, cost, change == 0.0 or (tol > 0 and change < tol)
+        return new, cost, tol > 0 and change < tol  # (tol 0: every round, as many as asked)
 
     def finish(self, k: int, U: np.ndarray) -> None:
         """Step k ends with the common plans U (its own column applied)."""

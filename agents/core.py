@@ -226,9 +226,11 @@ class ProblemBuilder:
         res = []
         for x in xs[1:]:
             for j in (3, 4):
-                if eps > 0:  # the hinge smoothed over eps: eps log(1 + exp(h / eps))
+                if eps > 0:  # the hinge smoothed over eps: eps log(1 + exp(h / eps)),
+                    # as max(h, 0) + eps log(1 + exp(-|h| / eps)) (no overflow far out)
                     h = ca.sqrt(x[j] ** 2 + 1e-6) - ATTITUDE_SOFT_MAX
-                    res.append(ATTITUDE_WEIGHT * eps * ca.log1p(ca.exp(h / eps)))
+                    soft = ca.fmax(h, 0) + eps * ca.log1p(ca.exp(-ca.fabs(h) / eps))
+                    res.append(ATTITUDE_WEIGHT * soft)
                 else:
                     res.append(ATTITUDE_WEIGHT * ca.fmax(0, ca.fabs(x[j]) - ATTITUDE_SOFT_MAX))
         return ca.vertcat(*res)

@@ -8,6 +8,7 @@ calls the core once per exchange round and publishes each plan.
 
 from __future__ import annotations
 
+import math
 import time
 from contextlib import nullcontext
 
@@ -22,7 +23,14 @@ from common.process import heartbeat
 from common.process.lifecycle import ProcessConfig, log, node_process, process_parser
 
 from .combine import Cooperation
-from .core import Plan, RefWindow, finite_prediction, shift_plan, wrap_heading_reference
+from .core import (
+    SUBSYSTEMS,
+    Plan,
+    RefWindow,
+    finite_prediction,
+    shift_plan,
+    wrap_heading_reference,
+)
 from .io import AgentIO, step_inputs, window_of
 from .rounds import LatePeers, converged, wanted
 
@@ -52,6 +60,10 @@ def run(config: ProcessConfig) -> int:
     settings = cfg.mpc_settings()
     t0 = time.perf_counter()
     core = ctrl.build(RobotParams(), settings)
+    combined = ctrl.exchanges and settings.combine == "subspace"
+    # the combination's weight problems are built with the core, before the agent says it
+    # is ready: building them on the loop kept it from beating (a hung agent, restarted)
+    coop = Cooperation(core) if combined else None
     log(name, f"{ctrl.doc}: N={settings.horizon}, built in {time.perf_counter() - t0:.1f} s")
     inbox = Inbox(latest_order=lambda p: (p.seq, p.round))
     faults = faults_from_args(config.args, name)
@@ -64,8 +76,11 @@ def run(config: ProcessConfig) -> int:
             node.publisher(node.keys.round(name))
         node.declare_ready()
         try:
-            exchange = CombinedExchange if settings.combine == "subspace" else Exchange
-            loop = exchange(node, inbox, stop, core, cfg) if ctrl.exchanges else None
+            loop = None
+            if combined:
+                loop = CombinedExchange(node, inbox, stop, core, cfg, coop)
+            elif ctrl.exchanges:
+                loop = Exchange(node, inbox, stop, core, cfg)
             for k, state, ref in steps(inbox, stop, node, loop and loop.resend):
                 window = window_of(ref)
                 # the first step may initialise (the paper's scheme solves the centralised
@@ -231,9 +246,9 @@ class CombinedExchange(Exchange):
     combination every agent computes alike; the last one's own column, final, on
     ``plan/<name>``."""
 
-    def __init__(self, node, inbox: Inbox, stop, core, cfg):
+    def __init__(self, node, inbox: Inbox, stop, core, cfg, coop: Cooperation):
         super().__init__(node, inbox, stop, core, cfg)
-        self.coop = Cooperation(core)
+        self.coop = coop
 
     def step(self, k: int, state: dict, window, final_rounds: dict) -> None:
         x0 = np.asarray(state["eta"] + state["nu"], dtype=float)
@@ -241,6 +256,12 @@ class CombinedExchange(Exchange):
         window = RefWindow(wrap_heading_reference(window.x_ref, x0[5]), window.u_ref)
         newest = {p: pp for p in self.peers if (pp := self.inbox.latest(p)) is not None}
         U = self.coop.start(k, x0, window, d, newest)
+        # an absent peer's column: what the plant applies for it, its last plan shifted
+        # while it lasts, then (the plant's safe hold follows the target) the target's
+        for q, since in self.late.absent.items():
+            left = max(0, self.coop.N - (k - since + 1))
+            col = SUBSYSTEMS[q].input_index
+            U[left:, col] = np.asarray(window.u_ref, dtype=float)[left:, col]
         i = self.coop.i
         missing = False  # a peer's column of U was not reported in the round before
         for r in range(self.rounds):
@@ -327,7 +348,8 @@ def plan_message(plan, state: dict, ready_ns: int, final=True, stale=False) -> P
         stale=bool(stale),
         state_recv_ns=state["_recv_ns"],
         ready_ns=ready_ns,
-        cost=plan.cost,
+        # (a cost that overflowed, of plans that leave the model's domain, is not sent)
+        cost=plan.cost if plan.cost is not None and math.isfinite(plan.cost) else None,
         response=None
         if plan.response is None
         else {n: v.tolist() for n, v in plan.response.items()},

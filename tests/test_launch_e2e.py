@@ -104,7 +104,13 @@ def check_recording(mcap, steps, robot="rov0", horizon=6):
         assert sorted((p["seq"], p["round"]) for p in plans) == [
             (k, r) for k in range(steps) for r in range(last[k] + 1)
         ], "plans missing from the recording"
-        assert all(p["u"] == plans_of(plans, p)["u"] for p in final)
+        if any(p.get("response") for p in plans):  # combined rounds (the default)
+            # a final plan is its own column of the last combination, which no round
+            # repeats; the next step's first round starts from it, shifted
+            first = {p["seq"]: p for p in plans if p["round"] == 0}
+            assert all(first[k + 1]["u"][:-1] == final[k]["u"][1:] for k in range(steps - 1))
+        else:  # mixed rounds: a final plan is its last round's again
+            assert all(p["u"] == plans_of(plans, p)["u"] for p in final)
         i = SUBSYSTEM_NAMES.index(name)
         for p in plans:
             u = np.asarray(p["u"], float)

@@ -12,6 +12,7 @@ from e2e import load_summary, run_launch
 from agents.rounds import converged, largest_change, wanted
 from common.bus.keys import Keys
 from common.control.registry import SUBSYSTEM_NAMES
+from common.control.settings import MPCSettings
 from common.recording.mcap_io import read_recording
 
 KEYS = Keys("rov0")
@@ -37,15 +38,18 @@ def test_round_0_plans_on_the_final_plans_the_plant_applied_the_step_before():
 
 def test_every_agent_stops_at_the_same_round_and_the_plant_reads_only_final_plans(tmp_path):
     """Lockstep, --round-tol 0.05: the five agents end each step at the same round (the
-    recording's final plans), each final plan is its round's plan again, no round is
-    planned past it, and some steps end before --rounds; the plant subscribes to the final
-    plans only and the agents to the rounds' only. The summary counts the rounds."""
+    recording's final plans), each final plan is its round's plan again (mixed rounds,
+    the default), no round is planned past it, and some steps end before --rounds; the
+    plant subscribes to the final plans only and the agents to the rounds' only. The
+    summary counts the rounds."""
     out = tmp_path / "run"
     p, _ = run_launch(out, "--duration", "10", "--round-tol", "0.05")
     assert p.returncode == 0, p.stderr[-3000:]
     s = load_summary(out)
     assert s["rounds_disagree"] == 0 and sum(s["rounds_used"].values()) == s["steps"] == 100
-    assert set(s["rounds_used"]) <= {"1", "2", "3"} and s["rounds_used"].get("3", 0) < 100
+    most = MPCSettings().rounds
+    assert set(s["rounds_used"]) <= {str(r) for r in range(1, most + 1)}
+    assert s["rounds_used"].get(str(most), 0) < 100
     rec = read_recording(str(out / "run.mcap"))
     finals, rounds = {}, {}
     for e in rec.entries:
@@ -61,7 +65,11 @@ def test_every_agent_stops_at_the_same_round_and_the_plant_reads_only_final_plan
         assert len(stop) == 1, (k, stop)
         r = stop.pop()
         for c in SUBSYSTEM_NAMES:
-            assert finals[(k, c)]["u"] == rounds[(k, r, c)]["u"]
+            if MPCSettings().combine == "mixing":  # a final plan is its round's again
+                assert finals[(k, c)]["u"] == rounds[(k, r, c)]["u"]
+            elif k + 1 < 100:  # combined rounds: its own column of the last combination,
+                # which no round repeats; the next step's first round starts from it
+                assert finals[(k, c)]["u"][1:] == rounds[(k + 1, 0, c)]["u"][:-1]
             assert (k, r + 1, c) not in rounds
     ready = {
         e.data["source"]: e.data["data"]["subscriptions"]
