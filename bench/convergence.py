@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.record import stamp
+from common.control.settings import ATTITUDE_SMOOTH
 
 #: the plant the states come from (relative to the checkout)
 HEAVIER = "docs/examples/heavier20.toml"
@@ -43,7 +44,7 @@ CMPC_ITERATIONS = 200
 
 
 def kept_states(
-    duration: float, every: int, root: Path, smooth: float = 0.0
+    duration: float, every: int, root: Path, smooth: float = ATTITUDE_SMOOTH
 ) -> tuple[list, object]:
     """Run the hard case with the DMPC (combined rounds) in process; (k, x, window,
     disturbance, newest plans) every ``every`` steps from step ``every`` on, and the
@@ -184,8 +185,9 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=20, help="keep a state every this many steps")
     ap.add_argument("--duration", type=float, default=40.0, help="the run's simulated time, s")
     ap.add_argument(
-        "--attitude-smooth", type=float, default=0.0,
-        help="the attitude penalty's hinge rounded over this width, rad (0: the hinge)",
+        "--attitude-smooth", type=float, default=ATTITUDE_SMOOTH,
+        help="the attitude penalty's hinge rounded over this width, rad (0: the hinge; "
+        f"default {ATTITUDE_SMOOTH:g}, the MPCs')",
     )  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("runs/bench-convergence"), help="output dir")
     args = ap.parse_args(argv)

@@ -57,8 +57,9 @@ def reference(duration: float):
     )  # fmt: skip
 
 
-def measure(phase: float, tmp: Path, ref, duration: float) -> dict:
-    """{neighbours: RMS over t >= 10 s, m (inf: rolled over)} at one phase."""
+def measure(phase: float, tmp: Path, ref, duration: float, **settings) -> dict:
+    """{neighbours: RMS over t >= 10 s, m (inf: rolled over)} at one phase, with the
+    MPC ``settings`` given (the rest the defaults)."""
     from agents.loop import run_loop
     from common.control.settings import MPCSettings
     from plant.core import PlantError
@@ -66,7 +67,7 @@ def measure(phase: float, tmp: Path, ref, duration: float) -> dict:
     csv = force_csv(tmp / f"paper_{phase:g}.csv", phase, duration)
     out = {}
     for neighbours in (0, 1):
-        s = MPCSettings(neighbours=neighbours)
+        s = MPCSettings(neighbours=neighbours, **settings)
         try:
             r = run_loop("dmpc", RobotParams(), s, ref, disturbance=str(csv), estimator=True)
         except PlantError:  # rolled over

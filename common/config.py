@@ -90,9 +90,10 @@ class RunConfig:
         "responses, the plant-wide cost never rising (docs/architecture.md)",
         choices=("mixing", "subspace"),
     )
-    attitude_smooth: float = setting(
-        _MPC.attitude_smooth,
-        "the roll and pitch penalty's hinge rounded over this width (0: the hinge itself)",
+    attitude_smooth: float | None = setting(
+        None,
+        "the roll and pitch penalty's hinge rounded over this width (0, the default: the "
+        "hinge itself; 0.01 with --combine subspace --rounds 5)",
         "rad",
         parse=float_in(0.0, 0.1),
     )

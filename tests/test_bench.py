@@ -12,6 +12,7 @@ import pytest
 from e2e import ROOT, command_lines
 
 from bench import floor, speed
+from common.control.settings import MPCSettings
 
 SUBSYSTEMS = ("surge", "heave", "roll", "pitch", "yaw")
 
@@ -91,10 +92,10 @@ def test_speed_benchmark_smoke_run_writes_table_json_and_plots(tmp_path):
         assert r["rounds_used"] == {K: r["steps"]}  # --round-tol 0: every round, every step
         assert r["deliveries_per_step"]["total"] > 0
     # rounds that stop when the plans agree: fewer rounds, fewer deliveries than every round
-    every, early = res["rounds"]["3"], res["early_stop"]
-    assert sum(early["rounds_used"].values()) == early["steps"] and early["rounds_used"] != {
-        "3": early["steps"]
-    }
+    K = str(MPCSettings().rounds)
+    every, early = res["rounds"][K], res["early_stop"]
+    assert sum(early["rounds_used"].values()) == early["steps"]
+    assert early["rounds_used"] != {K: early["steps"]}
     assert early["deliveries_per_step"]["total"] < every["deliveries_per_step"]["total"]
     assert "| 7 | deliveries and CPU per step | early stop / every round |" in report["table"]
     # ... measured in pairs of runs back to back, each run's figures kept
@@ -102,7 +103,7 @@ def test_speed_benchmark_smoke_run_writes_table_json_and_plots(tmp_path):
     assert len(pairs["every"]) == len(pairs["early"]) == report["config"]["stop_pairs"]
     for r in pairs["every"] + pairs["early"]:
         assert r["exit"] == 0 and r["deliveries_per_step"] > 0 and r["cpu_ms_per_step"] > 0
-    assert all(r["rounds_used"] == {"3": every["steps"]} for r in pairs["every"])
+    assert all(r["rounds_used"] == {K: every["steps"]} for r in pairs["every"])
     assert speed.pair_means(early)["ratio"]["deliveries"] < 1
     # a step's phases from the recordings: in order, the last one the summary's step latency
     for x in (every, early):
@@ -113,7 +114,7 @@ def test_speed_benchmark_smoke_run_writes_table_json_and_plots(tmp_path):
         assert ph["plant_has_plans"]["n"] >= x["steps"] - 2
         assert p50[3] == pytest.approx(x["step_latency_ms"]["p50"], rel=0.1)
     assert (
-        "a step's phases (K = 3, --round-tol 0) | the last agent has the state |"
+        f"a step's phases (K = {K}, --round-tol 0) | the last agent has the state |"
         in (report["table"])
     )
     # the step latency with the estimator in the loop (the controllers plan on its state)

@@ -298,15 +298,17 @@ def test_short_horizons_build_and_solve(horizon, tmp_path_factory):
 
 
 def test_default_mixing_keeps_long_horizons_stable(tmp_path_factory):
-    """alpha = 0.5 fails at N = 20 for agents that optimise their own input alone (the
-    Jacobi iteration of five agents loses stability on long horizons); the default,
-    min(0.5, 3/N), tracks. One horizon of ``python -m bench.mixing``, which also flies
-    other N and alpha = 0.5 for agents that optimise with a partner (the default
-    neighbourhood: it tracks too, 0.0081 cm off the target at 3 s, 2026-12-21)."""
+    """With the rounds mixed as they were by default (``--combine mixing --rounds 3
+    --attitude-smooth 0``; five rounds and the kink rounded left the target by 4.6 cm
+    at alpha = 0.5), alpha = 0.5 fails at N = 20 for
+    agents that optimise their own input alone (the Jacobi iteration of five agents loses
+    stability on long horizons); the default, min(0.5, 3/N), tracks. One horizon of
+    ``python -m bench.mixing``, which also flies other N and alpha = 0.5 for agents that
+    optimise with a partner (it tracks too, 0.0081 cm off the target at 3 s, 2026-12-21)."""
     ref = build_run_reference(
         P, HelixPath(), INITIAL_STATE, DT, 3.0, 20, "feasible", tmp_path_factory.mktemp("c")
     )
-    s = MPCSettings(horizon=20, jit=False)
+    s = MPCSettings(horizon=20, jit=False, combine="mixing", rounds=3, attitude_smooth=0.0)
     assert s.mixing == pytest.approx(0.15)
     res = run_dmpc(P, s, ref)
     assert np.all(np.isfinite(res.u))

@@ -13,6 +13,7 @@ from e2e import ROOT, load_summary, run_launch
 
 from common import runfile
 from common.config import RunConfig
+from common.control.settings import default_rounds
 from common.recording.mcap_io import read_recording
 
 
@@ -91,7 +92,7 @@ def test_a_runs_own_run_toml_repeats_it_exactly(tmp_path):
     assert {k: v for k, v in s1["config"].items() if k != "out"} == {
         k: v for k, v in s2["config"].items() if k != "out"
     }
-    assert s1["effective"]["rounds"] == 3 and s1["provenance"]["casadi"]
+    assert s1["effective"]["rounds"] == default_rounds("coop") and s1["provenance"]["casadi"]
     u1, u2 = applied(first), applied(second)
     assert len(u1) == 40 and u1 == u2
     meta = read_recording(str(first / "run.mcap")).metadata

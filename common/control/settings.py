@@ -65,7 +65,10 @@ class MPCSettings:
     #: coop: how a round's plans are combined: "mixing" (each agent moves its own plan by
     #: ``mixing`` of its best response) or "subspace" (every agent computes the same
     #: combination of all best responses and the steps before, the plant-wide cost never
-    #: rising: ``agents.combine``)
+    #: rising: ``agents.combine``: on the heavier robot under the paper's force, with five
+    #: rounds and the kink rounded, within 1.1 times the CMPC where the mixing agents are
+    #: 2.2 times worse after 10 s; not yet the default: with two peers cut off it flew
+    #: 1.9 cm off the path where the mixing agents kept 0.02 cm, docs/architecture.md)
     combine: str = "mixing"
     #: coop: how many partners' inputs each subsystem optimises with its own (it applies
     #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
@@ -81,8 +84,10 @@ class MPCSettings:
     #: the roll and pitch penalty's hinge rounded over this width, rad (0: the hinge
     #: itself; ``agents.core.ProblemBuilder``). Measured in process (python -m
     #: bench.convergence --attitude-smooth 0.01): the combined rounds' worst gap to the
-    #: CMPC's optimum after 10 rounds 4.7e-5 against 1.7e-2 with the hinge
-    attitude_smooth: float = 0.0
+    #: CMPC's optimum after 10 rounds 4.7e-5 against 1.7e-2 with the hinge; the rounds
+    #: stalled on the kink. None: ``ATTITUDE_SMOOTH`` (0, the hinge, while the rounds are
+    #: mixed by default; 0.01 with the combined rounds); 0 in the paper's scheme
+    attitude_smooth: float | None = None
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
     solver: str = "sqp"  #: "sqp" (Gauss-Newton + DAQP) or "ipopt"
@@ -97,6 +102,9 @@ class MPCSettings:
     def __post_init__(self):
         if self.rounds is None:
             object.__setattr__(self, "rounds", default_rounds(self.formulation))
+        if self.attitude_smooth is None:
+            smooth = 0.0 if self.formulation == "paper" else ATTITUDE_SMOOTH
+            object.__setattr__(self, "attitude_smooth", smooth)
         if self.mixing is None:
             object.__setattr__(self, "mixing", default_mixing(self.formulation, self.horizon))
 
@@ -136,9 +144,19 @@ class MPCSettings:
         return replace(self, **kw)
 
 
+#: the default rounding of the attitude penalty's kink, rad (``MPCSettings.attitude_smooth``)
+ATTITUDE_SMOOTH = 0.0
+
+
 def default_rounds(formulation: str) -> int:
     """The default number of plan exchanges per step: one in the paper's scheme (its
-    Algorithm 1), three in the cooperative one."""
+    Algorithm 1), three in the cooperative one. With the combined rounds five are needed
+    (measured in process, 40 s, the paper's force, exact sensors, estimator on, RMS from
+    when the robot joined the path: three track 1.14 times the CMPC's error on the robot
+    20 % heavier than its model and 1.13 times on the nominal one, five 1.06 and 0.98
+    times; across processes five took 41 ms a step p50, 60 ms p99 beside a CPU hog, no
+    deadline missed, realtime, 30 s): ``--combine subspace --rounds 5
+    --attitude-smooth 0.01``."""
     return 1 if formulation == "paper" else 3
 
 
