@@ -3,12 +3,14 @@
 ``python launch.py study --robustness`` runs every controller over a grid of conditions,
 ``--seeds`` runs a cell: a random per-parameter model error of 0, 10, 20 or 30 %, ideal or
 default sensors, no disturbance or the paper's. Each seed draws the simulated robot's
-parameters (each of mass, inertias, added masses and dampings times its own factor, uniform
-in [1 - level, 1 + level]; buoyancy with the mass's factor: the robot is trimmed, and an
-independent 30 % error of either would be a 9 N net buoyancy, about the heave thrusters'
-whole force) and the sensors' noise. The controllers and the estimator keep the nominal
-model. The runs are in process (``agents.loop.run_loop``: the cores, the estimator and the
-plant the processes run, without the bus), two at a time, so that the study takes minutes
+parameters (each of mass, inertias, added masses, dampings and the centre of buoyancy's
+height times its own factor, uniform in [1 - level, 1 + level]; buoyancy with the mass's
+factor: the robot is trimmed, and an independent 30 % error of either would be a 9 N net
+buoyancy, about the heave thrusters' whole force), its thrusters' lag (a first-order time
+constant uniform in 0 .. 0.2 level s: 0-60 ms at 30 %) and the sensors' noise. The
+controllers and the estimator keep the nominal model. The runs are in process
+(``agents.loop.run_loop``: the cores, the estimator and the plant the processes run,
+without the bus), two at a time, so that the study takes minutes
 and not hours. A run that leaves the model's domain (|roll| or |pitch| > 1.45 rad: it
 rolls over) fails; it stays in the results, and counts as worse than any run that tracked.
 
@@ -25,8 +27,10 @@ The study writes, in its ``--out`` directory:
   commit, join_bound_m, grid: the controllers, mismatch levels, sensors and disturbances),
   ``cells`` (``aggregate``: per cell runs, failed, never_joined, and ``whole`` and
   ``joined`` each ``p50_m`` and ``p90_m``, metres or a label) and ``runs``: every run, its
-  cell and seed, ``failed``, ``failed_at_s`` (the time of the step that left the domain)
-  and ``reason`` (the plant's message; both None when it tracked), ``steps`` flown,
+  cell and seed, ``lag_s`` and ``z_B_m`` (the thrusters' lag and the centre of buoyancy
+  drawn; not in a study run before they were drawn), ``failed``, ``failed_at_s`` (the
+  time of the step that left the domain) and ``reason`` (the plant's message; both None
+  when it tracked), ``steps`` flown,
   ``whole`` and ``joined`` (each ``rms_m``, ``max_m``, ``mean_m``; over the steps flown,
   None when empty), ``joined_s`` (None: never joined) and ``wall_s``;
 - ``robustness.md``: ``table_markdown`` of that JSON; ``robustness.png``: the figure.
@@ -56,8 +60,11 @@ CONTROLLERS = ("dmpc", "cmpc", "bsc")
 MISMATCH = (0.0, 0.1, 0.2, 0.3)
 SENSORS = ("ideal", "default")
 DISTURBANCES = ("none", "paper")
-#: the parameters drawn per seed (buoyancy follows the mass)
+#: the parameters drawn per seed (buoyancy follows the mass; the centre of buoyancy's
+#: height and the thrusters' lag are drawn too: ``mismatched``)
 SCALARS = ("m", "Ix", "Iy", "Iz")
+#: the thrusters' largest lag per unit of model error, s: 0-60 ms at 30 %
+LAG_PER_LEVEL_S = 0.2
 VECTORS = ("added_mass", "linear_damping", "quadratic_damping")
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,7 +89,9 @@ PENDING = (
 
 def mismatched(level: float, rng: np.random.Generator):
     """A robot whose parameters each differ from the model's by a factor uniform in
-    [1 - level, 1 + level] (``common.model.plant_params.PlantParams``)."""
+    [1 - level, 1 + level], the centre of buoyancy's height too, and whose thrusters lag
+    their commands by a first-order time constant uniform in [0, ``LAG_PER_LEVEL_S`` *
+    level] (0-60 ms at 30 %; ``common.model.plant_params.PlantParams``)."""
     from common.model.params import RobotParams
     from common.model.plant_params import PlantParams
 
@@ -94,7 +103,9 @@ def mismatched(level: float, rng: np.random.Generator):
     for name in VECTORS:
         v = np.asarray(getattr(p, name), dtype=float)
         change[name] = tuple(v * (1 + rng.uniform(-level, level, v.size)))
-    return PlantParams(dataclasses.replace(p, **change), 0.0)
+    change["z_B"] = p.z_B * (1 + rng.uniform(-level, level))
+    lag = float(rng.uniform(0.0, LAG_PER_LEVEL_S * level))
+    return PlantParams(dataclasses.replace(p, **change), lag)
 
 
 def grid() -> dict:
@@ -152,6 +163,7 @@ def run_cell(cell: dict, duration: float) -> dict:
     sensors = load_sensors(cell["sensors"], cell["seed"])
     t0 = time.perf_counter()
     out = dict(cell, failed=False, failed_at_s=None, reason=None)
+    out.update(lag_s=plant.time_constant, z_B_m=plant.robot.z_B)
     try:
         r = run_loop(
             cell["controller"], RobotParams(), MPCSettings(), ref, plant,
@@ -301,6 +313,12 @@ def _cell(c: dict) -> str:
     return text + (f", {c['never_joined']} never joined" if c["never_joined"] else "")
 
 
+def _header(first: tuple, g: dict) -> list[str]:
+    """A table's header: the ``first`` columns, then one per model error of the grid."""
+    cols = list(first) + [f"±{100 * x:.0f} %" for x in g["mismatch"]]
+    return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
+
 def table_markdown(data: dict) -> str:
     """The doc's table, from robustness.json's content alone: a row per controller, sensors
     and disturbance, a column per model error; each cell the whole-run and the joined RMS
@@ -321,10 +339,7 @@ def table_markdown(data: dict) -> str:
         f'that tracked ("{FAILED}" where a percentile falls on one); in the joined figure '
         f'one that never joined ranks above every one that did ("{NEVER_JOINED}").',
         "",
-        "| controller | sensors | disturbance | "
-        + " | ".join(f"±{100 * x:.0f} %" for x in g["mismatch"])
-        + " |",
-        "|---|---|---|" + "---|" * len(g["mismatch"]),
+        *_header(("controller", "sensors", "disturbance"), g),
     ]
     for c in g["controllers"]:
         for s in g["sensors"]:
@@ -334,6 +349,7 @@ def table_markdown(data: dict) -> str:
                     continue
                 row = " | ".join(_cell(by[k]) if k in by else "-" for k in keys)
                 lines.append(f"| {c} | {s} | {d} | {row} |")
+    lines += ratio_lines(by, g)
     lines += [
         "",
         f"{len(data['runs'])} runs, {m['seeds']} seeds a cell; helix, {m['duration_s']:g} s, "
@@ -342,6 +358,40 @@ def table_markdown(data: dict) -> str:
         f"(`python launch.py study --robustness --seeds {m['seeds']}`).",
     ]
     return "\n".join(lines) + "\n"
+
+
+def ratio(a, b) -> float | str:
+    """a / b of two percentiles (m or labels): a label where a is one (it ranks above every
+    figure), 0 where only b is."""
+    if isinstance(a, str):
+        return a
+    return 0.0 if isinstance(b, str) else a / b
+
+
+def ratio_lines(by: dict, g: dict) -> list[str]:
+    """The DMPC's joined median over the CMPC's, per sensors, disturbance and model error
+    (none when no cell has runs of both)."""
+    both = [k for k in by if k[0] == "dmpc" and ("cmpc", *k[1:]) in by]
+    if not both:
+        return []
+    lines = [
+        "",
+        "DMPC / CMPC, the joined medians' ratio (a label where the DMPC's median is one):",
+        "",
+        *_header(("sensors", "disturbance"), g),
+    ]
+    for s in g["sensors"]:
+        for d in g["disturbances"]:
+            cells = []
+            for x in g["mismatch"]:
+                a, b = by.get(("dmpc", s, d, x)), by.get(("cmpc", s, d, x))
+                if a is None or b is None:
+                    cells.append("-")
+                    continue
+                r = ratio(a["joined"]["p50_m"], b["joined"]["p50_m"])
+                cells.append(r if isinstance(r, str) else f"{r:.2f}")
+            lines.append(f"| {s} | {d} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def markdown(data: dict) -> str:

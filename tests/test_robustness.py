@@ -94,6 +94,10 @@ def test_the_table_renders_from_the_json_alone(tmp_path):
         "whole 1.23 / 1.23; joined 0.04 / 0.04; 0 of 1 rolled over |",
     ]
     assert text.count("\n| ") == 2  # the header and the one row with runs
+    # with the CMPC in a cell too: the DMPC / CMPC ratio of their joined medians
+    both = runs + [_run(dict(CELL, controller="cmpc"), rms=0.01, joined=0.0002)]
+    ratios = robustness.table_markdown(_data(both)).split("DMPC / CMPC", 1)[1]
+    assert "| ideal | none | - | - | - | 2.00 |" in ratios, ratios
     with pytest.raises(ValueError):
         robustness.table_markdown({"seeds": 10, "runs": []})  # the old format
     results = tmp_path / "robustness.json"
@@ -139,8 +143,11 @@ def test_the_study_runs_every_cell_and_counts_the_runs_that_fail(tmp_path, monke
     assert data["cells"] == robustness.aggregate(data["runs"], data["meta"]["grid"])
     for r in data["runs"]:
         if r["mismatch"] == 0.3:
-            assert r["failed"] and r["failed_at_s"] == 2.0 and "(forced)" in r["reason"]
-            assert r["steps"] == 21 and r["whole"]["rms_m"] is not None  # the steps flown
+            # forced at 2 s, or earlier by itself (a 30 % robot with lagging thrusters)
+            assert r["failed"] and r["failed_at_s"] <= 2.0, r
+            assert "attitude left the model's domain" in r["reason"], r
+            assert r["steps"] == round(10 * r["failed_at_s"]) + 1  # the steps flown
+            assert r["whole"]["rms_m"] is not None
         else:
             assert not r["failed"] and r["failed_at_s"] is None and r["reason"] is None
             assert r["steps"] == 121
