@@ -90,10 +90,17 @@ def measure(case: dict) -> dict:
 
     root = Path(__file__).resolve().parent.parent
     offset = case["distance_m"] * np.asarray(case["unit"]) / np.linalg.norm(case["unit"])
+    from common.reference.path import PathError
+
     reach = math.inf if case["at_once"] else None
-    ref, k_req, begin, transfer_s = reference(case["at_s"], offset, reach)
     out = {k: case[k] for k in ("controller", "direction", "distance_m", "at_once")}
-    out["transfer_s"] = transfer_s
+    try:
+        ref, k_req, begin, transfer_s = reference(case["at_s"], offset, reach)
+    except PathError as exc:  # the planner would reject the request: a row that says so
+        return dict(out, rejected=str(exc), transfer_s=None, rolled_over_s=None,
+                    max_roll_rad=None, max_pitch_rad=None, transfer_max_cm=None,
+                    path_rms_cm=None)  # fmt: skip
+    out["transfer_s"], out["rejected"] = transfer_s, None
     try:
         r = run_loop(
             case["controller"], RobotParams(), MPCSettings(), ref,
@@ -130,6 +137,10 @@ def table(rows: list[dict]) -> str:
     ]
     for r in rows:
         join = "at once, clock running" if r["at_once"] else "transfer, clock from its end"
+        if r.get("rejected"):
+            lines.append(f"| {r['controller']} | {r['distance_m']:g} m {r['direction']} "
+                         f"| {join} | rejected: {r['rejected']} | | | | |")  # fmt: skip
+            continue
         rolled = "no" if r["rolled_over_s"] is None else f"**at {r['rolled_over_s']:.1f} s**"
         att = (
             "—" if r["max_roll_rad"] is None
@@ -142,7 +153,8 @@ def table(rows: list[dict]) -> str:
         )
     transfers = [r for r in rows if not r["at_once"]]
     rolled = sum(r["rolled_over_s"] is not None for r in transfers)
-    lines.append(f"\n{len(transfers)} transfers, {rolled} rolled over.")
+    refused = sum(bool(r.get("rejected")) for r in transfers)
+    lines.append(f"\n{len(transfers)} transfers, {rolled} rolled over, {refused} rejected.")
     return "\n".join(lines)
 
 
@@ -183,7 +195,11 @@ def main(argv=None) -> int:
         for i, row in enumerate(pool.map(measure, cases), 1):
             rows.append(row)
             rolled = row["rolled_over_s"]
-            how = "rolled over" if rolled else _cm(row["path_rms_cm"])
+            how = (
+                "rejected"
+                if row["rejected"]
+                else ("rolled over" if rolled else _cm(row["path_rms_cm"]))
+            )
             once = " at once" if row["at_once"] else ""
             print(f"[transfer] {i}/{len(cases)} {row['controller']} {row['distance_m']:g} m "
                   f"{row['direction']}{once}: {how}", flush=True)  # fmt: skip
@@ -198,6 +214,7 @@ def main(argv=None) -> int:
         "rows": rows,
         "transfers": len(transfers),
         "rolled_over": sum(r["rolled_over_s"] is not None for r in transfers),
+        "rejected": sum(bool(r["rejected"]) for r in transfers),
     }
     record = stamp("transfer", argv, conditions, figures)
     (args.out / "transfer.json").write_text(json.dumps(record, indent=1) + "\n")

@@ -59,6 +59,23 @@ def test_a_transfer_matches_both_ends_within_its_bounds_and_is_the_shortest(p0, 
     assert 0.8 * 1.875 * d / top - DT <= tr.end_time <= 1.4 * max(1.875 * d / top, 7.6 * d**0.5)
 
 
+def test_a_long_transfer_from_a_turning_target_starts_from_zero_acceleration():
+    """2 m ahead of the target turning on the helix at t = 20 s (0.27 m/s, 0.125 m/s^2
+    centripetal): a quintic that keeps that acceleration bulges the more the longer it
+    is, and none of any length keeps to the speed bound; the transfer then starts from
+    zero acceleration (the planner rejected such a path before)."""
+    planner, _ = _helix_planner(210)
+    here = planner.target_at(200)
+    path = line(here[:3] + np.array([2.0, 0.0, 0.0]), (0.05, 0.05, 0.02))
+    w, begin = planner.new_path(200, path)
+    tr = planner.segment_at(200).path
+    assert tr.name == "transfer" and begin == 200 + round(tr.end_time / DT) and w.ok
+    assert np.allclose(tr.derivatives(np.array([0.0]))[2][0], 0.0)
+    v_peak, a_peak = tr.peaks()
+    assert v_peak <= 1.05 * 0.27 and a_peak <= TRANSFER_ACCEL_M_S2 * (1 + 1e-6)
+    assert 10.0 < tr.end_time < 20.0  # measured 15.0 s (2026-12-24)
+
+
 def test_a_start_within_reach_is_joined_at_once_and_a_bad_clock_is_refused():
     path = line((0.0, 0.0, 1.0 + 0.9 * REACH_M), (0.1, 0, 0))
     assert plan_transfer((0, 0, 1), (0, 0, 0), (0, 0, 0), path, "joined", DT) == (None, 0.0)

@@ -99,6 +99,23 @@ def plan_transfer(
     d = float(np.linalg.norm(start - p0))
     if d <= reach:
         return None, 0.0
+    # from the target's acceleration; where no transfer keeps to the bounds from it (its
+    # bulge grows with the transfer's length: a long one from a turning target), from 0
+    for a_start in (a0, np.zeros(3)) if np.any(a0) else (a0,):
+        tr = _shortest(p0, v0, a_start, path, clock, dt, psi0, speed, accel, d)
+        if tr is not None:
+            return tr
+    last = MAX_TRANSFER_S if clock == "joined" else min(MAX_TRANSFER_S, path.end_time)
+    where = "before the path ends" if last < MAX_TRANSFER_S else f"in {MAX_TRANSFER_S:g} s"
+    raise PathError(
+        f"no transfer within {speed:g} m/s and {accel:g} m/s^2 reaches the path, whose start "
+        f"is {d:.2f} m away, {where} (clock {clock})"
+    )
+
+
+def _shortest(p0, v0, a0, path, clock, dt, psi0, speed, accel, d):
+    """``plan_transfer``'s search from acceleration ``a0``: (transfer, the path's time at
+    its end), or None when none keeps to the bounds."""
     n = max(1, math.ceil(MIN_TRANSFER_S / dt))
     if clock == "joined":  # rest to rest a quintic peaks at 1.875 d / T and 5.77 d / T^2
         n = max(n, math.floor(0.8 * max(1.875 * d / speed, math.sqrt(5.77 * d / accel)) / dt))
@@ -113,8 +130,4 @@ def plan_transfer(
         if v_peak <= top * (1 + 1e-6) and a_peak <= a_top * (1 + 1e-6):
             return tr, t_path
         n += 1 if clock == "receipt" else max(1, n // 50)
-    where = "before the path ends" if last < MAX_TRANSFER_S else f"in {MAX_TRANSFER_S:g} s"
-    raise PathError(
-        f"no transfer within {speed:g} m/s and {accel:g} m/s^2 reaches the path, whose start "
-        f"is {d:.2f} m away, {where} (clock {clock})"
-    )
+    return None
