@@ -32,6 +32,7 @@ FILES = {
     "envelope": "envelope",
     "links": "links",
     "convergence": "convergence",
+    "transfer": "transfer",
 }
 KIND = "bench"
 
@@ -142,6 +143,12 @@ def convergence(r: dict) -> str:
     return convergence_table(r["figures"]) + "\n\n" + _source("convergence", r)
 
 
+def transfer(r: dict) -> str:
+    from bench.transfer import table as transfer_table
+
+    return transfer_table(r["figures"]["rows"]) + "\n\n" + _source("transfer", r)
+
+
 def mission(r: dict) -> str:
     f = r["figures"]
     written = "written" if f["summary_written"] else "NOT written"
@@ -232,6 +239,7 @@ BLOCKS = {
     "envelope": ("envelope", envelope),
     "links": ("links", links),
     "convergence": ("convergence", convergence),
+    "transfer": ("transfer", transfer),
 }
 
 
