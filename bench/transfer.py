@@ -11,8 +11,9 @@ adds up and behind). The planner reaches it by a transfer and starts its clock a
 transfer's end (``common.reference.transfer``), as ``launch.py goto`` asks it; one more
 case per controller joins the 1 m path at once, its clock running from the request (the
 planner's way before the transfer, reach unbounded), to show what the transfer changes.
-Each case is flown in process (``agents.loop.run_loop``) until 10 s after the path's
-begin: iterations only, no wall clock, the same figures on any machine.
+Each case is flown in process (``agents.loop.run_loop``) until 12 s after the path's
+begin (``PATH_S`` and ``SETTLE_S``): iterations only, no wall clock, the same figures on
+any machine.
 
 Per case: whether the robot rolled over (left the model's domain), its largest roll and
 pitch from the request on, its largest error against its reference in the transfer, and
@@ -86,12 +87,11 @@ def measure(case: dict) -> dict:
     from common.model.params import DT, RobotParams
     from common.model.plant_params import load_plant_params
     from common.model.sensors import load_sensors
+    from common.reference.path import PathError
     from plant.core import PlantError
 
     root = Path(__file__).resolve().parent.parent
     offset = case["distance_m"] * np.asarray(case["unit"]) / np.linalg.norm(case["unit"])
-    from common.reference.path import PathError
-
     reach = math.inf if case["at_once"] else None
     out = {k: case[k] for k in ("controller", "direction", "distance_m", "at_once")}
     try:

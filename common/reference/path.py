@@ -35,6 +35,8 @@ class Path3D:
     #: last time the path is defined, s (inf if unbounded)
     end_time: float = math.inf
     name: str = "path"
+    #: the heading held while the path does not move horizontally (None: its first)
+    psi0: float | None = None
 
     def derivatives(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration at times t (arrays of shape (len(t), 3))."""

@@ -347,7 +347,7 @@ class Planner:
             if not sel.any():
                 continue
             tp = seg.path_time(ks[sel], self.dt)
-            e, v = kinematic_reference(seg.path, tp, getattr(seg.path, "psi0", None))
+            e, v = kinematic_reference(seg.path, tp, seg.path.psi0)
             eta[sel], nu[sel] = e, v
             pos[sel] = e[:, :3]
             since = (ks[sel] - seg.from_k) * self.dt + (seg.path_t0 if seg.from_k == 0 else 0.0)
