@@ -238,9 +238,9 @@ def exchange_rounds(
 
 
 def rounds_of(settings: MPCSettings):
-    """The exchange of the settings' ``combine``: ``exchange_rounds`` (each agent mixes
-    its own plan) or ``combined_rounds``."""
-    return combined_rounds if settings.combine == "subspace" else exchange_rounds
+    """The exchange of the settings (``MPCSettings.combined``): ``combined_rounds``, or
+    ``exchange_rounds`` (each agent mixes its own plan; the paper's one exchange)."""
+    return combined_rounds if settings.combined else exchange_rounds
 
 
 def combined_rounds(

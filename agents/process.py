@@ -60,7 +60,7 @@ def run(config: ProcessConfig) -> int:
     settings = cfg.mpc_settings()
     t0 = time.perf_counter()
     core = ctrl.build(RobotParams(), settings)
-    combined = ctrl.exchanges and settings.combine == "subspace"
+    combined = ctrl.exchanges and settings.combined
     # the combination's weight problems are built with the core, before the agent says it
     # is ready: building them on the loop kept it from beating (a hung agent, restarted)
     coop = Cooperation(core) if combined else None

@@ -74,7 +74,7 @@ def _row(name, what, flags: str, conditions: str, *tables: str) -> Row:
 
 #: every row, in the order of the tables; the README's are the headline figures
 ROWS: tuple[Row, ...] = (
-    _row("default", "default DMPC (cooperative, partners, early stop, <= 3 rounds)", "",
+    _row("default", "default DMPC (cooperative, partners, combined rounds, early stop, <= 5)", "",
          IDEAL, "readme", "formulations"),
     _row("cmpc", "centralised MPC", "--controller cmpc", IDEAL, "readme", "formulations"),
     _row("bsc", "backstepping (the paper's baseline)", "--controller bsc", IDEAL, "readme",
@@ -89,8 +89,8 @@ ROWS: tuple[Row, ...] = (
          "formulations"),
     _row("coop_kinematic", "cooperative, the paper's weights and reference",
          "--weights paper --target kinematic", IDEAL, "formulations"),
-    _row("one_round", "cooperative, one round, full step", "--rounds 1 --mixing 1", IDEAL,
-         "formulations"),
+    _row("one_round", "cooperative, one mixed round, full step",
+         "--combine mixing --rounds 1 --mixing 1", IDEAL, "formulations"),
     _row("horizon_1", "DMPC, horizon N = 1", "--horizon 1", IDEAL, "formulations"),
     _row("horizon_3", "DMPC, horizon N = 3", "--horizon 3", IDEAL, "readme", "formulations"),
     _row("horizon_10", "DMPC, horizon N = 10", "--horizon 10", IDEAL, "formulations"),
@@ -119,6 +119,10 @@ ROWS: tuple[Row, ...] = (
          "readme", "conditions"),
     _row("heavier_force_cmpc", "CMPC, heavier robot, the paper's force",
          f"--plant-params {HEAVIER} --disturbance paper --controller cmpc",
+         "true robot 20 % heavier, the paper's force; exact sensors, estimator on",
+         "readme", "conditions"),
+    _row("heavier_force_mixing", "DMPC, mixed rounds, heavier robot, the paper's force",
+         f"--plant-params {HEAVIER} --disturbance paper --combine mixing",
          "true robot 20 % heavier, the paper's force; exact sensors, estimator on",
          "readme", "conditions"),
     _row("heavier_force_sensors", "DMPC, heavier robot, the paper's force, default sensors",

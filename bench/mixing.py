@@ -2,8 +2,9 @@
 
     python -m bench.mixing [--horizons 6,10,20,30] [--duration 3] [--out DIR]
 
-Each agent's new plan is alpha times its solution plus (1 - alpha) times its previous
-plan (``MPCSettings.mixing``; the default is ``min(0.5, 3 / N)``). For each horizon N this
+With the mixed rounds (``--combine mixing``, three of them), each agent's new plan is
+alpha times its solution plus (1 - alpha) times its previous plan
+(``MPCSettings.mixing``; the default is ``min(0.5, 3 / N)``). For each horizon N this
 flies the in-process DMPC loop (``agents.loop.run_dmpc``, interpreted CasADi,
 ``jit=False``: no compilation; lockstep, iterations only, so the same figures on any
 machine) from rest on the helix's feasible target for ``--duration`` simulated seconds,
@@ -54,7 +55,7 @@ def measure(horizon: int, duration: float, cache: Path, cases=CASES) -> dict:
     ref = build_run_reference(
         params, HelixPath(), INITIAL_STATE, DT, duration, horizon, "feasible", cache
     )
-    base = MPCSettings(horizon=horizon, jit=False)
+    base = MPCSettings(horizon=horizon, jit=False, combine="mixing", rounds=3, attitude_smooth=0.0)
     out = {}
     for label, change in cases:
         s = base.with_(**change) if change else base

@@ -19,7 +19,13 @@ from dataclasses import dataclass, field
 from common.bus.faults import parse_faults
 from common.bus.keys import check_robot
 from common.control import registry
-from common.control.settings import WEIGHT_SETS, MPCSettings, default_mixing, default_rounds
+from common.control.settings import (
+    WEIGHT_SETS,
+    MPCSettings,
+    default_attitude_smooth,
+    default_mixing,
+    default_rounds,
+)
 from common.model.disturbance import check_disturbance
 from common.model.params import DT
 from common.model.plant_params import load_plant_params
@@ -62,7 +68,9 @@ class RunConfig:
         choices=("paper", "coop"),
     )
     rounds: int | None = setting(
-        None, "plan exchanges per step (unset: 3 coop, 1 paper)", parse=int_in(1, 50)
+        None,
+        "plan exchanges per step (unset: 5 coop combined, 3 coop mixing, 1 paper)",
+        parse=int_in(1, 50),
     )
     mixing: float | None = setting(
         None,
@@ -85,15 +93,15 @@ class RunConfig:
     )
     combine: str = setting(
         _MPC.combine,
-        "coop: how a round's plans are combined: each agent moves its own plan by --mixing "
-        "of its best response, or every agent computes the same combination of all best "
-        "responses, the plant-wide cost never rising (docs/architecture.md)",
+        "coop: how a round's plans are combined: every agent computes the same combination "
+        "of all best responses, the plant-wide cost never rising (docs/architecture.md), "
+        "or each agent moves its own plan by --mixing of its best response",
         choices=("mixing", "subspace"),
     )
     attitude_smooth: float | None = setting(
         None,
-        "the roll and pitch penalty's hinge rounded over this width (0, the default: the "
-        "hinge itself; 0.01 with --combine subspace --rounds 5)",
+        "the roll and pitch penalty's hinge rounded over this width (0: the hinge itself; "
+        "unset: 0.01 with the combined rounds, 0 with --combine mixing and --dmpc paper)",
         "rad",
         parse=float_in(0.0, 0.1),
     )
@@ -251,7 +259,7 @@ class RunConfig:
     # -- values that follow from others (computed here only) ---------------------------
     @property
     def exchange_rounds(self) -> int:
-        return self.rounds or default_rounds(self.dmpc)
+        return self.rounds or default_rounds(self.dmpc, self.combine)
 
     @property
     def mixing_alpha(self) -> float:
@@ -266,6 +274,9 @@ class RunConfig:
         return {
             "rounds": self.exchange_rounds,
             "mixing": self.mixing_alpha,
+            "attitude_smooth": self.attitude_smooth
+            if self.attitude_smooth is not None
+            else default_attitude_smooth(self.dmpc, self.combine),
             "peer_timeout_s": self.peer_wait_s,
             "controllers": list(self.controllers),
         }

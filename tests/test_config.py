@@ -91,7 +91,8 @@ def test_a_process_started_by_launch_gets_every_run_setting(child):
 
 def test_defaults_are_not_passed_and_values_that_follow_are_computed_once():
     assert child_argv(RunConfig()) == []
-    assert RunConfig().exchange_rounds == 3 and RunConfig(dmpc="paper").exchange_rounds == 1
+    assert RunConfig().exchange_rounds == 5 and RunConfig(dmpc="paper").exchange_rounds == 1
+    assert RunConfig(combine="mixing").exchange_rounds == 3
     assert RunConfig(horizon=12).mixing_alpha == 0.25 and RunConfig(dmpc="paper").mixing_alpha == 1
     assert RunConfig(clock="realtime").peer_wait_s == 0.02 and RunConfig().peer_wait_s == 5.0
     s = SETTINGS.mpc_settings()

@@ -62,14 +62,13 @@ class MPCSettings:
     mixing: float | None = (
         None  #: alpha: new plan = alpha solution + (1 - alpha) previous; None: default_mixing
     )
-    #: coop: how a round's plans are combined: "mixing" (each agent moves its own plan by
-    #: ``mixing`` of its best response) or "subspace" (every agent computes the same
+    #: coop: how a round's plans are combined: "subspace" (every agent computes the same
     #: combination of all best responses and the steps before, the plant-wide cost never
-    #: rising: ``agents.combine``: on the heavier robot under the paper's force, with five
-    #: rounds and the kink rounded, within 1.1 times the CMPC where the mixing agents are
-    #: 2.2 times worse after 10 s; not yet the default: with two peers cut off it flew
-    #: 1.9 cm off the path where the mixing agents kept 0.02 cm, docs/architecture.md)
-    combine: str = "mixing"
+    #: rising: ``agents.combine``; on the heavier robot under the paper's force, with five
+    #: rounds and the kink rounded, within 1.1 times the CMPC, docs/architecture.md) or
+    #: "mixing" (each agent moves its own plan by ``mixing`` of its best response: 2.2
+    #: times the CMPC's error after 10 s there)
+    combine: str = "subspace"
     #: coop: how many partners' inputs each subsystem optimises with its own (it applies
     #: only its own; ``common.control.registry``'s ``partners``); 0: its own alone
     neighbours: int = 1
@@ -83,10 +82,10 @@ class MPCSettings:
     round_tol: float = 0.01
     #: the roll and pitch penalty's hinge rounded over this width, rad (0: the hinge
     #: itself; ``agents.core.ProblemBuilder``). Measured in process (python -m
-    #: bench.convergence --attitude-smooth 0.01): the combined rounds' worst gap to the
-    #: CMPC's optimum after 10 rounds 4.7e-5 against 1.7e-2 with the hinge; the rounds
-    #: stalled on the kink. None: ``ATTITUDE_SMOOTH`` (0, the hinge, while the rounds are
-    #: mixed by default; 0.01 with the combined rounds); 0 in the paper's scheme
+    #: bench.convergence): the combined rounds' worst gap to the CMPC's optimum after 10
+    #: rounds 4.7e-5 against 1.7e-2 with the hinge; the rounds stalled on the kink. None:
+    #: ``ATTITUDE_SMOOTH`` with the combined rounds; 0 with the mixed rounds (rounded, five
+    #: mixed rounds left the target by 4.6 cm at alpha = 0.5) and in the paper's scheme
     attitude_smooth: float | None = None
     weights: Weights = TUNED_WEIGHTS
     target: str = "feasible"  #: "feasible" (trajectory optimisation) or "kinematic" (paper)
@@ -101,12 +100,19 @@ class MPCSettings:
 
     def __post_init__(self):
         if self.rounds is None:
-            object.__setattr__(self, "rounds", default_rounds(self.formulation))
+            object.__setattr__(self, "rounds", default_rounds(self.formulation, self.combine))
         if self.attitude_smooth is None:
-            smooth = 0.0 if self.formulation == "paper" else ATTITUDE_SMOOTH
+            smooth = default_attitude_smooth(self.formulation, self.combine)
             object.__setattr__(self, "attitude_smooth", smooth)
         if self.mixing is None:
             object.__setattr__(self, "mixing", default_mixing(self.formulation, self.horizon))
+
+    @property
+    def combined(self) -> bool:
+        """Whether the rounds are combined (``agents.combine``): the cooperative scheme's
+        with ``combine`` "subspace". The paper's scheme exchanges once, as its Algorithm 1
+        does, whatever ``combine`` says."""
+        return self.formulation == "coop" and self.combine == "subspace"
 
     def validate(self) -> MPCSettings:
         """Raise ValueError with a one-line reason if a setting is out of range."""
@@ -144,20 +150,28 @@ class MPCSettings:
         return replace(self, **kw)
 
 
-#: the default rounding of the attitude penalty's kink, rad (``MPCSettings.attitude_smooth``)
-ATTITUDE_SMOOTH = 0.0
+#: the default rounding of the attitude penalty's kink with the combined rounds, rad
+#: (``MPCSettings.attitude_smooth``)
+ATTITUDE_SMOOTH = 0.01
 
 
-def default_rounds(formulation: str) -> int:
+def default_attitude_smooth(formulation: str, combine: str = "subspace") -> float:
+    """The attitude penalty's rounding unless set: ``ATTITUDE_SMOOTH`` with the combined
+    rounds, the hinge itself (0) with the mixed ones and in the paper's scheme."""
+    return ATTITUDE_SMOOTH if formulation == "coop" and combine == "subspace" else 0.0
+
+
+def default_rounds(formulation: str, combine: str = "subspace") -> int:
     """The default number of plan exchanges per step: one in the paper's scheme (its
-    Algorithm 1), three in the cooperative one. With the combined rounds five are needed
-    (measured in process, 40 s, the paper's force, exact sensors, estimator on, RMS from
-    when the robot joined the path: three track 1.14 times the CMPC's error on the robot
-    20 % heavier than its model and 1.13 times on the nominal one, five 1.06 and 0.98
-    times; across processes five took 41 ms a step p50, 60 ms p99 beside a CPU hog, no
-    deadline missed, realtime, 30 s): ``--combine subspace --rounds 5
-    --attitude-smooth 0.01``."""
-    return 1 if formulation == "paper" else 3
+    Algorithm 1); five combined rounds in the cooperative one (measured in process, 40 s,
+    the paper's force, exact sensors, estimator on, RMS from when the robot joined the
+    path: three track 1.14 times the CMPC's error on the robot 20 % heavier than its model
+    and 1.13 times on the nominal one, five 1.06 and 0.98 times; across processes five
+    took 41 ms a step p50, 60 ms p99 beside a CPU hog, no deadline missed, realtime,
+    30 s); three mixed rounds (``--combine mixing``), as the mixed rounds had by default."""
+    if formulation == "paper":
+        return 1
+    return 5 if combine == "subspace" else 3
 
 
 def default_mixing(formulation: str, horizon: int) -> float:
