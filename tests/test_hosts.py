@@ -141,9 +141,6 @@ def test_bad_remote_and_join_input_is_one_line(tmp_path):
 # -- across network namespaces ---------------------------------------------------------------
 
 
-# -- across network namespaces ---------------------------------------------------------------
-
-
 @pytest.fixture(scope="module")
 def three_hosts():
     """Namespaces a (plant, router, recorder), b and c, linked a-b and a-c (netns.py)."""

@@ -340,12 +340,14 @@ def test_baseline_tracks_across_processes(tmp_path, controller, u_shape, bound):
 
 
 #: RMS error bound from 10 s on under the paper's force (25 s), m: measured (lockstep, the
-#: estimator in the loop) 1.27 cm DMPC, 0.63 cm CMPC (2026-12-21)
-PAPER_FORCE_RMS_MAX_M = {"dmpc": 0.02, "cmpc": 0.013}
+#: estimator in the loop) 0.678 cm DMPC (the combined rounds), 0.644 cm CMPC (2026-12-24);
+#: the mixed rounds, the default before, 1.27 cm (2026-12-21): the DMPC's bound is the
+#: CMPC's
+PAPER_FORCE_RMS_MAX_M = {"dmpc": 0.008, "cmpc": 0.008}
 
 
 @pytest.mark.parametrize("controller", ["dmpc", "cmpc"])
-def test_mpc_stays_within_5cm_under_the_papers_disturbance(tmp_path, controller):
+def test_mpc_stays_within_8mm_under_the_papers_disturbance(tmp_path, controller):
     out = tmp_path / "run"
     proc, port = run_launch(
         out, "--controller", controller, "--disturbance", "paper", "--duration", "25"
