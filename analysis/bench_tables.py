@@ -33,6 +33,7 @@ FILES = {
     "links": "links",
     "convergence": "convergence",
     "transfer": "transfer",
+    "phases": "phases",
 }
 KIND = "bench"
 
@@ -149,6 +150,12 @@ def transfer(r: dict) -> str:
     return transfer_table(r["figures"]["rows"]) + "\n\n" + _source("transfer", r)
 
 
+def phases(r: dict) -> str:
+    from bench.phases import table as phases_table
+
+    return phases_table(r["figures"]["rows"]) + "\n\n" + _source("phases", r)
+
+
 def mission(r: dict) -> str:
     f = r["figures"]
     written = "written" if f["summary_written"] else "NOT written"
@@ -240,6 +247,7 @@ BLOCKS = {
     "links": ("links", links),
     "convergence": ("convergence", convergence),
     "transfer": ("transfer", transfer),
+    "phases": ("phases", phases),
 }
 
 

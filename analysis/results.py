@@ -92,7 +92,7 @@ ROWS: tuple[Row, ...] = (
     _row("one_round", "cooperative, one mixed round, full step",
          "--combine mixing --rounds 1 --mixing 1", IDEAL, "formulations"),
     _row("horizon_1", "DMPC, horizon N = 1", "--horizon 1", IDEAL, "formulations"),
-    _row("horizon_3", "DMPC, horizon N = 3", "--horizon 3", IDEAL, "readme", "formulations"),
+    _row("horizon_3", "DMPC, horizon N = 3", "--horizon 3", IDEAL, "formulations"),
     _row("horizon_10", "DMPC, horizon N = 10", "--horizon 10", IDEAL, "formulations"),
     _row("force", "DMPC, the paper's force", "--disturbance paper",
          "the paper's force; exact sensors, the disturbance estimator on", "readme",
