@@ -332,6 +332,10 @@ scenario(
         "11",
     ],
     users=("test_dropped_and_delayed_plans_in_realtime",),
+    # alone: beside a foreground realtime run, two CPU hogs and a slow day, the combined
+    # rounds missed 51 deadlines beyond the injected ones and flew 0.116 cm off the path
+    # (the bound 0.06 cm); alone beside the two hogs 0.027 cm, none beyond them (2026-12-24)
+    exclusive=True,
 )
 
 
