@@ -4,12 +4,13 @@ case of the study, both MPCs on the heavier robot under the paper's force."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
 from bench.phases import chatter, table
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]
 LIMITS = np.array([10.0, 10.0, 2.0, 2.0, 2.0])
 
 

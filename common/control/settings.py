@@ -112,7 +112,7 @@ class MPCSettings:
         """Whether the rounds are combined (``agents.combine``): the cooperative scheme's
         with ``combine`` "subspace". The paper's scheme exchanges once, as its Algorithm 1
         does, whatever ``combine`` says."""
-        return self.formulation == "coop" and self.combine == "subspace"
+        return combines(self.formulation, self.combine)
 
     def validate(self) -> MPCSettings:
         """Raise ValueError with a one-line reason if a setting is out of range."""
@@ -155,10 +155,15 @@ class MPCSettings:
 ATTITUDE_SMOOTH = 0.01
 
 
+def combines(formulation: str, combine: str) -> bool:
+    """Whether ``formulation`` with ``combine`` combines its rounds (``agents.combine``)."""
+    return formulation == "coop" and combine == "subspace"
+
+
 def default_attitude_smooth(formulation: str, combine: str = "subspace") -> float:
     """The attitude penalty's rounding unless set: ``ATTITUDE_SMOOTH`` with the combined
     rounds, the hinge itself (0) with the mixed ones and in the paper's scheme."""
-    return ATTITUDE_SMOOTH if formulation == "coop" and combine == "subspace" else 0.0
+    return ATTITUDE_SMOOTH if combines(formulation, combine) else 0.0
 
 
 def default_rounds(formulation: str, combine: str = "subspace") -> int:
@@ -171,7 +176,7 @@ def default_rounds(formulation: str, combine: str = "subspace") -> int:
     30 s); three mixed rounds (``--combine mixing``), as the mixed rounds had by default."""
     if formulation == "paper":
         return 1
-    return 5 if combine == "subspace" else 3
+    return 5 if combines(formulation, combine) else 3
 
 
 def default_mixing(formulation: str, horizon: int) -> float:
